@@ -1,0 +1,354 @@
+"""Plant parameters of the UVMS as pytrees (Section 4, Tables 2-3, and NOTES.md).
+
+Array values are pytree leaves (differentiable and batchable); sizes and structure
+(which vehicle degrees of freedom are free, the number of joints, whether the fluid acts,
+the quadrature order) are static fields, so Python ``if`` on them is legal under ``jit``.
+
+``paper_params()`` carries every value of Section 4 and the defaults of NOTES.md.
+``validate_params`` checks concrete values and raises ``ValueError`` naming the field and
+its allowed range before anything is compiled.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = [
+    "VehicleParams",
+    "ArmParams",
+    "FluidParams",
+    "UncertaintyParams",
+    "UVMSParams",
+    "paper_params",
+    "validate_params",
+    "VEHICLE_DOF_NAMES",
+]
+
+#: Names of the six vehicle coordinates eta = [x, y, z, phi, theta, psi] (Table 1).
+VEHICLE_DOF_NAMES = ("x", "y", "z", "phi", "theta", "psi")
+
+
+def _pytree(cls=None, *, static=()):
+    """Register a frozen dataclass as a pytree; fields named in ``static`` are metadata."""
+
+    def wrap(cls):
+        cls = dataclasses.dataclass(frozen=True)(cls)
+        names = [f.name for f in dataclasses.fields(cls)]
+        jax.tree_util.register_dataclass(
+            cls,
+            data_fields=[n for n in names if n not in static],
+            meta_fields=[n for n in names if n in static],
+        )
+        cls.replace = lambda self, **kw: dataclasses.replace(self, **kw)
+        return cls
+
+    return wrap if cls is None else wrap(cls)
+
+
+@_pytree
+class VehicleParams:
+    """Rigid body and hydrodynamic coefficients of the vehicle (Table 2).
+
+    Coefficients follow Fossen's SNAME sign convention (added-mass and damping
+    derivatives are negative), all ordered as the six body axes [u, v, w, p, q, r].
+
+    **Fields:**
+    - `mass`: m in kg (180).
+    - `inertia`: [I_x, I_y, I_z] about the centre of gravity in kg m^2. The paper gives
+      I_z = 28 only; I_x = I_y = 28 are assumed (they act only with roll/pitch free).
+    - `r_g`: centre of gravity in the vehicle frame, m ([0, 0, 0]).
+    - `r_b`: centre of buoyancy in the vehicle frame, m (printed [0, 0, 0.04]; NOTES.md).
+    - `buoyancy_ratio`: B / W (1: weight equals buoyancy).
+    - `added_mass`: [X_udot, Y_vdot, Z_wdot, K_pdot, M_qdot, N_rdot] (kg, kg m^2);
+      NOTES.md default -10, -110, -80 kg and N_rdot = -10; K_pdot = M_qdot = -10 assumed.
+    - `linear_damping`: [X_u, Y_v, Z_w, K_p, M_q, N_r] (-80, -110, -100, -10, -10, -10).
+    - `quadratic_damping`: [X_u|u|, ..., N_r|r|] (-120, -200, -150, -15, -15, -15).
+    """
+
+    mass: Any
+    inertia: Any
+    r_g: Any
+    r_b: Any
+    buoyancy_ratio: Any
+    added_mass: Any
+    linear_damping: Any
+    quadratic_damping: Any
+
+
+@_pytree(static=("n_joints",))
+class ArmParams:
+    """The manipulator: modified (Craig) DH table (Table 3) and solid cylindrical links.
+
+    **Fields:**
+    - `alpha`: alpha_{i-1}, rad, shape (n,).
+    - `a`: a_{i-1}, m, shape (n,).
+    - `d`: d_i, m, shape (n,).
+    - `theta_offset`: constant offsets added to the joint angles, rad, shape (n,).
+    - `base_position`: origin of frame 0 in the vehicle frame, m ([0.5, 0, 0]).
+    - `base_rpy`: orientation of frame 0 in the vehicle frame (roll, pitch, yaw), rad.
+    - `tool_offset`: end-effector point in frame n, m (NOTES.md: none by default).
+    - `link_radius`: radius of every link cylinder, m (NOTES.md default 0.047), shape (n,).
+    - `density`: link material density, kg/m^3 (2700).
+    - `n_joints`: static joint count n.
+
+    Link i (moved by joint i) is the cylinder along the d_i offset on joint axis i, ending
+    at frame i's origin, plus the cylinder along the next row's a_i offset along x_i
+    (NOTES.md). Centre of buoyancy = centre of gravity.
+    """
+
+    alpha: Any
+    a: Any
+    d: Any
+    theta_offset: Any
+    base_position: Any
+    base_rpy: Any
+    tool_offset: Any
+    link_radius: Any
+    density: Any
+    n_joints: int = 6
+
+
+@_pytree
+class FluidParams:
+    """The water and the current.
+
+    **Fields:**
+    - `density`: rho, kg/m^3 (1025.9).
+    - `drag_coefficient`: C_D of the link cross-flow drag (1.05).
+    - `added_mass_coefficient`: C_M of the links (0.8).
+    - `current`: constant, irrotational current velocity in the earth frame, m/s
+      ([0.1, 0.1, 0], Remark 2 / Eq. 14).
+    - `gravity`: g, m/s^2 (9.81).
+    """
+
+    density: Any
+    drag_coefficient: Any
+    added_mass_coefficient: Any
+    current: Any
+    gravity: Any
+
+
+@_pytree
+class UncertaintyParams:
+    """Scales of the true plant against the nominal model (Eq. 17, NOTES.md).
+
+    The true plant uses ``scale * nominal`` for each term; the controller uses the nominal
+    model (the hats). Section 4: every scale 1.1.
+    """
+
+    mass: Any
+    coriolis: Any
+    damping: Any
+    restoring: Any
+
+
+@_pytree(static=("vehicle_dofs", "fluid", "n_quad"))
+class UVMSParams:
+    """All plant parameters.
+
+    **Fields:**
+    - `vehicle`, `arm`, `fluid`, `uncertainty`: the parameter groups above.
+    - `vehicle_dofs`: static tuple of the free vehicle coordinates, a subsequence of
+      ("x", "y", "z", "phi", "theta", "psi"); the paper's 4-DOF vehicle is
+      ("x", "y", "z", "psi"). The generalised coordinates are
+      zeta = [vehicle coordinates..., q_1..q_n].
+    - `fluid`: static switch; False removes added mass, drag and buoyancy everywhere
+      (the rigid multibody system in vacuum with gravity).
+    - `n_quad`: static Gauss-Legendre points per link segment (Morison strip integrals).
+    """
+
+    vehicle: VehicleParams
+    arm: ArmParams
+    fluid_params: FluidParams
+    uncertainty: UncertaintyParams
+    vehicle_dofs: tuple = ("x", "y", "z", "psi")
+    fluid: bool = True
+    n_quad: int = 6
+
+    @property
+    def n_vehicle(self) -> int:
+        return len(self.vehicle_dofs)
+
+    @property
+    def n_joints(self) -> int:
+        return self.arm.n_joints
+
+    @property
+    def n_dof(self) -> int:
+        """Number of generalised coordinates N = n_vehicle + n_joints."""
+        return self.n_vehicle + self.arm.n_joints
+
+    @property
+    def dof_names(self) -> tuple:
+        return tuple(self.vehicle_dofs) + tuple(f"q{i + 1}" for i in range(self.n_joints))
+
+
+def paper_params(
+    vehicle_dofs: tuple = ("x", "y", "z", "psi"),
+    fluid: bool = True,
+    n_quad: int = 6,
+    dtype=None,
+) -> UVMSParams:
+    """The UVMS of Section 4 with the defaults of NOTES.md.
+
+    **Arguments:**
+    - `vehicle_dofs`: free vehicle coordinates (the paper: x, y, z, psi).
+    - `fluid`: False turns off added mass, drag and buoyancy.
+    - `n_quad`: Gauss-Legendre points per link segment.
+    - `dtype`: floating dtype of the leaves (default: JAX's default float).
+
+    **Returns:** a validated `UVMSParams`.
+    """
+    f = lambda x: jnp.asarray(x, dtype=dtype if dtype is not None else jnp.result_type(float))
+    vehicle = VehicleParams(
+        mass=f(180.0),
+        inertia=f([28.0, 28.0, 28.0]),
+        r_g=f([0.0, 0.0, 0.0]),
+        # NOTES.md: the printed CB lies below CG in NED; with roll or pitch free the CB is
+        # taken 0.04 m above CG so the vehicle is statically stable.
+        r_b=f([0.0, 0.0, -0.04]) if ({"phi", "theta"} & set(vehicle_dofs)) else f([0.0, 0.0, 0.04]),
+        buoyancy_ratio=f(1.0),
+        added_mass=f([-10.0, -110.0, -80.0, -10.0, -10.0, -10.0]),
+        linear_damping=f([-80.0, -110.0, -100.0, -10.0, -10.0, -10.0]),
+        quadratic_damping=f([-120.0, -200.0, -150.0, -15.0, -15.0, -15.0]),
+    )
+    arm = ArmParams(
+        alpha=f([0.0, math.pi / 2, 0.0, math.pi / 2, -math.pi / 2, -math.pi / 2]),
+        a=f([0.0, 0.0, 1.0, 0.0, 0.0, 0.0]),
+        d=f([0.24, 0.0, 0.14, 1.28, -0.14, -0.19]),
+        theta_offset=f(np.zeros(6)),
+        base_position=f([0.5, 0.0, 0.0]),
+        base_rpy=f([0.0, 0.0, 0.0]),
+        tool_offset=f([0.0, 0.0, 0.0]),
+        link_radius=f(np.full(6, 0.047)),
+        density=f(2700.0),
+        n_joints=6,
+    )
+    fluid_p = FluidParams(
+        density=f(1025.9),
+        drag_coefficient=f(1.05),
+        added_mass_coefficient=f(0.8),
+        current=f([0.1, 0.1, 0.0]),
+        gravity=f(9.81),
+    )
+    unc = UncertaintyParams(mass=f(1.1), coriolis=f(1.1), damping=f(1.1), restoring=f(1.1))
+    p = UVMSParams(
+        vehicle=vehicle,
+        arm=arm,
+        fluid_params=fluid_p,
+        uncertainty=unc,
+        vehicle_dofs=tuple(vehicle_dofs),
+        fluid=fluid,
+        n_quad=n_quad,
+    )
+    validate_params(p)
+    return p
+
+
+# --------------------------------------------------------------------------------------
+# Validation: concrete values only, before compilation.
+
+_SHAPES = {
+    ("vehicle", "mass"): (),
+    ("vehicle", "inertia"): (3,),
+    ("vehicle", "r_g"): (3,),
+    ("vehicle", "r_b"): (3,),
+    ("vehicle", "buoyancy_ratio"): (),
+    ("vehicle", "added_mass"): (6,),
+    ("vehicle", "linear_damping"): (6,),
+    ("vehicle", "quadratic_damping"): (6,),
+    ("arm", "base_position"): (3,),
+    ("arm", "base_rpy"): (3,),
+    ("arm", "tool_offset"): (3,),
+    ("arm", "density"): (),
+    ("fluid_params", "density"): (),
+    ("fluid_params", "drag_coefficient"): (),
+    ("fluid_params", "added_mass_coefficient"): (),
+    ("fluid_params", "current"): (3,),
+    ("fluid_params", "gravity"): (),
+    ("uncertainty", "mass"): (),
+    ("uncertainty", "coriolis"): (),
+    ("uncertainty", "damping"): (),
+    ("uncertainty", "restoring"): (),
+}
+
+# (group, field): (low, high, low_inclusive, description)
+_RANGES = {
+    ("vehicle", "mass"): (0.0, math.inf, False, "(0, inf) kg"),
+    ("vehicle", "inertia"): (0.0, math.inf, False, "(0, inf) kg m^2"),
+    ("vehicle", "buoyancy_ratio"): (0.0, math.inf, True, "[0, inf)"),
+    ("vehicle", "added_mass"): (-math.inf, 0.0, True, "(-inf, 0] (SNAME sign: added-mass derivatives are non-positive)"),
+    ("vehicle", "linear_damping"): (-math.inf, 0.0, True, "(-inf, 0] (damping derivatives are non-positive)"),
+    ("vehicle", "quadratic_damping"): (-math.inf, 0.0, True, "(-inf, 0] (damping derivatives are non-positive)"),
+    ("arm", "link_radius"): (0.0, math.inf, False, "(0, inf) m"),
+    ("arm", "density"): (0.0, math.inf, False, "(0, inf) kg/m^3"),
+    ("fluid_params", "density"): (0.0, math.inf, True, "[0, inf) kg/m^3"),
+    ("fluid_params", "drag_coefficient"): (0.0, math.inf, True, "[0, inf)"),
+    ("fluid_params", "added_mass_coefficient"): (0.0, math.inf, True, "[0, inf)"),
+    ("fluid_params", "gravity"): (0.0, math.inf, True, "[0, inf) m/s^2"),
+    ("uncertainty", "mass"): (0.0, math.inf, False, "(0, inf)"),
+    ("uncertainty", "coriolis"): (0.0, math.inf, True, "[0, inf)"),
+    ("uncertainty", "damping"): (0.0, math.inf, True, "[0, inf)"),
+    ("uncertainty", "restoring"): (0.0, math.inf, True, "[0, inf)"),
+}
+
+
+def _is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def validate_params(p: UVMSParams) -> UVMSParams:
+    """Check a `UVMSParams` and raise ``ValueError`` naming the first bad field.
+
+    Checks the static structure (vehicle_dofs, n_quad, joint count against the DH table),
+    every leaf's shape and finiteness, and the allowed ranges (positive masses, radii,
+    densities; non-positive hydrodynamic derivatives). Leaves that are tracers (inside
+    ``jit``/``vmap``/``grad``) are skipped: validation belongs before compilation.
+    Batched leaves (a leading batch axis) are accepted: the trailing axes are checked.
+
+    **Returns:** `p` unchanged.
+    """
+    if not isinstance(p, UVMSParams):
+        raise TypeError(f"params must be a UVMSParams, got {type(p).__name__}")
+    dofs = tuple(p.vehicle_dofs)
+    if len(dofs) == 0 or any(d not in VEHICLE_DOF_NAMES for d in dofs) or len(set(dofs)) != len(dofs):
+        raise ValueError(
+            f"params.vehicle_dofs = {dofs!r}: must be a non-empty subsequence without repeats of {VEHICLE_DOF_NAMES}"
+        )
+    if list(dofs) != [d for d in VEHICLE_DOF_NAMES if d in dofs]:
+        raise ValueError(f"params.vehicle_dofs = {dofs!r}: must be in the order {VEHICLE_DOF_NAMES}")
+    if not (isinstance(p.n_quad, int) and 1 <= p.n_quad <= 32):
+        raise ValueError(f"params.n_quad = {p.n_quad!r}: must be an integer in [1, 32]")
+    n = p.arm.n_joints
+    if not (isinstance(n, int) and n >= 1):
+        raise ValueError(f"params.arm.n_joints = {n!r}: must be an integer >= 1")
+    shapes = dict(_SHAPES)
+    for name in ("alpha", "a", "d", "theta_offset", "link_radius"):
+        shapes[("arm", name)] = (n,)
+    for (group, field), shape in shapes.items():
+        x = getattr(getattr(p, group), field)
+        if not _is_concrete(x):
+            continue
+        x = np.asarray(x)
+        what = f"params.{group}.{field}"
+        if x.shape[x.ndim - len(shape):] != shape or x.ndim < len(shape):
+            if group == "arm" and len(shape) == 1 and shape[0] == n:
+                raise ValueError(
+                    f"{what} has shape {x.shape}: the DH table must have one row per joint "
+                    f"(n_joints = {n}), expected shape ({n},)"
+                )
+            raise ValueError(f"{what} has shape {x.shape}, expected {shape}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"{what} = {x.tolist()}: must be finite")
+        if (group, field) in _RANGES:
+            lo, hi, lo_incl, desc = _RANGES[(group, field)]
+            ok = (x >= lo if lo_incl else x > lo) & (x <= hi)
+            if not np.all(ok):
+                raise ValueError(f"{what} = {x.tolist()}: allowed range is {desc}")
+    return p

@@ -1,0 +1,206 @@
+"""Rotation matrices, Euler-angle rates and quaternions (Eqs. 3, 4, A7, A12; Section 2.2).
+
+Names follow Fossen's MSS toolbox: `smtrx` (skew matrix), `rzyx` (zyx Euler rotation),
+`tzyx` (Euler-angle rate transformation).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+__all__ = [
+    "smtrx",
+    "rzyx",
+    "j1",
+    "j2",
+    "j3",
+    "tzyx",
+    "euler_from_rotation",
+    "quat_from_rotation",
+    "quat_from_euler",
+    "quaternion_error",
+]
+
+
+def smtrx(a):
+    """Skew-symmetric matrix S(a) with S(a) b = a x b (the paper's S(.)).
+
+    **Arguments:** `a`: shape (..., 3). **Returns:** shape (..., 3, 3).
+    """
+    a = jnp.asarray(a)
+    z = jnp.zeros_like(a[..., 0])
+    return jnp.stack(
+        [
+            jnp.stack([z, -a[..., 2], a[..., 1]], -1),
+            jnp.stack([a[..., 2], z, -a[..., 0]], -1),
+            jnp.stack([-a[..., 1], a[..., 0], z], -1),
+        ],
+        -2,
+    )
+
+
+def rzyx(eta2):
+    """Rotation from the vehicle frame to the earth frame, R = Rz(psi) Ry(theta) Rx(phi).
+
+    It equals J1(eta2)^T of Eq. (3) (``{}^I R_v`` of Appendix A).
+
+    **Arguments:** `eta2`: [phi, theta, psi], shape (..., 3). **Returns:** shape (..., 3, 3).
+    """
+    eta2 = jnp.asarray(eta2)
+    phi, theta, psi = eta2[..., 0], eta2[..., 1], eta2[..., 2]
+    cphi, sphi = jnp.cos(phi), jnp.sin(phi)
+    cth, sth = jnp.cos(theta), jnp.sin(theta)
+    cpsi, spsi = jnp.cos(psi), jnp.sin(psi)
+    return jnp.stack(
+        [
+            jnp.stack([cpsi * cth, -spsi * cphi + cpsi * sth * sphi, spsi * sphi + cpsi * cphi * sth], -1),
+            jnp.stack([spsi * cth, cpsi * cphi + sphi * sth * spsi, -cpsi * sphi + sth * spsi * cphi], -1),
+            jnp.stack([-sth, cth * sphi, cth * cphi], -1),
+        ],
+        -2,
+    )
+
+
+def j1(eta2):
+    """Linear velocity transformation earth -> vehicle frame, v1 = J1 eta1_dot (Eq. 3)."""
+    return jnp.swapaxes(rzyx(eta2), -1, -2)
+
+
+def j2(eta2):
+    """Angular velocity transformation, [p, q, r] = J2(eta2) eta2_dot (Eq. 4)."""
+    eta2 = jnp.asarray(eta2)
+    phi, theta = eta2[..., 0], eta2[..., 1]
+    cphi, sphi = jnp.cos(phi), jnp.sin(phi)
+    cth, sth = jnp.cos(theta), jnp.sin(theta)
+    o, z = jnp.ones_like(phi), jnp.zeros_like(phi)
+    return jnp.stack(
+        [
+            jnp.stack([o, z, -sth], -1),
+            jnp.stack([z, cphi, cth * sphi], -1),
+            jnp.stack([z, -sphi, cth * cphi], -1),
+        ],
+        -2,
+    )
+
+
+def j3(eta2):
+    """Earth-frame angular velocity from Euler rates, w = J3(eta2) eta2_dot (Eq. A7).
+
+    J3 = rzyx(eta2) @ j2(eta2).
+    """
+    eta2 = jnp.asarray(eta2)
+    theta, psi = eta2[..., 1], eta2[..., 2]
+    cth, sth = jnp.cos(theta), jnp.sin(theta)
+    cpsi, spsi = jnp.cos(psi), jnp.sin(psi)
+    o, z = jnp.ones_like(psi), jnp.zeros_like(psi)
+    return jnp.stack(
+        [
+            jnp.stack([cpsi * cth, -spsi, z], -1),
+            jnp.stack([spsi * cth, cpsi, z], -1),
+            jnp.stack([-sth, z, o], -1),
+        ],
+        -2,
+    )
+
+
+def tzyx(eta2):
+    """Fossen's T(eta2): Euler rates from body rates, eta2_dot = T [p, q, r] (inverse of Eq. 4)."""
+    eta2 = jnp.asarray(eta2)
+    phi, theta = eta2[..., 0], eta2[..., 1]
+    cphi, sphi = jnp.cos(phi), jnp.sin(phi)
+    cth, tth = jnp.cos(theta), jnp.tan(theta)
+    o, z = jnp.ones_like(phi), jnp.zeros_like(phi)
+    return jnp.stack(
+        [
+            jnp.stack([o, sphi * tth, cphi * tth], -1),
+            jnp.stack([z, cphi, -sphi], -1),
+            jnp.stack([z, sphi / cth, cphi / cth], -1),
+        ],
+        -2,
+    )
+
+
+def euler_from_rotation(R):
+    """Roll, pitch, yaw of a rotation matrix (Eq. A12), valid for theta != +-pi/2.
+
+    Uses ``atan2`` for the quadrant; ``asin`` takes a clipped argument so its gradient
+    stays finite.
+
+    **Arguments:** `R`: shape (..., 3, 3). **Returns:** [phi, theta, psi], shape (..., 3).
+    """
+    psi = jnp.arctan2(R[..., 1, 0], R[..., 0, 0])
+    theta = jnp.arcsin(jnp.clip(-R[..., 2, 0], -1.0 + 1e-12, 1.0 - 1e-12))
+    phi = jnp.arctan2(R[..., 2, 1], R[..., 2, 2])
+    return jnp.stack([phi, theta, psi], -1)
+
+
+def quat_from_euler(eta2):
+    """Unit quaternion [eta, eps1, eps2, eps3] of rzyx(eta2) (scalar first)."""
+    eta2 = jnp.asarray(eta2)
+    h = 0.5 * eta2
+    cr, sr = jnp.cos(h[..., 0]), jnp.sin(h[..., 0])
+    cp, sp = jnp.cos(h[..., 1]), jnp.sin(h[..., 1])
+    cy, sy = jnp.cos(h[..., 2]), jnp.sin(h[..., 2])
+    return jnp.stack(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ],
+        -1,
+    )
+
+
+def quat_from_rotation(R):
+    """Unit quaternion [eta, eps] (scalar first, eta >= 0) of a rotation matrix.
+
+    Shepperd's method: the branch with the largest diagonal combination is taken, so no
+    square root of a small number is used (its gradient is finite). Selection between
+    branches uses ``where`` on the results of all four branches, each computed from a
+    ``maximum``-guarded square root (avoids NaN in the gradient of where).
+    """
+    r00, r11, r22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    tr = r00 + r11 + r22
+    cands = jnp.stack([tr, r00, r11, r22], -1)
+    k = jnp.argmax(cands, -1)
+
+    def guard(x):
+        return jnp.sqrt(jnp.maximum(x, 1e-12))
+
+    s0 = 2.0 * guard(1.0 + tr)
+    q0 = jnp.stack(
+        [0.25 * s0, (R[..., 2, 1] - R[..., 1, 2]) / s0, (R[..., 0, 2] - R[..., 2, 0]) / s0, (R[..., 1, 0] - R[..., 0, 1]) / s0],
+        -1,
+    )
+    s1 = 2.0 * guard(1.0 + r00 - r11 - r22)
+    q1 = jnp.stack(
+        [(R[..., 2, 1] - R[..., 1, 2]) / s1, 0.25 * s1, (R[..., 0, 1] + R[..., 1, 0]) / s1, (R[..., 0, 2] + R[..., 2, 0]) / s1],
+        -1,
+    )
+    s2 = 2.0 * guard(1.0 + r11 - r00 - r22)
+    q2 = jnp.stack(
+        [(R[..., 0, 2] - R[..., 2, 0]) / s2, (R[..., 0, 1] + R[..., 1, 0]) / s2, 0.25 * s2, (R[..., 1, 2] + R[..., 2, 1]) / s2],
+        -1,
+    )
+    s3 = 2.0 * guard(1.0 + r22 - r00 - r11)
+    q3 = jnp.stack(
+        [(R[..., 1, 0] - R[..., 0, 1]) / s3, (R[..., 0, 2] + R[..., 2, 0]) / s3, (R[..., 1, 2] + R[..., 2, 1]) / s3, 0.25 * s3],
+        -1,
+    )
+    q = jnp.where((k == 0)[..., None], q0, jnp.where((k == 1)[..., None], q1, jnp.where((k == 2)[..., None], q2, q3)))
+    return q * jnp.where(q[..., :1] < 0, -1.0, 1.0)
+
+
+def quaternion_error(Q_r, Q_d):
+    """Quaternion orientation error of the CLIKA (Section 2.2, Eq. 10).
+
+    e_o = -[eta_r eps_d - eta_d eps_r - S(eps_d) eps_r], the sign chosen (as in the paper)
+    so that e_o is "reference minus desired" like e_p = p_r - p_d.
+
+    **Arguments:** `Q_r`, `Q_d`: unit quaternions [eta, eps] (scalar first), shape (..., 4).
+    **Returns:** shape (..., 3).
+    """
+    eta_r, eps_r = Q_r[..., 0:1], Q_r[..., 1:]
+    eta_d, eps_d = Q_d[..., 0:1], Q_d[..., 1:]
+    return -(eta_r * eps_d - eta_d * eps_r - jnp.cross(eps_d, eps_r))
