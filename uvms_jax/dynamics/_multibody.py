@@ -1,0 +1,253 @@
+"""UVMS dynamics in the earth-fixed generalised coordinates (Eqs. 12-19).
+
+The vehicle and the n links form one multibody system. Each body b has a constant
+body-frame mass matrix M_b (rigid body plus added mass) and a body Jacobian J_b(zeta) with
+V_b = J_b zeta_dot (`body_jacobians`). Projecting the Newton-Euler (Kirchhoff) equations of
+every body onto zeta (Kane's method) gives Eq. (13):
+
+    M_zeta(zeta) zeta_ddot + C_zeta zeta_dot + D_zeta zeta_dot + G_zeta(zeta) + tau_zeta,d = tau_zeta
+
+with
+
+- M_zeta = sum_b J_b^T M_b J_b,
+- C_zeta zeta_dot = sum_b J_b^T (M_b J_b_dot zeta_dot + V_b x* (M_b V_b)) (rigid-body plus
+  added-mass Coriolis/centripetal terms; ``x*`` is the wrench cross product
+  [w x f; v x f + w x m], Fossen's m2c), J_b_dot zeta_dot by forward-mode differentiation,
+- D_zeta zeta_dot = -sum_b J_b^T W_drag,b (vehicle linear and quadratic damping, Morison
+  cross-flow drag of the links),
+- G_zeta = -sum_b J_b^T W_restoring,b (gravity and buoyancy, Fossen's gvect for the vehicle).
+
+Current (Eqs. 14-16): the plant evaluates C and D at the relative velocity
+zeta_dot_c = zeta_dot - v_c (Eq. 15). Uncertainty (Eq. 17, NOTES.md): the true plant scales
+M, C, D and G of this nominal model by ``params.uncertainty``; the controller's model
+(the hats) is the nominal one without current.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._params import VEHICLE_DOF_NAMES, UVMSParams
+from ..kinematics._forward import body_jacobians, forward_kinematics
+from ._bodies import BodyMasses, body_mass_matrices, link_geometry, segment_points
+
+__all__ = [
+    "BiasForces",
+    "DynamicsTerms",
+    "current_velocity",
+    "mass_matrix",
+    "bias_forces",
+    "dynamics_terms",
+    "plant_terms",
+    "forward_dynamics",
+    "kinetic_energy",
+    "potential_energy",
+]
+
+
+class BiasForces(NamedTuple):
+    """The velocity and configuration dependent terms of Eq. (13), each shape (N,).
+
+    - `coriolis`: C_zeta(zeta, zeta_dot) zeta_dot (rigid body and added mass).
+    - `damping`: D_zeta(zeta, zeta_dot) zeta_dot (vehicle damping, link drag).
+    - `restoring`: G_zeta(zeta) (gravity and buoyancy).
+    """
+
+    coriolis: jnp.ndarray
+    damping: jnp.ndarray
+    restoring: jnp.ndarray
+
+    def total(self):
+        return self.coriolis + self.damping + self.restoring
+
+
+class DynamicsTerms(NamedTuple):
+    """M_zeta (N, N) and the `BiasForces` from one kinematics pass."""
+
+    mass_matrix: jnp.ndarray
+    bias: BiasForces
+
+
+def current_velocity(params: UVMSParams, dtype=None):
+    """Generalised current velocity v_c of Eq. (14), shape (N,).
+
+    The earth-fixed current [v_cx, v_cy, v_cz] enters the free translational vehicle
+    coordinates; rotations and joints get zero (irrotational current, Remark 2).
+    """
+    vc = jnp.asarray(params.fluid_params.current, dtype)
+    out = jnp.zeros((params.n_dof,), vc.dtype)
+    for k, name in enumerate(params.vehicle_dofs):
+        i = VEHICLE_DOF_NAMES.index(name)
+        if i < 3:
+            out = out.at[k].set(vc[i])
+    return out
+
+
+def _cross_star(V, P):
+    """Wrench cross product V x* P = [w x f; v x f + w x m] for twists V=[v; w], P=[f; m]."""
+    v, w = V[..., :3], V[..., 3:]
+    f, m = P[..., :3], P[..., 3:]
+    return jnp.concatenate([jnp.cross(w, f), jnp.cross(v, f) + jnp.cross(w, m)], -1)
+
+
+def _safe_norm(x):
+    """Euclidean norm over the last axis with a finite gradient at 0 (double where)."""
+    sq = jnp.sum(x * x, -1)
+    pos = sq > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+
+
+def _twists(params, zeta, zeta_dot):
+    kin = forward_kinematics(params, zeta)
+    I_R_b, J_b = body_jacobians(params, kin)
+    return J_b @ zeta_dot, (kin, I_R_b, J_b)
+
+
+def _masses(params, bm: BodyMasses):
+    return bm.rigid + bm.added
+
+
+def mass_matrix(params: UVMSParams, zeta):
+    """Inertia matrix M_zeta(zeta) = J^T M J of Eq. (13), rigid body plus added mass.
+
+    **Arguments:** `params`: `UVMSParams`; `zeta`: (N,). **Returns:** (N, N), symmetric
+    positive definite.
+    """
+    kin = forward_kinematics(params, zeta)
+    _, J_b = body_jacobians(params, kin)
+    Mb = _masses(params, body_mass_matrices(params))
+    return jnp.einsum("kai,kab,kbj->ij", J_b, Mb, J_b)
+
+
+def _drag_wrenches(params, bm, V_r):
+    """Body-frame damping wrenches (acting on the bodies) for relative twists V_r (n+1, 6)."""
+    veh = params.vehicle
+    nu = V_r[0]
+    lin = jnp.asarray(veh.linear_damping)
+    quad = jnp.asarray(veh.quadratic_damping)
+    W_veh = (lin + quad * jnp.abs(nu)) * nu  # SNAME signs: derivatives are negative
+    if not params.fluid:
+        return jnp.concatenate([W_veh[None], jnp.zeros_like(V_r[1:])], 0)
+    fl = params.fluid_params
+    geom = link_geometry(params)
+    pts, w = segment_points(geom, params.n_quad)  # (n, 2, Q, 3), (n, 2, Q)
+    V = V_r[1:]
+    v_pt = V[:, None, None, :3] + jnp.cross(V[:, None, None, 3:], pts)  # (n, 2, Q, 3)
+    e = geom.axis[:, :, None, :]
+    v_n = v_pt - jnp.sum(v_pt * e, -1, keepdims=True) * e
+    coef = 0.5 * fl.density * fl.drag_coefficient * 2.0 * geom.radius  # (n,)
+    f = -(coef[:, None, None] * w)[..., None] * _safe_norm(v_n)[..., None] * v_n
+    W_links = jnp.concatenate([f.sum((1, 2)), jnp.cross(pts, f).sum((1, 2))], -1)
+    return jnp.concatenate([W_veh[None], W_links], 0)
+
+
+def _restoring_wrenches(params, bm, I_R_b):
+    """Body-frame gravity + buoyancy wrenches (n+1, 6) (Fossen's gvect, per body)."""
+    veh, fl = params.vehicle, params.fluid_params
+    g = fl.gravity
+    ez = jnp.zeros((3,), I_R_b.dtype).at[2].set(1.0)  # NED: down
+    down_b = jnp.einsum("kba,b->ka", I_R_b, ez)  # earth z axis in each body frame
+    W = veh.mass * g
+    B = veh.buoyancy_ratio * W if params.fluid else 0.0
+    d0 = down_b[0]
+    f_g, f_b = W * d0, -B * d0
+    W_veh = jnp.concatenate(
+        [f_g + f_b, jnp.cross(jnp.asarray(veh.r_g), f_g) + jnp.cross(jnp.asarray(veh.r_b), f_b)]
+    )
+    rho = fl.density if params.fluid else 0.0
+    net = (bm.mass[1:] - rho * bm.volume[1:]) * g  # (n,)
+    f = net[:, None] * down_b[1:]
+    W_links = jnp.concatenate([f, jnp.cross(bm.centroid[1:], f)], -1)
+    return jnp.concatenate([W_veh[None], W_links], 0)
+
+
+def dynamics_terms(params: UVMSParams, zeta, zeta_dot, *, current: bool = False) -> DynamicsTerms:
+    """M_zeta and the bias terms of Eq. (13) (or Eq. 15 with ``current=True``) in one pass.
+
+    **Arguments:**
+    - `params`: `UVMSParams`; `zeta`, `zeta_dot`: (N,).
+    - `current`: evaluate C and D at the current-relative velocity zeta_dot - v_c (Eq. 15).
+
+    **Returns:** `DynamicsTerms` of the nominal model (no uncertainty scaling).
+    """
+    zd = zeta_dot - current_velocity(params, zeta_dot.dtype) if current else zeta_dot
+    V, a_b, (kin, I_R_b, J_b) = jax.jvp(
+        lambda z: _twists(params, z, zd), (zeta,), (zd,), has_aux=True
+    )
+    # The aux output of jvp carries no tangent; `a_b` = J_b_dot zd.
+    bm = body_mass_matrices(params)
+    Mb = _masses(params, bm)
+    M = jnp.einsum("kai,kab,kbj->ij", J_b, Mb, J_b)
+    MV = jnp.einsum("kab,kb->ka", Mb, V)
+    P_cor = jnp.einsum("kab,kb->ka", Mb, a_b) + _cross_star(V, MV)
+    cor = jnp.einsum("kai,ka->i", J_b, P_cor)
+    dmp = -jnp.einsum("kai,ka->i", J_b, _drag_wrenches(params, bm, V))
+    rst = -jnp.einsum("kai,ka->i", J_b, _restoring_wrenches(params, bm, I_R_b))
+    return DynamicsTerms(M, BiasForces(cor, dmp, rst))
+
+
+def bias_forces(params: UVMSParams, zeta, zeta_dot, *, current: bool = False) -> BiasForces:
+    """C_zeta zeta_dot, D_zeta zeta_dot and G_zeta of Eq. (13) (Eq. 15 with ``current=True``).
+
+    **Returns:** `BiasForces`, each (N,).
+    """
+    return dynamics_terms(params, zeta, zeta_dot, current=current).bias
+
+
+def plant_terms(params: UVMSParams, zeta, zeta_dot, *, true_plant: bool = True) -> DynamicsTerms:
+    """The true plant of Eq. (17) (``true_plant=True``) or the controller's nominal model.
+
+    True plant: M, C, D, G of the nominal model each scaled by ``params.uncertainty``
+    (Delta X = (scale - 1) X, NOTES.md), C and D at the current-relative velocity (Eq. 15).
+    Nominal model (the hats of Eq. 19): no scaling, no current.
+    """
+    if not true_plant:
+        return dynamics_terms(params, zeta, zeta_dot, current=False)
+    t = dynamics_terms(params, zeta, zeta_dot, current=True)
+    u = params.uncertainty
+    return DynamicsTerms(
+        u.mass * t.mass_matrix,
+        BiasForces(u.coriolis * t.bias.coriolis, u.damping * t.bias.damping, u.restoring * t.bias.restoring),
+    )
+
+
+def forward_dynamics(params: UVMSParams, zeta, zeta_dot, tau_zeta, tau_disturbance=None, *, true_plant: bool = True):
+    """zeta_ddot from Eq. (17) (true plant) or Eq. (13) (nominal, ``true_plant=False``).
+
+    **Arguments:**
+    - `params`; `zeta`, `zeta_dot`: (N,).
+    - `tau_zeta`: generalised input tau_zeta = J^T tau, (N,).
+    - `tau_disturbance`: tau_zeta,d, (N,) (default zero).
+
+    **Returns:** zeta_ddot, (N,).
+    """
+    t = plant_terms(params, zeta, zeta_dot, true_plant=true_plant)
+    rhs = tau_zeta - t.bias.total()
+    if tau_disturbance is not None:
+        rhs = rhs - tau_disturbance
+    return jnp.linalg.solve(t.mass_matrix, rhs)
+
+
+def kinetic_energy(params: UVMSParams, zeta, zeta_dot):
+    """Kinetic energy 0.5 zeta_dot^T M_zeta zeta_dot (rigid body plus added mass), J."""
+    return 0.5 * zeta_dot @ mass_matrix(params, zeta) @ zeta_dot
+
+
+def potential_energy(params: UVMSParams, zeta):
+    """Potential energy of gravity and buoyancy (G_zeta = dU/dzeta), J. NED: z down."""
+    kin = forward_kinematics(params, zeta)
+    bm = body_mass_matrices(params)
+    veh, fl = params.vehicle, params.fluid_params
+    g = fl.gravity
+    W = veh.mass * g
+    B = veh.buoyancy_ratio * W if params.fluid else 0.0
+    z_g = (kin.eta[:3] + kin.I_R_v @ veh.r_g)[2]
+    z_b = (kin.eta[:3] + kin.I_R_v @ veh.r_b)[2]
+    rho = fl.density if params.fluid else 0.0
+    c_I = kin.I_p_i + jnp.einsum("iab,ib->ia", kin.I_R_i, bm.centroid[1:])
+    net = (bm.mass[1:] - rho * bm.volume[1:]) * g
+    return -W * z_g + B * z_b - jnp.sum(net * c_I[:, 2])

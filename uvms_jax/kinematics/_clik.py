@@ -1,0 +1,182 @@
+"""Desired end-effector trajectory (Eq. 42) and the closed-loop inverse kinematics (Eqs. 8-11)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._params import UVMSParams, _pytree
+from ._forward import ee_jacobian, ee_jacobian_euler, ee_pose, forward_kinematics, selection_matrix
+from ._rotations import euler_from_rotation, j3, quat_from_euler, quat_from_rotation, quaternion_error
+
+__all__ = [
+    "TrajectoryParams",
+    "paper_trajectory",
+    "desired_pose",
+    "desired_rates",
+    "ClikGains",
+    "paper_clik_gains",
+    "CLIK_METHODS",
+    "damped_pinv",
+    "clik_velocity",
+    "clik_acceleration",
+    "solve_ik",
+    "PAPER_Q0_GUESS",
+    "PAPER_X_E0",
+]
+
+#: Initial end-effector pose of Section 4, [x, y, z, phi, theta, psi] (m, rad).
+PAPER_X_E0 = (-0.09, 0.4, -1.19, 0.0, 0.0, 0.0)
+#: Joint angles solving the initial pose with the vehicle at the origin (NOTES.md).
+PAPER_Q0_GUESS = (-0.5958, -1.0361, -0.2336, 0.0, 1.2697, 0.5958)
+
+CLIK_METHODS = ("quaternion", "euler")
+
+
+@_pytree
+class TrajectoryParams:
+    """Desired end-effector pose x_E,d(t), one sinusoid plus a ramp per component (Eq. 42).
+
+    x_d,k(t) = offset_k + cos_amp_k cos(omega_k t) + sin_amp_k sin(omega_k t) + rate_k t
+    for k in [x, y, z, phi, theta, psi] (m, rad, s).
+    """
+
+    offset: Any
+    cos_amp: Any
+    sin_amp: Any
+    omega: Any
+    rate: Any
+
+
+def paper_trajectory(dtype=None) -> TrajectoryParams:
+    """The trajectory of Eq. (42)."""
+    f = lambda x: jnp.asarray(x, dtype=dtype if dtype is not None else jnp.result_type(float))
+    w1, w2 = math.pi / 25, math.pi / 30
+    return TrajectoryParams(
+        offset=f([-2.0, -1.0, -0.5, 0.0, 0.0, 0.0]),
+        cos_amp=f([3.0, 0.0, 0.0, 0.0, 0.1, 0.15]),
+        sin_amp=f([0.0, -5.0, 0.0, 0.2, 0.0, 0.0]),
+        omega=f([w1, w1, w1, w2, w2, w2]),
+        rate=f([0.0, 0.0, 0.03, 0.0, 0.0, 0.0]),
+    )
+
+
+def desired_pose(traj: TrajectoryParams, t):
+    """x_E,d(t) = [p_d, eta_d] of Eq. (42), shape (6,)."""
+    wt = traj.omega * t
+    return traj.offset + traj.cos_amp * jnp.cos(wt) + traj.sin_amp * jnp.sin(wt) + traj.rate * t
+
+
+def desired_rates(traj: TrajectoryParams, t):
+    """Desired pose, its rate and the twist s_E,d_dot = [p_d_dot, J3(eta_d) eta_d_dot] (Eq. 11).
+
+    **Returns:** ``(x_d, x_d_dot, s_d_dot)``, each (6,); rates by forward-mode AD in t.
+    """
+    t = jnp.asarray(t, traj.offset.dtype)
+    x_d, x_d_dot = jax.jvp(lambda s: desired_pose(traj, s), (t,), (jnp.ones_like(t),))
+    w_d = j3(x_d[3:]) @ x_d_dot[3:]
+    return x_d, x_d_dot, jnp.concatenate([x_d_dot[:3], w_d])
+
+
+@_pytree
+class ClikGains:
+    """CLIKA gains K_E = diag(K_p, K_o) (Eqs. 9, 10) and the pseudo-inverse damping.
+
+    - `k_p`, `k_o`: (3,) positive diagonal gains, 1/s (NOTES.md default 1.0).
+    - `damping`: lambda >= 0 of J^T (J J^T + lambda^2 I)^-1 (0: the paper's pseudo-inverse).
+    """
+
+    k_p: Any
+    k_o: Any
+    damping: Any
+
+
+def paper_clik_gains(dtype=None) -> ClikGains:
+    f = lambda x: jnp.asarray(x, dtype=dtype if dtype is not None else jnp.result_type(float))
+    return ClikGains(k_p=f([1.0, 1.0, 1.0]), k_o=f([1.0, 1.0, 1.0]), damping=f(0.0))
+
+
+def damped_pinv(J, damping=0.0):
+    """Right pseudo-inverse J^T (J J^T + lambda^2 I)^-1 (Eq. 8's J^+ for lambda = 0)."""
+    JJt = J @ J.T + (damping**2) * jnp.eye(J.shape[0], dtype=J.dtype)
+    return jnp.linalg.solve(JJt, J).T
+
+
+def clik_velocity(params: UVMSParams, gains: ClikGains, zeta_r, x_d, x_d_dot, *, method: str = "quaternion"):
+    """Reference velocity zeta_r_dot of the CLIKA.
+
+    - ``method="quaternion"`` (Eq. 10): zeta_r_dot = J_E^+ (s_E,d_dot - K_E e_bar_E) with
+      e_bar_E = [p_E,r - p_E,d; e_o,Quat] and s_E,d_dot = [p_d_dot; J3(eta_d) eta_d_dot]
+      (Eq. 11).
+    - ``method="euler"`` (Eq. 9): zeta_r_dot = J_OE^+ (x_E,d_dot - K_E (x_E,r - x_E,d)).
+
+    **Arguments:** `params`; `gains`: `ClikGains`; `zeta_r`: (N,); `x_d`, `x_d_dot`: desired
+    pose and its rate, (6,). **Returns:** ``(zeta_r_dot, e)``: (N,) and the reconstruction
+    error used, (6,).
+    """
+    K = jnp.concatenate([gains.k_p, gains.k_o])
+    if method == "quaternion":
+        kin = forward_kinematics(params, zeta_r)
+        J = ee_jacobian(params, zeta_r, kin)
+        e_p = kin.p_E - x_d[:3]
+        e_o = quaternion_error(quat_from_rotation(kin.I_R_E), quat_from_euler(x_d[3:]))
+        e = jnp.concatenate([e_p, e_o])
+        v = jnp.concatenate([x_d_dot[:3], j3(x_d[3:]) @ x_d_dot[3:]])
+    elif method == "euler":
+        J = ee_jacobian_euler(params, zeta_r)
+        e = ee_pose(params, zeta_r) - x_d
+        v = x_d_dot
+    else:
+        raise ValueError(f"method = {method!r}: allowed values are {CLIK_METHODS}")
+    return damped_pinv(J, gains.damping) @ (v - K * e), e
+
+
+def clik_acceleration(params: UVMSParams, gains: ClikGains, traj: TrajectoryParams, zeta_r, t, *, method: str = "quaternion"):
+    """zeta_r_dot and its exact time derivative zeta_r_ddot along the CLIKA (Remark 1).
+
+    zeta_r_ddot = d/dt f(zeta_r(t), t) with f the CLIKA law, computed by forward-mode
+    differentiation along (zeta_r_dot, 1), not by finite differences.
+
+    **Returns:** ``(zeta_r_dot, zeta_r_ddot, e)``.
+    """
+    t = jnp.asarray(t, zeta_r.dtype)
+
+    def f(z, s):
+        x_d, x_d_dot, _ = desired_rates(traj, s)
+        return clik_velocity(params, gains, z, x_d, x_d_dot, method=method)
+
+    zr_dot, e = f(zeta_r, t)
+    _, zr_ddot = jax.jvp(lambda z, s: f(z, s)[0], (zeta_r, t), (zr_dot, jnp.ones_like(t)))
+    return zr_dot, zr_ddot, e
+
+
+def solve_ik(params: UVMSParams, x_target, q_guess, vehicle=None, *, iters: int = 50, tol: float = 1e-12):
+    """Joint angles placing the end effector at `x_target` with the vehicle held fixed.
+
+    Newton iterations on the Euler-angle pose error with the arm columns of J_OE (A15), in
+    float64 NumPy driven by the JAX functions (run once, before any rollout).
+
+    **Arguments:** `x_target`: [p, eta] (6,); `q_guess`: (n,); `vehicle`: the vehicle
+    coordinates of zeta (default zeros). **Returns:** zeta (N,) as a NumPy array.
+    """
+    nv = params.n_vehicle
+    zv = np.zeros(nv) if vehicle is None else np.asarray(vehicle, float)
+    q = np.asarray(q_guess, float).copy()
+    x_target = np.asarray(x_target, float)
+    for _ in range(iters):
+        z = np.concatenate([zv, q])
+        err = np.asarray(ee_pose(params, z)) - x_target
+        err[3:] = (err[3:] + np.pi) % (2 * np.pi) - np.pi
+        if np.max(np.abs(err)) < tol:
+            break
+        J = np.asarray(ee_jacobian_euler(params, z))[:, nv:]
+        q = q - np.linalg.lstsq(J, err, rcond=None)[0]
+    z = np.concatenate([zv, q])
+    err = np.asarray(ee_pose(params, z)) - x_target
+    if np.max(np.abs(err)) > 1e-8:
+        raise ValueError(f"solve_ik: no solution near q_guess (pose error {np.max(np.abs(err)):.3g})")
+    return z
