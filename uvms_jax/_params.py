@@ -351,4 +351,15 @@ def validate_params(p: UVMSParams) -> UVMSParams:
             ok = (x >= lo if lo_incl else x > lo) & (x <= hi)
             if not np.all(ok):
                 raise ValueError(f"{what} = {x.tolist()}: allowed range is {desc}")
+    d, a = p.arm.d, p.arm.a
+    if _is_concrete(d) and _is_concrete(a):
+        d, a = np.asarray(d), np.asarray(a)
+        a_next = np.concatenate([a[..., 1:], np.zeros_like(a[..., :1])], -1)
+        length = np.abs(d) + np.abs(a_next)
+        if np.any(length <= 0):
+            i = int(np.argwhere(length.reshape(-1, n) <= 0)[0, 1])
+            raise ValueError(
+                f"params.arm.d[{i}] and params.arm.a[{i + 1 if i + 1 < n else '-'}]: link {i + 1} has zero "
+                "length (|d_i| + |a_i| must be in (0, inf) m), so it has no inertia and M_zeta is singular"
+            )
     return p

@@ -1,0 +1,162 @@
+"""Kinematics: Jacobians against AD of the forward kinematics, rotations, CLIKA convergence."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from uvms_jax import kinematics as K
+from uvms_jax._params import paper_params
+
+
+@pytest.fixture(scope="module", params=[("x", "y", "z", "psi"), ("x", "y", "z", "phi", "theta", "psi")])
+def params(request):
+    return paper_params(vehicle_dofs=request.param)
+
+
+def _random_zeta(p, seed):
+    rng = np.random.default_rng(seed)
+    z = rng.uniform(-1.0, 1.0, p.n_dof)
+    for k, name in enumerate(p.vehicle_dofs):
+        if name in ("phi", "theta"):
+            z[k] *= 0.5
+    return jnp.asarray(z)
+
+
+def test_rotation_helpers_agree():
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        e = jnp.asarray(rng.uniform([-1, -1, -3], [1, 1, 3]))
+        R = K.rzyx(e)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(K.j3(e), R @ K.j2(e), atol=1e-12)
+        np.testing.assert_allclose(K.tzyx(e) @ K.j2(e), np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(K.euler_from_rotation(R), e, atol=1e-12)
+        Q1, Q2 = K.quat_from_euler(e), K.quat_from_rotation(R)
+        np.testing.assert_allclose(Q1 * np.sign(Q1[0]), Q2, atol=1e-12)
+        np.testing.assert_allclose(K.quaternion_error(Q2, Q2), np.zeros(3), atol=1e-12)
+        # Euler rates -> earth angular velocity: S(w) = R_dot R^T.
+        ed = jnp.asarray(rng.normal(size=3))
+        Rdot = jax.jvp(K.rzyx, (e,), (ed,))[1]
+        W = Rdot @ R.T
+        np.testing.assert_allclose(np.array([W[2, 1], W[0, 2], W[1, 0]]), K.j3(e) @ ed, atol=1e-12)
+
+
+def test_quaternion_error_is_small_angle_half_rotation():
+    e_d = jnp.asarray([0.1, -0.2, 0.3])
+    R_d = K.rzyx(e_d)
+    dth = jnp.asarray([1e-4, -2e-4, 3e-4])
+    R_r = K.rzyx(jnp.zeros(3)).at[:].set(jax.scipy.linalg.expm(K.smtrx(dth)) @ R_d)
+    e_o = K.quaternion_error(K.quat_from_rotation(R_r), K.quat_from_rotation(R_d))
+    # e_o = -(eta_r eps_d - eta_d eps_r - eps_d x eps_r) ~ + half the rotation vector (earth frame).
+    np.testing.assert_allclose(e_o, 0.5 * dth, rtol=1e-3)
+
+
+def test_initial_configuration_matches_notes():
+    p = paper_params()
+    z0 = K.solve_ik(p, K.PAPER_X_E0, K.PAPER_Q0_GUESS)
+    np.testing.assert_allclose(K.ee_pose(p, z0), K.PAPER_X_E0, atol=1e-10)
+    np.testing.assert_allclose(z0[4:], K.PAPER_Q0_GUESS, atol=1e-3)
+    smin = np.linalg.svd(np.asarray(K.ee_jacobian(p, z0)), compute_uv=False)[-1]
+    assert abs(smin - 0.84) < 0.01
+
+
+def test_rank_deficient_at_zero():
+    p = paper_params()
+    s = np.linalg.svd(np.asarray(K.ee_jacobian(p, jnp.zeros(10))), compute_uv=False)
+    assert s[-1] < 1e-10  # joints 4 and 6 aligned (NOTES.md)
+
+
+def test_ee_jacobian_matches_autodiff(params):
+    p = params
+    f_pos = lambda z: K.forward_kinematics(p, z).p_E
+    f_rot = lambda z: K.forward_kinematics(p, z).I_R_E
+    for seed in range(4):
+        z = _random_zeta(p, seed)
+        zd = jnp.asarray(np.random.default_rng(100 + seed).normal(size=p.n_dof))
+        J = K.ee_jacobian(p, z)
+        v_ad = jax.jvp(f_pos, (z,), (zd,))[1]
+        R, Rdot = jax.jvp(f_rot, (z,), (zd,))
+        W = Rdot @ R.T
+        w_ad = jnp.array([W[2, 1], W[0, 2], W[1, 0]])
+        np.testing.assert_allclose(J @ zd, jnp.concatenate([v_ad, w_ad]), atol=1e-11)
+        # J_OE is the Jacobian of k_ee (A14).
+        np.testing.assert_allclose(K.ee_jacobian_euler(p, z), jax.jacfwd(lambda z: K.ee_pose(p, z))(z), atol=1e-10)
+
+
+def test_body_jacobians_match_autodiff(params):
+    p = params
+    z = _random_zeta(p, 7)
+    zd = jnp.asarray(np.random.default_rng(8).normal(size=p.n_dof))
+    kin = K.forward_kinematics(p, z)
+    I_R_b, J_b = K.body_jacobians(p, kin)
+
+    def frames(z):
+        k = K.forward_kinematics(p, z)
+        R = jnp.concatenate([k.I_R_v[None], k.I_R_i], 0)
+        o = jnp.concatenate([k.eta[None, :3], k.I_p_i], 0)
+        return R, o
+
+    (R, o), (Rd, od) = jax.jvp(frames, (z,), (zd,))
+    V = J_b @ zd
+    for b in range(R.shape[0]):
+        np.testing.assert_allclose(V[b, :3], R[b].T @ od[b], atol=1e-11)
+        Wb = R[b].T @ Rd[b]  # body-frame skew matrix of angular velocity
+        np.testing.assert_allclose(V[b, 3:], [Wb[2, 1], Wb[0, 2], Wb[1, 0]], atol=1e-11)
+
+
+def test_clik_acceleration_is_exact():
+    p = paper_params()
+    g, tr = K.paper_clik_gains(), K.paper_trajectory()
+    z = jnp.asarray(K.solve_ik(p, K.PAPER_X_E0, K.PAPER_Q0_GUESS))
+    for method in K.CLIK_METHODS:
+        zd, zdd, _ = K.clik_acceleration(p, g, tr, z, 3.0, method=method)
+        h = 1e-5
+        f = lambda z, t: K.clik_acceleration(p, g, tr, z, t, method=method)[0]
+        fd = (f(z + h * zd, 3.0 + h) - f(z - h * zd, 3.0 - h)) / (2 * h)
+        np.testing.assert_allclose(zdd, fd, rtol=1e-6, atol=1e-8)
+
+
+def test_clik_rejects_unknown_method():
+    p = paper_params()
+    with pytest.raises(ValueError, match="method"):
+        K.clik_velocity(p, K.paper_clik_gains(), jnp.zeros(10), jnp.zeros(6), jnp.zeros(6), method="rpy")
+
+
+def test_damped_pinv_reduces_to_pinv():
+    J = jnp.asarray(np.random.default_rng(1).normal(size=(6, 10)))
+    np.testing.assert_allclose(K.damped_pinv(J), np.linalg.pinv(np.asarray(J)), atol=1e-12)
+    assert np.all(np.isfinite(K.damped_pinv(jnp.zeros((6, 10)), 0.1)))
+
+
+@pytest.mark.parametrize("method", K.CLIK_METHODS)
+def test_clik_converges_along_eq42(method):
+    """CLIKA alone, RK4 at 5 ms: reference error < 1e-3 within 15 s and kept to 50 s."""
+    p = paper_params()
+    g, tr = K.paper_clik_gains(), K.paper_trajectory()
+    z0 = jnp.asarray(K.solve_ik(p, K.PAPER_X_E0, K.PAPER_Q0_GUESS))
+    h = 0.005
+    f = lambda z, t: K.clik_acceleration(p, g, tr, z, t, method=method)[0]
+
+    def body(z, t):
+        k1 = f(z, t)
+        k2 = f(z + h / 2 * k1, t + h / 2)
+        k3 = f(z + h / 2 * k2, t + h / 2)
+        k4 = f(z + h * k3, t + h)
+        z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        kin = K.forward_kinematics(p, z)
+        x_d = K.desired_pose(tr, t + h)
+        e_p = kin.p_E - x_d[:3]
+        # Orientation error as the rotation angle between reference and desired frames.
+        R_err = kin.I_R_E @ K.rzyx(x_d[3:]).T
+        ang = jnp.arccos(jnp.clip((jnp.trace(R_err) - 1) / 2, -1.0, 1.0))
+        return z, (jnp.max(jnp.abs(e_p)), ang)
+
+    ts = jnp.arange(int(50 / h)) * h
+    _, (ep, eo) = jax.jit(lambda z: jax.lax.scan(body, z, ts))(z0)
+    ep, eo = np.asarray(ep), np.asarray(eo)
+    after = ts + h >= 15.0
+    assert ep[0] > 0.1  # starts far from the trajectory
+    assert ep[after].max() < 1e-3 and eo[after].max() < 1e-3
