@@ -1,0 +1,42 @@
+"""Controllers of Section 4 (cases 1-4), their sliding surfaces and the Table 4 gains."""
+
+from .controllers import (
+    CASE_NAMES,
+    CASES,
+    ControlInputs,
+    Controller,
+    ControllerAux,
+    ControllerState,
+    make_controller,
+)
+from .gains import (
+    PER_COORDINATE_FIELDS,
+    SCALAR_FIELDS,
+    Gains,
+    gains_from_dict,
+    gains_to_dict,
+    paper_gains,
+    validate_gains,
+)
+from .surfaces import s, z0, z0_dot, z2
+
+__all__ = [
+    "Gains",
+    "PER_COORDINATE_FIELDS",
+    "SCALAR_FIELDS",
+    "paper_gains",
+    "validate_gains",
+    "gains_to_dict",
+    "gains_from_dict",
+    "ControlInputs",
+    "ControllerState",
+    "ControllerAux",
+    "Controller",
+    "make_controller",
+    "CASES",
+    "CASE_NAMES",
+    "z0",
+    "z2",
+    "s",
+    "z0_dot",
+]

@@ -1,0 +1,303 @@
+"""The four controllers of Section 4, side by side, each a pure ``(init, dynamics)`` pair.
+
+- case 1, PID-ESO with conventional robust term: Eqs. (43)-(46).
+- case 2, PID-type SMC-ESO with conventional robust term: Eqs. (47)-(48), ESO of (45)-(46).
+- case 3, PID-type SMC-ESO with fractional PI robust term: Eqs. (49)-(51), (48), ESO (45)-(46).
+- case 4, the proposed adaptive NFTSMC-ESO of Theorem 2: Eqs. (20)-(21), (26)-(27), (29),
+  (31), (36)-(37).
+
+Every case commands an acceleration-level input `u`; the generalised force is
+``tau_zeta = M_hat_zeta u`` (the caller multiplies by the controller's model mass matrix), so
+``M_hat^-1 tau_zeta = u`` in the ESO's nominal rate. All cases share one `ControllerState`
+(fields a case does not use have zero time derivative), so one rollout serves all cases and
+``lax.switch``/``vmap`` across cases is possible. The state is integrated by the caller's
+ODE solver together with the plant; all of it starts at zero (Section 4).
+
+``smooth=True`` replaces ``sign``, ``sig`` and the 1-norm by the smooth surrogates of
+`uvms_jax._math` and forces the continuous ``sat``: a C-infinity closed loop for gradient-based
+tuning. The default (``smooth=False``) is the paper's law, with finite gradients everywhere.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax.numpy as jnp
+
+from .._math import SAT_MODES, SIGN_WIDTH, SMOOTH_DELTA, norm1, sig, sign
+from ..observer.eso import ESOState, eso_dynamics, eso_init
+from . import surfaces
+
+__all__ = [
+    "CASES",
+    "CASE_NAMES",
+    "ControlInputs",
+    "ControllerState",
+    "ControllerAux",
+    "Controller",
+    "make_controller",
+]
+
+#: The controller cases of Section 4.
+CASES = (1, 2, 3, 4)
+#: Short names of the cases.
+CASE_NAMES = {
+    1: "PID-ESO",
+    2: "PID-SMC-ESO",
+    3: "PID-SMC-ESO-FPI",
+    4: "ANFTSMC-ESO",
+}
+
+
+class ControlInputs(NamedTuple):
+    """What a controller measures at time t (each shape (n,)).
+
+    **Fields:**
+    - `e1`: position error ``zeta - zeta_r`` (Section 3).
+    - `z1`: velocity error ``zeta_dot - zeta_r_dot``.
+    - `zeta_r_ddot`: reference acceleration.
+    - `F`: nominal model term of Eq. (19), evaluated with the controller's model.
+    """
+
+    e1: Any
+    z1: Any
+    zeta_r_ddot: Any
+    F: Any
+
+
+class ControllerState(NamedTuple):
+    """Everything a controller integrates; one structure for all four cases.
+
+    **Fields:**
+    - `int_sig_e1`: ``int sig(e1)^alpha1 dt`` (Eq. 24), shape (n,).
+    - `int_sig_z1`: ``int sig(z1)^alpha2 dt`` (Eq. 24), shape (n,).
+    - `int_sig_z2_a3`: ``int sig(z2)^alpha3 dt`` (Eq. 21), shape (n,).
+    - `int_sig_z2_b1`: ``int sig(z2)^beta1 dt`` (Eq. 21), shape (n,).
+    - `eso`: the `ESOState` (on z2 for case 4, Eq. 26; on z1 for cases 1-3, Eq. 45).
+    - `delta_hat`: adaptive robust gain, Eqs. (31), (44), (48), shape ().
+    - `chi_hat`: adaptive fractional PI weights, Eqs. (37), (51), shape (2n, n).
+    - `int_sig_phi`: ``int sig(.)^alpha4 dt``, the second half of phi (Eqs. 35-36, 50):
+      of s for case 4, of z2 for case 3; shape (n,).
+    """
+
+    int_sig_e1: Any
+    int_sig_z1: Any
+    int_sig_z2_a3: Any
+    int_sig_z2_b1: Any
+    eso: ESOState
+    delta_hat: Any
+    chi_hat: Any
+    int_sig_phi: Any
+
+
+class ControllerAux(NamedTuple):
+    """Diagnostics returned by ``Controller.dynamics`` (shapes (n,) unless noted).
+
+    **Fields:**
+    - `s`: the sliding variable of the case: z1 for case 1 (no surface; its robust term and
+      adaptive law act on z1), z2 for cases 2-3, s of Eq. (21) for case 4.
+    - `z2`: z2 of Eq. (20) (equal to z1 for case 1, whose z0 integrals are not integrated).
+    - `d_hat`: the ESO's disturbance estimate.
+    - `z_tilde`: the ESO's output error ``z - z_hat``.
+    - `delta_hat`: the adaptive gain, shape ().
+    - `u_r`: the robust term (``delta_hat sign(.)`` for cases 1-2, ``chi_hat^T phi`` for 3-4).
+    """
+
+    s: Any
+    z2: Any
+    d_hat: Any
+    z_tilde: Any
+    delta_hat: Any
+    u_r: Any
+
+
+class Controller(NamedTuple):
+    """A controller as a pure pair of functions (optax-like; gains passed, not closed over).
+
+    **Fields:**
+    - `init(gains, n, dtype=None) -> ControllerState`: the all-zero initial state.
+    - `dynamics(gains, state, inputs) -> (u, state_dot, aux)`: the commanded acceleration
+      ``u`` (``tau_zeta = M_hat_zeta u``), the `ControllerState` time derivative and a
+      `ControllerAux`.
+    """
+
+    init: Callable[..., ControllerState]
+    dynamics: Callable[..., tuple]
+
+
+def _init(gains, n: int, dtype=None) -> ControllerState:
+    """All-zero controller state (Section 4: observer and adaptive states start at zero).
+
+    **Arguments:**
+    - `gains`: a `Gains` (its dtype is used when `dtype` is None).
+    - `n`: number of generalised coordinates.
+    - `dtype`: floating dtype.
+
+    **Returns:** a `ControllerState`.
+    """
+    if dtype is None:
+        dtype = jnp.result_type(gains.c1, 1.0)
+    zeros = jnp.zeros((n,), dtype)
+    return ControllerState(
+        int_sig_e1=zeros,
+        int_sig_z1=zeros,
+        int_sig_z2_a3=zeros,
+        int_sig_z2_b1=zeros,
+        eso=eso_init(n, dtype),
+        delta_hat=jnp.zeros((), dtype),
+        chi_hat=jnp.zeros((2 * n, n), dtype),
+        int_sig_phi=zeros,
+    )
+
+
+def make_controller(
+    case: int,
+    *,
+    sat_mode: str = "paper",
+    smooth: bool = False,
+    delta: float = SMOOTH_DELTA,
+    width: float = SIGN_WIDTH,
+) -> Controller:
+    """Build the controller of one case of Section 4.
+
+    Case 1 (Eqs. 43-46): ``u = -F + zeta_r_ddot - Kd1 z1 - Kp1 e1 - d_hat - delta_hat sign(z1)``,
+    ``delta_hat_dot = rho4 ||z1||_1``, ESO on z1 with nominal rate ``F - zeta_r_ddot + u``.
+
+    Case 2 (Eqs. 47-48): ``u = -(F - zeta_r_ddot + z0_dot) - K1 z2 - d_hat - delta_hat sign(z2)``,
+    ``delta_hat_dot = rho4 ||z2||_1``, ESO on z1 as case 1.
+
+    Case 3 (Eqs. 49-51, 48): ``u = -(F - zeta_r_ddot + z0_dot) - K1 z2 - d_hat - chi_hat^T phi``,
+    ``phi = [z2; int sig(z2)^alpha4]``, ``chi_hat_dot = rho5 phi z2^T`` (2n x n),
+    ``delta_hat_dot = rho4 ||z2||_1`` (stated in the paper though unused in u), ESO on z1.
+
+    Case 4 (Theorem 2; Eqs. 20-21, 26-27, 29, 31, 36-37):
+    ``u = -(F - zeta_r_ddot + z0_dot + C3 sig(z2)^alpha3 + C4 sig(z2)^beta1) - d_hat - K1 s
+    - chi_hat^T phi``, ``phi = [s; int sig(s)^alpha4]``, ``chi_hat_dot = rho5 phi s^T``,
+    ``delta_hat_dot = rho4 ||s||_1``, ESO on z2 with nominal rate
+    ``F - zeta_r_ddot + z0_dot + u``. (Eq. 37 prints ``phi(s) . s``; it is the outer product
+    ``phi s^T``, the only reading for which Eq. 40 holds.)
+
+    Integrals: ``d/dt int_sig_e1 = sig(e1)^alpha1``, ``d/dt int_sig_z1 = sig(z1)^alpha2``
+    (cases 2-4), ``d/dt int_sig_z2_a3 = sig(z2)^alpha3``, ``d/dt int_sig_z2_b1 =
+    sig(z2)^beta1`` (case 4), ``d/dt int_sig_phi = sig(z2)^alpha4`` (case 3) or
+    ``sig(s)^alpha4`` (case 4). Fields a case does not use have zero derivative.
+
+    **Arguments:**
+    - `case`: 1, 2, 3 or 4 (see `CASES`).
+    - `sat_mode`: ESO saturation, "paper" (Eq. 27 as printed) or "continuous".
+    - `smooth`: smooth surrogates for sign, sig and the 1-norm, and the continuous sat
+      (whatever `sat_mode`).
+    - `delta`: width of the smooth sig and 1-norm (default `SMOOTH_DELTA`).
+    - `width`: width of the smooth sign (default `SIGN_WIDTH`).
+
+    **Returns:** a `Controller`.
+    """
+    if isinstance(case, bool) or case not in CASES:
+        raise ValueError(f"case = {case!r}: allowed values are {CASES}")
+    if sat_mode not in SAT_MODES:
+        raise ValueError(f"sat_mode = {sat_mode!r}: allowed values are {SAT_MODES}")
+    case = int(case)
+
+    def _sig(x, a):
+        return sig(x, a, smooth, delta)
+
+    def _sign(x):
+        return sign(x, smooth, width)
+
+    def _norm1(x):
+        return norm1(x, smooth, delta)
+
+    def dynamics(gains, state: ControllerState, inputs: ControlInputs):
+        """Control input and state derivative of this case (see `make_controller`).
+
+        **Arguments:**
+        - `gains`: a `Gains`.
+        - `state`: the `ControllerState`.
+        - `inputs`: the `ControlInputs` at this time.
+
+        **Returns:** ``(u, state_dot, aux)``: acceleration-level input (shape (n,)), the
+        `ControllerState` derivative and a `ControllerAux`.
+        """
+        e1, z1, zeta_r_ddot, F = inputs
+        zero = jnp.zeros_like(state.int_sig_e1)
+        zero_chi = jnp.zeros_like(state.chi_hat)
+        d_hat = state.eso.d_hat
+
+        if case == 1:
+            u_r = state.delta_hat * _sign(z1)
+            u = -F + zeta_r_ddot - gains.kd1 * z1 - gains.kp1 * e1 - d_hat - u_r
+            eso_dot = eso_dynamics(
+                gains, state.eso, z1, F - zeta_r_ddot + u, sat_mode=sat_mode, smooth=smooth, delta=delta
+            )
+            state_dot = ControllerState(
+                int_sig_e1=zero,
+                int_sig_z1=zero,
+                int_sig_z2_a3=zero,
+                int_sig_z2_b1=zero,
+                eso=eso_dot,
+                delta_hat=gains.rho4 * _norm1(z1),
+                chi_hat=zero_chi,
+                int_sig_phi=zero,
+            )
+            aux = ControllerAux(
+                s=z1, z2=z1, d_hat=d_hat, z_tilde=z1 - state.eso.z_hat,
+                delta_hat=state.delta_hat, u_r=u_r,
+            )
+            return u, state_dot, aux
+
+        # Cases 2-4: the surface z2 of Eq. (20).
+        sig_e1 = _sig(e1, gains.alpha1)
+        sig_z1 = _sig(z1, gains.alpha2)
+        z0 = surfaces.z0(gains.c1, gains.c2, state.int_sig_e1, state.int_sig_z1)
+        z2 = surfaces.z2(z1, z0)
+        z0_dot = gains.c1 * sig_e1 + gains.c2 * sig_z1  # surfaces.z0_dot, sig values reused
+
+        if case == 2:
+            u_r = state.delta_hat * _sign(z2)
+            u = -(F - zeta_r_ddot + z0_dot) - gains.k1 * z2 - d_hat - u_r
+            s_var, d_int3, d_int4, d_phi, d_chi = z2, zero, zero, zero, zero_chi
+        elif case == 3:
+            phi = jnp.concatenate([z2, state.int_sig_phi])
+            u_r = state.chi_hat.T @ phi
+            u = -(F - zeta_r_ddot + z0_dot) - gains.k1 * z2 - d_hat - u_r
+            s_var, d_int3, d_int4 = z2, zero, zero
+            d_phi = _sig(z2, gains.alpha4)
+            d_chi = gains.rho5 * jnp.outer(phi, z2)
+        else:
+            sig_z2_a3 = _sig(z2, gains.alpha3)
+            sig_z2_b1 = _sig(z2, gains.beta1)
+            s_var = surfaces.s(z2, gains.c3, gains.c4, state.int_sig_z2_a3, state.int_sig_z2_b1)
+            phi = jnp.concatenate([s_var, state.int_sig_phi])
+            u_r = state.chi_hat.T @ phi
+            u = (
+                -(F - zeta_r_ddot + z0_dot + gains.c3 * sig_z2_a3 + gains.c4 * sig_z2_b1)
+                - d_hat
+                - gains.k1 * s_var
+                - u_r
+            )
+            d_int3, d_int4 = sig_z2_a3, sig_z2_b1
+            d_phi = _sig(s_var, gains.alpha4)
+            d_chi = gains.rho5 * jnp.outer(phi, s_var)
+
+        if case == 4:  # Eq. (26): ESO on z2, z2_dot = F - zeta_r_ddot + z0_dot + u + d
+            z_obs, nominal = z2, F - zeta_r_ddot + z0_dot + u
+        else:  # Eq. (45): ESO on z1, z1_dot = F - zeta_r_ddot + u + d
+            z_obs, nominal = z1, F - zeta_r_ddot + u
+        eso_dot = eso_dynamics(gains, state.eso, z_obs, nominal, sat_mode=sat_mode, smooth=smooth, delta=delta)
+        state_dot = ControllerState(
+            int_sig_e1=sig_e1,
+            int_sig_z1=sig_z1,
+            int_sig_z2_a3=d_int3,
+            int_sig_z2_b1=d_int4,
+            eso=eso_dot,
+            delta_hat=gains.rho4 * _norm1(s_var),
+            chi_hat=d_chi,
+            int_sig_phi=d_phi,
+        )
+        aux = ControllerAux(
+            s=s_var, z2=z2, d_hat=d_hat, z_tilde=z_obs - state.eso.z_hat,
+            delta_hat=state.delta_hat, u_r=u_r,
+        )
+        return u, state_dot, aux
+
+    return Controller(init=_init, dynamics=dynamics)

@@ -1,0 +1,241 @@
+"""Controller and observer gains of Table 4 as a pytree.
+
+Every field is a pytree leaf (differentiable, batchable with ``vmap``). Per-coordinate gains
+(the diagonals of C_1..C_4, K_d1, K_p1, K_1 and the vectors alpha_2, alpha_3, beta_1, eps_1)
+have shape (n,), n being the number of generalised coordinates (10 in Section 4); the others
+are scalars. ``alpha_1`` is not a field: it follows from alpha_2 by Lemma 1,
+``alpha_1 = alpha_2 / (2 - alpha_2)`` (Section 3.1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = [
+    "Gains",
+    "PER_COORDINATE_FIELDS",
+    "SCALAR_FIELDS",
+    "paper_gains",
+    "validate_gains",
+    "gains_to_dict",
+    "gains_from_dict",
+]
+
+#: Fields of shape (n,), one value per generalised coordinate.
+PER_COORDINATE_FIELDS = ("c1", "c2", "c3", "c4", "alpha2", "alpha3", "beta1", "eps1", "kd1", "kp1", "k1")
+#: Scalar fields.
+SCALAR_FIELDS = ("rho1", "rho2", "rho3", "rho4", "rho5", "gamma1", "alpha4")
+
+
+@dataclasses.dataclass(frozen=True)
+class Gains:
+    """Gains of the NFTSM surface, the ESO, the control laws and the adaptive laws (Table 4).
+
+    **Fields** (Table 4 value in brackets):
+    - `c1`, `c2`, `c3`, `c4`: diagonals of C_1..C_4, Eqs. (20)-(21) [1, 2, 3, 4]. `c4` is not
+      printed in Table 4; 4 is assumed (NOTES.md).
+    - `alpha2`, `alpha3`: exponents of Eqs. (20)-(21) in (0, 1) [0.95, 0.9].
+    - `beta1`: exponent of Eq. (21), >= 1 [1.1].
+    - `eps1`: ESO boundary-layer width of Eq. (27) [0.02].
+    - `kd1`, `kp1`: PID-ESO gains of Eq. (43) [2, 1].
+    - `k1`: diagonal of K_1, Eqs. (29), (47), (49) [2].
+    - `rho1`, `rho2`, `rho3`, `gamma1`: ESO gains of Eq. (26) [5, 8, 6, 1.5].
+    - `rho4`: adaptive rate of delta_hat, Eqs. (31), (44), (48) [0.01].
+    - `rho5`: adaptive rate of chi_hat, Eqs. (37), (51) [5].
+    - `alpha4`: exponent of the fractional PI robust term, Eqs. (35)-(36), (50) [0.9].
+    """
+
+    c1: Any
+    c2: Any
+    c3: Any
+    c4: Any
+    alpha2: Any
+    alpha3: Any
+    beta1: Any
+    eps1: Any
+    kd1: Any
+    kp1: Any
+    k1: Any
+    rho1: Any
+    rho2: Any
+    rho3: Any
+    rho4: Any
+    rho5: Any
+    gamma1: Any
+    alpha4: Any
+
+    @property
+    def alpha1(self):
+        """``alpha_1 = alpha_2 / (2 - alpha_2)`` (Lemma 1, Section 3.1); 0.9048 for Table 4."""
+        return self.alpha2 / (2.0 - self.alpha2)
+
+    @property
+    def n(self) -> int:
+        """Number of generalised coordinates (the trailing length of the per-coordinate gains)."""
+        return int(jnp.shape(self.c1)[-1])
+
+    def replace(self, **kw) -> "Gains":
+        """A copy with the named fields replaced (``dataclasses.replace``)."""
+        return dataclasses.replace(self, **kw)
+
+
+jax.tree_util.register_dataclass(
+    Gains, data_fields=[f.name for f in dataclasses.fields(Gains)], meta_fields=[]
+)
+
+_PAPER_VALUES = {
+    "c1": 1.0,
+    "c2": 2.0,
+    "c3": 3.0,
+    "c4": 4.0,  # not printed in Table 4: assumed (NOTES.md)
+    "alpha2": 0.95,
+    "alpha3": 0.9,
+    "beta1": 1.1,
+    "eps1": 0.02,
+    "kd1": 2.0,
+    "kp1": 1.0,
+    "k1": 2.0,
+    "rho1": 5.0,
+    "rho2": 8.0,
+    "rho3": 6.0,
+    "rho4": 0.01,
+    "rho5": 5.0,
+    "gamma1": 1.5,
+    "alpha4": 0.9,
+}
+
+# name -> (lower, upper, lower inclusive, description of the allowed range)
+_RANGES = {
+    **{k: (0.0, math.inf, False, "(0, inf)") for k in ("c1", "c2", "c3", "c4", "kd1", "kp1", "k1", "eps1")},
+    **{k: (0.0, math.inf, False, "(0, inf)") for k in ("rho1", "rho2", "rho3", "rho4", "rho5")},
+    **{k: (0.0, 1.0, False, "(0, 1)") for k in ("alpha2", "alpha3", "alpha4")},
+    "beta1": (1.0, math.inf, True, "[1, inf)"),
+    "gamma1": (1.0, math.inf, False, "(1, inf)"),
+}
+
+
+def paper_gains(n: int = 10, dtype=None) -> Gains:
+    """The gains of Table 4 (with the assumed ``c4 = 4`` of NOTES.md).
+
+    **Arguments:**
+    - `n`: number of generalised coordinates (10 in Section 4).
+    - `dtype`: floating dtype of the leaves (default: JAX's default float).
+
+    **Returns:** a `Gains`.
+    """
+    if not (isinstance(n, int) and n >= 1):
+        raise ValueError(f"n = {n!r}: must be an integer >= 1")
+    kw = {k: jnp.full((n,), _PAPER_VALUES[k], dtype=dtype) for k in PER_COORDINATE_FIELDS}
+    kw.update({k: jnp.asarray(_PAPER_VALUES[k], dtype=dtype) for k in SCALAR_FIELDS})
+    return Gains(**kw)
+
+
+def _is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def validate_gains(g: Gains, n: int | None = None) -> Gains:
+    """Check a `Gains` and raise ``ValueError`` naming the first bad field and its range.
+
+    Checks shapes (per-coordinate gains of length `n`, scalars scalar; a common leading batch
+    shape is accepted), finiteness, and the ranges of Section 3 and Table 4: c1..c4, kd1,
+    kp1, k1, eps1, rho1..rho5 > 0; alpha2, alpha3, alpha4 in (0, 1); beta1 >= 1;
+    gamma1 > 1. (Positive c1, c2 make ``s^2 + c2 s + c1`` Hurwitz, as Lemma 1 needs.)
+    Leaves that are tracers (inside ``jit``/``vmap``/``grad``) are skipped: validation belongs
+    before compilation.
+
+    **Arguments:**
+    - `g`: the gains.
+    - `n`: expected number of coordinates (default: the length of ``g.c1``).
+
+    **Returns:** `g` unchanged.
+    """
+    if not isinstance(g, Gains):
+        raise TypeError(f"gains must be a Gains, got {type(g).__name__}")
+    concrete = {
+        f.name: np.asarray(getattr(g, f.name))
+        for f in dataclasses.fields(Gains)
+        if _is_concrete(getattr(g, f.name))
+    }
+    if n is None and "c1" in concrete and concrete["c1"].ndim >= 1:
+        n = concrete["c1"].shape[-1]
+    batch = ()
+    for name in PER_COORDINATE_FIELDS:
+        if name not in concrete:
+            continue
+        x = concrete[name]
+        if x.ndim < 1 or (n is not None and x.shape[-1] != n):
+            raise ValueError(
+                f"gains.{name} has shape {x.shape}: per-coordinate gains must have length n = {n}"
+            )
+        if x.shape[:-1]:
+            if batch and x.shape[:-1] != batch:
+                raise ValueError(f"gains.{name} has batch shape {x.shape[:-1]}, others have {batch}")
+            batch = x.shape[:-1]
+    for name in SCALAR_FIELDS:
+        if name not in concrete:
+            continue
+        x = concrete[name]
+        if x.shape not in ((), batch):
+            raise ValueError(f"gains.{name} has shape {x.shape}: must be a scalar (shape ())")
+    for name, x in concrete.items():
+        if not np.issubdtype(x.dtype, np.number) or np.issubdtype(x.dtype, np.complexfloating):
+            raise ValueError(f"gains.{name} has dtype {x.dtype}: must be real")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"gains.{name} = {x.tolist()}: must be finite")
+        lo, hi, lo_incl, desc = _RANGES[name]
+        ok = (x >= lo if lo_incl else x > lo) & (x < hi)
+        if not np.all(ok):
+            raise ValueError(f"gains.{name} = {x.tolist()}: allowed range is {desc}")
+    return g
+
+
+def gains_to_dict(g: Gains) -> dict:
+    """Plain-Python form of a `Gains` (floats and lists of floats), e.g. for TOML.
+
+    **Arguments:** `g`: the gains (concrete values).
+
+    **Returns:** ``{field: float | list[float]}`` for every field (not the derived alpha1).
+    """
+    return {f.name: np.asarray(getattr(g, f.name)).tolist() for f in dataclasses.fields(Gains)}
+
+
+def gains_from_dict(d: dict, n: int, base: Gains | None = None) -> Gains:
+    """Build a `Gains` from a plain mapping, e.g. a TOML table; inverse of `gains_to_dict`.
+
+    Keys not given keep the value of `base`. A scalar given for a per-coordinate field is
+    broadcast to length `n`. The result is checked with `validate_gains`.
+
+    **Arguments:**
+    - `d`: ``{field: number | list of numbers}``; unknown keys raise ``ValueError``.
+    - `n`: number of generalised coordinates.
+    - `base`: gains to start from (default ``paper_gains(n)``); its dtype is kept.
+
+    **Returns:** a validated `Gains`.
+    """
+    base = paper_gains(n) if base is None else validate_gains(base, n)
+    names = PER_COORDINATE_FIELDS + SCALAR_FIELDS
+    kw = {}
+    for key, value in d.items():
+        if key == "alpha1":
+            raise ValueError(
+                "gains key 'alpha1' is not a field: it is derived, alpha1 = alpha2 / (2 - alpha2) "
+                "(Lemma 1); set 'alpha2' instead"
+            )
+        if key not in names:
+            raise ValueError(f"unknown gains key {key!r}: allowed keys are {names}")
+        dtype = jnp.asarray(getattr(base, key)).dtype
+        try:
+            x = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"gains.{key} = {value!r}: must be a number or a list of numbers") from err
+        if key in PER_COORDINATE_FIELDS and x.ndim == 0:
+            x = np.full((n,), float(x))
+        kw[key] = jnp.asarray(x, dtype=dtype)
+    return validate_gains(base.replace(**kw), n)

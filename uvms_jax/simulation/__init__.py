@@ -1,0 +1,13 @@
+"""The closed-loop simulation of Section 4: scenario pytrees, the rollout and metrics."""
+
+from .rollout import Record, RolloutResult, SimState, body_input, closed_loop_rhs, ee_error, make_rollout, rollout, state_names
+from .scenario import (
+    DisturbanceParams,
+    Scenario,
+    SimConfig,
+    external_disturbance,
+    paper_disturbance,
+    paper_scenario,
+    validate_config,
+    validate_scenario,
+)

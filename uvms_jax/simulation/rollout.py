@@ -1,0 +1,324 @@
+"""The closed loop of Section 4 (Fig. 3) as one jit-compiled, vmap-able rollout.
+
+Per integration step the augmented state (plant zeta, zeta_dot; CLIKA zeta_r; controller
+and observer states) is advanced by one RK4 step of
+
+    zeta_r_dot, zeta_r_ddot = CLIKA(zeta_r, t)                       (Eqs. 10/9, Remark 1)
+    F = -M_hat^-1 (C_hat zeta_dot + D_hat zeta_dot + G_hat)          (Eq. 19, nominal model)
+    u, controller_dot = controller(e1, z1, zeta_r_ddot, F)           (Eqs. 20-51)
+    tau_zeta = M_hat u
+    zeta_ddot = true plant(tau_zeta, tau_zeta,d = -M_hat d_zeta(t))  (Eq. 17 with current)
+
+inside ``jax.lax.scan``; the record is sampled every ``record_dt``. The true lumped
+disturbance of Eq. (18) is recorded as d = zeta_ddot - F - u.
+
+Divergence: after every step the new state is checked (finite and below
+``divergence_threshold``); the first failing step freezes the state, so a batch member that
+diverges never turns the others' numbers into NaN, and the result says when and which state
+component failed.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from .._integrators import rk4_step
+from ..control import ControlInputs, ControllerState, Gains, make_controller, validate_gains
+from ..dynamics._multibody import plant_terms
+from ..kinematics._clik import ClikGains, clik_acceleration, desired_pose
+from ..kinematics._forward import ee_jacobian, forward_kinematics, selection_matrix
+from ..kinematics._rotations import euler_from_rotation, j1, j2
+from .scenario import Scenario, SimConfig, external_disturbance, validate_config, validate_scenario
+
+__all__ = [
+    "SimState",
+    "Record",
+    "RolloutResult",
+    "closed_loop_rhs",
+    "rollout",
+    "make_rollout",
+    "state_names",
+    "body_input",
+    "ee_error",
+]
+
+
+class SimState(NamedTuple):
+    """The augmented closed-loop state."""
+
+    zeta: Any
+    zeta_dot: Any
+    zeta_r: Any
+    controller: ControllerState
+
+
+class Record(NamedTuple):
+    """Time series sampled every ``record_dt`` (leading axis: samples at t = 0 ... duration).
+
+    - `t`; `x_d`, `x_E`: desired and actual end-effector pose [p, phi, theta, psi] (6,);
+      `e_E`: x_E - x_d with angle differences wrapped to (-pi, pi];
+    - `zeta`, `zeta_dot`, `zeta_r`, `zeta_r_dot`, `zeta_r_ddot`: (N,);
+    - `tau_zeta`: generalised input; `tau`: body-frame input J^-T tau_zeta (Table 6);
+    - `d`, `d_hat`: true lumped disturbance (Eq. 18) and its ESO estimate;
+    - `s`: the case's sliding variable; `z2`: Eq. (20);
+    - `delta_hat` (), `chi_hat` (2N, N): adaptive parameters;
+    - `sigma_min`: smallest singular value of J_E(zeta_r) (CLIKA conditioning);
+    - `clik_error`: the CLIKA reconstruction error (6,).
+    """
+
+    t: Any
+    x_d: Any
+    x_E: Any
+    e_E: Any
+    zeta: Any
+    zeta_dot: Any
+    zeta_r: Any
+    zeta_r_dot: Any
+    zeta_r_ddot: Any
+    tau_zeta: Any
+    tau: Any
+    d: Any
+    d_hat: Any
+    s: Any
+    z2: Any
+    delta_hat: Any
+    chi_hat: Any
+    sigma_min: Any
+    clik_error: Any
+
+
+class RolloutResult(NamedTuple):
+    """A rollout's record and its health.
+
+    - `record`: `Record`.
+    - `diverged`: bool; `fail_time`: time of the first failing step, s (-1 if none);
+      `fail_index`: index into `state_names(...)` of the first bad component (-1 if none).
+      After a failure the state is frozen, so the record stays finite.
+    """
+
+    record: Record
+    diverged: Any
+    fail_time: Any
+    fail_index: Any
+
+
+def state_names(n_dof: int, dof_names=None) -> list[str]:
+    """Names of the flattened `SimState` components, for divergence reports."""
+    names = list(dof_names) if dof_names is not None else [str(i) for i in range(n_dof)]
+    out = [f"zeta[{k}]" for k in names] + [f"zeta_dot[{k}]" for k in names] + [f"zeta_r[{k}]" for k in names]
+    ctrl = [
+        ("controller.int_sig_e1", n_dof),
+        ("controller.int_sig_z1", n_dof),
+        ("controller.int_sig_z2_a3", n_dof),
+        ("controller.int_sig_z2_b1", n_dof),
+        ("controller.eso.z_hat", n_dof),
+        ("controller.eso.d_hat", n_dof),
+        ("controller.delta_hat", 0),
+        ("controller.chi_hat", 2 * n_dof * n_dof),
+        ("controller.int_sig_phi", n_dof),
+    ]
+    for name, size in ctrl:
+        if size == 0:
+            out.append(name)
+        elif name == "controller.chi_hat":
+            out += [f"{name}[{i // n_dof},{i % n_dof}]" for i in range(size)]
+        else:
+            out += [f"{name}[{k}]" for k in names]
+    return out
+
+
+def body_input(params, zeta, tau_zeta):
+    """Body-frame input tau with tau_zeta = J^T tau (Eq. 13, J of Eq. 5 on the free dofs)."""
+    eta = jnp.asarray(selection_matrix(params), zeta.dtype) @ zeta
+    eta2 = eta[3:6]
+    n = params.n_joints
+    Jf = jnp.zeros((6 + n, 6 + n), zeta.dtype)
+    Jf = Jf.at[:3, :3].set(j1(eta2)).at[3:6, 3:6].set(j2(eta2)).at[6:, 6:].set(jnp.eye(n, dtype=zeta.dtype))
+    E = jnp.asarray(selection_matrix(params), zeta.dtype)
+    J = E.T @ Jf @ E  # rows: body velocities of the free dofs
+    return jnp.linalg.solve(J.T, tau_zeta)
+
+
+def _wrap(a):
+    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
+
+
+def ee_error(x_E, x_d):
+    """End-effector pose error x_E - x_d, angles wrapped to (-pi, pi] (Tables 5, Eq. 54)."""
+    e = x_E - x_d
+    return jnp.concatenate([e[..., :3], _wrap(e[..., 3:])], -1)
+
+
+def closed_loop_rhs(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: ClikGains, t, y: SimState, noise=None):
+    """Time derivative of the closed-loop state and the diagnostics at (t, y).
+
+    **Returns:** ``(y_dot, aux)`` with aux a dict of the quantities recorded in `Record`.
+    """
+    p = scenario.params
+    ctrl = make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth)
+    zr_dot, zr_ddot, e_clik = clik_acceleration(p, clik, scenario.trajectory, y.zeta_r, t, method=cfg.clik_method)
+    zeta_m, zeta_dot_m = y.zeta, y.zeta_dot
+    if noise is not None:
+        zeta_m, zeta_dot_m = zeta_m + noise[0], zeta_dot_m + noise[1]
+    nom = plant_terms(p, zeta_m, zeta_dot_m, true_plant=False)
+    M_hat = nom.mass_matrix
+    F = -jnp.linalg.solve(M_hat, nom.bias.total())
+    inputs = ControlInputs(e1=zeta_m - y.zeta_r, z1=zeta_dot_m - zr_dot, zeta_r_ddot=zr_ddot, F=F)
+    u, c_dot, caux = ctrl.dynamics(gains, y.controller, inputs)
+    tau_zeta = M_hat @ u
+    tru = plant_terms(p, y.zeta, y.zeta_dot, true_plant=True)
+    d_zeta = external_disturbance(scenario.disturbance, t)
+    rhs = tau_zeta + M_hat @ d_zeta - tru.bias.total()  # tau_zeta,d = -M_hat d_zeta
+    zeta_ddot = jnp.linalg.solve(tru.mass_matrix, rhs)
+    y_dot = SimState(zeta=y.zeta_dot, zeta_dot=zeta_ddot, zeta_r=zr_dot, controller=c_dot)
+    aux = dict(
+        zeta_r_dot=zr_dot,
+        zeta_r_ddot=zr_ddot,
+        tau_zeta=tau_zeta,
+        d=zeta_ddot - F - u,  # Eq. (18)
+        d_hat=caux.d_hat,
+        s=caux.s,
+        z2=caux.z2,
+        delta_hat=caux.delta_hat,
+        clik_error=e_clik,
+    )
+    return y_dot, aux
+
+
+def _initial_state(cfg, scenario, gains):
+    ctrl = make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth)
+    dtype = jnp.asarray(scenario.zeta0).dtype
+    return SimState(
+        zeta=jnp.asarray(scenario.zeta0),
+        zeta_dot=jnp.asarray(scenario.zeta_dot0),
+        zeta_r=jnp.asarray(scenario.zeta_r0),
+        controller=ctrl.init(gains, scenario.params.n_dof, dtype),
+    )
+
+
+def _rollout(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: ClikGains) -> RolloutResult:
+    p = scenario.params
+    y0 = _initial_state(cfg, scenario, gains)
+    dtype = y0.zeta.dtype
+    h = jnp.asarray(cfg.dt, dtype)
+    k_steps = cfg.steps_per_record
+    thr = jnp.asarray(cfg.divergence_threshold, dtype)
+    use_noise = True  # noise std may be zero; keeps one code path for batched scenarios
+    key = jax.random.PRNGKey(scenario.noise_seed)
+
+    def noise_at(step):
+        if not use_noise:
+            return None
+        k1, k2 = jax.random.split(jax.random.fold_in(key, step))
+        n = p.n_dof
+        return (
+            scenario.noise_zeta * jax.random.normal(k1, (n,), dtype),
+            scenario.noise_zeta_dot * jax.random.normal(k2, (n,), dtype),
+        )
+
+    def f(t, y, noise):
+        return closed_loop_rhs(cfg, scenario, gains, clik, t, y, noise)
+
+    def guarded_step(carry, k1=None):
+        y, step, alive, fail_step, fail_idx = carry
+        t = step.astype(dtype) * h
+        noise = noise_at(step)
+        fy = lambda t, y: f(t, y, noise)[0]
+        if k1 is None:
+            y_new = rk4_step(fy, t, y, h)
+        else:  # reuse the first stage computed for the record
+            k2 = fy(t + h / 2, jax.tree_util.tree_map(lambda a, b: a + h / 2 * b, y, k1))
+            k3 = fy(t + h / 2, jax.tree_util.tree_map(lambda a, b: a + h / 2 * b, y, k2))
+            k4 = fy(t + h, jax.tree_util.tree_map(lambda a, b: a + h * b, y, k3))
+            y_new = jax.tree_util.tree_map(lambda a, b, c, d, e: a + h / 6 * (b + 2 * c + 2 * d + e), y, k1, k2, k3, k4)
+        flat, _ = ravel_pytree(y_new)
+        bad = ~jnp.isfinite(flat) | (jnp.abs(flat) > thr)
+        ok = ~jnp.any(bad)
+        newly = alive & ~ok
+        fail_step = jnp.where(newly, step + 1, fail_step)
+        fail_idx = jnp.where(newly, jnp.argmax(bad).astype(jnp.int32), fail_idx)
+        keep = alive & ok
+        y = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), y_new, y)
+        return (y, step + 1, keep, fail_step, fail_idx)
+
+    def record_interval(carry, _):
+        y, step = carry[0], carry[1]
+        t = step.astype(dtype) * h
+        noise = noise_at(step)
+        k1, aux = f(t, y, noise)
+        kin = forward_kinematics(p, y.zeta)
+        x_E = jnp.concatenate([kin.p_E, euler_from_rotation(kin.I_R_E)])
+        x_d = desired_pose(scenario.trajectory, t)
+        rec = Record(
+            t=t,
+            x_d=x_d,
+            x_E=x_E,
+            e_E=ee_error(x_E, x_d),
+            zeta=y.zeta,
+            zeta_dot=y.zeta_dot,
+            zeta_r=y.zeta_r,
+            zeta_r_dot=aux["zeta_r_dot"],
+            zeta_r_ddot=aux["zeta_r_ddot"],
+            tau_zeta=aux["tau_zeta"],
+            tau=body_input(p, y.zeta, aux["tau_zeta"]),
+            d=aux["d"],
+            d_hat=aux["d_hat"],
+            s=aux["s"],
+            z2=aux["z2"],
+            delta_hat=aux["delta_hat"],
+            chi_hat=y.controller.chi_hat,
+            sigma_min=jnp.linalg.svd(ee_jacobian(p, y.zeta_r), compute_uv=False)[-1],
+            clik_error=aux["clik_error"],
+        )
+        carry = guarded_step(carry, k1)
+        if k_steps > 1:
+            carry, _ = jax.lax.scan(lambda c, _: (guarded_step(c), None), carry, None, length=k_steps - 1)
+        return carry, rec
+
+    body = jax.checkpoint(record_interval) if cfg.checkpoint else record_interval
+    carry0 = (y0, jnp.asarray(0, jnp.int32), jnp.asarray(True), jnp.asarray(-1, jnp.int32), jnp.asarray(-1, jnp.int32))
+    carry, rec = jax.lax.scan(body, carry0, None, length=cfg.n_records)
+    _, _, alive, fail_step, fail_idx = carry
+    # A failure after the last sample is not part of the rollout.
+    last = (cfg.n_records - 1) * k_steps
+    diverged = (~alive) & (fail_step <= last)
+    fail_time = jnp.where(diverged, fail_step.astype(dtype) * h, -1.0)
+    return RolloutResult(rec, diverged, fail_time, jnp.where(diverged, fail_idx, -1))
+
+
+_JITTED = {}
+
+
+def make_rollout(cfg: SimConfig, *, batch: bool = False):
+    """A jit-compiled rollout ``f(scenario, gains, clik) -> RolloutResult`` for `cfg`.
+
+    With ``batch=True`` the function is vmapped over a leading axis of all three arguments
+    (use ``jax.vmap`` yourself with ``in_axes`` to batch only some of them).
+    """
+    validate_config(cfg)
+    key = (cfg, batch)
+    if key not in _JITTED:
+        fn = lambda sc, g, c: _rollout(cfg, sc, g, c)
+        _JITTED[key] = jax.jit(jax.vmap(fn) if batch else fn)
+    return _JITTED[key]
+
+
+def rollout(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: ClikGains) -> RolloutResult:
+    """Simulate the closed loop of Section 4 for one scenario (validated, then jit-compiled).
+
+    **Arguments:**
+    - `cfg`: `SimConfig` (static: case, duration, step, modes).
+    - `scenario`: `Scenario`; `gains`: `Gains` (Table 4); `clik`: `ClikGains`.
+
+    **Returns:** `RolloutResult`. Call ``make_rollout(cfg)`` for the compiled function
+    itself (for ``vmap``/``grad``); this wrapper validates its inputs first.
+    """
+    validate_config(cfg)
+    validate_scenario(scenario)
+    validate_gains(gains, scenario.params.n_dof)
+    return make_rollout(cfg)(scenario, gains, clik)

@@ -1,0 +1,200 @@
+"""The simulated world of Section 4 as pytrees, and the static rollout configuration."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax.numpy as jnp
+import numpy as np
+
+from .._params import UVMSParams, _pytree, paper_params, validate_params
+from ..kinematics._clik import (
+    CLIK_METHODS,
+    PAPER_Q0_GUESS,
+    PAPER_X_E0,
+    ClikGains,
+    TrajectoryParams,
+    paper_clik_gains,
+    paper_trajectory,
+    solve_ik,
+)
+
+__all__ = [
+    "DisturbanceParams",
+    "paper_disturbance",
+    "external_disturbance",
+    "Scenario",
+    "paper_scenario",
+    "SimConfig",
+    "validate_scenario",
+    "validate_config",
+]
+
+
+@_pytree
+class DisturbanceParams:
+    """External disturbance accelerations d_zeta,k(t) = amplitude_k sin(omega_k t + phase_k).
+
+    Section 4 lists d_zeta1..10 (m/s^2, rad/s^2); cosines have phase pi/2. They enter the
+    plant as the generalised force tau_zeta,d = -M_hat_zeta d_zeta(t) (NOTES.md, Eq. 19).
+    """
+
+    amplitude: Any
+    omega: Any
+    phase: Any
+
+
+def paper_disturbance(n_dof: int = 10, dtype=None) -> DisturbanceParams:
+    """d_zeta1..10 of Section 4 (sin/cos of pi t / 15). For other sizes the pattern is
+    truncated or padded with zeros (no external disturbance on the extra coordinates)."""
+    f = lambda x: jnp.asarray(x, dtype=dtype if dtype is not None else jnp.result_type(float))
+    amp = np.array([0.2, 0.15, 0.2, 0.15, 0.1, 0.12, 0.12, 0.11, 0.1, 0.1])
+    cos = np.array([0, 1, 0, 1, 0, 1, 0, 1, 0, 1], bool)
+    a = np.zeros(n_dof)
+    ph = np.zeros(n_dof)
+    k = min(n_dof, 10)
+    a[:k] = amp[:k]
+    ph[:k] = np.where(cos[:k], math.pi / 2, 0.0)
+    return DisturbanceParams(amplitude=f(a), omega=f(np.full(n_dof, math.pi / 15)), phase=f(ph))
+
+
+def external_disturbance(dist: DisturbanceParams, t):
+    """d_zeta(t), shape (N,)."""
+    return dist.amplitude * jnp.sin(dist.omega * t + dist.phase)
+
+
+@_pytree
+class Scenario:
+    """One simulated world: the plant, the task, the disturbance and the initial state.
+
+    **Fields:**
+    - `params`: `UVMSParams` (true plant = nominal model scaled by its uncertainty).
+    - `trajectory`: `TrajectoryParams` (Eq. 42).
+    - `disturbance`: `DisturbanceParams`.
+    - `zeta0`, `zeta_dot0`: initial state, (N,); zeta_r(0) = `zeta_r0` (NOTES.md: zeta(0)).
+    - `zeta_r0`: initial CLIKA state, (N,).
+    - `noise_zeta`, `noise_zeta_dot`: standard deviations of the measurement noise the
+      controller sees on zeta and zeta_dot, (N,) (zero: none). Noise is drawn per
+      integration step from `noise_seed` and held over the step.
+    - `noise_seed`: integer seed (a leaf so scenarios can be batched).
+    """
+
+    params: UVMSParams
+    trajectory: TrajectoryParams
+    disturbance: DisturbanceParams
+    zeta0: Any
+    zeta_dot0: Any
+    zeta_r0: Any
+    noise_zeta: Any
+    noise_zeta_dot: Any
+    noise_seed: Any
+
+
+def paper_scenario(params: UVMSParams | None = None, dtype=None) -> Scenario:
+    """Section 4: Eq. (42), d_zeta1..10, zeta(0) from the inverse kinematics of the initial
+    pose (-0.09, 0.4, -1.19 m, 0, 0, 0) with the vehicle at the origin (NOTES.md)."""
+    p = paper_params(dtype=dtype) if params is None else params
+    dt = jnp.asarray(p.vehicle.mass).dtype if dtype is None else dtype
+    n = p.n_dof
+    guess = np.zeros(p.n_joints)
+    guess[: min(6, p.n_joints)] = PAPER_Q0_GUESS[: min(6, p.n_joints)]
+    z0 = solve_ik(p, PAPER_X_E0, guess) if p.n_joints == 6 else np.concatenate([np.zeros(p.n_vehicle), guess])
+    z0 = jnp.asarray(z0, dt)
+    zeros = jnp.zeros((n,), dt)
+    return Scenario(
+        params=p,
+        trajectory=paper_trajectory(dt),
+        disturbance=paper_disturbance(n, dt),
+        zeta0=z0,
+        zeta_dot0=zeros,
+        zeta_r0=z0,
+        noise_zeta=zeros,
+        noise_zeta_dot=zeros,
+        noise_seed=jnp.asarray(0, jnp.uint32),
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Static settings of a closed-loop rollout (hashable: one compilation per config).
+
+    **Fields:**
+    - `case`: controller case 1-4 (Section 4).
+    - `duration`: simulated time, s (50).
+    - `dt`: fixed RK4 step, s; must divide `record_dt` (default 0.005; halving it changes
+      Table 5 by less than 5 %, see the README).
+    - `record_dt`: sampling period of the record, s (0.05, as the paper's N1 = 800).
+    - `clik_method`: "quaternion" (Eq. 10) or "euler" (Eq. 9).
+    - `sat_mode`: the ESO's sat, "paper" (Eq. 27 as printed) or "continuous" (NOTES.md).
+    - `smooth`: smooth surrogates of sign, sig and the 1-norm (for differentiation).
+    - `divergence_threshold`: a state component beyond this magnitude counts as diverged.
+    - `checkpoint`: rematerialise each record interval in the reverse pass (bounded memory
+      gradients of long rollouts).
+    """
+
+    case: int = 4
+    duration: float = 50.0
+    dt: float = 0.005
+    record_dt: float = 0.05
+    clik_method: str = "quaternion"
+    sat_mode: str = "paper"
+    smooth: bool = False
+    divergence_threshold: float = 1e6
+    checkpoint: bool = True
+
+    @property
+    def steps_per_record(self) -> int:
+        return int(round(self.record_dt / self.dt))
+
+    @property
+    def n_records(self) -> int:
+        """Samples at t = 0, record_dt, ..., duration."""
+        return int(round(self.duration / self.record_dt)) + 1
+
+
+def validate_config(cfg: SimConfig) -> SimConfig:
+    """Raise ``ValueError`` naming the bad field and its allowed range."""
+    from .._math import SAT_MODES
+    from ..control import CASES
+
+    if isinstance(cfg.case, bool) or cfg.case not in CASES:
+        raise ValueError(f"config.case = {cfg.case!r}: allowed values are {CASES}")
+    for name in ("duration", "dt", "record_dt", "divergence_threshold"):
+        v = getattr(cfg, name)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ValueError(f"config.{name} = {v!r}: allowed range is (0, inf)")
+    k = cfg.record_dt / cfg.dt
+    if abs(k - round(k)) > 1e-9 * k or round(k) < 1:
+        raise ValueError(f"config.dt = {cfg.dt!r}: must divide config.record_dt = {cfg.record_dt!r} into a whole number of steps")
+    m = cfg.duration / cfg.record_dt
+    if abs(m - round(m)) > 1e-9 * max(m, 1):
+        raise ValueError(f"config.duration = {cfg.duration!r}: must be a whole multiple of config.record_dt = {cfg.record_dt!r}")
+    if cfg.clik_method not in CLIK_METHODS:
+        raise ValueError(f"config.clik_method = {cfg.clik_method!r}: allowed values are {CLIK_METHODS}")
+    if cfg.sat_mode not in SAT_MODES:
+        raise ValueError(f"config.sat_mode = {cfg.sat_mode!r}: allowed values are {SAT_MODES}")
+    return cfg
+
+
+def validate_scenario(sc: Scenario) -> Scenario:
+    """Validate the parameters and the shapes of a (possibly batched) scenario."""
+    validate_params(sc.params)
+    n = sc.params.n_dof
+    for name in ("zeta0", "zeta_dot0", "zeta_r0", "noise_zeta", "noise_zeta_dot"):
+        x = getattr(sc, name)
+        if isinstance(x, jnp.ndarray) or isinstance(x, np.ndarray):
+            x = np.asarray(x)
+            if x.shape[-1:] != (n,):
+                raise ValueError(f"scenario.{name} has shape {x.shape}, expected (..., {n})")
+            if not np.all(np.isfinite(x)):
+                raise ValueError(f"scenario.{name}: must be finite")
+    for name in ("noise_zeta", "noise_zeta_dot"):
+        if np.any(np.asarray(getattr(sc, name)) < 0):
+            raise ValueError(f"scenario.{name}: allowed range is [0, inf)")
+    for name in ("amplitude", "omega", "phase"):
+        x = np.asarray(getattr(sc.disturbance, name))
+        if x.shape[-1:] != (n,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"scenario.disturbance.{name}: expected finite values of shape (..., {n}), got {x.shape}")
+    return sc
