@@ -11,3 +11,4 @@ from .scenario import (
     validate_config,
     validate_scenario,
 )
+from .metrics import EE_NAMES, TABLE_WINDOW, Metrics, chattering_index, compute_metrics, rms_window, settling_time

@@ -27,7 +27,6 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from .._integrators import rk4_step
 from ..control import ControlInputs, ControllerState, Gains, make_controller, validate_gains
 from ..dynamics._multibody import plant_terms
 from ..kinematics._clik import ClikGains, clik_acceleration, desired_pose
@@ -171,7 +170,7 @@ def closed_loop_rhs(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: Clik
     inputs = ControlInputs(e1=zeta_m - y.zeta_r, z1=zeta_dot_m - zr_dot, zeta_r_ddot=zr_ddot, F=F)
     u, c_dot, caux = ctrl.dynamics(gains, y.controller, inputs)
     tau_zeta = M_hat @ u
-    tru = plant_terms(p, y.zeta, y.zeta_dot, true_plant=True)
+    tru = plant_terms(scenario.plant_params, y.zeta, y.zeta_dot, true_plant=True)
     d_zeta = external_disturbance(scenario.disturbance, t)
     rhs = tau_zeta + M_hat @ d_zeta - tru.bias.total()  # tau_zeta,d = -M_hat d_zeta
     zeta_ddot = jnp.linalg.solve(tru.mass_matrix, rhs)
@@ -224,18 +223,29 @@ def _rollout(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: ClikGains) 
     def f(t, y, noise):
         return closed_loop_rhs(cfg, scenario, gains, clik, t, y, noise)
 
-    def guarded_step(carry, k1=None):
+    # RK4 as a scan over its four stages: the closed-loop vector field is traced once,
+    # which keeps compilation short; stage 1's diagnostics are the record's.
+    a_stage = jnp.asarray([0.0, 0.5, 0.5, 1.0], dtype)
+    b_stage = jnp.asarray([1.0, 2.0, 2.0, 1.0], dtype) / 6.0
+
+    def rk4_with_aux(t, y, noise):
+        def stage(c, ab):
+            k_prev, acc = c
+            a, b = ab
+            y_i = jax.tree_util.tree_map(lambda yi, ki: yi + (a * h) * ki, y, k_prev)
+            k, aux = f(t + a * h, y_i, noise)
+            acc = jax.tree_util.tree_map(lambda s_, ki: s_ + b * ki, acc, k)
+            return (k, acc), aux
+
+        zeros = jax.tree_util.tree_map(jnp.zeros_like, y)
+        (_, acc), aux = jax.lax.scan(stage, (zeros, zeros), (a_stage, b_stage))
+        y_new = jax.tree_util.tree_map(lambda yi, s_: yi + h * s_, y, acc)
+        return y_new, jax.tree_util.tree_map(lambda x: x[0], aux)
+
+    def guarded_step(carry, _):
         y, step, alive, fail_step, fail_idx = carry
         t = step.astype(dtype) * h
-        noise = noise_at(step)
-        fy = lambda t, y: f(t, y, noise)[0]
-        if k1 is None:
-            y_new = rk4_step(fy, t, y, h)
-        else:  # reuse the first stage computed for the record
-            k2 = fy(t + h / 2, jax.tree_util.tree_map(lambda a, b: a + h / 2 * b, y, k1))
-            k3 = fy(t + h / 2, jax.tree_util.tree_map(lambda a, b: a + h / 2 * b, y, k2))
-            k4 = fy(t + h, jax.tree_util.tree_map(lambda a, b: a + h * b, y, k3))
-            y_new = jax.tree_util.tree_map(lambda a, b, c, d, e: a + h / 6 * (b + 2 * c + 2 * d + e), y, k1, k2, k3, k4)
+        y_new, aux = rk4_with_aux(t, y, noise_at(step))
         flat, _ = ravel_pytree(y_new)
         bad = ~jnp.isfinite(flat) | (jnp.abs(flat) > thr)
         ok = ~jnp.any(bad)
@@ -243,15 +253,15 @@ def _rollout(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: ClikGains) 
         fail_step = jnp.where(newly, step + 1, fail_step)
         fail_idx = jnp.where(newly, jnp.argmax(bad).astype(jnp.int32), fail_idx)
         keep = alive & ok
-        y = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), y_new, y)
-        return (y, step + 1, keep, fail_step, fail_idx)
+        y_next = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), y_new, y)
+        return (y_next, step + 1, keep, fail_step, fail_idx), aux
 
     def record_interval(carry, _):
         y, step = carry[0], carry[1]
         t = step.astype(dtype) * h
-        noise = noise_at(step)
-        k1, aux = f(t, y, noise)
-        kin = forward_kinematics(p, y.zeta)
+        carry, auxs = jax.lax.scan(guarded_step, carry, None, length=k_steps)
+        aux = jax.tree_util.tree_map(lambda x: x[0], auxs)  # at the sample time t
+        kin = forward_kinematics(scenario.plant_params, y.zeta)
         x_E = jnp.concatenate([kin.p_E, euler_from_rotation(kin.I_R_E)])
         x_d = desired_pose(scenario.trajectory, t)
         rec = Record(
@@ -275,9 +285,6 @@ def _rollout(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: ClikGains) 
             sigma_min=jnp.linalg.svd(ee_jacobian(p, y.zeta_r), compute_uv=False)[-1],
             clik_error=aux["clik_error"],
         )
-        carry = guarded_step(carry, k1)
-        if k_steps > 1:
-            carry, _ = jax.lax.scan(lambda c, _: (guarded_step(c), None), carry, None, length=k_steps - 1)
         return carry, rec
 
     body = jax.checkpoint(record_interval) if cfg.checkpoint else record_interval

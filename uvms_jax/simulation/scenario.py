@@ -70,7 +70,11 @@ class Scenario:
     """One simulated world: the plant, the task, the disturbance and the initial state.
 
     **Fields:**
-    - `params`: `UVMSParams` (true plant = nominal model scaled by its uncertainty).
+    - `params`: `UVMSParams` of the controller's nominal model (the hats of Eq. 19) and of
+      the CLIKA.
+    - `plant_params`: `UVMSParams` of the true plant; its `uncertainty` scales M, C, D, G
+      (Eq. 17) and it sees the current. `paper_scenario` uses the same values as `params`;
+      a robustness sweep perturbs this one only (added masses, drag, ...).
     - `trajectory`: `TrajectoryParams` (Eq. 42).
     - `disturbance`: `DisturbanceParams`.
     - `zeta0`, `zeta_dot0`: initial state, (N,); zeta_r(0) = `zeta_r0` (NOTES.md: zeta(0)).
@@ -82,6 +86,7 @@ class Scenario:
     """
 
     params: UVMSParams
+    plant_params: UVMSParams
     trajectory: TrajectoryParams
     disturbance: DisturbanceParams
     zeta0: Any
@@ -105,6 +110,7 @@ def paper_scenario(params: UVMSParams | None = None, dtype=None) -> Scenario:
     zeros = jnp.zeros((n,), dt)
     return Scenario(
         params=p,
+        plant_params=p,
         trajectory=paper_trajectory(dt),
         disturbance=paper_disturbance(n, dt),
         zeta0=z0,
@@ -181,7 +187,10 @@ def validate_config(cfg: SimConfig) -> SimConfig:
 def validate_scenario(sc: Scenario) -> Scenario:
     """Validate the parameters and the shapes of a (possibly batched) scenario."""
     validate_params(sc.params)
+    validate_params(sc.plant_params)
     n = sc.params.n_dof
+    if (sc.plant_params.n_dof, sc.plant_params.vehicle_dofs) != (n, sc.params.vehicle_dofs):
+        raise ValueError("scenario.plant_params: must have the same degrees of freedom as scenario.params")
     for name in ("zeta0", "zeta_dot0", "zeta_r0", "noise_zeta", "noise_zeta_dot"):
         x = getattr(sc, name)
         if isinstance(x, jnp.ndarray) or isinstance(x, np.ndarray):
