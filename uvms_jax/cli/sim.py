@@ -50,7 +50,8 @@ def _fmt(v, width=10):
     return f"{v:>{width}.4g}"
 
 
-def print_tables(tables, paper, cases, out=sys.stdout):
+def print_tables(tables, paper, cases, out=None):
+    out = sys.stdout if out is None else out
     titles = {
         "table5": "Table 5: RMS end-effector errors over (10, 50] s (m, rad)",
         "table6": "Table 6: RMS body-frame inputs over (10, 50] s (N, N m)",

@@ -25,7 +25,7 @@ M, C, D and G of this nominal model by ``params.uncertainty``; the controller's 
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -42,6 +42,11 @@ __all__ = [
     "mass_matrix",
     "bias_forces",
     "dynamics_terms",
+    "KinematicTerms",
+    "kinematic_terms",
+    "terms_from_kinematics",
+    "scale_terms",
+    "model_and_plant_terms",
     "plant_terms",
     "forward_dynamics",
     "kinetic_energy",
@@ -99,12 +104,6 @@ def _safe_norm(x):
     sq = jnp.sum(x * x, -1)
     pos = sq > 0
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
-
-
-def _twists(params, zeta, zeta_dot):
-    kin = forward_kinematics(params, zeta)
-    I_R_b, J_b = body_jacobians(params, kin)
-    return J_b @ zeta_dot, (kin, I_R_b, J_b)
 
 
 def _masses(params, bm: BodyMasses):
@@ -165,6 +164,49 @@ def _restoring_wrenches(params, bm, I_R_b):
     return jnp.concatenate([W_veh[None], W_links], 0)
 
 
+class KinematicTerms(NamedTuple):
+    """One kinematics pass: frames, body Jacobians J_b (n+1, 6, N) and their time derivative
+    J_b_dot along zeta_dot (forward-mode AD), shared by every velocity-dependent term."""
+
+    kin: Any
+    I_R_b: jnp.ndarray
+    J_b: jnp.ndarray
+    J_b_dot: jnp.ndarray
+
+
+def kinematic_terms(params: UVMSParams, zeta, zeta_dot) -> KinematicTerms:
+    """Frames, body Jacobians and J_b_dot = dJ_b/dzeta . zeta_dot in one pass."""
+
+    def jac(z):
+        kin = forward_kinematics(params, z)
+        I_R_b, J_b = body_jacobians(params, kin)
+        return J_b, (kin, I_R_b)
+
+    J_b, J_b_dot, (kin, I_R_b) = jax.jvp(jac, (zeta,), (zeta_dot,), has_aux=True)
+    return KinematicTerms(kin, I_R_b, J_b, J_b_dot)
+
+
+def terms_from_kinematics(params: UVMSParams, kt: KinematicTerms, w, bm: BodyMasses | None = None) -> DynamicsTerms:
+    """M_zeta and the bias terms evaluated with generalised velocity `w` (Eq. 13 or 15).
+
+    The body Jacobians do not depend on the vehicle position, so J_b_dot along zeta_dot
+    applied to w = zeta_dot - v_c equals J_b_dot along w applied to w: one kinematics pass
+    serves both the nominal model (w = zeta_dot) and the plant in the current (Eq. 15).
+    """
+    bm = body_mass_matrices(params) if bm is None else bm
+    J_b = kt.J_b
+    V = J_b @ w
+    a_b = kt.J_b_dot @ w
+    Mb = _masses(params, bm)
+    M = jnp.einsum("kai,kab,kbj->ij", J_b, Mb, J_b)
+    MV = jnp.einsum("kab,kb->ka", Mb, V)
+    P_cor = jnp.einsum("kab,kb->ka", Mb, a_b) + _cross_star(V, MV)
+    # One projection J_b^T (...) for the three wrenches, kept apart for the BiasForces.
+    W = jnp.stack([P_cor, -_drag_wrenches(params, bm, V), -_restoring_wrenches(params, bm, kt.I_R_b)])
+    cor, dmp, rst = jnp.einsum("kai,cka->ci", J_b, W)
+    return DynamicsTerms(M, BiasForces(cor, dmp, rst))
+
+
 def dynamics_terms(params: UVMSParams, zeta, zeta_dot, *, current: bool = False) -> DynamicsTerms:
     """M_zeta and the bias terms of Eq. (13) (or Eq. 15 with ``current=True``) in one pass.
 
@@ -174,20 +216,32 @@ def dynamics_terms(params: UVMSParams, zeta, zeta_dot, *, current: bool = False)
 
     **Returns:** `DynamicsTerms` of the nominal model (no uncertainty scaling).
     """
-    zd = zeta_dot - current_velocity(params, zeta_dot.dtype) if current else zeta_dot
-    V, a_b, (kin, I_R_b, J_b) = jax.jvp(
-        lambda z: _twists(params, z, zd), (zeta,), (zd,), has_aux=True
+    kt = kinematic_terms(params, zeta, zeta_dot)
+    w = zeta_dot - current_velocity(params, zeta_dot.dtype) if current else zeta_dot
+    return terms_from_kinematics(params, kt, w)
+
+
+def scale_terms(params: UVMSParams, t: DynamicsTerms) -> DynamicsTerms:
+    """The true plant's terms from the nominal ones: M, C, D, G times the uncertainty scales
+    (Eq. 17, NOTES.md)."""
+    u = params.uncertainty
+    return DynamicsTerms(
+        u.mass * t.mass_matrix,
+        BiasForces(u.coriolis * t.bias.coriolis, u.damping * t.bias.damping, u.restoring * t.bias.restoring),
     )
-    # The aux output of jvp carries no tangent; `a_b` = J_b_dot zd.
-    bm = body_mass_matrices(params)
-    Mb = _masses(params, bm)
-    M = jnp.einsum("kai,kab,kbj->ij", J_b, Mb, J_b)
-    MV = jnp.einsum("kab,kb->ka", Mb, V)
-    P_cor = jnp.einsum("kab,kb->ka", Mb, a_b) + _cross_star(V, MV)
-    cor = jnp.einsum("kai,ka->i", J_b, P_cor)
-    dmp = -jnp.einsum("kai,ka->i", J_b, _drag_wrenches(params, bm, V))
-    rst = -jnp.einsum("kai,ka->i", J_b, _restoring_wrenches(params, bm, I_R_b))
-    return DynamicsTerms(M, BiasForces(cor, dmp, rst))
+
+
+def model_and_plant_terms(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot):
+    """The controller's nominal terms and the true plant's terms at the same state, from one
+    kinematics pass (the plant must share the model's kinematic parameters: DH table, base
+    pose and vehicle dofs).
+
+    **Returns:** ``(nominal, true)`` `DynamicsTerms`.
+    """
+    kt = kinematic_terms(model, zeta, zeta_dot)
+    nom = terms_from_kinematics(model, kt, zeta_dot)
+    tru = terms_from_kinematics(plant, kt, zeta_dot - current_velocity(plant, zeta_dot.dtype))
+    return nom, scale_terms(plant, tru)
 
 
 def bias_forces(params: UVMSParams, zeta, zeta_dot, *, current: bool = False) -> BiasForces:
@@ -207,12 +261,7 @@ def plant_terms(params: UVMSParams, zeta, zeta_dot, *, true_plant: bool = True) 
     """
     if not true_plant:
         return dynamics_terms(params, zeta, zeta_dot, current=False)
-    t = dynamics_terms(params, zeta, zeta_dot, current=True)
-    u = params.uncertainty
-    return DynamicsTerms(
-        u.mass * t.mass_matrix,
-        BiasForces(u.coriolis * t.bias.coriolis, u.damping * t.bias.damping, u.restoring * t.bias.restoring),
-    )
+    return scale_terms(params, dynamics_terms(params, zeta, zeta_dot, current=True))
 
 
 def forward_dynamics(params: UVMSParams, zeta, zeta_dot, tau_zeta, tau_disturbance=None, *, true_plant: bool = True):

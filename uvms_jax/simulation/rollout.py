@@ -28,7 +28,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from ..control import ControlInputs, ControllerState, Gains, make_controller, validate_gains
-from ..dynamics._multibody import plant_terms
+from ..dynamics._multibody import model_and_plant_terms, plant_terms
 from ..kinematics._clik import ClikGains, clik_acceleration, desired_pose
 from ..kinematics._forward import ee_jacobian, forward_kinematics, selection_matrix
 from ..kinematics._rotations import euler_from_rotation, j1, j2
@@ -164,13 +164,17 @@ def closed_loop_rhs(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: Clik
     zeta_m, zeta_dot_m = y.zeta, y.zeta_dot
     if noise is not None:
         zeta_m, zeta_dot_m = zeta_m + noise[0], zeta_dot_m + noise[1]
-    nom = plant_terms(p, zeta_m, zeta_dot_m, true_plant=False)
+    if noise is None:
+        # The controller measures the true state: one kinematics pass serves both models.
+        nom, tru = model_and_plant_terms(p, scenario.plant_params, y.zeta, y.zeta_dot)
+    else:
+        nom = plant_terms(p, zeta_m, zeta_dot_m, true_plant=False)
+        tru = plant_terms(scenario.plant_params, y.zeta, y.zeta_dot, true_plant=True)
     M_hat = nom.mass_matrix
     F = -jnp.linalg.solve(M_hat, nom.bias.total())
     inputs = ControlInputs(e1=zeta_m - y.zeta_r, z1=zeta_dot_m - zr_dot, zeta_r_ddot=zr_ddot, F=F)
     u, c_dot, caux = ctrl.dynamics(gains, y.controller, inputs)
     tau_zeta = M_hat @ u
-    tru = plant_terms(scenario.plant_params, y.zeta, y.zeta_dot, true_plant=True)
     d_zeta = external_disturbance(scenario.disturbance, t)
     rhs = tau_zeta + M_hat @ d_zeta - tru.bias.total()  # tau_zeta,d = -M_hat d_zeta
     zeta_ddot = jnp.linalg.solve(tru.mass_matrix, rhs)
@@ -207,7 +211,7 @@ def _rollout(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: ClikGains) 
     h = jnp.asarray(cfg.dt, dtype)
     k_steps = cfg.steps_per_record
     thr = jnp.asarray(cfg.divergence_threshold, dtype)
-    use_noise = True  # noise std may be zero; keeps one code path for batched scenarios
+    use_noise = cfg.measurement_noise
     key = jax.random.PRNGKey(scenario.noise_seed)
 
     def noise_at(step):
@@ -326,6 +330,6 @@ def rollout(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: ClikGains) -
     itself (for ``vmap``/``grad``); this wrapper validates its inputs first.
     """
     validate_config(cfg)
-    validate_scenario(scenario)
+    validate_scenario(scenario, cfg)
     validate_gains(gains, scenario.params.n_dof)
     return make_rollout(cfg)(scenario, gains, clik)

@@ -138,6 +138,10 @@ class SimConfig:
     - `divergence_threshold`: a state component beyond this magnitude counts as diverged.
     - `checkpoint`: rematerialise each record interval in the reverse pass (bounded memory
       gradients of long rollouts).
+    - `measurement_noise`: add the scenario's measurement noise to what the controller
+      sees. Off (default), the controller measures the true state and the model and the
+      plant share one kinematics pass (the plant must then have the model's DH table and
+      base pose; `validate_scenario` checks it).
     """
 
     case: int = 4
@@ -149,6 +153,7 @@ class SimConfig:
     smooth: bool = False
     divergence_threshold: float = 1e6
     checkpoint: bool = True
+    measurement_noise: bool = False
 
     @property
     def steps_per_record(self) -> int:
@@ -184,8 +189,11 @@ def validate_config(cfg: SimConfig) -> SimConfig:
     return cfg
 
 
-def validate_scenario(sc: Scenario) -> Scenario:
-    """Validate the parameters and the shapes of a (possibly batched) scenario."""
+def validate_scenario(sc: Scenario, cfg: SimConfig | None = None) -> Scenario:
+    """Validate the parameters and the shapes of a (possibly batched) scenario.
+
+    With `cfg` and ``cfg.measurement_noise`` off, also check that the plant shares the
+    model's kinematic parameters (the rollout then computes the kinematics once)."""
     validate_params(sc.params)
     validate_params(sc.plant_params)
     n = sc.params.n_dof
@@ -199,6 +207,14 @@ def validate_scenario(sc: Scenario) -> Scenario:
                 raise ValueError(f"scenario.{name} has shape {x.shape}, expected (..., {n})")
             if not np.all(np.isfinite(x)):
                 raise ValueError(f"scenario.{name}: must be finite")
+    if cfg is not None and not cfg.measurement_noise:
+        for name in ("alpha", "a", "d", "theta_offset", "base_position", "base_rpy", "tool_offset"):
+            a, b = getattr(sc.params.arm, name), getattr(sc.plant_params.arm, name)
+            if not np.array_equal(np.asarray(a), np.asarray(b)):
+                raise ValueError(
+                    f"scenario.plant_params.arm.{name} differs from scenario.params.arm.{name}: the plant "
+                    "must share the model's kinematics unless config.measurement_noise is on"
+                )
     for name in ("noise_zeta", "noise_zeta_dot"):
         if np.any(np.asarray(getattr(sc, name)) < 0):
             raise ValueError(f"scenario.{name}: allowed range is [0, inf)")

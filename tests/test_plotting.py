@@ -1,0 +1,106 @@
+"""The figure writer: file names, adaptive grids, no matplotlib at ``import uvms_jax``."""
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from uvms_jax.plotting import FIGURE_FILES, fig_disturbance, fig_vehicle_pose, plot_all
+
+DOF_10 = ("x", "y", "z", "psi", "q1", "q2", "q3", "q4", "q5", "q6")
+DOF_12 = ("x", "y", "z", "phi", "theta", "psi", "q1", "q2", "q3", "q4", "q5", "q6")
+
+
+def synthetic_record(n, case, *, seed=0, duration=50.0, dt=0.05):
+    """Sinusoids with decaying offsets and a little noise, shaped like a rollout record."""
+    rng = np.random.default_rng(seed + case)
+    t = np.arange(0.0, duration + dt / 2, dt)
+    T = t.size
+    decay = np.exp(-t / (2.0 + case))[:, None]
+    x_d = np.stack([0.5 * np.sin(0.1 * t), 0.5 * np.cos(0.1 * t), 0.2 + 0.01 * t] + [0.1 * np.sin(0.05 * t)] * 3, axis=1)
+    x_E = x_d + 0.3 * decay + 1e-3 / case * rng.standard_normal((T, 6))
+    w = 0.05 * (1 + np.arange(n))[None, :]
+    zeta_r = np.sin(w * t[:, None])
+    zeta = zeta_r + 0.2 * decay + 1e-3 / case * rng.standard_normal((T, n))
+    d = np.cos(w * t[:, None])
+    return {
+        "t": t,
+        "x_d": x_d,
+        "x_E": x_E,
+        "e_E": x_E - x_d,
+        "zeta": zeta,
+        "zeta_dot": np.gradient(zeta, dt, axis=0),
+        "zeta_r": zeta_r,
+        "zeta_r_dot": np.gradient(zeta_r, dt, axis=0),
+        "tau": 10.0 * np.sin(2 * w * t[:, None]) + rng.standard_normal((T, n)),
+        "d": d,
+        "d_hat": d * (1.0 - decay) + 1e-2 * rng.standard_normal((T, n)),
+        "s": 0.1 * decay * np.ones((T, n)),
+        "delta_hat": 0.01 * case * (1.0 - np.exp(-t)),
+        "chi_hat": np.broadcast_to((1.0 - decay)[:, :, None], (T, 2 * n, n)) * (case >= 3),
+        "sigma_min": 0.3 + 0.05 * np.sin(0.2 * t),
+    }
+
+
+@pytest.mark.parametrize("dof_names", [DOF_10, DOF_12], ids=["N10", "N12"])
+def test_plot_all_writes_every_figure(tmp_path, dof_names):
+    records = {c: synthetic_record(len(dof_names), c) for c in (1, 4)}
+    out = tmp_path / "figs" / "nested"  # created by plot_all
+    # CPU time of this process, so that other jobs sharing the machine do not count.
+    t0 = time.process_time()
+    paths = plot_all(records, out, dof_names=dof_names, dpi=80)
+    elapsed = time.process_time() - t0
+    assert [p.name for p in paths] == list(FIGURE_FILES)
+    for p in paths:
+        assert p.parent == out
+        data = p.read_bytes()
+        assert len(data) > 5000 and data[:8] == b"\x89PNG\r\n\x1a\n", p.name
+    assert elapsed < 20.0, f"plot_all took {elapsed:.1f} s of CPU time"
+    # No pyplot figure manager was used, so nothing stays open.
+    if "matplotlib.pyplot" in sys.modules:
+        assert sys.modules["matplotlib.pyplot"].get_fignums() == []
+
+
+def test_grids_adapt_to_the_coordinates():
+    records = {4: synthetic_record(12, 4)}
+    assert len(fig_vehicle_pose(records, dof_names=DOF_12).axes) == 6
+    assert len(fig_vehicle_pose({4: synthetic_record(10, 4)}, dof_names=DOF_10).axes) == 4
+    assert len(fig_disturbance(records, dof_names=DOF_12).axes) == 12
+
+
+def test_disturbance_figure_uses_highest_case():
+    records = {c: synthetic_record(10, c) for c in (1, 2)}
+    fig = fig_disturbance(records, dof_names=DOF_10)
+    assert "Case 2" in fig.get_suptitle()
+
+
+def test_joint_figures_skipped_without_joints(tmp_path):
+    names = ("x", "y", "z", "psi")
+    paths = plot_all({3: synthetic_record(4, 3)}, tmp_path, dof_names=names, dpi=60)
+    written = {p.name for p in paths}
+    assert "figS_joint_error.png" not in written and "figS_joint_torque.png" not in written
+    assert "fig22_25_vehicle_error.png" in written
+
+
+def test_wrong_width_is_reported(tmp_path):
+    with pytest.raises(ValueError, match="dof_names"):
+        plot_all({1: synthetic_record(10, 1)}, tmp_path, dof_names=DOF_12)
+
+
+def test_import_uvms_jax_does_not_import_matplotlib():
+    code = "import sys, uvms_jax; print(any(m == 'matplotlib' or m.startswith('matplotlib.') for m in sys.modules))"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "False"
+
+
+def test_per_case_references_are_drawn_per_case():
+    records = {c: synthetic_record(10, c) for c in (2, 3)}
+    records[3]["zeta_r"] = records[3]["zeta_r"] + 0.1
+    fig = fig_vehicle_pose(records, dof_names=DOF_10)
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert labels[:2] == ["Case 2 (PID-SMC-ESO)", "Case 3 (PID-SMC-ESO-FPI)"]
+    assert "per case" in labels[-1]
+    assert len(fig.axes[0].lines) == 4  # two actual, two references
