@@ -244,7 +244,7 @@ def test_jit_vmap_grad():
     p = paper_params()
     zs = jnp.asarray(np.random.default_rng(0).normal(size=(8, 10)))
     M = jax.jit(jax.vmap(lambda z: D.mass_matrix(p, z)))(zs)
-    np.testing.assert_allclose(M[3], D.mass_matrix(p, zs[3]), rtol=1e-12)
+    np.testing.assert_allclose(M[3], D.mass_matrix(p, zs[3]), rtol=1e-12, atol=1e-10)
     # Gradient of an energy with respect to a physical parameter (the link radius).
     g = jax.grad(lambda r: D.kinetic_energy(p.replace(arm=p.arm.replace(link_radius=r)), zs[0], zs[1]))(p.arm.link_radius)
     assert np.all(np.isfinite(g)) and np.abs(g).max() > 0

@@ -30,7 +30,7 @@ def build_parser():
     ap = argparse.ArgumentParser(prog="uvms-sim", description=__doc__.split("\n\n")[0])
     ap.add_argument("--cases", type=int, nargs="+", default=[1, 2, 3, 4], help="controller cases to run (1-4)")
     ap.add_argument("--duration", type=float, default=None, help="simulated time, s (default 50)")
-    ap.add_argument("--dt", type=float, default=None, help="RK4 step, s (default 0.005; must divide 0.05)")
+    ap.add_argument("--dt", type=float, default=None, help="RK4 step, s (default 0.0025; must divide 0.05)")
     ap.add_argument("--precision", choices=PRECISIONS, default="float64")
     ap.add_argument("--config", type=Path, default=None, help="TOML file overriding parameters, gains, trajectory, ...")
     ap.add_argument("--out", type=Path, default=Path("uvms_out"), help="output folder (default ./uvms_out)")

@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._linalg import einsum, mv
 from .._params import VEHICLE_DOF_NAMES, UVMSParams
 from ..kinematics._forward import body_jacobians, forward_kinematics
 from ._bodies import BodyMasses, body_mass_matrices, link_geometry, segment_points
@@ -195,15 +196,16 @@ def terms_from_kinematics(params: UVMSParams, kt: KinematicTerms, w, bm: BodyMas
     """
     bm = body_mass_matrices(params) if bm is None else bm
     J_b = kt.J_b
-    V = J_b @ w
-    a_b = kt.J_b_dot @ w
+    V = mv(J_b, w)
+    a_b = mv(kt.J_b_dot, w)
     Mb = _masses(params, bm)
-    M = jnp.einsum("kai,kab,kbj->ij", J_b, Mb, J_b)
-    MV = jnp.einsum("kab,kb->ka", Mb, V)
-    P_cor = jnp.einsum("kab,kb->ka", Mb, a_b) + _cross_star(V, MV)
+    MJ = einsum("kab,kbj->kaj", Mb, J_b)
+    M = einsum("kai,kaj->ij", J_b, MJ)
+    MV = mv(Mb, V)
+    P_cor = mv(Mb, a_b) + _cross_star(V, MV)
     # One projection J_b^T (...) for the three wrenches, kept apart for the BiasForces.
     W = jnp.stack([P_cor, -_drag_wrenches(params, bm, V), -_restoring_wrenches(params, bm, kt.I_R_b)])
-    cor, dmp, rst = jnp.einsum("kai,cka->ci", J_b, W)
+    cor, dmp, rst = einsum("kai,cka->ci", J_b, W)
     return DynamicsTerms(M, BiasForces(cor, dmp, rst))
 
 

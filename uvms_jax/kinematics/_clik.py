@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._linalg import mm, mv
 from .._params import UVMSParams, _pytree
 from ._forward import ee_jacobian, ee_jacobian_euler, ee_pose, forward_kinematics, selection_matrix
 from ._rotations import euler_from_rotation, j3, quat_from_euler, quat_from_rotation, quaternion_error
@@ -78,7 +79,7 @@ def desired_rates(traj: TrajectoryParams, t):
     """
     t = jnp.asarray(t, traj.offset.dtype)
     x_d, x_d_dot = jax.jvp(lambda s: desired_pose(traj, s), (t,), (jnp.ones_like(t),))
-    w_d = j3(x_d[3:]) @ x_d_dot[3:]
+    w_d = mv(j3(x_d[3:]), x_d_dot[3:])
     return x_d, x_d_dot, jnp.concatenate([x_d_dot[:3], w_d])
 
 
@@ -102,7 +103,7 @@ def paper_clik_gains(dtype=None) -> ClikGains:
 
 def damped_pinv(J, damping=0.0):
     """Right pseudo-inverse J^T (J J^T + lambda^2 I)^-1 (Eq. 8's J^+ for lambda = 0)."""
-    JJt = J @ J.T + (damping**2) * jnp.eye(J.shape[0], dtype=J.dtype)
+    JJt = mm(J, J.T) + (damping**2) * jnp.eye(J.shape[0], dtype=J.dtype)
     return jnp.linalg.solve(JJt, J).T
 
 
@@ -125,14 +126,16 @@ def clik_velocity(params: UVMSParams, gains: ClikGains, zeta_r, x_d, x_d_dot, *,
         e_p = kin.p_E - x_d[:3]
         e_o = quaternion_error(quat_from_rotation(kin.I_R_E), quat_from_euler(x_d[3:]))
         e = jnp.concatenate([e_p, e_o])
-        v = jnp.concatenate([x_d_dot[:3], j3(x_d[3:]) @ x_d_dot[3:]])
+        v = jnp.concatenate([x_d_dot[:3], mv(j3(x_d[3:]), x_d_dot[3:])])
     elif method == "euler":
         J = ee_jacobian_euler(params, zeta_r)
         e = ee_pose(params, zeta_r) - x_d
         v = x_d_dot
     else:
         raise ValueError(f"method = {method!r}: allowed values are {CLIK_METHODS}")
-    return damped_pinv(J, gains.damping) @ (v - K * e), e
+    # J^+ r = J^T (J J^T + lambda^2 I)^-1 r: one 6x6 solve of a vector.
+    JJt = mm(J, J.T) + (gains.damping**2) * jnp.eye(6, dtype=J.dtype)
+    return mv(J.T, jnp.linalg.solve(JJt, v - K * e)), e
 
 
 def clik_acceleration(params: UVMSParams, gains: ClikGains, traj: TrajectoryParams, zeta_r, t, *, method: str = "quaternion"):

@@ -17,10 +17,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._params import VEHICLE_DOF_NAMES, ArmParams, UVMSParams
+from .._linalg import einsum, mm, mv
 from ._rotations import euler_from_rotation, j2, j3, rzyx, smtrx
 
 __all__ = [
     "selection_matrix",
+    "select_columns",
     "eta_from_zeta",
     "dh_transform",
     "arm_forward_kinematics",
@@ -51,8 +53,21 @@ def selection_matrix(params: UVMSParams) -> np.ndarray:
 def eta_from_zeta(params: UVMSParams, zeta):
     """Split ``zeta`` into the full vehicle pose eta (6,) and the joint angles q (n,)."""
     zeta = jnp.asarray(zeta)
-    full = jnp.asarray(selection_matrix(params), zeta.dtype) @ zeta
-    return full[:6], full[6:]
+    zero = jnp.zeros((), zeta.dtype)
+    dofs = list(params.vehicle_dofs)
+    eta = jnp.stack([zeta[dofs.index(n)] if n in dofs else zero for n in VEHICLE_DOF_NAMES])
+    return eta, zeta[params.n_vehicle :]
+
+
+def select_columns(params: UVMSParams, J):
+    """J (..., 6 + n) -> J E (..., N): keep the columns of the free coordinates (static)."""
+    cols = [VEHICLE_DOF_NAMES.index(n) for n in params.vehicle_dofs]
+    runs, start = [], cols[0]
+    for a, b in zip(cols, cols[1:] + [None]):
+        if b != a + 1:
+            runs.append(J[..., start : a + 1])
+            start = b
+    return jnp.concatenate(runs + [J[..., 6:]], -1)
 
 
 def dh_transform(alpha, a, d, theta):
@@ -94,20 +109,38 @@ class ArmKinematics(NamedTuple):
 def arm_forward_kinematics(arm: ArmParams, q) -> ArmKinematics:
     """Frames of the modified DH chain in the vehicle frame (Appendix A, Eq. A1).
 
+    All n DH transforms are built at once as 4x4 homogeneous matrices; the chain is then
+    n small matrix products (few operations per call: this sits on the hot path).
+
     **Arguments:** `arm`: `ArmParams`; `q`: joint angles, shape (n,).
     **Returns:** `ArmKinematics`.
     """
-    R = rzyx(arm.base_rpy)
-    p = jnp.asarray(arm.base_position)
-    Rs, ps = [], []
-    for i in range(arm.n_joints):
-        Ri, pi = dh_transform(arm.alpha[i], arm.a[i], arm.d[i], q[i] + arm.theta_offset[i])
-        p = p + R @ pi
-        R = R @ Ri
-        Rs.append(R)
-        ps.append(p)
-    R_all, p_all = jnp.stack(Rs), jnp.stack(ps)
-    return ArmKinematics(R=R_all, p=p_all, p_ee=p + R @ arm.tool_offset, R_ee=R)
+    n = arm.n_joints
+    alpha, a, d = jnp.asarray(arm.alpha), jnp.asarray(arm.a), jnp.asarray(arm.d)
+    theta = q + arm.theta_offset
+    ca, sa = jnp.cos(alpha), jnp.sin(alpha)
+    ct, st = jnp.cos(theta), jnp.sin(theta)
+    z, o = jnp.zeros_like(ct), jnp.ones_like(ct)
+    T = jnp.stack(
+        [
+            jnp.stack([ct, -st, z, a], -1),
+            jnp.stack([st * ca, ct * ca, -sa, -sa * d], -1),
+            jnp.stack([st * sa, ct * sa, ca, ca * d], -1),
+            jnp.stack([z, z, z, o], -1),
+        ],
+        -2,
+    )  # (n, 4, 4): {i-1}_T_i
+    base = jnp.eye(4, dtype=T.dtype)
+    base = base.at[:3, :3].set(rzyx(arm.base_rpy)).at[:3, 3].set(arm.base_position)
+    Ts = []
+    acc = base
+    for i in range(n):
+        acc = mm(acc, T[i])
+        Ts.append(acc)
+    Ts = jnp.stack(Ts)
+    R_all, p_all = Ts[:, :3, :3], Ts[:, :3, 3]
+    R_n = R_all[-1]
+    return ArmKinematics(R=R_all, p=p_all, p_ee=p_all[-1] + mv(R_n, arm.tool_offset), R_ee=R_n)
 
 
 class UVMSKinematics(NamedTuple):
@@ -139,8 +172,8 @@ def forward_kinematics(params: UVMSParams, zeta) -> UVMSKinematics:
     eta, q = eta_from_zeta(params, zeta)
     I_R_v = rzyx(eta[3:])
     ak = arm_forward_kinematics(params.arm, q)
-    I_R_i = jnp.einsum("ab,ibc->iac", I_R_v, ak.R)
-    I_p_i = eta[:3] + ak.p @ I_R_v.T
+    I_R_i = einsum("ab,ibc->iac", I_R_v, ak.R)
+    I_p_i = eta[:3] + mv(I_R_v, ak.p)
     return UVMSKinematics(
         eta=eta,
         q=q,
@@ -148,8 +181,8 @@ def forward_kinematics(params: UVMSParams, zeta) -> UVMSKinematics:
         arm=ak,
         I_R_i=I_R_i,
         I_p_i=I_p_i,
-        p_E=eta[:3] + I_R_v @ ak.p_ee,
-        I_R_E=I_R_v @ ak.R_ee,
+        p_E=eta[:3] + mv(I_R_v, ak.p_ee),
+        I_R_E=mm(I_R_v, ak.R_ee),
     )
 
 
@@ -183,12 +216,12 @@ def _full_jacobians(kin: UVMSKinematics, points_v, upto):
     lin_v = jnp.cross(z_v[None, :, :], points_v[:, None, :] - o_v[None, :, :])  # (B, n, 3)
     lin_v = lin_v * mask[:, :, None]
     ang_v = z_v[None, :, :] * mask[:, :, None]
-    lin_q = jnp.einsum("ab,knb->kan", I_R_v, lin_v)
-    ang_q = jnp.einsum("ab,knb->kan", I_R_v, ang_v)
+    lin_q = einsum("ab,knb->kan", I_R_v, lin_v)
+    ang_q = einsum("ab,knb->kan", I_R_v, ang_v)
     B = points_v.shape[0]
     eye = jnp.broadcast_to(jnp.eye(3, dtype=J3.dtype), (B, 3, 3))
     # Vehicle columns (A8, A9): [I, -S(I_R_v v_p) J3] and [0, J3].
-    lin_eta2 = -smtrx(points_v @ I_R_v.T) @ J3
+    lin_eta2 = -mm(smtrx(mv(I_R_v, points_v)), J3)
     J_v = jnp.concatenate([eye, lin_eta2, lin_q], -1)
     J_w = jnp.concatenate([jnp.zeros_like(eye), jnp.broadcast_to(J3, (B, 3, 3)), ang_q], -1)
     return J_v, J_w
@@ -207,7 +240,7 @@ def ee_jacobian(params: UVMSParams, zeta, kin: UVMSKinematics | None = None):
     n = params.n_joints
     J_v, J_w = _full_jacobians(kin, kin.arm.p_ee[None, :], [n - 1])
     J = jnp.concatenate([J_v[0], J_w[0]], 0)
-    return J @ jnp.asarray(selection_matrix(params), J.dtype)
+    return select_columns(params, J)
 
 
 def ee_jacobian_euler(params: UVMSParams, zeta):
@@ -238,6 +271,6 @@ def body_jacobians(params: UVMSParams, kin: UVMSKinematics):
     J_v, J_w = _full_jacobians(kin, pts, np.arange(-1, n))
     I_R_b = jnp.concatenate([kin.I_R_v[None], kin.I_R_i], 0)
     J = jnp.concatenate(
-        [jnp.einsum("kba,kbn->kan", I_R_b, J_v), jnp.einsum("kba,kbn->kan", I_R_b, J_w)], 1
+        [einsum("kba,kbn->kan", I_R_b, J_v), einsum("kba,kbn->kan", I_R_b, J_w)], 1
     )
-    return I_R_b, J @ jnp.asarray(selection_matrix(params), J.dtype)
+    return I_R_b, select_columns(params, J)

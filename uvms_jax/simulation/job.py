@@ -90,7 +90,7 @@ class SimJob:
         params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
         base = dict(
             duration=float(duration if duration is not None else sim.get("duration", 50.0)),
-            dt=float(dt if dt is not None else sim.get("dt", 0.005)),
+            dt=float(dt if dt is not None else sim.get("dt", SimConfig.dt)),
             record_dt=float(sim.get("record_dt", 0.05)),
             clik_method=str(clik or sim.get("clik_method", "quaternion")),
             sat_mode=str(sat or sim.get("sat_mode", "paper")),

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
+from .._linalg import mv
 from ..control import ControlInputs, ControllerState, Gains, make_controller, validate_gains
 from ..dynamics._multibody import model_and_plant_terms, plant_terms
 from ..kinematics._clik import ClikGains, clik_acceleration, desired_pose
@@ -174,9 +175,9 @@ def closed_loop_rhs(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: Clik
     F = -jnp.linalg.solve(M_hat, nom.bias.total())
     inputs = ControlInputs(e1=zeta_m - y.zeta_r, z1=zeta_dot_m - zr_dot, zeta_r_ddot=zr_ddot, F=F)
     u, c_dot, caux = ctrl.dynamics(gains, y.controller, inputs)
-    tau_zeta = M_hat @ u
+    tau_zeta = mv(M_hat, u)
     d_zeta = external_disturbance(scenario.disturbance, t)
-    rhs = tau_zeta + M_hat @ d_zeta - tru.bias.total()  # tau_zeta,d = -M_hat d_zeta
+    rhs = tau_zeta + mv(M_hat, d_zeta) - tru.bias.total()  # tau_zeta,d = -M_hat d_zeta
     zeta_ddot = jnp.linalg.solve(tru.mass_matrix, rhs)
     y_dot = SimState(zeta=y.zeta_dot, zeta_dot=zeta_ddot, zeta_r=zr_dot, controller=c_dot)
     aux = dict(

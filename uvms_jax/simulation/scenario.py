@@ -129,8 +129,9 @@ class SimConfig:
     **Fields:**
     - `case`: controller case 1-4 (Section 4).
     - `duration`: simulated time, s (50).
-    - `dt`: fixed RK4 step, s; must divide `record_dt` (default 0.005; halving it changes
-      Table 5 by less than 5 %, see the README).
+    - `dt`: fixed RK4 step, s; must divide `record_dt` (default 0.0025: halving it changes
+      every Table 5 entry by less than 5 %, while at 0.005 s two entries move by 5.0-5.3 %;
+      see the README).
     - `record_dt`: sampling period of the record, s (0.05, as the paper's N1 = 800).
     - `clik_method`: "quaternion" (Eq. 10) or "euler" (Eq. 9).
     - `sat_mode`: the ESO's sat, "paper" (Eq. 27 as printed) or "continuous" (NOTES.md).
@@ -146,7 +147,7 @@ class SimConfig:
 
     case: int = 4
     duration: float = 50.0
-    dt: float = 0.005
+    dt: float = 0.0025
     record_dt: float = 0.05
     clik_method: str = "quaternion"
     sat_mode: str = "paper"
