@@ -50,12 +50,13 @@ def _fmt(v, width=10):
     return f"{v:>{width}.4g}"
 
 
-def print_tables(tables, paper, cases, out=None):
+def print_tables(tables, paper, cases, out=None, t_end=50.0):
     out = sys.stdout if out is None else out
+    w = f"(10, {min(t_end, 50.0):g}] s"
     titles = {
-        "table5": "Table 5: RMS end-effector errors over (10, 50] s (m, rad)",
-        "table6": "Table 6: RMS body-frame inputs over (10, 50] s (N, N m)",
-        "table7": "Table 7: RMS disturbance estimation errors over (10, 50] s (m/s^2, rad/s^2)",
+        "table5": f"Table 5: RMS end-effector errors over {w} (m, rad)",
+        "table6": f"Table 6: RMS body-frame inputs over {w} (N, N m)",
+        "table7": f"Table 7: RMS disturbance estimation errors over {w} (m/s^2, rad/s^2)",
     }
     for key, title in titles.items():
         print(f"\n{title}; ours | paper", file=out)
@@ -96,7 +97,7 @@ def main(argv=None) -> int:
     result = run_job(job, args.out, force=args.force, figures=not args.no_figures, log=print)
     from ..simulation.paper_values import PAPER_TABLES
 
-    print_tables(result["tables"], PAPER_TABLES, job.cases)
+    print_tables(result["tables"], PAPER_TABLES, job.cases, t_end=job.configs[job.cases[0]].duration)
     for c, info in result["diverged"].items():
         print(f"\n{c} DIVERGED at t = {info['time']:.3f} s: {info['state']} left the finite range "
               f"(|x| <= {info['threshold']:g}); its table entries are omitted.")

@@ -167,6 +167,8 @@ def solve_ik(params: UVMSParams, x_target, q_guess, vehicle=None, *, iters: int 
     coordinates of zeta (default zeros). **Returns:** zeta (N,) as a NumPy array.
     """
     nv = params.n_vehicle
+    eps = float(jnp.finfo(jnp.asarray(params.arm.d).dtype).eps)
+    tol = max(tol, 10 * eps)
     zv = np.zeros(nv) if vehicle is None else np.asarray(vehicle, float)
     q = np.asarray(q_guess, float).copy()
     x_target = np.asarray(x_target, float)
@@ -180,6 +182,6 @@ def solve_ik(params: UVMSParams, x_target, q_guess, vehicle=None, *, iters: int 
         q = q - np.linalg.lstsq(J, err, rcond=None)[0]
     z = np.concatenate([zv, q])
     err = np.asarray(ee_pose(params, z)) - x_target
-    if np.max(np.abs(err)) > 1e-8:
+    if np.max(np.abs(err)) > max(1e-8, 1e3 * eps):
         raise ValueError(f"solve_ik: no solution near q_guess (pose error {np.max(np.abs(err)):.3g})")
     return z
