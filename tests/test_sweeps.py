@@ -1,0 +1,277 @@
+"""Monte Carlo sweeps (issue 4): sampling, divergence isolation, sharding, resume, CLI.
+
+Short horizons (2 s at dt = 0.01 s) and XLA's fast-compile options keep this file quick;
+three compiled rollouts are shared: sharded over the 4 forced CPU devices with chunks of 4
+(the module-scoped reference sweep and most tests), unsharded with chunks of 1, and (slow)
+sharded with chunks of 8.
+"""
+
+import csv
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+try:
+    import sweeps  # noqa: F401
+except ImportError:  # an editable install made before sweeps/ existed maps uvms_jax only
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import sweeps
+from sweeps import Sweep, SweepDistributions, load_distributions, run_sweep, sample_scenarios, validate_distributions
+from sweeps.cli import main as sweep_main
+from sweeps.run import chunk_data, chunk_path, per_scenario_columns, summarize
+from uvms_jax.simulation import paper_scenario, state_names
+
+DUR, DT = 2.0, 0.01
+COMMON = dict(cases=(4,), duration=DUR, dt=DT, fast_compile=True)
+N, CHUNK = 10, 4  # 3 chunks, the last padded with 2 extra scenarios
+
+pytestmark = pytest.mark.skipif(len(jax.devices()) != 4, reason="needs the 4 forced CPU devices of conftest.py")
+
+
+@pytest.fixture(scope="module")
+def base():
+    return paper_scenario()
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """An uninterrupted sharded sweep: N scenarios of case 4 in chunks of 4."""
+    out = tmp_path_factory.mktemp("ref")
+    res = run_sweep(out=out, n=N, chunk=CHUNK, seed=7, figures=False, progress=False, **COMMON)
+    assert res["complete"] and len(res["computed"]) == 3
+    return res
+
+
+def _columns(res):
+    return res["per_scenario"][4]
+
+
+def _assert_same_columns(a, b, rtol=0.0):
+    assert a.keys() == b.keys()
+    for k in a:
+        if a[k].dtype == object or a[k].dtype == bool or np.issubdtype(a[k].dtype, np.integer):
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+        else:
+            np.testing.assert_allclose(a[k], b[k], rtol=rtol, atol=0, equal_nan=True, err_msg=k)
+
+
+# ------------------------------------------------------------------------------ sampling
+def test_defaults_file_matches_dataclass():
+    assert load_distributions() == SweepDistributions()
+
+
+def test_sampling_is_per_index_and_plant_only(base):
+    dist = load_distributions()
+    key = jax.random.key(3)
+    f, full = sweeps.sample_with_factors(key, np.arange(8), base, dist)
+    part = sample_scenarios(key, None, base, dist, indices=jnp.arange(4, 8))
+    for a, b in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(part)):
+        assert a.shape[0] == 8
+        np.testing.assert_array_equal(np.asarray(a)[4:], np.asarray(b))
+    # the controller's nominal model is untouched; the plant varies within the bounds
+    for a, b in zip(jax.tree_util.tree_leaves(full.params), jax.tree_util.tree_leaves(base.params)):
+        np.testing.assert_array_equal(np.asarray(a), np.broadcast_to(np.asarray(b), np.shape(a)))
+    speed = np.linalg.norm(np.asarray(full.plant_params.fluid_params.current), axis=-1)
+    np.testing.assert_allclose(speed, np.asarray(f.current_speed), rtol=1e-12)
+    assert np.all(np.asarray(full.plant_params.fluid_params.current)[:, 2] == 0)
+    assert np.all((0.0 <= speed) & (speed <= 0.3))
+    unc = np.asarray(full.plant_params.uncertainty.mass)
+    assert np.all((0.7 <= unc) & (unc <= 1.3)) and np.ptp(unc) > 0
+    am = np.asarray(full.plant_params.vehicle.added_mass) / np.asarray(base.plant_params.vehicle.added_mass)
+    assert np.all((0.7 <= am) & (am <= 1.3)) and np.ptp(am, axis=1).min() > 0  # independent per term
+    dr = np.asarray(full.plant_params.fluid_params.drag_coefficient) / float(base.plant_params.fluid_params.drag_coefficient)
+    np.testing.assert_allclose(dr, np.asarray(f.drag_scale)[:, 12], rtol=1e-12)
+    amp = np.asarray(full.disturbance.amplitude) / np.asarray(base.disturbance.amplitude)
+    np.testing.assert_allclose(amp, np.asarray(f.amplitude_scale), rtol=1e-12)
+    off = np.asarray(full.zeta0 - base.zeta0)
+    assert np.all(np.abs(off) <= 0.05) and np.all(np.asarray(full.zeta_r0) == np.asarray(base.zeta_r0))
+    assert len(set(np.asarray(full.noise_seed).tolist())) == 8
+    init = sample_scenarios(key, None, base, dist.replace(zeta_r0="initial", noise_zeta=1e-3), indices=jnp.arange(4))
+    np.testing.assert_array_equal(np.asarray(init.zeta_r0), np.asarray(init.zeta0))
+    np.testing.assert_array_equal(np.asarray(init.zeta0), np.asarray(full.zeta0)[:4])
+    assert np.all(np.asarray(init.noise_zeta) == 1e-3) and np.all(np.asarray(full.noise_zeta) == 0)
+    other = sample_scenarios(jax.random.key(4), None, base, dist, indices=jnp.arange(4, 8))
+    assert not np.allclose(np.asarray(other.zeta0), np.asarray(part.zeta0))
+
+
+# ------------------------------------------------------------------------------ bad input
+@pytest.mark.parametrize(
+    "override, match",
+    [
+        (dict(current_speed=(0.3, 0.1)), r"distributions\.current_speed.*low must be <= high"),
+        (dict(current_speed=(-0.1, 0.1)), r"distributions\.current_speed.*\[0, inf\)"),
+        (dict(uncertainty_mass=(0.0, 1.3)), r"distributions\.uncertainty_mass.*\(0, inf\)"),
+        (dict(drag_scale=(-0.5, 1.5)), r"distributions\.drag_scale.*positive"),
+        (dict(noise_zeta=-0.01), r"distributions\.noise_zeta.*\[0, inf\)"),
+        (dict(zeta0_joint_offset=(0.0, math.inf)), r"distributions\.zeta0_joint_offset.*finite"),
+        (dict(zeta_r0="ik"), r"distributions\.zeta_r0.*nominal"),
+    ],
+)
+def test_invalid_distributions(override, match):
+    with pytest.raises(ValueError, match=match):
+        validate_distributions(SweepDistributions().replace(**override))
+
+
+def test_bad_input_before_compilation(tmp_path, monkeypatch, capsys):
+    def no_compile(*a, **k):
+        raise AssertionError("compiled before validating")
+
+    monkeypatch.setattr(sweeps.run, "batched_rollout", no_compile)
+    for kw, match in [
+        (dict(n=0), r"n = 0.*\[1, inf\)"),
+        (dict(n=-3), r"n = -3"),
+        (dict(n=2.5), r"n = 2\.5"),
+        (dict(n=4, cases=(4, 5)), r"cases: 5 is not a case"),
+        (dict(n=4, chunk=6), r"chunk = 6: must be a multiple of the 4 devices"),
+        (dict(n=4, duration=-1.0), r"duration = -1\.0"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            run_sweep(out=tmp_path / "x", **{**COMMON, **kw})
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[distributions]\ndisturbance_omega_scale = [0.0, 1.2]\n")
+    with pytest.raises(ValueError, match=r"disturbance_omega_scale.*\(0, inf\)"):
+        Sweep.from_args(4, distributions=bad, **COMMON)
+    unknown = tmp_path / "unknown.toml"
+    unknown.write_text("[distributions]\ncurrent_sped = [0.0, 0.2]\n")
+    with pytest.raises(ValueError, match=r"unknown key.*current_sped"):
+        Sweep.from_args(4, distributions=unknown, **COMMON)
+    for argv, match in [
+        (["--n", "0"], "n = 0"),
+        (["--cases", "7"], "7 is not a case"),
+        (["--config", str(bad)], "disturbance_omega_scale"),
+        (["--config", str(tmp_path / "missing.toml")], "missing.toml"),
+    ]:
+        assert sweep_main(argv + ["--out", str(tmp_path / "cli"), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert "uvms-sweep: error:" in err and match in err
+    assert not (tmp_path / "x").exists() and not (tmp_path / "cli").exists()
+
+
+def test_gains_file(tmp_path):
+    g = tmp_path / "gains.toml"
+    g.write_text("[gains]\nrho5 = 4.0\n[gains_case4]\nk1 = 3.0\n")
+    sw = Sweep.from_args(4, gains=g, **COMMON)
+    assert float(sw.job.gains[4].rho5) == 4.0 and np.all(np.asarray(sw.job.gains[4].k1) == 3.0)
+    assert sw.chunk_key(4) != Sweep.from_args(4, **COMMON).chunk_key(4)
+
+
+# ------------------------------------------------------------------------------ rollouts
+def test_diverging_member_does_not_poison_the_others(reference):
+    """Member 2's plant mass is scaled by 0.05: the controller's inputs (built for the nominal
+    mass) then destabilise it within 0.1 s. The others are bitwise unchanged."""
+    sw = Sweep.from_args(N, chunk=CHUNK, seed=7, **COMMON)
+    cfg = sw.job.configs[4]
+    fac, sc = sweeps.sample_with_factors(jax.random.key(sw.seed), np.arange(4), sw.job.scenario, sw.dist)
+    pp = sc.plant_params
+    bad = sc.replace(plant_params=pp.replace(uncertainty=pp.uncertainty.replace(mass=pp.uncertainty.mass.at[2].set(0.05))))
+    run = lambda s: sweeps.batched_rollout(cfg, s, sw.job.gains[4], sw.job.clik, mesh=sw.mesh, window=sw.window, compiler_options=sw.compiler_options)
+    m0, h0 = run(sc)
+    m1, h1 = run(bad)
+    np.testing.assert_array_equal(np.asarray(h0.diverged), [False] * 4)
+    np.testing.assert_array_equal(np.asarray(h1.diverged), [False, False, True, False])
+    assert 0 < float(h1.fail_time[2]) <= DUR and int(h1.fail_index[2]) >= 0
+    keep = np.array([0, 1, 3])
+    for f in m0._fields:
+        a, b = np.asarray(getattr(m0, f)), np.asarray(getattr(m1, f))
+        np.testing.assert_array_equal(a[keep], b[keep], err_msg=f)
+        assert np.all(np.isfinite(b[np.isfinite(a)])), f  # the frozen member stays finite
+    # the unperturbed batch is the reference sweep's first chunk
+    np.testing.assert_array_equal(np.asarray(m0.E_ee)[:, 0], _columns(reference)["E_x"][:4])
+    # reporting: exactly that member fails, its metrics are NaN, the statistics skip it
+    results = {4: chunk_data(np.arange(4), m1, h1, fac)}
+    cols = per_scenario_columns(sw, results)[4]
+    names = state_names(sw.job.scenario.params.n_dof, sw.job.scenario.params.dof_names)
+    assert cols["fail_state"].tolist() == ["", "", names[int(h1.fail_index[2])], ""]
+    assert np.isnan(cols["E_x"][2]) and np.all(np.isfinite(cols["E_x"][keep]))
+    s = summarize(sw, {4: cols})["cases"]["case4"]
+    assert s["n_failed"] == 1 and s["failure_rate"] == 0.25
+    assert s["metrics"]["E_x"]["median"] == pytest.approx(float(np.median(cols["E_x"][keep])))
+
+
+def test_sharded_equals_unsharded(reference, tmp_path):
+    """The reference shards chunks of 4 over 4 devices (one member per device); on one
+    device with chunks of 1 every member runs the same program, and the numbers are the
+    same (so this also checks chunk-size independence, 1 vs 4). (One-device chunks of 4 vectorise differently: rounding differences, amplified by
+    the controllers' discontinuous sat/sign, then reach about 1e-7 relative after 2 s.)"""
+    res = run_sweep(out=tmp_path, n=4, chunk=1, seed=7, mesh=None, figures=False, progress=False, **COMMON)
+    assert res["summary"]["config"]["devices"] == 1 and reference["summary"]["config"]["devices"] == 4
+    ref = {k: v[:4] for k, v in _columns(reference).items()}
+    _assert_same_columns(_columns(res), ref, rtol=1e-12)
+
+
+def test_resume_recomputes_only_missing_chunks(reference, tmp_path):
+    first = run_sweep(out=tmp_path, n=N, chunk=CHUNK, seed=7, stop_after=1, figures=False, progress=False, **COMMON)
+    assert not first["complete"] and first["computed"] == [(4, 0)]
+    assert sorted(p.name for p in (tmp_path / "chunks").iterdir()) == ["case4_chunk0000.npz"]
+    seen = []
+    second = run_sweep(out=tmp_path, n=N, chunk=CHUNK, seed=7, figures=False, progress=False,
+                       on_chunk=lambda c, i, p, computed: seen.append((i, computed)), **COMMON)
+    assert second["complete"] and second["computed"] == [(4, 1), (4, 2)] and second["reused"] == [(4, 0)]
+    assert seen == [(0, False), (1, True), (2, True)]
+    assert second["summary"]["cases"] == reference["summary"]["cases"]
+    _assert_same_columns(_columns(second), _columns(reference))
+    # delete one chunk and corrupt another's configuration hash: exactly those are redone
+    mtimes = {i: os.stat(chunk_path(tmp_path, 4, i)).st_mtime_ns for i in range(3)}
+    chunk_path(tmp_path, 4, 1).unlink()
+    with np.load(chunk_path(tmp_path, 4, 2)) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["_key"] = np.asarray("0000000000000000")
+    np.savez(chunk_path(tmp_path, 4, 2), **arrays)
+    mtimes[2] = os.stat(chunk_path(tmp_path, 4, 2)).st_mtime_ns
+    msgs = []
+    third = run_sweep(out=tmp_path, n=N, chunk=CHUNK, seed=7, figures=False, progress=False, log=msgs.append, **COMMON)
+    assert third["computed"] == [(4, 1), (4, 2)] and any("another configuration" in m for m in msgs)
+    assert os.stat(chunk_path(tmp_path, 4, 0)).st_mtime_ns == mtimes[0]
+    assert os.stat(chunk_path(tmp_path, 4, 2)).st_mtime_ns != mtimes[2]
+    assert third["summary"]["cases"] == reference["summary"]["cases"]
+
+
+def test_same_seed_same_numbers(reference, tmp_path, base):
+    """Same seed: the same numbers, recomputed from scratch (here for the first chunk); another
+    seed: other scenarios. (Chunk size: see the sharded test, chunks of 1 vs 4, and the slow
+    test below, chunks of 8 vs 4.)"""
+    again = run_sweep(out=tmp_path, n=4, chunk=CHUNK, seed=7, figures=False, progress=False, **COMMON)
+    _assert_same_columns(_columns(again), {k: v[:4] for k, v in _columns(reference).items()})
+    f7, _ = sweeps.sample_with_factors(jax.random.key(7), np.arange(4), base, load_distributions())
+    f8, _ = sweeps.sample_with_factors(jax.random.key(8), np.arange(4), base, load_distributions())
+    assert not np.any(np.asarray(f7.current_speed) == np.asarray(f8.current_speed))
+    np.testing.assert_array_equal(np.asarray(f7.current_speed), _columns(reference)["current_speed"][:4])
+
+
+@pytest.mark.slow
+def test_same_numbers_for_another_chunk_size(reference, tmp_path):
+    """Chunks of 8 instead of 4 (another compiled batch shape): the same scenarios and,
+    to rounding, the same metrics."""
+    res = run_sweep(out=tmp_path, n=N, chunk=8, seed=7, figures=False, progress=False, **COMMON)
+    a, b = _columns(res), _columns(reference)
+    for k in ("current_speed", "unc_mass", "disturbance_severity", "noise_seed"):
+        np.testing.assert_array_equal(a[k], b[k])
+    _assert_same_columns(a, b, rtol=1e-7)
+
+
+def test_cli_writes_all_outputs(reference, tmp_path, capsys):
+    out = tmp_path / "cli"
+    argv = ["--n", "6", "--chunk", "4", "--cases", "4", "--duration", "2", "--dt", "0.01", "--seed", "7", "--fast-compile", "--out", str(out)]
+    assert sweep_main(argv) == 0
+    err = capsys.readouterr().err
+    assert "2/2 chunks" in err and "scenarios/s" in err
+    for name in ("per_scenario.csv", "per_scenario.npz", "summary.csv", "summary.json", "sweep_ee_errors.png", "sweep_failure_rate.png", "sweep_error_cdf.png"):
+        assert (out / name).stat().st_size > 0, name
+    rows = list(csv.DictReader((out / "per_scenario.csv").open()))
+    assert len(rows) == 6 and {"E_x", "E_tau10", "E_d10", "t_settle_psi", "TV_tau1", "diverged", "fail_state", "current_speed"} <= set(rows[0])
+    # scenario i is the same whatever N and chunking: the first 6 equal the reference's
+    np.testing.assert_array_equal([float(r["E_x"]) for r in rows], _columns(reference)["E_x"][:6])
+    summary = json.loads((out / "summary.json").read_text())["cases"]["case4"]
+    assert summary["n"] == 6 and summary["failure_rate"] == 0.0
+    s = summary["metrics"]["E_x"]
+    assert s["unit"] == "m" and s["p5"] <= s["median"] <= s["p95"]
+    assert sweep_main(argv + ["--quiet", "--no-figures"]) == 0  # resumes: nothing recomputed
+    assert "0 chunk(s) computed, 2 reused" in capsys.readouterr().out
