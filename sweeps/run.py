@@ -30,6 +30,9 @@ import jax
 import numpy as np
 from jax.sharding import Mesh
 
+from uvms_jax._io import atomic_savez as _atomic_savez
+from uvms_jax._io import atomic_write as _atomic_write
+from uvms_jax._io import json_default as _json_default
 from uvms_jax.control import CASE_NAMES, CASES
 from uvms_jax.simulation import EE_NAMES, SimConfig, state_names
 from uvms_jax.simulation.job import SimJob
@@ -196,16 +199,6 @@ def metric_columns(dof_names) -> list[tuple[str, str, str, int]]:
 
 
 # ------------------------------------------------------------------------------ files
-def _atomic_savez(path: Path, **arrays):
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
-
-
-def _atomic_write(path: Path, text: str):
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def chunk_path(out, case, i) -> Path:
@@ -448,13 +441,6 @@ def _clean(o):
         return [_clean(v) for v in o]
     return _json_num(o)
 
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o))
 
 
 def _write_outputs(sw: Sweep, out: Path, per_scenario: dict, summary: dict, results: dict) -> list:

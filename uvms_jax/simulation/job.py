@@ -33,6 +33,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._config import load_toml, params_from_dict, params_to_dict, pytree_from_dict, pytree_to_dict, write_toml
+from .._io import atomic_savez as _atomic_savez
+from .._io import atomic_write as _atomic_write
+from .._io import json_default as _json_default
 from .._params import paper_params
 from ..control import CASE_NAMES, CASES, gains_from_dict, gains_to_dict, paper_gains, validate_gains
 from ..kinematics._clik import PAPER_Q0_GUESS, PAPER_X_E0, paper_clik_gains, paper_trajectory, solve_ik
@@ -166,18 +169,6 @@ def tables_from_metrics(metrics, n_dof) -> dict:
     return {"table5": t5, "table6": t6, "table7": t7}
 
 
-def _atomic_savez(path, **arrays):
-    path = Path(path)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
-
-
-def _atomic_write(path, text):
-    path = Path(path)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _run_case(job: SimJob, case, log):
@@ -260,13 +251,6 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, log=print) -> di
         log(f" {len(figs)} PNG files")
     return dict(tables=tables, diverged=diverged, figures=figs, records=records, doc=doc)
 
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o))
 
 
 def tables_markdown(tables, paper, cases) -> str:
