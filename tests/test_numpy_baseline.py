@@ -14,7 +14,7 @@ each signal's largest magnitude over the run:
 
 A central-difference baseline would only reach about 1e-7 to 1e-8 (truncation against
 cancellation); an indexing or sign slip in either implementation shows as O(1e-3..1)
-differences. The whole module takes about 25 s of CPU, most of it compiling the rollout.
+differences. The whole module takes about 20 s of CPU, most of it compiling the rollout.
 """
 
 import sys
