@@ -223,36 +223,20 @@ def make_controller(
         zero_chi = jnp.zeros_like(state.chi_hat)
         d_hat = state.eso.d_hat
 
-        if case == 1:
+        if case != 1:  # Cases 2-4: the surface z2 of Eq. (20).
+            sig_e1 = _sig(e1, gains.alpha1)
+            sig_z1 = _sig(z1, gains.alpha2)
+            z0 = surfaces.z0(gains.c1, gains.c2, state.int_sig_e1, state.int_sig_z1)
+            z2 = surfaces.z2(z1, z0)
+            z0_dot = gains.c1 * sig_e1 + gains.c2 * sig_z1  # surfaces.z0_dot, sig values reused
+
+        if case == 1:  # Eqs. (43)-(46): no surface; robust term and adaptive law act on z1
+            sig_e1 = sig_z1 = zero  # case 1 integrates no z0 integrals
+            z2 = z1
             u_r = state.delta_hat * _sign(z1)
             u = -F + zeta_r_ddot - gains.kd1 * z1 - gains.kp1 * e1 - d_hat - u_r
-            eso_dot = eso_dynamics(
-                gains, state.eso, z1, F - zeta_r_ddot + u, sat_mode=sat_mode, smooth=smooth, delta=delta
-            )
-            state_dot = ControllerState(
-                int_sig_e1=zero,
-                int_sig_z1=zero,
-                int_sig_z2_a3=zero,
-                int_sig_z2_b1=zero,
-                eso=eso_dot,
-                delta_hat=gains.rho4 * _norm1(z1),
-                chi_hat=zero_chi,
-                int_sig_phi=zero,
-            )
-            aux = ControllerAux(
-                s=z1, z2=z1, d_hat=d_hat, z_tilde=z1 - state.eso.z_hat,
-                delta_hat=state.delta_hat, u_r=u_r,
-            )
-            return u, state_dot, aux
-
-        # Cases 2-4: the surface z2 of Eq. (20).
-        sig_e1 = _sig(e1, gains.alpha1)
-        sig_z1 = _sig(z1, gains.alpha2)
-        z0 = surfaces.z0(gains.c1, gains.c2, state.int_sig_e1, state.int_sig_z1)
-        z2 = surfaces.z2(z1, z0)
-        z0_dot = gains.c1 * sig_e1 + gains.c2 * sig_z1  # surfaces.z0_dot, sig values reused
-
-        if case == 2:
+            s_var, d_int3, d_int4, d_phi, d_chi = z1, zero, zero, zero, zero_chi
+        elif case == 2:
             u_r = state.delta_hat * _sign(z2)
             u = -(F - zeta_r_ddot + z0_dot) - gains.k1 * z2 - d_hat - u_r
             s_var, d_int3, d_int4, d_phi, d_chi = z2, zero, zero, zero, zero_chi
