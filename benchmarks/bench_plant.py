@@ -49,7 +49,7 @@ def _rk4_scan(f, t, y, h):
     return tm(lambda yi, s: yi + h * s, y, acc)
 
 
-def make_jax_plant(n_steps: int, dt: float = DT, *, unrolled: bool = False):
+def make_jax_plant(n_steps: int, dt: float = DT, *, unrolled: bool = False, method: str = "jacobian"):
     """``f(params, zeta0, zeta_dot0, tau) -> (zeta, zeta_dot)`` after `n_steps` RK4 steps,
     jit-compiled and vmapped over the leading axis of the three arrays (params shared).
 
@@ -57,6 +57,7 @@ def make_jax_plant(n_steps: int, dt: float = DT, *, unrolled: bool = False):
     - `n_steps`: steps per call; `dt`: step, s.
     - `unrolled`: use `uvms_jax._integrators.rk4_step` (four traced stages) instead of the
       stage scan.
+    - `method`: `forward_dynamics`'s evaluation, "jacobian" or "recursive".
     """
     import jax
     import jax.numpy as jnp
@@ -70,7 +71,7 @@ def make_jax_plant(n_steps: int, dt: float = DT, *, unrolled: bool = False):
         h = jnp.asarray(dt, zeta0.dtype)
 
         def f(t, y):
-            return (y[1], forward_dynamics(params, y[0], y[1], tau, true_plant=True))
+            return (y[1], forward_dynamics(params, y[0], y[1], tau, true_plant=True, method=method))
 
         def body(y, i):
             return step_fn(f, i.astype(zeta0.dtype) * h, y, h), None
@@ -107,7 +108,9 @@ def initial_states(params, zeta_ref, batch: int, seed: int = 0):
     return zeta0, np.zeros_like(zeta0), np.broadcast_to(G, zeta0.shape).copy()
 
 
-def run_jax(params, zeta_ref, batch: int, dtype: str, n_steps: int, *, min_time: float, unrolled: bool = False) -> dict:
+def run_jax(
+    params, zeta_ref, batch: int, dtype: str, n_steps: int, *, min_time: float, unrolled: bool = False, method: str = "jacobian"
+) -> dict:
     """Compile and time the uvms_jax plant for one batch size and dtype."""
     import jax
     import jax.numpy as jnp
@@ -116,7 +119,7 @@ def run_jax(params, zeta_ref, batch: int, dtype: str, n_steps: int, *, min_time:
     with precision(dtype) as dt:
         p = cast_floats(params, dt)
         args = tuple(jnp.asarray(x, dt) for x in (zeta0, zd0, tau))
-        fn = make_jax_plant(n_steps, unrolled=unrolled)
+        fn = make_jax_plant(n_steps, unrolled=unrolled, method=method)
         t0 = time.perf_counter()
         compiled = fn.lower(p, *args).compile()
         compile_s = time.perf_counter() - t0
@@ -125,6 +128,7 @@ def run_jax(params, zeta_ref, batch: int, dtype: str, n_steps: int, *, min_time:
         tm = time_call(lambda: jax.block_until_ready(compiled(p, *args)), min_time=min_time, warmup=False)
     return {
         "engine": "uvms_jax",
+        "method": method,
         "dtype": dtype,
         "batch": batch,
         "steps_per_call": n_steps,

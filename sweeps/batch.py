@@ -17,7 +17,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from uvms_jax.simulation import Metrics, SimConfig, compute_metrics, validate_config
 from uvms_jax.simulation.metrics import TABLE_WINDOW
-from uvms_jax.simulation.rollout import _rollout
+from uvms_jax.simulation.rollout import _method, _rollout
 
 __all__ = ["Health", "batched_rollout", "sweep_window", "batch_mesh", "compiled_batched_rollout"]
 
@@ -67,7 +67,7 @@ def compiled_batched_rollout(cfg: SimConfig, window: tuple | None = None, mesh: 
     if key not in _CACHE:
 
         def one(sc, gains, clik):
-            res = _rollout(cfg, sc, gains, clik)
+            res = _rollout(cfg, sc, gains, clik, _method(cfg))
             return compute_metrics(res.record, window=window), Health(res.diverged, res.fail_time, res.fail_index)
 
         fn = jax.vmap(one, in_axes=(0, None, None))

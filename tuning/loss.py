@@ -30,7 +30,7 @@ import jax.numpy as jnp
 
 from uvms_jax.simulation import SimConfig
 from uvms_jax.simulation.metrics import chattering_index
-from uvms_jax.simulation.rollout import _rollout
+from uvms_jax.simulation.rollout import _method, _rollout
 
 from .parameterisation import Parameterisation
 
@@ -112,7 +112,7 @@ def rollout_terms(cfg: SimConfig, scenario, gains, clik, window) -> Terms:
 
     **Returns:** `Terms`.
     """
-    res = _rollout(cfg, scenario, gains, clik)
+    res = _rollout(cfg, scenario, gains, clik, _method(cfg))
     r = res.record
     m = _window_mask(r.t, window)
     n1 = jnp.maximum(jnp.sum(m), 1.0)

@@ -2,6 +2,7 @@
 
 from ._bodies import BodyMasses, LinkGeometry, body_mass_matrices, link_geometry, rigid_body_mass
 from ._multibody import (
+    DYNAMICS_METHODS,
     BiasForces,
     DynamicsTerms,
     bias_forces,
@@ -18,3 +19,4 @@ from ._multibody import (
     plant_terms,
     potential_energy,
 )
+from ._recursive import BodyTerms, Frames, body_terms, frames, recursive_terms

@@ -21,6 +21,16 @@ Current (Eqs. 14-16): the plant evaluates C and D at the relative velocity
 zeta_dot_c = zeta_dot - v_c (Eq. 15). Uncertainty (Eq. 17, NOTES.md): the true plant scales
 M, C, D and G of this nominal model by ``params.uncertainty``; the controller's model
 (the hats) is the nominal one without current.
+
+Two evaluations of the same model, selected by ``method``:
+
+- ``"jacobian"`` (default): every body Jacobian J_b as an array, J_b_dot by forward-mode AD
+  (`kinematic_terms`, `terms_from_kinematics`); few, larger XLA kernels, the faster form
+  for one state.
+- ``"recursive"``: the outward recursion of `_recursive`, entry by entry with the
+  structural zeros dropped; about a thousand tiny kernels (slow for one state on CPU) that
+  ``vmap`` turns into contiguous loops over the batch, the faster form for batches
+  (about 4x at 1024 states; see the README's benchmarks). Both agree to rounding.
 """
 
 from __future__ import annotations
@@ -31,10 +41,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _scalar as S
 from .._linalg import einsum, mv
 from .._params import VEHICLE_DOF_NAMES, UVMSParams
 from ..kinematics._forward import body_jacobians, forward_kinematics
 from ._bodies import BodyMasses, body_mass_matrices, link_geometry, segment_points
+from ._recursive import BodyTerms, full_matrix, model_and_plant_body_terms, recursive_terms
 
 __all__ = [
     "BiasForces",
@@ -52,7 +64,25 @@ __all__ = [
     "forward_dynamics",
     "kinetic_energy",
     "potential_energy",
+    "DYNAMICS_METHODS",
 ]
+
+#: The two evaluations of Eq. (13) (module docstring).
+DYNAMICS_METHODS = ("jacobian", "recursive")
+
+
+def _check_method(method):
+    if method not in DYNAMICS_METHODS:
+        raise ValueError(f"method = {method!r}: allowed values are {DYNAMICS_METHODS}")
+
+
+def _to_arrays(bt: BodyTerms, like) -> "DynamicsTerms":
+    """`DynamicsTerms` arrays from the entries of a `BodyTerms`."""
+    e = like[0]
+    return DynamicsTerms(
+        S.stack(full_matrix(bt.M), e),
+        BiasForces(S.stack(bt.coriolis, e), S.stack(bt.damping, e), S.stack(bt.restoring, e)),
+    )
 
 
 class BiasForces(NamedTuple):
@@ -209,15 +239,20 @@ def terms_from_kinematics(params: UVMSParams, kt: KinematicTerms, w, bm: BodyMas
     return DynamicsTerms(M, BiasForces(cor, dmp, rst))
 
 
-def dynamics_terms(params: UVMSParams, zeta, zeta_dot, *, current: bool = False) -> DynamicsTerms:
+def dynamics_terms(params: UVMSParams, zeta, zeta_dot, *, current: bool = False, method: str = "jacobian") -> DynamicsTerms:
     """M_zeta and the bias terms of Eq. (13) (or Eq. 15 with ``current=True``) in one pass.
 
     **Arguments:**
     - `params`: `UVMSParams`; `zeta`, `zeta_dot`: (N,).
     - `current`: evaluate C and D at the current-relative velocity zeta_dot - v_c (Eq. 15).
+    - `method`: "jacobian" or "recursive" (module docstring).
 
     **Returns:** `DynamicsTerms` of the nominal model (no uncertainty scaling).
     """
+    _check_method(method)
+    if method == "recursive":
+        zeta_dot = jnp.asarray(zeta_dot)
+        return _to_arrays(recursive_terms(params, zeta, zeta_dot, current=current), zeta_dot)
     kt = kinematic_terms(params, zeta, zeta_dot)
     w = zeta_dot - current_velocity(params, zeta_dot.dtype) if current else zeta_dot
     return terms_from_kinematics(params, kt, w)
@@ -233,13 +268,18 @@ def scale_terms(params: UVMSParams, t: DynamicsTerms) -> DynamicsTerms:
     )
 
 
-def model_and_plant_terms(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot):
+def model_and_plant_terms(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot, *, method: str = "jacobian"):
     """The controller's nominal terms and the true plant's terms at the same state, from one
     kinematics pass (the plant must share the model's kinematic parameters: DH table, base
     pose and vehicle dofs).
 
     **Returns:** ``(nominal, true)`` `DynamicsTerms`.
     """
+    _check_method(method)
+    if method == "recursive":
+        zeta_dot = jnp.asarray(zeta_dot)
+        nom, tru = model_and_plant_body_terms(model, plant, zeta, zeta_dot)
+        return _to_arrays(nom, zeta_dot), _to_arrays(tru, zeta_dot)
     kt = kinematic_terms(model, zeta, zeta_dot)
     nom = terms_from_kinematics(model, kt, zeta_dot)
     tru = terms_from_kinematics(plant, kt, zeta_dot - current_velocity(plant, zeta_dot.dtype))
@@ -254,7 +294,7 @@ def bias_forces(params: UVMSParams, zeta, zeta_dot, *, current: bool = False) ->
     return dynamics_terms(params, zeta, zeta_dot, current=current).bias
 
 
-def plant_terms(params: UVMSParams, zeta, zeta_dot, *, true_plant: bool = True) -> DynamicsTerms:
+def plant_terms(params: UVMSParams, zeta, zeta_dot, *, true_plant: bool = True, method: str = "jacobian") -> DynamicsTerms:
     """The true plant of Eq. (17) (``true_plant=True``) or the controller's nominal model.
 
     True plant: M, C, D, G of the nominal model each scaled by ``params.uncertainty``
@@ -262,20 +302,34 @@ def plant_terms(params: UVMSParams, zeta, zeta_dot, *, true_plant: bool = True) 
     Nominal model (the hats of Eq. 19): no scaling, no current.
     """
     if not true_plant:
-        return dynamics_terms(params, zeta, zeta_dot, current=False)
-    return scale_terms(params, dynamics_terms(params, zeta, zeta_dot, current=True))
+        return dynamics_terms(params, zeta, zeta_dot, current=False, method=method)
+    return scale_terms(params, dynamics_terms(params, zeta, zeta_dot, current=True, method=method))
 
 
-def forward_dynamics(params: UVMSParams, zeta, zeta_dot, tau_zeta, tau_disturbance=None, *, true_plant: bool = True):
+def forward_dynamics(
+    params: UVMSParams, zeta, zeta_dot, tau_zeta, tau_disturbance=None, *, true_plant: bool = True, method: str = "jacobian"
+):
     """zeta_ddot from Eq. (17) (true plant) or Eq. (13) (nominal, ``true_plant=False``).
 
     **Arguments:**
     - `params`; `zeta`, `zeta_dot`: (N,).
     - `tau_zeta`: generalised input tau_zeta = J^T tau, (N,).
     - `tau_disturbance`: tau_zeta,d, (N,) (default zero).
+    - `method`: "jacobian" (LAPACK solve) or "recursive" (unrolled Cholesky solve); see the
+      module docstring.
 
     **Returns:** zeta_ddot, (N,).
     """
+    _check_method(method)
+    if method == "recursive":
+        zeta_dot = jnp.asarray(zeta_dot)
+        N = params.n_dof
+        t = recursive_terms(params, zeta, zeta_dot, current=true_plant, scaled=true_plant)
+        rhs = jnp.asarray(tau_zeta, zeta_dot.dtype)
+        if tau_disturbance is not None:
+            rhs = rhs - tau_disturbance
+        rhs = [S.sub(S.sub(S.sub(rhs[i], t.coriolis[i]), t.damping[i]), t.restoring[i]) for i in range(N)]
+        return S.stack(S.cho_solve(S.cholesky(t.M), rhs), zeta_dot[0])
     t = plant_terms(params, zeta, zeta_dot, true_plant=true_plant)
     rhs = tau_zeta - t.bias.total()
     if tau_disturbance is not None:

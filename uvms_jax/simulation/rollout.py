@@ -29,7 +29,9 @@ from jax.flatten_util import ravel_pytree
 
 from .._linalg import mv
 from ..control import ControlInputs, ControllerState, Gains, make_controller, validate_gains
+from .. import _scalar as S
 from ..dynamics._multibody import model_and_plant_terms, plant_terms
+from ..dynamics._recursive import model_and_plant_body_terms, recursive_terms, sym_mv
 from ..kinematics._clik import ClikGains, clik_acceleration, desired_pose
 from ..kinematics._forward import ee_jacobian, forward_kinematics, selection_matrix
 from ..kinematics._rotations import euler_from_rotation, j1, j2
@@ -154,17 +156,28 @@ def ee_error(x_E, x_d):
     return jnp.concatenate([e[..., :3], _wrap(e[..., 3:])], -1)
 
 
-def closed_loop_rhs(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: ClikGains, t, y: SimState, noise=None):
+def _method(cfg: SimConfig) -> str:
+    """The dynamics evaluation of `cfg` ("auto" is "jacobian", see `SimConfig`)."""
+    return "jacobian" if cfg.dynamics_method == "auto" else cfg.dynamics_method
+
+
+def closed_loop_rhs(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: ClikGains, t, y: SimState, noise=None, *, method=None):
     """Time derivative of the closed-loop state and the diagnostics at (t, y).
+
+    `method`: "jacobian" or "recursive" evaluation of the dynamics (default: from
+    ``cfg.dynamics_method``).
 
     **Returns:** ``(y_dot, aux)`` with aux a dict of the quantities recorded in `Record`.
     """
+    method = _method(cfg) if method is None else method
     p = scenario.params
     ctrl = make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth)
     zr_dot, zr_ddot, e_clik = clik_acceleration(p, clik, scenario.trajectory, y.zeta_r, t, method=cfg.clik_method)
     zeta_m, zeta_dot_m = y.zeta, y.zeta_dot
     if noise is not None:
         zeta_m, zeta_dot_m = zeta_m + noise[0], zeta_dot_m + noise[1]
+    if method == "recursive":
+        return _closed_loop_entries(ctrl, scenario, gains, t, y, zeta_m, zeta_dot_m, zr_dot, zr_ddot, e_clik, noise is None)
     if noise is None:
         # The controller measures the true state: one kinematics pass serves both models.
         nom, tru = model_and_plant_terms(p, scenario.plant_params, y.zeta, y.zeta_dot)
@@ -194,6 +207,44 @@ def closed_loop_rhs(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: Clik
     return y_dot, aux
 
 
+def _closed_loop_entries(ctrl, scenario, gains, t, y, zeta_m, zeta_dot_m, zr_dot, zr_ddot, e_clik, shared):
+    """`closed_loop_rhs` with the dynamics entry by entry (`dynamics._recursive`): M_hat and
+    M are used through their unrolled Cholesky factors and products, never stacked."""
+    p = scenario.params
+    n = p.n_dof
+    if shared:
+        nom, tru = model_and_plant_body_terms(p, scenario.plant_params, y.zeta, y.zeta_dot)
+    else:
+        nom = recursive_terms(p, zeta_m, zeta_dot_m)
+        tru = recursive_terms(scenario.plant_params, y.zeta, y.zeta_dot, current=True, scaled=True)
+
+    def bias(bt):
+        return [S.add(S.add(bt.coriolis[i], bt.damping[i]), bt.restoring[i]) for i in range(n)]
+
+    like = y.zeta_dot[0]
+    F = S.stack(S.vscale(-1.0, S.cho_solve(S.cholesky(nom.M), bias(nom))), like)
+    inputs = ControlInputs(e1=zeta_m - y.zeta_r, z1=zeta_dot_m - zr_dot, zeta_r_ddot=zr_ddot, F=F)
+    u, c_dot, caux = ctrl.dynamics(gains, y.controller, inputs)
+    d_zeta = external_disturbance(scenario.disturbance, t)
+    tau_zeta = S.stack(sym_mv(nom.M, S.unstack(u, n)), like)
+    # tau_zeta + M_hat d_zeta - bias (tau_zeta,d = -M_hat d_zeta)
+    rhs = S.vsub(sym_mv(nom.M, S.unstack(u + d_zeta, n)), bias(tru))
+    zeta_ddot = S.stack(S.cho_solve(S.cholesky(tru.M), rhs), like)
+    y_dot = SimState(zeta=y.zeta_dot, zeta_dot=zeta_ddot, zeta_r=zr_dot, controller=c_dot)
+    aux = dict(
+        zeta_r_dot=zr_dot,
+        zeta_r_ddot=zr_ddot,
+        tau_zeta=tau_zeta,
+        d=zeta_ddot - F - u,  # Eq. (18)
+        d_hat=caux.d_hat,
+        s=caux.s,
+        z2=caux.z2,
+        delta_hat=caux.delta_hat,
+        clik_error=e_clik,
+    )
+    return y_dot, aux
+
+
 def _initial_state(cfg, scenario, gains):
     ctrl = make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth)
     dtype = jnp.asarray(scenario.zeta0).dtype
@@ -205,7 +256,7 @@ def _initial_state(cfg, scenario, gains):
     )
 
 
-def _rollout(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: ClikGains) -> RolloutResult:
+def _rollout(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: ClikGains, method: str = "jacobian") -> RolloutResult:
     p = scenario.params
     y0 = _initial_state(cfg, scenario, gains)
     dtype = y0.zeta.dtype
@@ -226,7 +277,7 @@ def _rollout(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: ClikGains) 
         )
 
     def f(t, y, noise):
-        return closed_loop_rhs(cfg, scenario, gains, clik, t, y, noise)
+        return closed_loop_rhs(cfg, scenario, gains, clik, t, y, noise, method=method)
 
     # RK4 as a scan over its four stages: the closed-loop vector field is traced once,
     # which keeps compilation short; stage 1's diagnostics are the record's.
@@ -315,7 +366,8 @@ def make_rollout(cfg: SimConfig, *, batch: bool = False):
     validate_config(cfg)
     key = (cfg, batch)
     if key not in _JITTED:
-        fn = lambda sc, g, c: _rollout(cfg, sc, g, c)
+        method = _method(cfg)
+        fn = lambda sc, g, c: _rollout(cfg, sc, g, c, method)
         _JITTED[key] = jax.jit(jax.vmap(fn) if batch else fn)
     return _JITTED[key]
 

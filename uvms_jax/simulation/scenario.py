@@ -143,6 +143,11 @@ class SimConfig:
       sees. Off (default), the controller measures the true state and the model and the
       plant share one kinematics pass (the plant must then have the model's DH table and
       base pose; `validate_scenario` checks it).
+    - `dynamics_method`: how the model and plant terms are evaluated
+      (`uvms_jax.dynamics.DYNAMICS_METHODS`): "jacobian" (array form) or "recursive"
+      (entry-wise recursion: faster per member in large vmapped batches, but its closed
+      loop compiles for about a minute; see the README's benchmarks); "auto" (default)
+      is "jacobian". Both give the same numbers to rounding.
     """
 
     case: int = 4
@@ -155,6 +160,7 @@ class SimConfig:
     divergence_threshold: float = 1e6
     checkpoint: bool = True
     measurement_noise: bool = False
+    dynamics_method: str = "auto"
 
     @property
     def steps_per_record(self) -> int:
@@ -187,6 +193,11 @@ def validate_config(cfg: SimConfig) -> SimConfig:
         raise ValueError(f"config.clik_method = {cfg.clik_method!r}: allowed values are {CLIK_METHODS}")
     if cfg.sat_mode not in SAT_MODES:
         raise ValueError(f"config.sat_mode = {cfg.sat_mode!r}: allowed values are {SAT_MODES}")
+    from ..dynamics._multibody import DYNAMICS_METHODS
+
+    allowed = ("auto",) + DYNAMICS_METHODS
+    if cfg.dynamics_method not in allowed:
+        raise ValueError(f"config.dynamics_method = {cfg.dynamics_method!r}: allowed values are {allowed}")
     return cfg
 
 

@@ -1,0 +1,123 @@
+"""The entry-wise recursion (method="recursive") against the Jacobian form of the dynamics.
+
+Everything here runs eagerly (op by op): the recursion is thousands of scalar operations,
+cheaper to execute a few times than to compile (its jitted gradient compiles for ~40 s).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from test_dynamics import CONFIGS, _state
+from uvms_jax import _scalar as S
+from uvms_jax import dynamics as D
+from uvms_jax._params import paper_params
+from uvms_jax.control import paper_gains
+from uvms_jax.kinematics import paper_clik_gains
+from uvms_jax.simulation import SimConfig, paper_scenario, validate_config
+from uvms_jax.simulation.rollout import _initial_state, closed_loop_rhs
+
+
+def _rel(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    return np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300)
+
+
+def _perturbed_plant(p):
+    """A plant with other masses, damping, current and uncertainty scales (same DH table)."""
+    return p.replace(
+        vehicle=p.vehicle.replace(mass=p.vehicle.mass * 1.3, linear_damping=p.vehicle.linear_damping * 0.7),
+        arm=p.arm.replace(density=p.arm.density * 0.9, link_radius=p.arm.link_radius * 1.1),
+        fluid_params=p.fluid_params.replace(current=jnp.asarray([0.3, -0.2, 0.1])),
+        uncertainty=p.uncertainty.replace(mass=1.2, coriolis=0.8, damping=1.5, restoring=0.9),
+    )
+
+
+@pytest.mark.parametrize("name", CONFIGS)
+def test_terms_match_jacobian_form(name):
+    p = CONFIGS[name]
+    z, zd = _state(p, 0)
+    for current in (False, True):
+        ref = D.dynamics_terms(p, z, zd, current=current)
+        rec = D.dynamics_terms(p, z, zd, current=current, method="recursive")
+        assert _rel(rec.mass_matrix, ref.mass_matrix) < 1e-13
+        for a, b in zip(rec.bias, ref.bias):
+            assert _rel(a, b) < 1e-12
+
+
+def test_model_and_plant_and_forward_dynamics_match():
+    model = paper_params()
+    plant = _perturbed_plant(model)
+    z, zd = _state(model, 5)
+    ref = D.model_and_plant_terms(model, plant, z, zd)
+    rec = D.model_and_plant_terms(model, plant, z, zd, method="recursive")
+    for r, q in zip(rec, ref):
+        assert _rel(r.mass_matrix, q.mass_matrix) < 1e-13
+        for a, b in zip(r.bias, q.bias):
+            assert _rel(a, b) < 1e-12
+    rng = np.random.default_rng(1)
+    tau, dist = jnp.asarray(rng.normal(size=10) * 50), jnp.asarray(rng.normal(size=10) * 5)
+    for true_plant in (True, False):
+        a_ref = D.forward_dynamics(plant, z, zd, tau, dist, true_plant=true_plant)
+        a_rec = D.forward_dynamics(plant, z, zd, tau, dist, true_plant=true_plant, method="recursive")
+        assert _rel(a_rec, a_ref) < 1e-11
+
+
+def test_vmap_and_derivatives_match():
+    p = paper_params()
+    rng = np.random.default_rng(2)
+    zs, zds = jnp.asarray(rng.uniform(-1, 1, (2, 10))), jnp.asarray(rng.normal(size=(2, 10)))
+    tau = jnp.asarray(rng.normal(size=10) * 20)
+    fd = lambda m: jax.vmap(lambda z, zd: D.forward_dynamics(p, z, zd, tau, method=m))(zs, zds)
+    assert _rel(fd("recursive"), fd("jacobian")) < 1e-11
+
+    # Directional derivative in (zeta, vehicle mass) (forward mode: the reverse mode is its
+    # transpose, op by op).
+    def f(z, mass, m):
+        q = p.replace(vehicle=p.vehicle.replace(mass=mass))
+        return D.forward_dynamics(q, z, zds[0], tau, method=m)
+
+    tangents = (zds[1], jnp.asarray(3.0))
+    d_ref = jax.jvp(lambda z, m_: f(z, m_, "jacobian"), (zs[0], p.vehicle.mass), tangents)[1]
+    d_rec = jax.jvp(lambda z, m_: f(z, m_, "recursive"), (zs[0], p.vehicle.mass), tangents)[1]
+    assert _rel(d_rec, d_ref) < 1e-9
+
+
+def test_closed_loop_rhs_matches():
+    sc, g, c = paper_scenario(), paper_gains(10), paper_clik_gains()
+    sc = sc.replace(plant_params=_perturbed_plant(sc.params))
+    cfg = SimConfig(case=4, duration=1.0, dt=0.01)
+    y = _initial_state(cfg, sc, g)
+    rng = np.random.default_rng(3)
+    y = y._replace(zeta_dot=jnp.asarray(rng.normal(size=10) * 0.3), zeta_r=y.zeta + 0.01)
+    ref = closed_loop_rhs(cfg, sc, g, c, 0.7, y, method="jacobian")
+    rec = closed_loop_rhs(cfg, sc, g, c, 0.7, y, method="recursive")
+    for a, b in zip(jax.tree_util.tree_leaves(rec), jax.tree_util.tree_leaves(ref)):
+        assert _rel(a, b) < 1e-9
+
+
+def test_spd_solve_matches_numpy():
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(7, 7))
+    A = A @ A.T + 0.5 * np.eye(7)
+    b = rng.normal(size=7)
+    x = np.asarray(S.spd_solve(jnp.asarray(A), jnp.asarray(b)))
+    np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-10)
+    xb = np.asarray(jax.vmap(S.spd_solve)(jnp.stack([A, 2 * A]), jnp.stack([b, b])))
+    np.testing.assert_allclose(xb[1], np.linalg.solve(2 * A, b), rtol=1e-10)
+
+
+def test_structural_zeros_are_skipped():
+    x = jnp.asarray(2.0)
+    assert S.mul(0.0, x) == 0.0 and S.mul(1.0, x) is x and S.add(0.0, x) is x
+    assert S.cross((1.0, 0.0, 0.0), (0.0, 1.0, 0.0)) == (0.0, 0.0, 1.0)
+
+
+def test_bad_method_is_rejected():
+    p = paper_params()
+    z = jnp.zeros(10)
+    with pytest.raises(ValueError, match="method = 'rnea'.*jacobian"):
+        D.forward_dynamics(p, z, z, z, method="rnea")
+    with pytest.raises(ValueError, match="config.dynamics_method = 'fast'"):
+        validate_config(SimConfig(dynamics_method="fast"))

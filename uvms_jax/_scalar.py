@@ -1,0 +1,207 @@
+"""Small vectors and matrices held as Python tuples of scalar arrays ("scalar style").
+
+The hot path (the recursive dynamics, the CLIKA) is written entry by entry: a 3-vector is
+a tuple of three arrays of the same (batch) shape, a 3x3 matrix a tuple of three rows.
+XLA then sees only elementwise arithmetic, which it fuses into few loops; under ``vmap``
+every entry becomes one contiguous (batch,) array, so the loops vectorise over the batch
+instead of over axes of length 3. Python ``0.0`` and ``1.0`` entries are structural:
+`mul` and `add` skip them at trace time, so the known zeros of rotations, joint axes and
+Jacobian columns cost nothing.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+__all__ = [
+    "is_zero",
+    "mul",
+    "add",
+    "sub",
+    "neg",
+    "total",
+    "unstack",
+    "vadd",
+    "vsub",
+    "vscale",
+    "cross",
+    "dot",
+    "mv",
+    "mtv",
+    "mm",
+    "stack",
+    "cholesky",
+    "cho_solve",
+    "spd_solve",
+    "barrier",
+]
+
+
+def _const(x):
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def is_zero(x) -> bool:
+    """True for a structural (Python) zero."""
+    return _const(x) and x == 0
+
+
+def mul(a, b):
+    """a * b, skipping structural zeros and ones."""
+    if is_zero(a) or is_zero(b):
+        return 0.0
+    if _const(a) and a == 1:
+        return b
+    if _const(b) and b == 1:
+        return a
+    return a * b
+
+
+def add(a, b):
+    """a + b, skipping structural zeros."""
+    if is_zero(a):
+        return b
+    if is_zero(b):
+        return a
+    return a + b
+
+
+def neg(a):
+    return 0.0 if is_zero(a) else -a
+
+
+def sub(a, b):
+    """a - b, skipping structural zeros."""
+    if is_zero(b):
+        return a
+    if is_zero(a):
+        return -b
+    return a - b
+
+
+def total(terms):
+    """Sum of an iterable, skipping structural zeros."""
+    out = 0.0
+    for t in terms:
+        out = add(out, t)
+    return out
+
+
+def unstack(x, n=None):
+    """The entries of a 1-D array (or of the leading axis) as a tuple."""
+    n = x.shape[0] if n is None else n
+    return tuple(x[i] for i in range(n))
+
+
+def vadd(a, b):
+    return tuple(add(x, y) for x, y in zip(a, b))
+
+
+def vsub(a, b):
+    return tuple(sub(x, y) for x, y in zip(a, b))
+
+
+def vscale(s, a):
+    return tuple(mul(s, x) for x in a)
+
+
+def cross(a, b):
+    """a x b for 3-tuples."""
+    return (
+        sub(mul(a[1], b[2]), mul(a[2], b[1])),
+        sub(mul(a[2], b[0]), mul(a[0], b[2])),
+        sub(mul(a[0], b[1]), mul(a[1], b[0])),
+    )
+
+
+def dot(a, b):
+    return total(mul(x, y) for x, y in zip(a, b))
+
+
+def mv(A, x):
+    """A x for A a tuple of rows."""
+    return tuple(dot(row, x) for row in A)
+
+
+def mtv(A, x):
+    """A^T x for A a tuple of rows."""
+    return tuple(total(mul(A[r][c], x[r]) for r in range(len(A))) for c in range(len(A[0])))
+
+
+def mm(A, B):
+    """A B for tuples of rows."""
+    cols = range(len(B[0]))
+    return tuple(tuple(total(mul(row[k], B[k][c]) for k in range(len(B))) for c in cols) for row in A)
+
+
+def stack(entries, like):
+    """One array from a (nested) tuple of entries; structural constants become arrays of
+    the shape and dtype of `like` (the leading axes follow the nesting)."""
+    if isinstance(entries, (tuple, list)):
+        return jnp.stack([stack(e, like) for e in entries])
+    if _const(entries):
+        return jnp.full(jnp.shape(like), entries, jnp.result_type(like))
+    return jnp.broadcast_to(entries, jnp.shape(like)).astype(jnp.result_type(like))
+
+
+def cholesky(A):
+    """Lower Cholesky factor L (rows of a lower triangle) of a symmetric positive definite A
+    given as rows (only the lower triangle A[i][j], j <= i, is read)."""
+    n = len(A)
+    L = [[0.0] * n for _ in range(n)]
+    inv_diag = [0.0] * n
+    for j in range(n):
+        d = sub(A[j][j], total(mul(L[j][k], L[j][k]) for k in range(j)))
+        L[j][j] = jnp.sqrt(d)
+        inv_diag[j] = 1.0 / L[j][j]
+        for i in range(j + 1, n):
+            s = sub(A[i][j], total(mul(L[i][k], L[j][k]) for k in range(j)))
+            L[i][j] = mul(s, inv_diag[j])
+    return L, inv_diag
+
+
+def cho_solve(factor, b):
+    """x with L L^T x = b from `cholesky`'s ``(L, inv_diag)``."""
+    L, inv_diag = factor
+    n = len(L)
+    y = [0.0] * n
+    for i in range(n):
+        y[i] = mul(sub(b[i], total(mul(L[i][k], y[k]) for k in range(i))), inv_diag[i])
+    x = [0.0] * n
+    for i in reversed(range(n)):
+        x[i] = mul(sub(y[i], total(mul(L[k][i], x[k]) for k in range(i + 1, n))), inv_diag[i])
+    return tuple(x)
+
+
+def spd_solve(A, b):
+    """Solve A x = b for a small symmetric positive definite array A (..., n, n) by an
+    unrolled Cholesky factorisation (no LAPACK call; fuses and batches under ``vmap``)."""
+    A = jnp.asarray(A)
+    b = jnp.asarray(b)
+    n = A.shape[-1]
+    rows = [[A[..., i, j] for j in range(i + 1)] for i in range(n)]
+    x = cho_solve(cholesky(rows), [b[..., i] for i in range(n)])
+    return jnp.stack(jnp.broadcast_arrays(*x), -1)
+
+
+def barrier(tree):
+    """Materialise the array entries of a nested tuple/list (structural constants pass
+    through) so that XLA computes them once.
+
+    XLA's CPU fusion copies every elementwise producer into each consumer fusion, so a
+    scalar computed once here and read by many later entries would be recomputed in all of
+    them (the program, and its compile time, grow many-fold). ``optimization_barrier`` is
+    removed before fusion on CPU; a product with the identity matrix is not fused, so it
+    cuts the copying at the cost of one small library call.
+    """
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    idx = [i for i, x in enumerate(leaves) if not _const(x)]
+    if not idx:
+        return tree
+    vals = jnp.stack(jnp.broadcast_arrays(*[leaves[i] for i in idx]), -1)
+    eye = jnp.eye(len(idx), dtype=vals.dtype)
+    vals = jax.lax.dot_general(vals, eye, (((vals.ndim - 1,), (0,)), ((), ())), precision=jax.lax.Precision.HIGHEST)
+    for k, i in enumerate(idx):
+        leaves[i] = vals[..., k]
+    return jax.tree_util.tree_unflatten(treedef, leaves)

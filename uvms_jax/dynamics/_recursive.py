@@ -1,0 +1,337 @@
+"""The terms of Eq. (13) by a recursion over the bodies, written entry by entry.
+
+Same model as the Jacobian form of `_multibody` (Kane's projection of every body's
+Kirchhoff equations, M_zeta = sum_b J_b^T M_b J_b and the bias
+sum_b J_b^T (M_b a_b + V_b x* M_b V_b - W_drag,b - W_restoring,b)), organised as the
+outward pass of the recursive Newton-Euler algorithm (Featherstone, *Rigid Body Dynamics
+Algorithms*, Sec. 5.3, in body coordinates and Fossen's [linear; angular] order):
+
+    V_i = X_i V_{i-1} + S_i q_dot_i                       (body twist of link i)
+    a_i = X_i a_{i-1} + V_i x S_i q_dot_i                  (its rate at zeta_ddot = 0)
+    J_i = X_i J_{i-1} + S_i e_i                            (its Jacobian columns)
+
+with X_i the twist transform from frame i-1 to DH frame i (w_i = R^T w, v_i = R^T (v + w x p))
+and S_i = [0; e_z]. The vehicle starts it: V_0 = [J1(eta2) p_dot; J2(eta2) eta2_dot]
+(Eqs. 3-4). Every quantity is a tuple of scalars (`uvms_jax._scalar`), with the known zeros
+of the joint axes, of the DH rotations and of the fixed vehicle coordinates removed at
+trace time; only the Jacobian columns a body actually has (the vehicle's and its own
+joints') are carried. One outward pass of the kinematics serves the nominal model and the
+true plant (the plant's twists are those of zeta_dot - v_c, Eq. 15).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from .. import _scalar as S
+from .._params import VEHICLE_DOF_NAMES, UVMSParams
+from ._bodies import body_mass_matrices, link_geometry
+
+__all__ = [
+    "Frames",
+    "BodyTerms",
+    "frames",
+    "body_terms",
+    "current_entries",
+    "recursive_terms",
+    "model_and_plant_body_terms",
+    "sym_mv",
+    "full_matrix",
+]
+
+
+class Frames(NamedTuple):
+    """The configuration-dependent part of the recursion (entries as tuples of scalars).
+
+    - `R`, `p`: per body b >= 1, the rotation from the parent frame to frame b (rows) and
+      the origin of b in the parent frame; for b = 0 the vehicle's I_R_v and eta1.
+    - `J2`: rows of J2(eta2) (Eq. 4), the vehicle's angular velocity from the Euler rates.
+    - `eta2`: (phi, theta, psi) entries (structural 0.0 for fixed coordinates).
+    - `down`: per body, the earth z axis (NED down) in the body frame.
+    - `cols`: per body, ``[(k, column)]``: the zeta index and the 6-entry Jacobian column.
+    """
+
+    R: list
+    p: list
+    J2: tuple
+    eta2: tuple
+    down: list
+    cols: list
+
+
+def _cs(x):
+    if S.is_zero(x):
+        return 1.0, 0.0
+    return jnp.cos(x), jnp.sin(x)
+
+
+def _rzyx(phi, theta, psi):
+    """Rows of Rz(psi) Ry(theta) Rx(phi) (`rzyx`, Eq. 3's J1^T)."""
+    cf, sf = _cs(phi)
+    ct, st = _cs(theta)
+    cp, sp = _cs(psi)
+    m = S.mul
+    return (
+        (m(cp, ct), S.add(S.neg(m(sp, cf)), m(m(cp, st), sf)), S.add(m(sp, sf), m(m(cp, cf), st))),
+        (m(sp, ct), S.add(m(cp, cf), m(m(sf, st), sp)), S.add(S.neg(m(cp, sf)), m(m(st, sp), cf))),
+        (S.neg(st), m(ct, sf), m(ct, cf)),
+    )
+
+
+def _xform(R, p, V):
+    """Twist V = (v, w) of the parent frame expressed in the child frame (R, p)."""
+    v, w = V[:3], V[3:]
+    return S.mtv(R, S.vadd(v, S.cross(w, p))) + S.mtv(R, w)
+
+
+def _vehicle_pose(params: UVMSParams, zeta):
+    dofs = list(params.vehicle_dofs)
+    eta = tuple(zeta[dofs.index(n)] if n in dofs else 0.0 for n in VEHICLE_DOF_NAMES)
+    return eta
+
+
+def frames(params: UVMSParams, zeta) -> Frames:
+    """Frames, the earth's down axis in every body and the body Jacobian columns at zeta."""
+    arm = params.arm
+    n, nv = params.n_joints, params.n_vehicle
+    eta = _vehicle_pose(params, zeta)
+    phi, theta, psi = eta[3:]
+    R_v = _rzyx(phi, theta, psi)
+    cf, sf = _cs(phi)
+    ct, st = _cs(theta)
+    # J2 (Eq. 4): w = J2 eta2_dot; its columns are the vehicle's angular Jacobian columns.
+    J2 = ((1.0, 0.0, S.neg(st)), (0.0, cf, S.mul(ct, sf)), (0.0, S.neg(sf), S.mul(ct, cf)))
+    cols0 = []
+    for k, name in enumerate(params.vehicle_dofs):
+        i = VEHICLE_DOF_NAMES.index(name)
+        if i < 3:  # v = J1 p_dot = R^T p_dot: column = row i of R_v
+            cols0.append((k, tuple(R_v[i]) + (0.0, 0.0, 0.0)))
+        else:
+            cols0.append((k, (0.0, 0.0, 0.0) + tuple(J2[r][i - 3] for r in range(3))))
+    R_v, J2, cols0 = S.barrier((R_v, J2, cols0))
+    Rs, ps, downs, cols = [R_v], [eta[:3]], [tuple(R_v[2])], [cols0]
+
+    alpha, a, d = S.unstack(arm.alpha, n), S.unstack(arm.a, n), S.unstack(arm.d, n)
+    theta_j = S.unstack(zeta[nv:] + arm.theta_offset, n)
+    R_base = _rzyx(*S.unstack(arm.base_rpy, 3))
+    p_base = S.unstack(arm.base_position, 3)
+    for j in range(n):
+        ca, sa = jnp.cos(alpha[j]), jnp.sin(alpha[j])
+        c, s = jnp.cos(theta_j[j]), jnp.sin(theta_j[j])
+        R = ((c, -s, 0.0), (s * ca, c * ca, -sa), (s * sa, c * sa, ca))
+        p = (a[j], -sa * d[j], ca * d[j])
+        if j == 0:  # frame 1 in the vehicle frame: the arm base pose, then the first DH row
+            p = S.vadd(p_base, S.mv(R_base, p))
+            R = S.mm(R_base, R)
+        R, p = S.barrier((R, p))
+        Rs.append(R)
+        ps.append(p)
+        col = [(k, _xform(R, p, c6)) for k, c6 in cols[-1]]
+        col.append((nv + j, (0.0, 0.0, 0.0, 0.0, 0.0, 1.0)))
+        down, col = S.barrier((S.mtv(R, downs[-1]), col))
+        downs.append(down)
+        cols.append(col)
+    return Frames(R=Rs, p=ps, J2=J2, eta2=(phi, theta, psi), down=downs, cols=cols)
+
+
+def _twists(params: UVMSParams, fr: Frames, w):
+    """Body twists V_b and their rates a_b (at zeta_ddot = 0) for generalised velocity w."""
+    n, nv = params.n_joints, params.n_vehicle
+    dofs = list(params.vehicle_dofs)
+    rate = tuple(w[dofs.index(nm)] if nm in dofs else 0.0 for nm in VEHICLE_DOF_NAMES)
+    R_v = fr.R[0]
+    v = S.mtv(R_v, rate[:3])
+    om = S.mv(fr.J2, rate[3:])
+    # a_0 = d/dt [J1 p_dot; J2 eta2_dot] at p_ddot = eta2_ddot = 0:
+    # J1_dot p_dot = -w x v (R_dot = R S(w)); J2_dot eta2_dot from the entries of Eq. (4).
+    phi, theta, _ = fr.eta2
+    cf, sf = _cs(phi)
+    ct, st = _cs(theta)
+    dphi, dth, dpsi = rate[3:]
+    m, ad = S.mul, S.add
+    w_dot = (
+        S.neg(m(m(ct, dth), dpsi)),
+        ad(S.neg(m(m(sf, dphi), dth)), m(S.sub(m(m(ct, cf), dphi), m(m(st, sf), dth)), dpsi)),
+        ad(S.neg(m(m(cf, dphi), dth)), m(S.neg(ad(m(m(ct, sf), dphi), m(m(st, cf), dth))), dpsi)),
+    )
+    V = [v + om]
+    A = [tuple(S.neg(x) for x in S.cross(om, v)) + w_dot]
+    V[0], A[0] = S.barrier((V[0], A[0]))
+    qd = S.unstack(w[nv:], n)
+    for j in range(n):
+        R, p = fr.R[j + 1], fr.p[j + 1]
+        Vj = list(_xform(R, p, V[-1]))
+        Vj[5] = S.add(Vj[5], qd[j])
+        Aj = list(_xform(R, p, A[-1]))
+        # + V_j x S q_dot with S = [0; e_z]: [v x e_z; w x e_z] q_dot
+        Aj[0] = S.add(Aj[0], S.mul(Vj[1], qd[j]))
+        Aj[1] = S.sub(Aj[1], S.mul(Vj[0], qd[j]))
+        Aj[3] = S.add(Aj[3], S.mul(Vj[4], qd[j]))
+        Aj[4] = S.sub(Aj[4], S.mul(Vj[3], qd[j]))
+        Vj, Aj = S.barrier((tuple(Vj), tuple(Aj)))
+        V.append(Vj)
+        A.append(Aj)
+    return V, A
+
+
+def _cross_star(V, P):
+    v, w = V[:3], V[3:]
+    f, mo = P[:3], P[3:]
+    return S.cross(w, f) + S.vadd(S.cross(v, f), S.cross(w, mo))
+
+
+def _body_matrices(params: UVMSParams):
+    bm = body_mass_matrices(params)
+    Mb = bm.rigid + bm.added
+    nb = params.n_joints + 1
+    return bm, [[[Mb[b, r, c] for c in range(6)] for r in range(6)] for b in range(nb)]
+
+
+def _drag(params: UVMSParams, V):
+    """Damping wrenches acting on every body (vehicle: linear + quadratic; links: Morison
+    cross-flow drag by Gauss-Legendre quadrature over the two segments, Sec. `_bodies`)."""
+    veh = params.vehicle
+    lin, quad = S.unstack(veh.linear_damping, 6), S.unstack(veh.quadratic_damping, 6)
+    nu = V[0]
+    out = [tuple(S.mul(S.add(lin[i], S.mul(quad[i], jnp.abs(nu[i]))), nu[i]) for i in range(6))]
+    if not params.fluid:
+        return out + [(0.0,) * 6] * params.n_joints
+    fl = params.fluid_params
+    geom = link_geometry(params)
+    xi, wq = np.polynomial.legendre.leggauss(params.n_quad)
+    coef = 0.5 * fl.density * fl.drag_coefficient * 2.0 * geom.radius
+    for j in range(params.n_joints):
+        v, w = V[j + 1][:3], V[j + 1][3:]
+        f_tot = [0.0] * 3
+        m_tot = [0.0] * 3
+        # segment 0 along z_j: points (0, 0, z); segment 1 along x_j: points (x, 0, 0)
+        for seg in range(2):
+            c = geom.center[j, seg, 2] if seg == 0 else geom.center[j, seg, 0]
+            half = 0.5 * geom.length[j, seg]
+            for xk, wk in zip(xi, wq):
+                s = c + half * float(xk)
+                k = coef[j] * (half * float(wk))
+                if seg == 0:  # v_n = (v_x + w_y z, v_y - w_x z, 0)
+                    vn = (v[0] + w[1] * s, v[1] - w[0] * s)
+                else:  # v_n = (0, v_y + w_z x, v_z - w_y x)
+                    vn = (v[1] + w[2] * s, v[2] - w[1] * s)
+                sq = vn[0] * vn[0] + vn[1] * vn[1]
+                pos = sq > 0
+                nrm = jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+                fa, fb = -k * nrm * vn[0], -k * nrm * vn[1]
+                if seg == 0:  # f = (fa, fb, 0), p x f = (-z fb, z fa, 0)
+                    f_tot[0], f_tot[1] = S.add(f_tot[0], fa), S.add(f_tot[1], fb)
+                    m_tot[0], m_tot[1] = S.sub(m_tot[0], s * fb), S.add(m_tot[1], s * fa)
+                else:  # f = (0, fa, fb), p x f = (0, -x fb, x fa)
+                    f_tot[1], f_tot[2] = S.add(f_tot[1], fa), S.add(f_tot[2], fb)
+                    m_tot[1], m_tot[2] = S.sub(m_tot[1], s * fb), S.add(m_tot[2], s * fa)
+        out.append(S.barrier(tuple(f_tot) + tuple(m_tot)))
+    return out
+
+
+def _restoring(params: UVMSParams, bm, down):
+    """Gravity + buoyancy wrenches acting on every body (Fossen's gvect per body)."""
+    veh, fl = params.vehicle, params.fluid_params
+    g = fl.gravity
+    W = veh.mass * g
+    B = veh.buoyancy_ratio * W if params.fluid else 0.0
+    d0 = down[0]
+    f_g = S.vscale(W, d0)
+    f_b = S.vscale(S.neg(B), d0)
+    r_g, r_b = S.unstack(veh.r_g, 3), S.unstack(veh.r_b, 3)
+    out = [S.vadd(f_g, f_b) + S.vadd(S.cross(r_g, f_g), S.cross(r_b, f_b))]
+    rho = fl.density if params.fluid else 0.0
+    for j in range(params.n_joints):
+        net = (bm.mass[j + 1] - rho * bm.volume[j + 1]) * g
+        f = S.vscale(net, down[j + 1])
+        c = S.unstack(bm.centroid[j + 1], 3)
+        out.append(f + S.cross(c, f))
+    return out
+
+
+class BodyTerms(NamedTuple):
+    """M_zeta (rows of the lower triangle) and C zeta_dot, D zeta_dot, G as entry tuples."""
+
+    M: list
+    coriolis: tuple
+    damping: tuple
+    restoring: tuple
+
+
+def body_terms(params: UVMSParams, fr: Frames, w, *, scaled=False) -> BodyTerms:
+    """Mass matrix and bias entries of Eq. (13) with generalised velocity w (Eq. 15 for the
+    plant, w = zeta_dot - v_c); the true plant's uncertainty scales applied if `scaled`."""
+    N = params.n_dof
+    bm, Mb = _body_matrices(params)
+    V, A = _twists(params, fr, w)
+    W_drag = _drag(params, V)
+    W_rst = _restoring(params, bm, fr.down)
+    M = [[0.0] * (i + 1) for i in range(N)]
+    cor, dmp, rst = [0.0] * N, [0.0] * N, [0.0] * N
+    for b, cols in enumerate(fr.cols):
+        Mbb = Mb[b]
+        MV = S.mv(Mbb, V[b])
+        P = S.vadd(S.mv(Mbb, A[b]), _cross_star(V[b], MV))
+        MJ = [S.mv(Mbb, c6) for _, c6 in cols]
+        P, MJ = S.barrier((P, MJ))
+        for x, (k, c6) in enumerate(cols):
+            cor[k] = S.add(cor[k], S.dot(c6, P))
+            dmp[k] = S.sub(dmp[k], S.dot(c6, W_drag[b]))
+            rst[k] = S.sub(rst[k], S.dot(c6, W_rst[b]))
+            for y in range(x + 1):
+                kk, ll = max(k, cols[y][0]), min(k, cols[y][0])
+                M[kk][ll] = S.add(M[kk][ll], S.dot(c6, MJ[y]))
+        M, cor, dmp, rst = S.barrier((M, cor, dmp, rst))
+    if scaled:
+        u = params.uncertainty
+        M = [[S.mul(u.mass, x) for x in row] for row in M]
+        cor = [S.mul(u.coriolis, x) for x in cor]
+        dmp = [S.mul(u.damping, x) for x in dmp]
+        rst = [S.mul(u.restoring, x) for x in rst]
+    return BodyTerms(M, tuple(cor), tuple(dmp), tuple(rst))
+
+
+def current_entries(params: UVMSParams):
+    """v_c of Eq. (14) as entries (structural zeros on rotations and joints)."""
+    vc = params.fluid_params.current
+    out = [0.0] * params.n_dof
+    for k, name in enumerate(params.vehicle_dofs):
+        i = VEHICLE_DOF_NAMES.index(name)
+        if i < 3:
+            out[k] = vc[i]
+    return out
+
+
+def recursive_terms(params: UVMSParams, zeta, zeta_dot, *, current: bool = False, scaled: bool = False, fr=None):
+    """`BodyTerms` at (zeta, zeta_dot): the nominal model, or with ``current`` the velocity
+    terms at zeta_dot - v_c (Eq. 15), with ``scaled`` the uncertainty scales (Eq. 17)."""
+    fr = frames(params, zeta) if fr is None else fr
+    w = S.unstack(zeta_dot, params.n_dof)
+    if current:
+        w = S.vsub(w, current_entries(params))
+    return body_terms(params, fr, w, scaled=scaled)
+
+
+def model_and_plant_body_terms(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot):
+    """The controller's nominal `BodyTerms` and the true plant's (current-relative velocity,
+    uncertainty scales) from one pass of the frames (shared kinematic parameters)."""
+    fr = frames(model, zeta)
+    w = S.unstack(zeta_dot, model.n_dof)
+    nom = body_terms(model, fr, w)
+    tru = body_terms(plant, fr, S.vsub(w, current_entries(plant)), scaled=True)
+    return nom, tru
+
+
+def sym_mv(M, x):
+    """M x for a symmetric M held as the rows of its lower triangle."""
+    n = len(M)
+    return tuple(S.total(S.mul(M[max(i, j)][min(i, j)], x[j]) for j in range(n)) for i in range(n))
+
+
+def full_matrix(M):
+    """Rows of the full symmetric matrix from the rows of its lower triangle."""
+    n = len(M)
+    return tuple(tuple(M[max(i, j)][min(i, j)] for j in range(n)) for i in range(n))
