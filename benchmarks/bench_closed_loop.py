@@ -69,15 +69,16 @@ def _steps(cfg) -> int:
     return cfg.n_records * cfg.steps_per_record
 
 
-def run_throughput(batch: int, dtype: str, duration: float, *, min_time: float) -> dict:
-    """Compile and time the batched closed-loop rollout of `duration` s."""
+def run_throughput(batch: int, dtype: str, duration: float, *, min_time: float, method: str = "jacobian") -> dict:
+    """Compile and time the batched closed-loop rollout of `duration` s (`method`: the
+    dynamics evaluation, ``SimConfig.dynamics_method``)."""
     import jax
 
     import uvms_jax as U
 
     with precision(dtype) as dt:
         base, gains, clik = _setup(dt)
-        cfg = U.SimConfig(case=4, duration=duration, dt=DT)
+        cfg = U.SimConfig(case=4, duration=duration, dt=DT, dynamics_method=method)
         sc, g, c = batched_scenario(base, batch), _broadcast(gains, batch), _broadcast(clik, batch)
         fn = U.make_rollout(cfg, batch=True)
         t0 = time.perf_counter()
@@ -89,6 +90,7 @@ def run_throughput(batch: int, dtype: str, duration: float, *, min_time: float) 
     steps = _steps(cfg)
     return {
         "engine": "uvms_jax closed loop",
+        "method": method,
         "dtype": dtype,
         "batch": batch,
         "duration_s": duration,

@@ -56,13 +56,13 @@ def _settings(quick: bool) -> dict:
             plant_batches=[1, 64], plant_dtypes=["float64", "float32"], mujoco_nthreads=[1, 2],
             closed_batches=[1, 16], closed_dtypes=["float64"], closed_duration=0.1,
             numpy_steps=20, latency_duration=5.0, latency_dtypes=["float64"], grad_duration=0.5,
-            profile_batch=32, min_time=0.2,
+            profile_batch=32, min_time=0.2, recursive_plant_batches=[64], recursive_closed_batches=[16],
         )
     return dict(
         plant_batches=[1, 64, 256, 1024], plant_dtypes=["float64", "float32"], mujoco_nthreads=[1, 2],
         closed_batches=[1, 64, 256, 1024], closed_dtypes=["float64", "float32"], closed_duration=0.2,
         numpy_steps=200, latency_duration=50.0, latency_dtypes=["float64", "float32"], grad_duration=10.0,
-        profile_batch=256, min_time=1.0,
+        profile_batch=256, min_time=1.0, recursive_plant_batches=[64, 256, 1024], recursive_closed_batches=[1024],
     )
 
 
@@ -93,11 +93,12 @@ def section_plant(cfg, log):
             r = bench_plant.run_mujoco(params, zeta_ref, b, nt, n, min_time=cfg["min_time"])
             log(f"  mujoco.rollout nthread={nt} batch={b:5d}: {fmt_rate(r['steps_per_s'])} steps/s")
             rows.append(r)
-    for dtype in cfg["plant_dtypes"]:
-        for b in cfg["plant_batches"]:
-            r = bench_plant.run_jax(params, zeta_ref, b, dtype, plant_steps(b), min_time=cfg["min_time"])
-            log(f"  uvms_jax {dtype} batch={b:5d}: {fmt_rate(r['steps_per_s'])} steps/s (compile {r['compile_s']:.1f} s)")
-            rows.append(r)
+    for method, batches in (("jacobian", cfg["plant_batches"]), ("recursive", cfg["recursive_plant_batches"])):
+        for dtype in cfg["plant_dtypes"]:
+            for b in batches:
+                r = bench_plant.run_jax(params, zeta_ref, b, dtype, plant_steps(b), min_time=cfg["min_time"], method=method)
+                log(f"  uvms_jax {method} {dtype} batch={b:5d}: {fmt_rate(r['steps_per_s'])} steps/s (compile {r['compile_s']:.1f} s)")
+                rows.append(r)
     return {"model_check": check, "rows": rows}
 
 
@@ -108,14 +109,15 @@ def section_closed(cfg, log):
     r = bc.run_numpy(cfg["numpy_steps"])
     log(f"  NumPy baseline: {fmt_rate(r['steps_per_s'])} steps/s")
     rows.append(r)
-    for dtype in cfg["closed_dtypes"]:
-        for b in cfg["closed_batches"]:
-            r = bc.run_throughput(b, dtype, cfg["closed_duration"], min_time=cfg["min_time"])
-            log(
-                f"  uvms_jax closed loop {dtype} batch={b:5d}: {fmt_rate(r['steps_per_s'])} steps/s "
-                f"(compile {r['compile_s']:.1f} s, diverged {r['diverged']})"
-            )
-            rows.append(r)
+    for method, batches in (("jacobian", cfg["closed_batches"]), ("recursive", cfg["recursive_closed_batches"])):
+        for dtype in cfg["closed_dtypes"]:
+            for b in batches:
+                r = bc.run_throughput(b, dtype, cfg["closed_duration"], min_time=cfg["min_time"], method=method)
+                log(
+                    f"  uvms_jax closed loop {method} {dtype} batch={b:5d}: {fmt_rate(r['steps_per_s'])} steps/s "
+                    f"(compile {r['compile_s']:.1f} s, diverged {r['diverged']})"
+                )
+                rows.append(r)
     return {"rows": rows}
 
 
@@ -175,21 +177,24 @@ def targets(res) -> list[dict]:
     if big is not None:
         m = _find(mj, batch=big, nthread=nt)
         for dtype in ("float64", "float32"):
-            j = _find(plant, engine="uvms_jax", batch=big, dtype=dtype)
-            if j:
+            js = [r for r in plant if r["engine"] == "uvms_jax" and r["batch"] == big and r["dtype"] == dtype]
+            if js:
+                j = max(js, key=lambda r: r["steps_per_s"])
                 ratio = j["steps_per_s"] / m["steps_per_s"]
                 out.append({
-                    "target": f"plant-only batched ({dtype}, batch {big}) >= mujoco.rollout (nthread={nt})",
+                    "target": f"plant-only batched ({dtype}, {j.get('method', 'jacobian')}, batch {big}) >= mujoco.rollout (nthread={nt})",
                     "measured": f"{ratio:.2f}x", "met": ratio >= 1.0, "margin": f"{ratio / 1.0:.2f} of target",
                 })
         for dtype in ("float64", "float32"):
             cb = [r for r in closed if r["engine"] == "uvms_jax closed loop" and r["dtype"] == dtype]
             if cb:
-                c = max(cb, key=lambda r: r["batch"])
+                top = max(r["batch"] for r in cb)
+                c = max((r for r in cb if r["batch"] == top), key=lambda r: r["steps_per_s"])
                 m2 = _find(mj, batch=c["batch"], nthread=nt) or m
                 ratio = c["steps_per_s"] / m2["steps_per_s"]
                 out.append({
-                    "target": f"closed-loop batched ({dtype}, batch {c['batch']}) >= 0.5 x MuJoCo plant-only (batch {m2['batch']})",
+                    "target": f"closed-loop batched ({dtype}, {c.get('method', 'jacobian')}, batch {c['batch']}) "
+                    f">= 0.5 x MuJoCo plant-only (batch {m2['batch']})",
                     "measured": f"{ratio:.3f}x", "met": ratio >= 0.5, "margin": f"{ratio / 0.5:.2f} of target",
                 })
     l64 = _find(lat, dtype="float64")
@@ -256,15 +261,17 @@ def markdown(res) -> str:
         nts = sorted({r["nthread"] for r in mj})
         nt = nts[-1] if nts else None
         header = ["batch", "steps/call"] + [f"MuJoCo nthread={t}" for t in nts]
-        dtypes = [d for d in ("float64", "float32") if any(r["engine"] == "uvms_jax" and r["dtype"] == d for r in rows)]
-        for d in dtypes:
-            header += [f"uvms_jax {d}", f"{d} / MuJoCo({nt})"]
+        dtypes = [(d, me) for me in ("jacobian", "recursive") for d in ("float64", "float32")
+                  if any(r["engine"] == "uvms_jax" and r["dtype"] == d and r.get("method", "jacobian") == me for r in rows)]
+        for d, me in dtypes:
+            header += [f"uvms_jax {me} {d}", f"/ MuJoCo({nt})"]
         body = []
         for b in sorted({r["batch"] for r in rows}):
             m_ = {t: _find(mj, batch=b, nthread=t) for t in nts}
             row = [b, plant_steps(b)] + [fmt_rate(m_[t]["steps_per_s"]) if m_[t] else "-" for t in nts]
-            for d in dtypes:
-                j = _find(rows, engine="uvms_jax", batch=b, dtype=d)
+            for d, me in dtypes:
+                j = next((r for r in rows if r["engine"] == "uvms_jax" and r["batch"] == b and r["dtype"] == d
+                          and r.get("method", "jacobian") == me), None)
                 row += [fmt_rate(j["steps_per_s"]) if j else "-",
                         f"{j['steps_per_s'] / m_[nt]['steps_per_s']:.2f}" if (j and m_.get(nt)) else "-"]
             body.append(row)
@@ -276,7 +283,8 @@ def markdown(res) -> str:
             + " (rigid-body mass matrix, gravity + buoyancy; the fluid models differ, see `mujoco_model.py`).",
             "", _md_table(header, body), "",
             "Compile time of the plant scan (s): "
-            + ", ".join(f"{r['dtype']} b{r['batch']} {r['compile_s']:.1f}" for r in rows if r["engine"] == "uvms_jax"),
+            + ", ".join(f"{r.get('method', 'jacobian')} {r['dtype']} b{r['batch']} {r['compile_s']:.1f}"
+                        for r in rows if r["engine"] == "uvms_jax"),
             "",
         ]
     if "closed" in res:
@@ -290,7 +298,7 @@ def markdown(res) -> str:
                 continue
             m_ = _find(mj, batch=r["batch"], nthread=nt)
             body.append([
-                r["dtype"], r["batch"], r["steps_per_rollout"], fmt_rate(r["steps_per_s"]),
+                r.get("method", "jacobian"), r["dtype"], r["batch"], r["steps_per_rollout"], fmt_rate(r["steps_per_s"]),
                 f"{r['steps_per_s'] / m_['steps_per_s']:.3f}" if m_ else "-",
                 f"{r['steps_per_s'] / npy['steps_per_s']:.1f}" if npy else "-",
                 f"{r['compile_s']:.1f}", r["diverged"],
@@ -299,7 +307,7 @@ def markdown(res) -> str:
             "## 2. Closed loop (CLIKA + ESO + case-4 control + plant, vmapped rollout)", "",
             f"NumPy baseline (`numpy_baseline.py`, one scenario, float64): **{fmt_rate(npy['steps_per_s'])} steps/s**."
             if npy else "", "",
-            _md_table(["dtype", "batch", "steps/rollout", "uvms_jax steps/s", f"/ MuJoCo plant-only (nthread={nt})",
+            _md_table(["dynamics", "dtype", "batch", "steps/rollout", "uvms_jax steps/s", f"/ MuJoCo plant-only (nthread={nt})",
                        "/ NumPy baseline", "compile s", "diverged"], body), "",
         ]
     if "latency" in res:

@@ -192,16 +192,24 @@ def barrier(tree):
     XLA's CPU fusion copies every elementwise producer into each consumer fusion, so a
     scalar computed once here and read by many later entries would be recomputed in all of
     them (the program, and its compile time, grow many-fold). ``optimization_barrier`` is
-    removed before fusion on CPU; a product with the identity matrix is not fused, so it
-    cuts the copying at the cost of one small library call.
+    removed before fusion on CPU; a product with the 2x2 identity matrix is not fused, so
+    it cuts the copying at the cost of one small library call per pair of entries.
     """
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     idx = [i for i, x in enumerate(leaves) if not _const(x)]
     if not idx:
         return tree
-    vals = jnp.stack(jnp.broadcast_arrays(*[leaves[i] for i in idx]), -1)
-    eye = jnp.eye(len(idx), dtype=vals.dtype)
-    vals = jax.lax.dot_general(vals, eye, (((vals.ndim - 1,), (0,)), ((), ())), precision=jax.lax.Precision.HIGHEST)
-    for k, i in enumerate(idx):
-        leaves[i] = vals[..., k]
+    for start in range(0, len(idx), BARRIER_GROUP):
+        group = idx[start : start + BARRIER_GROUP]
+        vals = jnp.stack(jnp.broadcast_arrays(*[leaves[i] for i in group]), -1)
+        eye = jnp.eye(len(group), dtype=vals.dtype)
+        vals = jax.lax.dot_general(vals, eye, (((vals.ndim - 1,), (0,)), ((), ())), precision=jax.lax.Precision.HIGHEST)
+        for k, i in enumerate(group):
+            leaves[i] = vals[..., k]
     return jax.tree_util.tree_unflatten(treedef, leaves)
+
+
+#: Entries per identity product in `barrier`. Pairs: its cost grows with the group size
+#: (forward dynamics at batch 1024: 2.4 us per state with pairs, 5.5 with 8, 13 with one
+#: product per call), and XLA rewrites a 1x1 product into a fusible multiply.
+BARRIER_GROUP = 2

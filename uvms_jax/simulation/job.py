@@ -45,7 +45,7 @@ from .scenario import SimConfig, paper_disturbance, paper_scenario, validate_con
 
 __all__ = ["SimJob", "run_job", "tables_from_metrics", "load_job_config"]
 
-_SIM_KEYS = {"cases", "duration", "dt", "record_dt", "clik_method", "sat_mode", "divergence_threshold"}
+_SIM_KEYS = {"cases", "duration", "dt", "record_dt", "clik_method", "sat_mode", "divergence_threshold", "dynamics_method"}
 _KNOWN = {"model", "vehicle", "arm", "fluid", "uncertainty", "gains", "clik", "trajectory", "disturbance", "initial", "simulation"} | {
     f"gains_case{c}" for c in CASES
 }
@@ -98,6 +98,7 @@ class SimJob:
             clik_method=str(clik or sim.get("clik_method", "quaternion")),
             sat_mode=str(sat or sim.get("sat_mode", "paper")),
             divergence_threshold=float(sim.get("divergence_threshold", 1e6)),
+            dynamics_method=str(sim.get("dynamics_method", "auto")),
         )
         configs = {c: validate_config(SimConfig(case=c, **base)) for c in cases}
         n = params.n_dof
