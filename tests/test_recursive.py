@@ -91,10 +91,16 @@ def test_closed_loop_rhs_matches():
     y = _initial_state(cfg, sc, g)
     rng = np.random.default_rng(3)
     y = y._replace(zeta_dot=jnp.asarray(rng.normal(size=10) * 0.3), zeta_r=y.zeta + 0.01)
-    ref = closed_loop_rhs(cfg, sc, g, c, 0.7, y, method="jacobian")
-    rec = closed_loop_rhs(cfg, sc, g, c, 0.7, y, method="recursive")
-    for a, b in zip(jax.tree_util.tree_leaves(rec), jax.tree_util.tree_leaves(ref)):
-        assert _rel(a, b) < 1e-9
+    # noise=None: one kinematics pass for both models; with noise the model sees other states
+    noise = (jnp.asarray(rng.normal(size=10) * 1e-3), jnp.asarray(rng.normal(size=10) * 1e-2))
+    refs = {}
+    for key, nz in (("exact", None), ("noisy", noise)):
+        refs[key] = closed_loop_rhs(cfg, sc, g, c, 0.7, y, nz, method="jacobian")
+        rec = closed_loop_rhs(cfg, sc, g, c, 0.7, y, nz, method="recursive")
+        for a, b in zip(jax.tree_util.tree_leaves(rec), jax.tree_util.tree_leaves(refs[key])):
+            assert _rel(a, b) < 1e-9
+    # the noise reaches the controller
+    assert _rel(refs["noisy"][1]["tau_zeta"], refs["exact"][1]["tau_zeta"]) > 1e-6
 
 
 def test_spd_solve_matches_numpy():

@@ -176,22 +176,13 @@ def closed_loop_rhs(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: Clik
     zeta_m, zeta_dot_m = y.zeta, y.zeta_dot
     if noise is not None:
         zeta_m, zeta_dot_m = zeta_m + noise[0], zeta_dot_m + noise[1]
-    if method == "recursive":
-        return _closed_loop_entries(ctrl, scenario, gains, t, y, zeta_m, zeta_dot_m, zr_dot, zr_ddot, e_clik, noise is None)
-    if noise is None:
-        # The controller measures the true state: one kinematics pass serves both models.
-        nom, tru = model_and_plant_terms(p, scenario.plant_params, y.zeta, y.zeta_dot)
-    else:
-        nom = plant_terms(p, zeta_m, zeta_dot_m, true_plant=False)
-        tru = plant_terms(scenario.plant_params, y.zeta, y.zeta_dot, true_plant=True)
-    M_hat = nom.mass_matrix
-    F = -jnp.linalg.solve(M_hat, nom.bias.total())
+    plant = _entry_dynamics if method == "recursive" else _array_dynamics
+    F, m_hat, true_accel = plant(scenario, y, zeta_m, zeta_dot_m, shared=noise is None)
     inputs = ControlInputs(e1=zeta_m - y.zeta_r, z1=zeta_dot_m - zr_dot, zeta_r_ddot=zr_ddot, F=F)
     u, c_dot, caux = ctrl.dynamics(gains, y.controller, inputs)
-    tau_zeta = mv(M_hat, u)
+    tau_zeta = m_hat(u)
     d_zeta = external_disturbance(scenario.disturbance, t)
-    rhs = tau_zeta + mv(M_hat, d_zeta) - tru.bias.total()  # tau_zeta,d = -M_hat d_zeta
-    zeta_ddot = jnp.linalg.solve(tru.mass_matrix, rhs)
+    zeta_ddot = true_accel(tau_zeta + m_hat(d_zeta))  # tau_zeta,d = -M_hat d_zeta
     y_dot = SimState(zeta=y.zeta_dot, zeta_dot=zeta_ddot, zeta_r=zr_dot, controller=c_dot)
     aux = dict(
         zeta_r_dot=zr_dot,
@@ -207,9 +198,28 @@ def closed_loop_rhs(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: Clik
     return y_dot, aux
 
 
-def _closed_loop_entries(ctrl, scenario, gains, t, y, zeta_m, zeta_dot_m, zr_dot, zr_ddot, e_clik, shared):
-    """`closed_loop_rhs` with the dynamics entry by entry (`dynamics._recursive`): M_hat and
-    M are used through their unrolled Cholesky factors and products, never stacked."""
+def _array_dynamics(scenario, y, zeta_m, zeta_dot_m, *, shared):
+    """The model and plant terms of the closed loop in array form (``method="jacobian"``).
+
+    **Returns:** ``(F, m_hat, true_accel)``: F of Eq. (19), ``x -> M_hat x`` and
+    ``f -> M^-1 (f - C - D - G)`` of the true plant (Eq. 17).
+    """
+    if shared:
+        # The controller measures the true state: one kinematics pass serves both models.
+        nom, tru = model_and_plant_terms(scenario.params, scenario.plant_params, y.zeta, y.zeta_dot)
+    else:
+        nom = plant_terms(scenario.params, zeta_m, zeta_dot_m, true_plant=False)
+        tru = plant_terms(scenario.plant_params, y.zeta, y.zeta_dot, true_plant=True)
+    M_hat = nom.mass_matrix
+    F = -jnp.linalg.solve(M_hat, nom.bias.total())
+    b_true = tru.bias.total()
+    return F, (lambda x: mv(M_hat, x)), (lambda f: jnp.linalg.solve(tru.mass_matrix, f - b_true))
+
+
+def _entry_dynamics(scenario, y, zeta_m, zeta_dot_m, *, shared):
+    """`_array_dynamics` entry by entry (``method="recursive"``, `dynamics._recursive`):
+    M_hat and M are used through their unrolled Cholesky factors and products, never
+    stacked into arrays."""
     p = scenario.params
     n = p.n_dof
     if shared:
@@ -223,26 +233,15 @@ def _closed_loop_entries(ctrl, scenario, gains, t, y, zeta_m, zeta_dot_m, zr_dot
 
     like = y.zeta_dot[0]
     F = S.stack(S.vscale(-1.0, S.cho_solve(S.cholesky(nom.M), bias(nom))), like)
-    inputs = ControlInputs(e1=zeta_m - y.zeta_r, z1=zeta_dot_m - zr_dot, zeta_r_ddot=zr_ddot, F=F)
-    u, c_dot, caux = ctrl.dynamics(gains, y.controller, inputs)
-    d_zeta = external_disturbance(scenario.disturbance, t)
-    tau_zeta = S.stack(sym_mv(nom.M, S.unstack(u, n)), like)
-    # tau_zeta + M_hat d_zeta - bias (tau_zeta,d = -M_hat d_zeta)
-    rhs = S.vsub(sym_mv(nom.M, S.unstack(u + d_zeta, n)), bias(tru))
-    zeta_ddot = S.stack(S.cho_solve(S.cholesky(tru.M), rhs), like)
-    y_dot = SimState(zeta=y.zeta_dot, zeta_dot=zeta_ddot, zeta_r=zr_dot, controller=c_dot)
-    aux = dict(
-        zeta_r_dot=zr_dot,
-        zeta_r_ddot=zr_ddot,
-        tau_zeta=tau_zeta,
-        d=zeta_ddot - F - u,  # Eq. (18)
-        d_hat=caux.d_hat,
-        s=caux.s,
-        z2=caux.z2,
-        delta_hat=caux.delta_hat,
-        clik_error=e_clik,
-    )
-    return y_dot, aux
+    chol_true, b_true = S.cholesky(tru.M), bias(tru)
+
+    def m_hat(x):
+        return S.stack(sym_mv(nom.M, S.unstack(x, n)), like)
+
+    def true_accel(f):
+        return S.stack(S.cho_solve(chol_true, S.vsub(S.unstack(f, n), b_true)), like)
+
+    return F, m_hat, true_accel
 
 
 def _initial_state(cfg, scenario, gains):
