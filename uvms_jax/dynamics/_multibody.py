@@ -30,7 +30,8 @@ Two evaluations of the same model, selected by ``method``:
 - ``"recursive"``: the outward recursion of `_recursive`, entry by entry with the
   structural zeros dropped; about a thousand tiny kernels (slow for one state on CPU) that
   ``vmap`` turns into contiguous loops over the batch, the faster form for batches
-  (about 4x at 1024 states; see the README's benchmarks). Both agree to rounding.
+  (plant-only RK4 at 1024 states: 10x; see the README's benchmarks). Both agree to
+  rounding.
 """
 
 from __future__ import annotations
@@ -43,10 +44,10 @@ import numpy as np
 
 from .. import _scalar as S
 from .._linalg import einsum, mv
-from .._params import VEHICLE_DOF_NAMES, UVMSParams
+from .._params import UVMSParams
 from ..kinematics._forward import body_jacobians, forward_kinematics
 from ._bodies import BodyMasses, body_mass_matrices, link_geometry, segment_points
-from ._recursive import BodyTerms, full_matrix, model_and_plant_body_terms, recursive_terms
+from ._recursive import BodyTerms, current_entries, full_matrix, model_and_plant_body_terms, recursive_terms
 
 __all__ = [
     "BiasForces",
@@ -115,12 +116,7 @@ def current_velocity(params: UVMSParams, dtype=None):
     coordinates; rotations and joints get zero (irrotational current, Remark 2).
     """
     vc = jnp.asarray(params.fluid_params.current, dtype)
-    out = jnp.zeros((params.n_dof,), vc.dtype)
-    for k, name in enumerate(params.vehicle_dofs):
-        i = VEHICLE_DOF_NAMES.index(name)
-        if i < 3:
-            out = out.at[k].set(vc[i])
-    return out
+    return S.stack(current_entries(params, vc), vc[0])
 
 
 def _cross_star(V, P):
@@ -328,7 +324,7 @@ def forward_dynamics(
         rhs = jnp.asarray(tau_zeta, zeta_dot.dtype)
         if tau_disturbance is not None:
             rhs = rhs - tau_disturbance
-        rhs = [S.sub(S.sub(S.sub(rhs[i], t.coriolis[i]), t.damping[i]), t.restoring[i]) for i in range(N)]
+        rhs = S.vsub(S.unstack(rhs, N), t.total())
         return S.stack(S.cho_solve(S.cholesky(t.M), rhs), zeta_dot[0])
     t = plant_terms(params, zeta, zeta_dot, true_plant=true_plant)
     rhs = tau_zeta - t.bias.total()

@@ -87,17 +87,18 @@ def _xform(R, p, V):
     return S.mtv(R, S.vadd(v, S.cross(w, p))) + S.mtv(R, w)
 
 
-def _vehicle_pose(params: UVMSParams, zeta):
+def _vehicle_entries(params: UVMSParams, x):
+    """The six vehicle entries [x, y, z, phi, theta, psi] of a generalised vector (pose or
+    rate), structural 0.0 for the fixed coordinates."""
     dofs = list(params.vehicle_dofs)
-    eta = tuple(zeta[dofs.index(n)] if n in dofs else 0.0 for n in VEHICLE_DOF_NAMES)
-    return eta
+    return tuple(x[dofs.index(n)] if n in dofs else 0.0 for n in VEHICLE_DOF_NAMES)
 
 
 def frames(params: UVMSParams, zeta) -> Frames:
     """Frames, the earth's down axis in every body and the body Jacobian columns at zeta."""
     arm = params.arm
     n, nv = params.n_joints, params.n_vehicle
-    eta = _vehicle_pose(params, zeta)
+    eta = _vehicle_entries(params, zeta)
     phi, theta, psi = eta[3:]
     R_v = _rzyx(phi, theta, psi)
     cf, sf = _cs(phi)
@@ -140,8 +141,7 @@ def frames(params: UVMSParams, zeta) -> Frames:
 def _twists(params: UVMSParams, fr: Frames, w):
     """Body twists V_b and their rates a_b (at zeta_ddot = 0) for generalised velocity w."""
     n, nv = params.n_joints, params.n_vehicle
-    dofs = list(params.vehicle_dofs)
-    rate = tuple(w[dofs.index(nm)] if nm in dofs else 0.0 for nm in VEHICLE_DOF_NAMES)
+    rate = _vehicle_entries(params, w)
     R_v = fr.R[0]
     v = S.mtv(R_v, rate[:3])
     om = S.mv(fr.J2, rate[3:])
@@ -260,6 +260,10 @@ class BodyTerms(NamedTuple):
     damping: tuple
     restoring: tuple
 
+    def total(self):
+        """C zeta_dot + D zeta_dot + G, entry by entry (`BiasForces.total`)."""
+        return tuple(S.add(S.add(c, d), g) for c, d, g in zip(self.coriolis, self.damping, self.restoring))
+
 
 def body_terms(params: UVMSParams, fr: Frames, w, *, scaled=False) -> BodyTerms:
     """Mass matrix and bias entries of Eq. (13) with generalised velocity w (Eq. 15 for the
@@ -294,9 +298,10 @@ def body_terms(params: UVMSParams, fr: Frames, w, *, scaled=False) -> BodyTerms:
     return BodyTerms(M, tuple(cor), tuple(dmp), tuple(rst))
 
 
-def current_entries(params: UVMSParams):
-    """v_c of Eq. (14) as entries (structural zeros on rotations and joints)."""
-    vc = params.fluid_params.current
+def current_entries(params: UVMSParams, vc=None):
+    """v_c of Eq. (14) as entries (structural zeros on rotations and joints); `vc` the
+    earth-frame current (default ``params.fluid_params.current``)."""
+    vc = params.fluid_params.current if vc is None else vc
     out = [0.0] * params.n_dof
     for k, name in enumerate(params.vehicle_dofs):
         i = VEHICLE_DOF_NAMES.index(name)

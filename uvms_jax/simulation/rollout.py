@@ -228,12 +228,9 @@ def _entry_dynamics(scenario, y, zeta_m, zeta_dot_m, *, shared):
         nom = recursive_terms(p, zeta_m, zeta_dot_m)
         tru = recursive_terms(scenario.plant_params, y.zeta, y.zeta_dot, current=True, scaled=True)
 
-    def bias(bt):
-        return [S.add(S.add(bt.coriolis[i], bt.damping[i]), bt.restoring[i]) for i in range(n)]
-
     like = y.zeta_dot[0]
-    F = S.stack(S.vscale(-1.0, S.cho_solve(S.cholesky(nom.M), bias(nom))), like)
-    chol_true, b_true = S.cholesky(tru.M), bias(tru)
+    F = S.stack(S.vscale(-1.0, S.cho_solve(S.cholesky(nom.M), nom.total())), like)
+    chol_true, b_true = S.cholesky(tru.M), tru.total()
 
     def m_hat(x):
         return S.stack(sym_mv(nom.M, S.unstack(x, n)), like)
