@@ -1,4 +1,5 @@
-"""The entry-wise recursion (method="recursive") against the Jacobian form of the dynamics.
+"""The entry-wise recursion (method="recursive") against the Jacobian form of the dynamics,
+and the entry-wise CLIKA (entrywise=True) against its array form.
 
 Everything here runs eagerly (op by op): the recursion is thousands of scalar operations,
 cheaper to execute a few times than to compile (its jitted gradient compiles for ~40 s).
@@ -14,7 +15,8 @@ from uvms_jax import _scalar as S
 from uvms_jax import dynamics as D
 from uvms_jax._params import paper_params
 from uvms_jax.control import paper_gains
-from uvms_jax.kinematics import paper_clik_gains
+from uvms_jax.kinematics import clik_acceleration, clik_velocity, ee_jacobian, forward_kinematics, paper_clik_gains, paper_trajectory
+from uvms_jax.kinematics._entries import ee_entries
 from uvms_jax.simulation import SimConfig, paper_scenario, validate_config
 from uvms_jax.simulation.rollout import _initial_state, closed_loop_rhs
 
@@ -101,6 +103,27 @@ def test_closed_loop_rhs_matches():
             assert _rel(a, b) < 1e-9
     # the noise reaches the controller
     assert _rel(refs["noisy"][1]["tau_zeta"], refs["exact"][1]["tau_zeta"]) > 1e-6
+
+
+@pytest.mark.parametrize("name", CONFIGS)
+def test_entrywise_kinematics_and_clik_match(name):
+    p = CONFIGS[name]
+    z, zd = _state(p, 7)
+    kin = forward_kinematics(p, z)
+    p_E, R_E, J = ee_entries(p, z)
+    assert _rel(S.stack(p_E, z[0]), kin.p_E) < 1e-14
+    assert _rel(S.stack(R_E, z[0]), kin.I_R_E) < 1e-14
+    assert _rel(S.stack(J, z[0]), ee_jacobian(p, z)) < 1e-14
+    traj = paper_trajectory()
+    for method in ("quaternion", "euler"):
+        for damping in (0.0, 0.2):
+            g = paper_clik_gains().replace(k_o=jnp.asarray([0.5, 1.0, 2.0]), damping=jnp.asarray(damping))
+            ref = clik_acceleration(p, g, traj, z, 3.1, method=method)
+            ent = clik_acceleration(p, g, traj, z, 3.1, method=method, entrywise=True)
+            for a, b in zip(ent, ref):
+                assert _rel(a, b) < 1e-10, (method, damping)
+    with pytest.raises(ValueError, match="method = 'rpy'"):
+        clik_velocity(p, paper_clik_gains(), z, jnp.zeros(6), jnp.zeros(6), method="rpy", entrywise=True)
 
 
 def test_spd_solve_matches_numpy():

@@ -28,6 +28,7 @@ import numpy as np
 
 from .. import _scalar as S
 from .._params import VEHICLE_DOF_NAMES, UVMSParams
+from ..kinematics._entries import cs as _cs, rzyx_entries as _rzyx, vehicle_entries as _vehicle_entries
 from ._bodies import body_mass_matrices, link_geometry
 
 __all__ = [
@@ -62,36 +63,10 @@ class Frames(NamedTuple):
     cols: list
 
 
-def _cs(x):
-    if S.is_zero(x):
-        return 1.0, 0.0
-    return jnp.cos(x), jnp.sin(x)
-
-
-def _rzyx(phi, theta, psi):
-    """Rows of Rz(psi) Ry(theta) Rx(phi) (`rzyx`, Eq. 3's J1^T)."""
-    cf, sf = _cs(phi)
-    ct, st = _cs(theta)
-    cp, sp = _cs(psi)
-    m = S.mul
-    return (
-        (m(cp, ct), S.add(S.neg(m(sp, cf)), m(m(cp, st), sf)), S.add(m(sp, sf), m(m(cp, cf), st))),
-        (m(sp, ct), S.add(m(cp, cf), m(m(sf, st), sp)), S.add(S.neg(m(cp, sf)), m(m(st, sp), cf))),
-        (S.neg(st), m(ct, sf), m(ct, cf)),
-    )
-
-
 def _xform(R, p, V):
     """Twist V = (v, w) of the parent frame expressed in the child frame (R, p)."""
     v, w = V[:3], V[3:]
     return S.mtv(R, S.vadd(v, S.cross(w, p))) + S.mtv(R, w)
-
-
-def _vehicle_entries(params: UVMSParams, x):
-    """The six vehicle entries [x, y, z, phi, theta, psi] of a generalised vector (pose or
-    rate), structural 0.0 for the fixed coordinates."""
-    dofs = list(params.vehicle_dofs)
-    return tuple(x[dofs.index(n)] if n in dofs else 0.0 for n in VEHICLE_DOF_NAMES)
 
 
 def frames(params: UVMSParams, zeta) -> Frames:

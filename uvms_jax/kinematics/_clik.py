@@ -9,8 +9,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _scalar as S
 from .._linalg import mm, mv
 from .._params import UVMSParams, _pytree
+from ._entries import clik_velocity_entries
 from ._forward import ee_jacobian, ee_jacobian_euler, ee_pose, forward_kinematics, selection_matrix
 from ._rotations import euler_from_rotation, j3, quat_from_euler, quat_from_rotation, quaternion_error
 
@@ -107,7 +109,8 @@ def damped_pinv(J, damping=0.0):
     return jnp.linalg.solve(JJt, J).T
 
 
-def clik_velocity(params: UVMSParams, gains: ClikGains, zeta_r, x_d, x_d_dot, *, method: str = "quaternion"):
+def clik_velocity(params: UVMSParams, gains: ClikGains, zeta_r, x_d, x_d_dot, *, method: str = "quaternion",
+                  entrywise: bool = False):
     """Reference velocity zeta_r_dot of the CLIKA.
 
     - ``method="quaternion"`` (Eq. 10): zeta_r_dot = J_E^+ (s_E,d_dot - K_E e_bar_E) with
@@ -116,10 +119,16 @@ def clik_velocity(params: UVMSParams, gains: ClikGains, zeta_r, x_d, x_d_dot, *,
     - ``method="euler"`` (Eq. 9): zeta_r_dot = J_OE^+ (x_E,d_dot - K_E (x_E,r - x_E,d)).
 
     **Arguments:** `params`; `gains`: `ClikGains`; `zeta_r`: (N,); `x_d`, `x_d_dot`: desired
-    pose and its rate, (6,). **Returns:** ``(zeta_r_dot, e)``: (N,) and the reconstruction
-    error used, (6,).
+    pose and its rate, (6,); `entrywise`: evaluate entry by entry (`_entries`: unrolled
+    Cholesky instead of the LU solve, faster under ``vmap``; same values to rounding).
+    **Returns:** ``(zeta_r_dot, e)``: (N,) and the reconstruction error used, (6,).
     """
+    if method not in CLIK_METHODS:
+        raise ValueError(f"method = {method!r}: allowed values are {CLIK_METHODS}")
     K = jnp.concatenate([gains.k_p, gains.k_o])
+    if entrywise:
+        zr_dot, e = clik_velocity_entries(params, S.unstack(K, 6), gains.damping, zeta_r, x_d, x_d_dot, method=method)
+        return S.stack(zr_dot, zeta_r[0]), S.stack(e, zeta_r[0])
     if method == "quaternion":
         kin = forward_kinematics(params, zeta_r)
         J = ee_jacobian(params, zeta_r, kin)
@@ -127,22 +136,22 @@ def clik_velocity(params: UVMSParams, gains: ClikGains, zeta_r, x_d, x_d_dot, *,
         e_o = quaternion_error(quat_from_rotation(kin.I_R_E), quat_from_euler(x_d[3:]))
         e = jnp.concatenate([e_p, e_o])
         v = jnp.concatenate([x_d_dot[:3], mv(j3(x_d[3:]), x_d_dot[3:])])
-    elif method == "euler":
+    else:  # "euler"
         J = ee_jacobian_euler(params, zeta_r)
         e = ee_pose(params, zeta_r) - x_d
         v = x_d_dot
-    else:
-        raise ValueError(f"method = {method!r}: allowed values are {CLIK_METHODS}")
     # J^+ r = J^T (J J^T + lambda^2 I)^-1 r: one 6x6 solve of a vector.
     JJt = mm(J, J.T) + (gains.damping**2) * jnp.eye(6, dtype=J.dtype)
     return mv(J.T, jnp.linalg.solve(JJt, v - K * e)), e
 
 
-def clik_acceleration(params: UVMSParams, gains: ClikGains, traj: TrajectoryParams, zeta_r, t, *, method: str = "quaternion"):
+def clik_acceleration(params: UVMSParams, gains: ClikGains, traj: TrajectoryParams, zeta_r, t, *, method: str = "quaternion",
+                      entrywise: bool = False):
     """zeta_r_dot and its exact time derivative zeta_r_ddot along the CLIKA (Remark 1).
 
     zeta_r_ddot = d/dt f(zeta_r(t), t) with f the CLIKA law, computed by forward-mode
-    differentiation along (zeta_r_dot, 1), not by finite differences.
+    differentiation along (zeta_r_dot, 1), not by finite differences. `entrywise`: as in
+    `clik_velocity`.
 
     **Returns:** ``(zeta_r_dot, zeta_r_ddot, e)``.
     """
@@ -150,7 +159,7 @@ def clik_acceleration(params: UVMSParams, gains: ClikGains, traj: TrajectoryPara
 
     def f(z, s):
         x_d, x_d_dot, _ = desired_rates(traj, s)
-        return clik_velocity(params, gains, z, x_d, x_d_dot, method=method)
+        return clik_velocity(params, gains, z, x_d, x_d_dot, method=method, entrywise=entrywise)
 
     zr_dot, e = f(zeta_r, t)
     _, zr_ddot = jax.jvp(lambda z, s: f(z, s)[0], (zeta_r, t), (zr_dot, jnp.ones_like(t)))

@@ -165,14 +165,17 @@ def closed_loop_rhs(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: Clik
     """Time derivative of the closed-loop state and the diagnostics at (t, y).
 
     `method`: "jacobian" or "recursive" evaluation of the dynamics (default: from
-    ``cfg.dynamics_method``).
+    ``cfg.dynamics_method``); "recursive" also evaluates the CLIKA entry by entry
+    (``clik_acceleration(..., entrywise=True)``).
 
     **Returns:** ``(y_dot, aux)`` with aux a dict of the quantities recorded in `Record`.
     """
     method = _method(cfg) if method is None else method
     p = scenario.params
     ctrl = make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth)
-    zr_dot, zr_ddot, e_clik = clik_acceleration(p, clik, scenario.trajectory, y.zeta_r, t, method=cfg.clik_method)
+    zr_dot, zr_ddot, e_clik = clik_acceleration(
+        p, clik, scenario.trajectory, y.zeta_r, t, method=cfg.clik_method, entrywise=method == "recursive"
+    )
     zeta_m, zeta_dot_m = y.zeta, y.zeta_dot
     if noise is not None:
         zeta_m, zeta_dot_m = zeta_m + noise[0], zeta_dot_m + noise[1]

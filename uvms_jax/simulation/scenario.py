@@ -145,9 +145,11 @@ class SimConfig:
       base pose; `validate_scenario` checks it).
     - `dynamics_method`: how the model and plant terms are evaluated
       (`uvms_jax.dynamics.DYNAMICS_METHODS`): "jacobian" (array form) or "recursive"
-      (entry-wise recursion: faster per member in large vmapped batches, but its closed
-      loop compiles for about a minute; see the README's benchmarks); "auto" (default)
-      is "jacobian". Both give the same numbers to rounding.
+      (entry-wise recursion, and the CLIKA entry by entry too,
+      ``clik_acceleration(..., entrywise=True)``: faster per member in large vmapped
+      batches, but its closed loop compiles for about a minute; see the README's
+      benchmarks); "auto" (default) is "jacobian". Both give the same numbers to
+      rounding.
     """
 
     case: int = 4

@@ -1,0 +1,189 @@
+"""Forward kinematics, the end-effector Jacobian and the CLIKA law written entry by entry.
+
+The same quantities as `_forward` and `_clik` (Eqs. A2, A3, A11, 8-11), held as tuples of
+scalar arrays (`uvms_jax._scalar`): the known zeros of the DH rotations, of the joint axes
+and of the fixed vehicle coordinates are dropped at trace time, the 6x6 solve of the
+pseudo-inverse is an unrolled Cholesky factorisation, and under ``vmap`` every entry is one
+contiguous (batch,) array. Used by the closed loop with ``dynamics_method="recursive"``
+(`uvms_jax.simulation.SimConfig`); `clik_velocity(..., entrywise=True)` is the public entry.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .. import _scalar as S
+from .._params import VEHICLE_DOF_NAMES, UVMSParams
+
+__all__ = ["cs", "rzyx_entries", "vehicle_entries", "ee_entries", "quat_from_rotation_entries",
+           "quat_from_euler_entries", "clik_velocity_entries"]
+
+
+def cs(x):
+    """(cos x, sin x), structural (1.0, 0.0) for a structural zero."""
+    if S.is_zero(x):
+        return 1.0, 0.0
+    return jnp.cos(x), jnp.sin(x)
+
+
+def rzyx_entries(phi, theta, psi):
+    """Rows of Rz(psi) Ry(theta) Rx(phi) (`rzyx`, Eq. 3's J1^T)."""
+    cf, sf = cs(phi)
+    ct, st = cs(theta)
+    cp, sp = cs(psi)
+    m = S.mul
+    return (
+        (m(cp, ct), S.add(S.neg(m(sp, cf)), m(m(cp, st), sf)), S.add(m(sp, sf), m(m(cp, cf), st))),
+        (m(sp, ct), S.add(m(cp, cf), m(m(sf, st), sp)), S.add(S.neg(m(cp, sf)), m(m(st, sp), cf))),
+        (S.neg(st), m(ct, sf), m(ct, cf)),
+    )
+
+
+def vehicle_entries(params: UVMSParams, x):
+    """The six vehicle entries [x, y, z, phi, theta, psi] of a generalised vector (pose or
+    rate), structural 0.0 for the fixed coordinates."""
+    dofs = list(params.vehicle_dofs)
+    return tuple(x[dofs.index(n)] if n in dofs else 0.0 for n in VEHICLE_DOF_NAMES)
+
+
+def _j3_entries(phi, theta, psi):
+    """Rows of J3(eta2) (Eq. A7), w = J3 eta2_dot in the earth frame."""
+    del phi
+    ct, st = cs(theta)
+    cp, sp = cs(psi)
+    return ((S.mul(cp, ct), S.neg(sp), 0.0), (S.mul(sp, ct), cp, 0.0), (S.neg(st), 0.0, 1.0))
+
+
+def ee_entries(params: UVMSParams, zeta):
+    """End-effector position p_E (A2), rotation I_R_E (A3, rows) and the geometric Jacobian
+    J_E (A11, six rows of N entries: [p_E_dot; w_E] = J_E zeta_dot) at zeta.
+
+    The chain is composed in the earth frame: I_R_i = I_R_{i-1} R_i, I_p_i = I_p_{i-1} +
+    I_R_{i-1} p_i; the joint columns are [z_i x (p_E - o_i); z_i], the vehicle's
+    [e_k; 0] and [-(p_E - eta1) x J3_k; J3_k] (A8, A9).
+    """
+    arm = params.arm
+    n, nv = params.n_joints, params.n_vehicle
+    eta = vehicle_entries(params, zeta)
+    R = rzyx_entries(*eta[3:])
+    J3 = _j3_entries(*eta[3:])
+    R_base = rzyx_entries(*S.unstack(arm.base_rpy, 3))
+    p = S.vadd(eta[:3], S.mv(R, S.unstack(arm.base_position, 3)))
+    R = S.mm(R, R_base)
+    R, p = S.barrier((R, p))
+    alpha, a, d = S.unstack(arm.alpha, n), S.unstack(arm.a, n), S.unstack(arm.d, n)
+    theta_j = S.unstack(zeta[nv:] + arm.theta_offset, n)
+    axes, origins = [], []
+    for j in range(n):
+        ca, sa = jnp.cos(alpha[j]), jnp.sin(alpha[j])
+        c, s = jnp.cos(theta_j[j]), jnp.sin(theta_j[j])
+        Rj = ((c, -s, 0.0), (s * ca, c * ca, -sa), (s * sa, c * sa, ca))
+        p = S.vadd(p, S.mv(R, (a[j], -sa * d[j], ca * d[j])))
+        R = S.mm(R, Rj)
+        R, p = S.barrier((R, p))
+        axes.append(tuple(row[2] for row in R))
+        origins.append(p)
+    p_E = S.vadd(p, S.mv(R, S.unstack(arm.tool_offset, 3)))
+    r = S.vsub(p_E, eta[:3])
+    cols = []
+    for name in params.vehicle_dofs:
+        i = VEHICLE_DOF_NAMES.index(name)
+        if i < 3:
+            cols.append(tuple(1.0 if r_ == i else 0.0 for r_ in range(3)) + (0.0, 0.0, 0.0))
+        else:
+            w = tuple(J3[r_][i - 3] for r_ in range(3))
+            cols.append(tuple(S.neg(x) for x in S.cross(r, w)) + w)
+    for z, o in zip(axes, origins):
+        cols.append(S.cross(z, S.vsub(p_E, o)) + z)
+    J = tuple(tuple(col[row] for col in cols) for row in range(6))
+    return S.barrier((p_E, R, J))
+
+
+def quat_from_rotation_entries(R):
+    """`quat_from_rotation` (Shepperd's method, eta >= 0) on the rows of R."""
+    r00, r11, r22 = R[0][0], R[1][1], R[2][2]
+    tr = r00 + r11 + r22
+
+    def guard(x):
+        return jnp.sqrt(jnp.maximum(x, 1e-12))
+
+    d21, d02, d10 = R[2][1] - R[1][2], R[0][2] - R[2][0], R[1][0] - R[0][1]
+    s01, s02, s12 = R[0][1] + R[1][0], R[0][2] + R[2][0], R[1][2] + R[2][1]
+    s0 = 2.0 * guard(1.0 + tr)
+    s1 = 2.0 * guard(1.0 + r00 - r11 - r22)
+    s2 = 2.0 * guard(1.0 + r11 - r00 - r22)
+    s3 = 2.0 * guard(1.0 + r22 - r00 - r11)
+    branches = (
+        (0.25 * s0, d21 / s0, d02 / s0, d10 / s0),
+        (d21 / s1, 0.25 * s1, s01 / s1, s02 / s1),
+        (d02 / s2, s01 / s2, 0.25 * s2, s12 / s2),
+        (d10 / s3, s02 / s3, s12 / s3, 0.25 * s3),
+    )
+    # argmax over (tr, r00, r11, r22), first maximum on ties (as jnp.argmax)
+    k0 = (tr >= r00) & (tr >= r11) & (tr >= r22)
+    k1 = ~k0 & (r00 >= r11) & (r00 >= r22)
+    k2 = ~k0 & ~k1 & (r11 >= r22)
+    q = tuple(jnp.where(k0, b0, jnp.where(k1, b1, jnp.where(k2, b2, b3))) for b0, b1, b2, b3 in zip(*branches))
+    sign = jnp.where(q[0] < 0, -1.0, 1.0).astype(q[0].dtype)
+    return tuple(sign * x for x in q)
+
+
+def quat_from_euler_entries(phi, theta, psi):
+    """`quat_from_euler`: the unit quaternion [eta, eps] of rzyx(phi, theta, psi)."""
+    cr, sr = jnp.cos(0.5 * phi), jnp.sin(0.5 * phi)
+    cp, sp = jnp.cos(0.5 * theta), jnp.sin(0.5 * theta)
+    cy, sy = jnp.cos(0.5 * psi), jnp.sin(0.5 * psi)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def _euler_from_rotation_entries(R):
+    """`euler_from_rotation` (Eq. A12) on the rows of R."""
+    psi = jnp.arctan2(R[1][0], R[0][0])
+    theta = jnp.arcsin(jnp.clip(-R[2][0], -1.0 + 1e-12, 1.0 - 1e-12))
+    phi = jnp.arctan2(R[2][1], R[2][2])
+    return phi, theta, psi
+
+
+def clik_velocity_entries(params: UVMSParams, k_e, damping, zeta_r, x_d, x_d_dot, *, method: str = "quaternion"):
+    """`clik_velocity` (Eqs. 9-11) entry by entry.
+
+    **Arguments:** `k_e`: the six gains [K_p; K_o] as entries; `damping`: lambda;
+    `zeta_r` (N,), `x_d`, `x_d_dot` (6,) arrays. **Returns:** ``(zeta_r_dot, e)`` as
+    tuples of N and 6 entries.
+    """
+    p_E, R_E, J = ee_entries(params, zeta_r)
+    xd, xdd = S.unstack(x_d, 6), S.unstack(x_d_dot, 6)
+    if method == "quaternion":
+        e_p = S.vsub(p_E, xd[:3])
+        Qr = quat_from_rotation_entries(R_E)
+        Qd = quat_from_euler_entries(*xd[3:])
+        # e_o = -(eta_r eps_d - eta_d eps_r - eps_d x eps_r)   (`quaternion_error`)
+        cx = S.cross(Qd[1:], Qr[1:])
+        e_o = tuple(-(Qr[0] * ed - Qd[0] * er - c) for ed, er, c in zip(Qd[1:], Qr[1:], cx))
+        e = e_p + e_o
+        v = xdd[:3] + S.mv(_j3_entries(*xd[3:]), xdd[3:])
+    elif method == "euler":
+        phi, theta, psi = _euler_from_rotation_entries(R_E)
+        e = S.vsub(p_E + (phi, theta, psi), xd)
+        v = xdd
+        # J_OE = diag(I, J3(eta_E)^-1) J_E (A14) with the closed-form inverse of J3
+        ct, st = jnp.cos(theta), jnp.sin(theta)
+        cp, sp = jnp.cos(psi), jnp.sin(psi)
+        wx, wy, wz = J[3], J[4], J[5]
+        a = tuple(S.add(S.mul(cp, x), S.mul(sp, y)) for x, y in zip(wx, wy))
+        phi_r = tuple(S.mul(x, 1.0 / ct) for x in a)
+        theta_r = tuple(S.sub(S.mul(cp, y), S.mul(sp, x)) for x, y in zip(wx, wy))
+        psi_r = tuple(S.add(z, S.mul(st, x)) for z, x in zip(wz, phi_r))
+        J = J[:3] + S.barrier((phi_r, theta_r, psi_r))
+    else:
+        raise ValueError(f"method = {method!r}: allowed values are ('quaternion', 'euler')")
+    r = tuple(S.sub(vi, S.mul(ki, ei)) for vi, ki, ei in zip(v, k_e, e))
+    lam2 = S.mul(damping, damping)
+    JJt = [[S.add(S.dot(J[i], J[k]), lam2 if i == k else 0.0) for k in range(i + 1)] for i in range(6)]
+    y = S.cho_solve(S.cholesky(S.barrier(JJt)), r)
+    return S.mtv(J, y), e
