@@ -255,7 +255,7 @@ def component_timings(dtype: str = "float64", *, batch: int = 256, n_iter: int =
 
     import uvms_jax as U
     from uvms_jax.control import ControlInputs, make_controller
-    from uvms_jax.dynamics._multibody import plant_terms
+    from uvms_jax.dynamics._multibody import model_and_plant_terms, plant_terms
     from uvms_jax.kinematics._forward import body_jacobians
     from uvms_jax.simulation.rollout import closed_loop_rhs
 
@@ -268,6 +268,15 @@ def component_timings(dtype: str = "float64", *, batch: int = 256, n_iter: int =
         parts = {
             "closed_loop_rhs (whole vector field)": (
                 lambda t, y, c: closed_loop_rhs(cfg, c[0], c[1], c[2], t, y)[0], (t, y), (sc, gains, clik)),
+            "closed_loop_rhs, dynamics_method='recursive'": (
+                lambda t, y, c: closed_loop_rhs(cfg, c[0], c[1], c[2], t, y, method="recursive")[0], (t, y),
+                (sc, gains, clik)),
+            "clik_acceleration entrywise=True": (
+                lambda zr, t, c: U.clik_acceleration(c[0].params, c[1], c[0].trajectory, zr, t, entrywise=True),
+                (y.zeta_r, t), (sc, clik)),
+            "model_and_plant_terms method='recursive'": (
+                lambda z, zd, c: model_and_plant_terms(c[0], c[1], z, zd, method="recursive"), (y.zeta, y.zeta_dot),
+                (sc.params, sc.plant_params)),
             "clik_acceleration (CLIKA + its jvp)": (
                 lambda zr, t, c: U.clik_acceleration(c[0].params, c[1], c[0].trajectory, zr, t),
                 (y.zeta_r, t), (sc, clik)),
@@ -302,7 +311,7 @@ def component_timings(dtype: str = "float64", *, batch: int = 256, n_iter: int =
                 lambda z, zd, c: _model_and_plant_precomputed(*c, z, zd), (y.zeta, y.zeta_dot),
                 (sc.params, sc.plant_params) + bms)
         if quick:  # the whole field and its three main parts
-            keep = ("closed_loop_rhs", "clik_acceleration", "model_and_plant_terms", "controller")
+            keep = ("closed_loop_rhs", "clik_acceleration", "model_and_plant_terms", "controller")  # both forms
             parts = {k: v for k, v in parts.items() if k.startswith(keep)}
         # lax.map over the batch (the single-member program in a loop) against vmap
         with_map = () if quick else ("closed_loop_rhs", "forward_dynamics")
