@@ -314,7 +314,7 @@ def component_timings(dtype: str = "float64", *, batch: int = 256, n_iter: int =
             keep = ("closed_loop_rhs", "clik_acceleration", "model_and_plant_terms", "controller")  # both forms
             parts = {k: v for k, v in parts.items() if k.startswith(keep)}
         # lax.map over the batch (the single-member program in a loop) against vmap
-        with_map = () if quick else ("closed_loop_rhs", "forward_dynamics")
+        with_map = () if quick else ("closed_loop_rhs (whole", "forward_dynamics")
         out = {}
         log(f"  {'component':52s} {'single [us]':>12s} {f'vmap {batch} [us/member]':>22s} {'lax.map [us/member]':>20s}")
         for name, (fn, dyn, ctx) in parts.items():

@@ -340,12 +340,16 @@ def markdown(res) -> str:
                            "fusions", "compile s"], body), ""]
         comp = p["components_float64"]
         whole = comp.get("closed_loop_rhs (whole vector field)")
-        body = [[k, f"{v['single_us']:.1f}", f"{100 * v['single_us'] / whole['single_us']:.0f} %" if whole else "-",
+        # shares of the Jacobian-form field; the entry-wise rows are another evaluation of it
+        other = ("recursive", "entrywise")
+        body = [[k, f"{v['single_us']:.1f}",
+                 f"{100 * v['single_us'] / whole['single_us']:.0f} %" if whole and not any(o in k for o in other) else "-",
                  f"{v['batched_us_per_member']:.2f}", f"{v['map_us_per_member']:.2f}" if "map_us_per_member" in v else "-"]
                 for k, v in comp.items()]
         out += [f"Each part jitted alone, one evaluation (us), single and over a batch of {res['config']['profile_batch']} "
                 "(vmap, and lax.map for the two vector fields):", "",
-                _md_table(["component", "single us", "share of RHS", "vmap us / member", "lax.map us / member"], body), ""]
+                _md_table(["component", "single us", "share of the Jacobian-form RHS", "vmap us / member",
+                           "lax.map us / member"], body), ""]
     return "\n".join(out) + "\n"
 
 
