@@ -28,7 +28,7 @@ import numpy as np
 
 from .. import _scalar as S
 from .._params import VEHICLE_DOF_NAMES, UVMSParams
-from ..kinematics._entries import cs as _cs, rzyx_entries as _rzyx, vehicle_entries as _vehicle_entries
+from ..kinematics._entries import cs as _cs, dh_entries, rzyx_entries as _rzyx, vehicle_entries as _vehicle_entries
 from ._bodies import body_mass_matrices, link_geometry
 
 __all__ = [
@@ -72,7 +72,7 @@ def _xform(R, p, V):
 def frames(params: UVMSParams, zeta) -> Frames:
     """Frames, the earth's down axis in every body and the body Jacobian columns at zeta."""
     arm = params.arm
-    n, nv = params.n_joints, params.n_vehicle
+    nv = params.n_vehicle
     eta = _vehicle_entries(params, zeta)
     phi, theta, psi = eta[3:]
     R_v = _rzyx(phi, theta, psi)
@@ -90,15 +90,9 @@ def frames(params: UVMSParams, zeta) -> Frames:
     R_v, J2, cols0 = S.barrier((R_v, J2, cols0))
     Rs, ps, downs, cols = [R_v], [eta[:3]], [tuple(R_v[2])], [cols0]
 
-    alpha, a, d = S.unstack(arm.alpha, n), S.unstack(arm.a, n), S.unstack(arm.d, n)
-    theta_j = S.unstack(zeta[nv:] + arm.theta_offset, n)
     R_base = _rzyx(*S.unstack(arm.base_rpy, 3))
     p_base = S.unstack(arm.base_position, 3)
-    for j in range(n):
-        ca, sa = jnp.cos(alpha[j]), jnp.sin(alpha[j])
-        c, s = jnp.cos(theta_j[j]), jnp.sin(theta_j[j])
-        R = ((c, -s, 0.0), (s * ca, c * ca, -sa), (s * sa, c * sa, ca))
-        p = (a[j], -sa * d[j], ca * d[j])
+    for j, (R, p) in enumerate(dh_entries(arm, zeta[nv:])):
         if j == 0:  # frame 1 in the vehicle frame: the arm base pose, then the first DH row
             p = S.vadd(p_base, S.mv(R_base, p))
             R = S.mm(R_base, R)

@@ -15,8 +15,8 @@ import jax.numpy as jnp
 from .. import _scalar as S
 from .._params import VEHICLE_DOF_NAMES, UVMSParams
 
-__all__ = ["cs", "rzyx_entries", "vehicle_entries", "ee_entries", "quat_from_rotation_entries",
-           "quat_from_euler_entries", "clik_velocity_entries"]
+__all__ = ["cs", "rzyx_entries", "vehicle_entries", "dh_entries", "ee_entries", "quat_from_rotation_entries",
+           "quat_from_euler_entries", "euler_from_rotation_entries", "clik_velocity_entries"]
 
 
 def cs(x):
@@ -46,6 +46,20 @@ def vehicle_entries(params: UVMSParams, x):
     return tuple(x[dofs.index(n)] if n in dofs else 0.0 for n in VEHICLE_DOF_NAMES)
 
 
+def dh_entries(arm, q):
+    """``[(R, p)]`` per joint: the rows of {i-1}_R_i and the entries of {i-1}_p_i of the
+    modified DH transform (`dh_transform`, Table 3) at joint angles q (n,)."""
+    n = arm.n_joints
+    alpha, a, d = S.unstack(arm.alpha, n), S.unstack(arm.a, n), S.unstack(arm.d, n)
+    theta = S.unstack(q + arm.theta_offset, n)
+    out = []
+    for j in range(n):
+        ca, sa = jnp.cos(alpha[j]), jnp.sin(alpha[j])
+        c, s = jnp.cos(theta[j]), jnp.sin(theta[j])
+        out.append((((c, -s, 0.0), (s * ca, c * ca, -sa), (s * sa, c * sa, ca)), (a[j], -sa * d[j], ca * d[j])))
+    return out
+
+
 def _j3_entries(phi, theta, psi):
     """Rows of J3(eta2) (Eq. A7), w = J3 eta2_dot in the earth frame."""
     del phi
@@ -63,7 +77,7 @@ def ee_entries(params: UVMSParams, zeta):
     [e_k; 0] and [-(p_E - eta1) x J3_k; J3_k] (A8, A9).
     """
     arm = params.arm
-    n, nv = params.n_joints, params.n_vehicle
+    nv = params.n_vehicle
     eta = vehicle_entries(params, zeta)
     R = rzyx_entries(*eta[3:])
     J3 = _j3_entries(*eta[3:])
@@ -71,14 +85,9 @@ def ee_entries(params: UVMSParams, zeta):
     p = S.vadd(eta[:3], S.mv(R, S.unstack(arm.base_position, 3)))
     R = S.mm(R, R_base)
     R, p = S.barrier((R, p))
-    alpha, a, d = S.unstack(arm.alpha, n), S.unstack(arm.a, n), S.unstack(arm.d, n)
-    theta_j = S.unstack(zeta[nv:] + arm.theta_offset, n)
     axes, origins = [], []
-    for j in range(n):
-        ca, sa = jnp.cos(alpha[j]), jnp.sin(alpha[j])
-        c, s = jnp.cos(theta_j[j]), jnp.sin(theta_j[j])
-        Rj = ((c, -s, 0.0), (s * ca, c * ca, -sa), (s * sa, c * sa, ca))
-        p = S.vadd(p, S.mv(R, (a[j], -sa * d[j], ca * d[j])))
+    for Rj, pj in dh_entries(arm, zeta[nv:]):
+        p = S.vadd(p, S.mv(R, pj))
         R = S.mm(R, Rj)
         R, p = S.barrier((R, p))
         axes.append(tuple(row[2] for row in R))
@@ -141,7 +150,7 @@ def quat_from_euler_entries(phi, theta, psi):
     )
 
 
-def _euler_from_rotation_entries(R):
+def euler_from_rotation_entries(R):
     """`euler_from_rotation` (Eq. A12) on the rows of R."""
     psi = jnp.arctan2(R[1][0], R[0][0])
     theta = jnp.arcsin(jnp.clip(-R[2][0], -1.0 + 1e-12, 1.0 - 1e-12))
@@ -168,7 +177,7 @@ def clik_velocity_entries(params: UVMSParams, k_e, damping, zeta_r, x_d, x_d_dot
         e = e_p + e_o
         v = xdd[:3] + S.mv(_j3_entries(*xd[3:]), xdd[3:])
     elif method == "euler":
-        phi, theta, psi = _euler_from_rotation_entries(R_E)
+        phi, theta, psi = euler_from_rotation_entries(R_E)
         e = S.vsub(p_E + (phi, theta, psi), xd)
         v = xdd
         # J_OE = diag(I, J3(eta_E)^-1) J_E (A14) with the closed-form inverse of J3

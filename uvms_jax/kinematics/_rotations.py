@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from ._entries import euler_from_rotation_entries, quat_from_euler_entries, quat_from_rotation_entries
+
 __all__ = [
     "smtrx",
     "rzyx",
@@ -128,28 +130,13 @@ def euler_from_rotation(R):
 
     **Arguments:** `R`: shape (..., 3, 3). **Returns:** [phi, theta, psi], shape (..., 3).
     """
-    psi = jnp.arctan2(R[..., 1, 0], R[..., 0, 0])
-    theta = jnp.arcsin(jnp.clip(-R[..., 2, 0], -1.0 + 1e-12, 1.0 - 1e-12))
-    phi = jnp.arctan2(R[..., 2, 1], R[..., 2, 2])
-    return jnp.stack([phi, theta, psi], -1)
+    return jnp.stack(euler_from_rotation_entries(_rows(R)), -1)
 
 
 def quat_from_euler(eta2):
     """Unit quaternion [eta, eps1, eps2, eps3] of rzyx(eta2) (scalar first)."""
     eta2 = jnp.asarray(eta2)
-    h = 0.5 * eta2
-    cr, sr = jnp.cos(h[..., 0]), jnp.sin(h[..., 0])
-    cp, sp = jnp.cos(h[..., 1]), jnp.sin(h[..., 1])
-    cy, sy = jnp.cos(h[..., 2]), jnp.sin(h[..., 2])
-    return jnp.stack(
-        [
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ],
-        -1,
-    )
+    return jnp.stack(quat_from_euler_entries(eta2[..., 0], eta2[..., 1], eta2[..., 2]), -1)
 
 
 def quat_from_rotation(R):
@@ -160,36 +147,13 @@ def quat_from_rotation(R):
     branches uses ``where`` on the results of all four branches, each computed from a
     ``maximum``-guarded square root (avoids NaN in the gradient of where).
     """
-    r00, r11, r22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    tr = r00 + r11 + r22
-    cands = jnp.stack([tr, r00, r11, r22], -1)
-    k = jnp.argmax(cands, -1)
+    return jnp.stack(quat_from_rotation_entries(_rows(R)), -1)
 
-    def guard(x):
-        return jnp.sqrt(jnp.maximum(x, 1e-12))
 
-    s0 = 2.0 * guard(1.0 + tr)
-    q0 = jnp.stack(
-        [0.25 * s0, (R[..., 2, 1] - R[..., 1, 2]) / s0, (R[..., 0, 2] - R[..., 2, 0]) / s0, (R[..., 1, 0] - R[..., 0, 1]) / s0],
-        -1,
-    )
-    s1 = 2.0 * guard(1.0 + r00 - r11 - r22)
-    q1 = jnp.stack(
-        [(R[..., 2, 1] - R[..., 1, 2]) / s1, 0.25 * s1, (R[..., 0, 1] + R[..., 1, 0]) / s1, (R[..., 0, 2] + R[..., 2, 0]) / s1],
-        -1,
-    )
-    s2 = 2.0 * guard(1.0 + r11 - r00 - r22)
-    q2 = jnp.stack(
-        [(R[..., 0, 2] - R[..., 2, 0]) / s2, (R[..., 0, 1] + R[..., 1, 0]) / s2, 0.25 * s2, (R[..., 1, 2] + R[..., 2, 1]) / s2],
-        -1,
-    )
-    s3 = 2.0 * guard(1.0 + r22 - r00 - r11)
-    q3 = jnp.stack(
-        [(R[..., 1, 0] - R[..., 0, 1]) / s3, (R[..., 0, 2] + R[..., 2, 0]) / s3, (R[..., 1, 2] + R[..., 2, 1]) / s3, 0.25 * s3],
-        -1,
-    )
-    q = jnp.where((k == 0)[..., None], q0, jnp.where((k == 1)[..., None], q1, jnp.where((k == 2)[..., None], q2, q3)))
-    return q * jnp.where(q[..., :1] < 0, -1.0, 1.0)
+def _rows(R):
+    """The entries R[..., i, j] as rows of a nested tuple (`_entries` form)."""
+    R = jnp.asarray(R)
+    return tuple(tuple(R[..., i, j] for j in range(3)) for i in range(3))
 
 
 def quaternion_error(Q_r, Q_d):
