@@ -162,16 +162,19 @@ def cholesky(A):
 
 
 def cho_solve(factor, b):
-    """x with L L^T x = b from `cholesky`'s ``(L, inv_diag)``."""
+    """x with L L^T x = b from `cholesky`'s ``(L, inv_diag)``; both substitutions are
+    materialised (`barrier`), so that consumers of x do not each recompute them (the
+    entry-wise CLIKA with its jvp at batch 1024: 4.8 against 5.8 us per member)."""
     L, inv_diag = factor
     n = len(L)
     y = [0.0] * n
     for i in range(n):
         y[i] = mul(sub(b[i], total(mul(L[i][k], y[k]) for k in range(i))), inv_diag[i])
+    y = barrier(y)  # each y_i is read by every later row (and by the jvp's tangent rows)
     x = [0.0] * n
     for i in reversed(range(n)):
         x[i] = mul(sub(y[i], total(mul(L[k][i], x[k]) for k in range(i + 1, n))), inv_diag[i])
-    return tuple(x)
+    return barrier(tuple(x))
 
 
 def spd_solve(A, b):
