@@ -1,6 +1,7 @@
 """Small vectors and matrices held as Python tuples of scalar arrays ("scalar style").
 
-The recursive dynamics (`uvms_jax.dynamics._recursive`) is written entry by entry: a 3-vector is
+The recursive dynamics (`uvms_jax.dynamics._recursive`) and the entry-wise CLIKA
+(`uvms_jax.kinematics._entries`) are written entry by entry: a 3-vector is
 a tuple of three arrays of the same (batch) shape, a 3x3 matrix a tuple of three rows.
 XLA then sees only elementwise arithmetic, which it fuses into few loops; under ``vmap``
 every entry becomes one contiguous (batch,) array, so the loops vectorise over the batch

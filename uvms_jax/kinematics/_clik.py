@@ -12,7 +12,7 @@ import numpy as np
 from .. import _scalar as S
 from .._linalg import mm, mv
 from .._params import UVMSParams, _pytree
-from ._entries import clik_velocity_entries
+from ._entries import CLIK_METHODS, clik_velocity_entries
 from ._forward import ee_jacobian, ee_jacobian_euler, ee_pose, forward_kinematics, selection_matrix
 from ._rotations import euler_from_rotation, j3, quat_from_euler, quat_from_rotation, quaternion_error
 
@@ -36,8 +36,6 @@ __all__ = [
 PAPER_X_E0 = (-0.09, 0.4, -1.19, 0.0, 0.0, 0.0)
 #: Joint angles solving the initial pose with the vehicle at the origin (NOTES.md).
 PAPER_Q0_GUESS = (-0.5958, -1.0361, -0.2336, 0.0, 1.2697, 0.5958)
-
-CLIK_METHODS = ("quaternion", "euler")
 
 
 @_pytree

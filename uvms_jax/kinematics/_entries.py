@@ -15,8 +15,12 @@ import jax.numpy as jnp
 from .. import _scalar as S
 from .._params import VEHICLE_DOF_NAMES, UVMSParams
 
-__all__ = ["cs", "rzyx_entries", "vehicle_entries", "dh_entries", "ee_entries", "quat_from_rotation_entries",
-           "quat_from_euler_entries", "euler_from_rotation_entries", "clik_velocity_entries"]
+__all__ = ["CLIK_METHODS", "cs", "rzyx_entries", "vehicle_entries", "dh_entries", "ee_entries",
+           "quat_from_rotation_entries", "quat_from_euler_entries", "euler_from_rotation_entries",
+           "quaternion_error_entries", "clik_velocity_entries"]
+
+#: The CLIKA laws: Eq. (10) ("quaternion") and Eq. (9) ("euler").
+CLIK_METHODS = ("quaternion", "euler")
 
 
 def cs(x):
@@ -150,6 +154,12 @@ def quat_from_euler_entries(phi, theta, psi):
     )
 
 
+def quaternion_error_entries(Q_r, Q_d):
+    """`quaternion_error`: e_o = -(eta_r eps_d - eta_d eps_r - eps_d x eps_r) (Eq. 10)."""
+    cx = S.cross(Q_d[1:], Q_r[1:])
+    return tuple(-(Q_r[0] * ed - Q_d[0] * er - c) for ed, er, c in zip(Q_d[1:], Q_r[1:], cx))
+
+
 def euler_from_rotation_entries(R):
     """`euler_from_rotation` (Eq. A12) on the rows of R."""
     psi = jnp.arctan2(R[1][0], R[0][0])
@@ -169,12 +179,7 @@ def clik_velocity_entries(params: UVMSParams, k_e, damping, zeta_r, x_d, x_d_dot
     xd, xdd = S.unstack(x_d, 6), S.unstack(x_d_dot, 6)
     if method == "quaternion":
         e_p = S.vsub(p_E, xd[:3])
-        Qr = quat_from_rotation_entries(R_E)
-        Qd = quat_from_euler_entries(*xd[3:])
-        # e_o = -(eta_r eps_d - eta_d eps_r - eps_d x eps_r)   (`quaternion_error`)
-        cx = S.cross(Qd[1:], Qr[1:])
-        e_o = tuple(-(Qr[0] * ed - Qd[0] * er - c) for ed, er, c in zip(Qd[1:], Qr[1:], cx))
-        e = e_p + e_o
+        e = e_p + quaternion_error_entries(quat_from_rotation_entries(R_E), quat_from_euler_entries(*xd[3:]))
         v = xdd[:3] + S.mv(_j3_entries(*xd[3:]), xdd[3:])
     elif method == "euler":
         phi, theta, psi = euler_from_rotation_entries(R_E)
@@ -190,7 +195,7 @@ def clik_velocity_entries(params: UVMSParams, k_e, damping, zeta_r, x_d, x_d_dot
         psi_r = tuple(S.add(z, S.mul(st, x)) for z, x in zip(wz, phi_r))
         J = J[:3] + S.barrier((phi_r, theta_r, psi_r))
     else:
-        raise ValueError(f"method = {method!r}: allowed values are ('quaternion', 'euler')")
+        raise ValueError(f"method = {method!r}: allowed values are {CLIK_METHODS}")
     r = tuple(S.sub(vi, S.mul(ki, ei)) for vi, ki, ei in zip(v, k_e, e))
     lam2 = S.mul(damping, damping)
     JJt = [[S.add(S.dot(J[i], J[k]), lam2 if i == k else 0.0) for k in range(i + 1)] for i in range(6)]

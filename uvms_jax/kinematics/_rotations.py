@@ -8,7 +8,12 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from ._entries import euler_from_rotation_entries, quat_from_euler_entries, quat_from_rotation_entries
+from ._entries import (
+    euler_from_rotation_entries,
+    quat_from_euler_entries,
+    quat_from_rotation_entries,
+    quaternion_error_entries,
+)
 
 __all__ = [
     "smtrx",
@@ -165,6 +170,6 @@ def quaternion_error(Q_r, Q_d):
     **Arguments:** `Q_r`, `Q_d`: unit quaternions [eta, eps] (scalar first), shape (..., 4).
     **Returns:** shape (..., 3).
     """
-    eta_r, eps_r = Q_r[..., 0:1], Q_r[..., 1:]
-    eta_d, eps_d = Q_d[..., 0:1], Q_d[..., 1:]
-    return -(eta_r * eps_d - eta_d * eps_r - jnp.cross(eps_d, eps_r))
+    Q_r, Q_d = jnp.asarray(Q_r), jnp.asarray(Q_d)
+    split = lambda Q: tuple(Q[..., i] for i in range(4))
+    return jnp.stack(quaternion_error_entries(split(Q_r), split(Q_d)), -1)
