@@ -14,6 +14,8 @@ import numpy as np
 __all__ = [
     "XLA_WORKAROUND",
     "apply_xla_workaround",
+    "apply_cpu_devices",
+    "batch_sharding",
     "machine_info",
     "time_call",
     "precision",
@@ -47,6 +49,30 @@ def apply_xla_workaround() -> bool:
             raise RuntimeError("apply_xla_workaround: JAX's backend is already initialised")
     os.environ["XLA_FLAGS"] = (flags + " " + XLA_WORKAROUND).strip()
     return True
+
+
+def apply_cpu_devices(k: int) -> bool:
+    """Split the host CPU into `k` XLA devices (``--xla_force_host_platform_device_count``)
+    unless ``XLA_FLAGS`` already sets a count; must run before JAX initialises its backend.
+    Each device runs its shard of a batch on its own thread. **Returns:** whether it was set."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if k <= 1 or "xla_force_host_platform_device_count" in flags:
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={k}".strip()
+    return True
+
+
+def batch_sharding(batch: int):
+    """``(batched, replicated)`` `NamedSharding` pair over all devices (mesh axis
+    ``"batch"``), or None with one device or a batch that does not divide evenly."""
+    import jax
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    devs = jax.devices()
+    if len(devs) < 2 or batch % len(devs):
+        return None
+    mesh = Mesh(np.array(devs), ("batch",))
+    return NamedSharding(mesh, PartitionSpec("batch")), NamedSharding(mesh, PartitionSpec())
 
 
 def _cpu_model() -> str:

@@ -69,17 +69,30 @@ def _steps(cfg) -> int:
     return cfg.n_records * cfg.steps_per_record
 
 
-def run_throughput(batch: int, dtype: str, duration: float, *, min_time: float, method: str = "jacobian") -> dict:
+def run_throughput(batch: int, dtype: str, duration: float, *, min_time: float, method: str = "jacobian",
+                   shard: bool | None = None) -> dict:
     """Compile and time the batched closed-loop rollout of `duration` s (`method`: the
-    dynamics evaluation, ``SimConfig.dynamics_method``)."""
+    dynamics evaluation, ``SimConfig.dynamics_method``).
+
+    `shard` (default: for ``method="recursive"``) splits the batch over all JAX devices
+    (on a CPU: ``--xla_force_host_platform_device_count``, one thread each). The Jacobian
+    form stays on one device: its batched LAPACK calls (LU, SVD) split over XLA's thread
+    pool, and with several CPU devices those splits were seen to wait on each other for
+    ever (jaxlib 0.10.2, batch >= 128)."""
     import jax
 
     import uvms_jax as U
 
+    from ._common import batch_sharding
+
+    shard = method == "recursive" if shard is None else shard
     with precision(dtype) as dt:
         base, gains, clik = _setup(dt)
         cfg = U.SimConfig(case=4, duration=duration, dt=DT, dynamics_method=method)
         sc, g, c = batched_scenario(base, batch), _broadcast(gains, batch), _broadcast(clik, batch)
+        shd = batch_sharding(batch) if shard else None
+        if shd is not None:
+            sc, g, c = jax.device_put((sc, g, c), shd[0])
         fn = U.make_rollout(cfg, batch=True)
         t0 = time.perf_counter()
         compiled = fn.lower(sc, g, c).compile()
@@ -93,6 +106,7 @@ def run_throughput(batch: int, dtype: str, duration: float, *, min_time: float, 
         "method": method,
         "dtype": dtype,
         "batch": batch,
+        "devices": len(shd[0].mesh.devices) if shd is not None else 1,
         "duration_s": duration,
         "steps_per_rollout": steps,
         "compile_s": compile_s,

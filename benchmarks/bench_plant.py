@@ -109,16 +109,25 @@ def initial_states(params, zeta_ref, batch: int, seed: int = 0):
 
 
 def run_jax(
-    params, zeta_ref, batch: int, dtype: str, n_steps: int, *, min_time: float, unrolled: bool = False, method: str = "jacobian"
+    params, zeta_ref, batch: int, dtype: str, n_steps: int, *, min_time: float, unrolled: bool = False, method: str = "jacobian",
+    shard: bool | None = None,
 ) -> dict:
-    """Compile and time the uvms_jax plant for one batch size and dtype."""
+    """Compile and time the uvms_jax plant for one batch size and dtype. `shard` (default:
+    for ``method="recursive"``, which calls no LAPACK routine) splits the batch over all
+    JAX devices, the parameters replicated (see `bench_closed_loop.run_throughput`)."""
     import jax
     import jax.numpy as jnp
 
+    from ._common import batch_sharding
+
+    shard = method == "recursive" if shard is None else shard
     zeta0, zd0, tau = initial_states(params, zeta_ref, batch)
     with precision(dtype) as dt:
         p = cast_floats(params, dt)
         args = tuple(jnp.asarray(x, dt) for x in (zeta0, zd0, tau))
+        shd = batch_sharding(batch) if shard else None
+        if shd is not None:
+            p, args = jax.device_put(p, shd[1]), jax.device_put(args, shd[0])
         fn = make_jax_plant(n_steps, unrolled=unrolled, method=method)
         t0 = time.perf_counter()
         compiled = fn.lower(p, *args).compile()
@@ -131,6 +140,7 @@ def run_jax(
         "method": method,
         "dtype": dtype,
         "batch": batch,
+        "devices": len(shd[0].mesh.devices) if shd is not None else 1,
         "steps_per_call": n_steps,
         "compile_s": compile_s,
         "wall_best_s": tm["best"],

@@ -20,7 +20,9 @@ Writes ``benchmarks/results.json`` and ``benchmarks/results.md`` (``--quick``:
 targets of issue 6 marked met or missed. By default ``XLA_FLAGS`` gets
 ``--xla_cpu_enable_concurrency_optimized_scheduler=false`` (see `benchmarks._common`:
 without it the vmapped closed loop at batch >= 256 hangs with jaxlib 0.10.2 on 2 cores);
-``--xla-default`` leaves XLA's defaults. Timings are the best of several calls: on a shared
+``--xla-default`` leaves XLA's defaults. The CPU is split into one XLA device per usable
+core (``--cpu-devices``) and the batched rows of the recursive form, which calls no LAPACK
+routine, are sharded over them; the Jacobian form stays on one device. Timings are the best of several calls: on a shared
 machine that is the least disturbed one, but every number still depends on the load, which
 is recorded (``load_average_at_start``) beside them.
 """
@@ -39,6 +41,7 @@ if __package__ in (None, ""):  # run as a script: make `benchmarks` importable
 
 from benchmarks._common import (  # noqa: E402
     XLA_WORKAROUND,
+    apply_cpu_devices,
     apply_xla_workaround,
     fmt_rate,
     machine_info,
@@ -48,6 +51,21 @@ from benchmarks._common import (  # noqa: E402
 
 SECTIONS = ("plant", "closed", "latency", "gradient", "profile")
 HERE = Path(__file__).resolve().parent
+
+
+def _usable_cores() -> int:
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def _dev(r) -> str:
+    """" on N CPU devices" for a sharded row, else ""."""
+    n = r.get("devices", 1) if r else 1
+    return f" on {n} devices" if n > 1 else ""
 
 
 def _settings(quick: bool) -> dict:
@@ -182,7 +200,8 @@ def targets(res) -> list[dict]:
                 j = max(js, key=lambda r: r["steps_per_s"])
                 ratio = j["steps_per_s"] / m["steps_per_s"]
                 out.append({
-                    "target": f"plant-only batched ({dtype}, {j.get('method', 'jacobian')}, batch {big}) >= mujoco.rollout (nthread={nt})",
+                    "target": f"plant-only batched ({dtype}, {j.get('method', 'jacobian')}{_dev(j)}, batch {big}) "
+                    f">= mujoco.rollout (nthread={nt})",
                     "measured": f"{ratio:.2f}x", "met": ratio >= 1.0, "margin": f"{ratio / 1.0:.2f} of target",
                 })
         for dtype in ("float64", "float32"):
@@ -193,7 +212,7 @@ def targets(res) -> list[dict]:
                 m2 = _find(mj, batch=c["batch"], nthread=nt) or m
                 ratio = c["steps_per_s"] / m2["steps_per_s"]
                 out.append({
-                    "target": f"closed-loop batched ({dtype}, {c.get('method', 'jacobian')}, batch {c['batch']}) "
+                    "target": f"closed-loop batched ({dtype}, {c.get('method', 'jacobian')}{_dev(c)}, batch {c['batch']}) "
                     f">= 0.5 x MuJoCo plant-only (batch {m2['batch']})",
                     "measured": f"{ratio:.3f}x", "met": ratio >= 0.5, "margin": f"{ratio / 0.5:.2f} of target",
                 })
@@ -264,7 +283,9 @@ def markdown(res) -> str:
         dtypes = [(d, me) for me in ("jacobian", "recursive") for d in ("float64", "float32")
                   if any(r["engine"] == "uvms_jax" and r["dtype"] == d and r.get("method", "jacobian") == me for r in rows)]
         for d, me in dtypes:
-            header += [f"uvms_jax {me} {d}", f"/ MuJoCo({nt})"]
+            ndev = max(r.get("devices", 1) for r in rows if r["engine"] == "uvms_jax" and r["dtype"] == d
+                       and r.get("method", "jacobian") == me)
+            header += [f"uvms_jax {me} {d}{f' ({ndev} devices)' if ndev > 1 else ''}", f"/ MuJoCo({nt})"]
         body = []
         for b in sorted({r["batch"] for r in rows}):
             m_ = {t: _find(mj, batch=b, nthread=t) for t in nts}
@@ -298,7 +319,8 @@ def markdown(res) -> str:
                 continue
             m_ = _find(mj, batch=r["batch"], nthread=nt)
             body.append([
-                r.get("method", "jacobian"), r["dtype"], r["batch"], r["steps_per_rollout"], fmt_rate(r["steps_per_s"]),
+                r.get("method", "jacobian"), r["dtype"], r["batch"], r.get("devices", 1), r["steps_per_rollout"],
+                fmt_rate(r["steps_per_s"]),
                 f"{r['steps_per_s'] / m_['steps_per_s']:.3f}" if m_ else "-",
                 f"{r['steps_per_s'] / npy['steps_per_s']:.1f}" if npy else "-",
                 f"{r['compile_s']:.1f}", r["diverged"],
@@ -307,7 +329,9 @@ def markdown(res) -> str:
             "## 2. Closed loop (CLIKA + ESO + case-4 control + plant, vmapped rollout)", "",
             f"NumPy baseline (`numpy_baseline.py`, one scenario, float64): **{fmt_rate(npy['steps_per_s'])} steps/s**."
             if npy else "", "",
-            _md_table(["dynamics", "dtype", "batch", "steps/rollout", "uvms_jax steps/s", f"/ MuJoCo plant-only (nthread={nt})",
+            "Rows on more than one device: the batch sharded over the CPU split into XLA devices "
+            "(`--cpu-devices`, one thread each); the Jacobian form calls LAPACK and stays on one device.", "",
+            _md_table(["dynamics", "dtype", "batch", "devices", "steps/rollout", "uvms_jax steps/s", f"/ MuJoCo plant-only (nthread={nt})",
                        "/ NumPy baseline", "compile s", "diverged"], body), "",
         ]
     if "latency" in res:
@@ -362,8 +386,14 @@ def main(argv=None):
                     help=f"do not add {XLA_WORKAROUND} to XLA_FLAGS (batched closed loops >= 256 may hang)")
     ap.add_argument("--section-timeout", type=float, default=1800.0,
                     help="abort the run (with Python tracebacks) if one section takes longer, s (default 1800)")
+    ap.add_argument("--cpu-devices", type=int, default=None,
+                    help="split the CPU into this many XLA devices; the batched recursive rows are sharded over "
+                         "them (default: the usable cores; 1: one device)")
     args = ap.parse_args(argv)
+    if args.cpu_devices is not None and args.cpu_devices < 1:
+        ap.error(f"--cpu-devices = {args.cpu_devices}: allowed range is [1, inf)")
     workaround = False if args.xla_default else apply_xla_workaround()
+    apply_cpu_devices(_usable_cores() if args.cpu_devices is None else args.cpu_devices)
     skip = {s for s in args.skip.split(",") if s}
     bad = skip - set(SECTIONS)
     if bad:

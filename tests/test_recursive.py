@@ -150,3 +150,45 @@ def test_bad_method_is_rejected():
         D.forward_dynamics(p, z, z, z, method="rnea")
     with pytest.raises(ValueError, match="config.dynamics_method = 'fast'"):
         validate_config(SimConfig(dynamics_method="fast"))
+
+
+def test_eigvalsh_jacobi_matches_numpy():
+    from uvms_jax._linalg import eigvalsh_jacobi
+
+    rng = np.random.default_rng(5)
+    mats = []
+    for k in range(6):
+        J = rng.normal(size=(6, 10)) * rng.uniform(0.01, 3.0, size=(6, 1))
+        if k % 2:  # two nearly equal rows: one eigenvalue close to zero
+            J[5] = J[4] + 1e-4 * rng.normal(size=10)
+        mats.append(J @ J.T)
+    mats += [np.diag([3.0, 1.0, 2.0, 1.0, 5.0, 0.5]), np.eye(6)]  # already diagonal, repeated
+    A = np.stack(mats)
+    ev = np.asarray(eigvalsh_jacobi(jnp.asarray(A)))  # batched over the leading axis
+    ref = np.linalg.eigvalsh(A)
+    assert np.max(np.abs(ev - ref) / np.max(np.abs(ref), axis=-1, keepdims=True)) < 1e-13
+    with pytest.raises(ValueError, match="square"):
+        eigvalsh_jacobi(jnp.zeros((3, 4)))
+
+
+def test_lapack_free_record_terms_match():
+    from uvms_jax.simulation.rollout import body_input, sigma_min
+
+    p = paper_params()
+    rng = np.random.default_rng(6)
+    z = jnp.asarray(rng.normal(size=10) * 0.4)
+    tau_zeta = jnp.asarray(rng.normal(size=10) * 50.0)
+    assert _rel(body_input(p, z, tau_zeta, lapack=False), body_input(p, z, tau_zeta)) < 1e-12
+    assert _rel(sigma_min(p, z, lapack=False), sigma_min(p, z)) < 1e-10
+
+
+def test_recursive_rollout_calls_no_lapack():
+    # Batched LAPACK custom calls can deadlock when the CPU is split into several XLA
+    # devices; the recursive rollout must contain none (the Jacobian form has LU and SVD).
+    from uvms_jax.simulation import make_rollout
+
+    sc, g, c = paper_scenario(), paper_gains(10), paper_clik_gains()
+    texts = {m: make_rollout(SimConfig(case=4, duration=0.1, dt=0.01, dynamics_method=m)).lower(sc, g, c).as_text()
+             for m in ("jacobian", "recursive")}
+    assert "lapack" in texts["jacobian"]
+    assert "custom_call" not in texts["recursive"]

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-__all__ = ["einsum", "mm", "mv", "mtv"]
+__all__ = ["einsum", "mm", "mv", "mtv", "eigvalsh_jacobi"]
 
 
 def einsum(spec: str, *ops):
@@ -51,3 +51,42 @@ def mv(A, x):
 def mtv(A, x):
     """A^T @ x."""
     return jnp.sum(A * x[..., :, None], axis=-2)
+
+
+def eigvalsh_jacobi(A, sweeps: int = 8):
+    """Eigenvalues of a small symmetric matrix A (..., n, n), ascending, by cyclic Jacobi
+    rotations (Golub and Van Loan, Algorithm 8.5.3) with a fixed number of sweeps.
+
+    Written with elementwise operations only: no LAPACK call, so it batches under ``vmap``
+    without the batched ``syevd``/``gesdd`` custom calls (which, on a CPU split into several
+    XLA devices, can wait forever on each other's thread-pool tasks). Each rotation zeroes
+    A[p, q] exactly in exact arithmetic; convergence is quadratic, and 8 sweeps bring the
+    off-diagonal norm of a 6 x 6 matrix to rounding level. Not meant for gradients (the
+    rotation angles are not differentiated through at repeated eigenvalues).
+    """
+    A = jnp.asarray(A)
+    n = A.shape[-1]
+    if A.shape[-2] != n:
+        raise ValueError(f"eigvalsh_jacobi: A must be square, got shape {A.shape}")
+    rows = [[A[..., i, j] for j in range(n)] for i in range(n)]
+    for _ in range(sweeps):
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                apq = rows[p][q]
+                small = apq == 0
+                tau = (rows[q][q] - rows[p][p]) / (2.0 * jnp.where(small, 1.0, apq))
+                t = jnp.where(small, 0.0, jnp.sign(tau + (tau == 0)) / (jnp.abs(tau) + jnp.sqrt(1.0 + tau * tau)))
+                c = 1.0 / jnp.sqrt(1.0 + t * t)
+                s = t * c
+                # A <- G^T A G with G the rotation in the (p, q) plane
+                col_p = [c * rows[k][p] - s * rows[k][q] for k in range(n)]
+                col_q = [s * rows[k][p] + c * rows[k][q] for k in range(n)]
+                for k in range(n):
+                    rows[k][p], rows[k][q] = col_p[k], col_q[k]
+                row_p = [c * rows[p][k] - s * rows[q][k] for k in range(n)]
+                row_q = [s * rows[p][k] + c * rows[q][k] for k in range(n)]
+                rows[p], rows[q] = row_p, row_q
+        # materialise once per sweep so that XLA does not recompute the whole history
+        stacked = jnp.stack([jnp.stack(r, -1) for r in rows], -2)
+        rows = [[stacked[..., i, j] for j in range(n)] for i in range(n)]
+    return jnp.sort(jnp.stack([rows[i][i] for i in range(n)], -1), axis=-1)

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from .._linalg import mv
+from .._linalg import eigvalsh_jacobi, mm, mv
 from ..control import ControlInputs, ControllerState, Gains, make_controller, validate_gains
 from .. import _scalar as S
 from ..dynamics._multibody import model_and_plant_terms, plant_terms
@@ -134,8 +134,12 @@ def state_names(n_dof: int, dof_names=None) -> list[str]:
     return out
 
 
-def body_input(params, zeta, tau_zeta):
-    """Body-frame input tau with tau_zeta = J^T tau (Eq. 13, J of Eq. 5 on the free dofs)."""
+def body_input(params, zeta, tau_zeta, *, lapack: bool = True):
+    """Body-frame input tau with tau_zeta = J^T tau (Eq. 13, J of Eq. 5 on the free dofs).
+
+    ``lapack=False`` solves the normal equations (J J^T) tau = J tau_zeta by the unrolled
+    Cholesky factorisation instead of an LU call (J is invertible; same values to rounding).
+    """
     eta = jnp.asarray(selection_matrix(params), zeta.dtype) @ zeta
     eta2 = eta[3:6]
     n = params.n_joints
@@ -143,7 +147,22 @@ def body_input(params, zeta, tau_zeta):
     Jf = Jf.at[:3, :3].set(j1(eta2)).at[3:6, 3:6].set(j2(eta2)).at[6:, 6:].set(jnp.eye(n, dtype=zeta.dtype))
     E = jnp.asarray(selection_matrix(params), zeta.dtype)
     J = E.T @ Jf @ E  # rows: body velocities of the free dofs
+    if not lapack:
+        return S.spd_solve(mm(J, J.T), mv(J, tau_zeta))
     return jnp.linalg.solve(J.T, tau_zeta)
+
+
+def sigma_min(params, zeta_r, *, lapack: bool = True):
+    """Smallest singular value of J_E(zeta_r) (Eq. 8), the distance to a kinematic singularity.
+
+    ``lapack=False`` takes sqrt(lambda_min(J_E J_E^T)) by Jacobi rotations
+    (`eigvalsh_jacobi`) instead of an SVD call; the square loses the relative accuracy of
+    the smallest values in float32.
+    """
+    J = ee_jacobian(params, zeta_r)
+    if lapack:
+        return jnp.linalg.svd(J, compute_uv=False)[-1]
+    return jnp.sqrt(jnp.maximum(eigvalsh_jacobi(mm(J, J.T))[..., 0], 0.0))
 
 
 def _wrap(a):
@@ -263,6 +282,10 @@ def _rollout(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: ClikGains, 
     k_steps = cfg.steps_per_record
     thr = jnp.asarray(cfg.divergence_threshold, dtype)
     use_noise = cfg.measurement_noise
+    # The recursive form calls no LAPACK routine anywhere in the rollout: batched LAPACK
+    # calls split over XLA's thread pool, and on a CPU split into several devices those
+    # splits can wait on each other for ever (seen with jaxlib 0.10.2).
+    lapack = method != "recursive"
     key = jax.random.PRNGKey(scenario.noise_seed)
 
     def noise_at(step):
@@ -279,28 +302,29 @@ def _rollout(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: ClikGains, 
         return closed_loop_rhs(cfg, scenario, gains, clik, t, y, noise, method=method)
 
     # RK4 as a scan over its four stages: the closed-loop vector field is traced once,
-    # which keeps compilation short; stage 1's diagnostics are the record's.
+    # which keeps compilation short. The steps return no diagnostics (which would be
+    # written out at every stage and step); the record evaluates the field once more at
+    # its sample time, which is stage 1 of the step that starts there.
     a_stage = jnp.asarray([0.0, 0.5, 0.5, 1.0], dtype)
     b_stage = jnp.asarray([1.0, 2.0, 2.0, 1.0], dtype) / 6.0
 
-    def rk4_with_aux(t, y, noise):
+    def rk4(t, y, noise):
         def stage(c, ab):
             k_prev, acc = c
             a, b = ab
             y_i = jax.tree_util.tree_map(lambda yi, ki: yi + (a * h) * ki, y, k_prev)
-            k, aux = f(t + a * h, y_i, noise)
+            k, _ = f(t + a * h, y_i, noise)
             acc = jax.tree_util.tree_map(lambda s_, ki: s_ + b * ki, acc, k)
-            return (k, acc), aux
+            return (k, acc), None
 
         zeros = jax.tree_util.tree_map(jnp.zeros_like, y)
-        (_, acc), aux = jax.lax.scan(stage, (zeros, zeros), (a_stage, b_stage))
-        y_new = jax.tree_util.tree_map(lambda yi, s_: yi + h * s_, y, acc)
-        return y_new, jax.tree_util.tree_map(lambda x: x[0], aux)
+        (_, acc), _ = jax.lax.scan(stage, (zeros, zeros), (a_stage, b_stage))
+        return jax.tree_util.tree_map(lambda yi, s_: yi + h * s_, y, acc)
 
     def guarded_step(carry, _):
         y, step, alive, fail_step, fail_idx = carry
         t = step.astype(dtype) * h
-        y_new, aux = rk4_with_aux(t, y, noise_at(step))
+        y_new = rk4(t, y, noise_at(step))
         flat, _ = ravel_pytree(y_new)
         bad = ~jnp.isfinite(flat) | (jnp.abs(flat) > thr)
         ok = ~jnp.any(bad)
@@ -309,13 +333,13 @@ def _rollout(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: ClikGains, 
         fail_idx = jnp.where(newly, jnp.argmax(bad).astype(jnp.int32), fail_idx)
         keep = alive & ok
         y_next = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), y_new, y)
-        return (y_next, step + 1, keep, fail_step, fail_idx), aux
+        return (y_next, step + 1, keep, fail_step, fail_idx), None
 
     def record_interval(carry, _):
         y, step = carry[0], carry[1]
         t = step.astype(dtype) * h
-        carry, auxs = jax.lax.scan(guarded_step, carry, None, length=k_steps)
-        aux = jax.tree_util.tree_map(lambda x: x[0], auxs)  # at the sample time t
+        _, aux = f(t, y, noise_at(step))  # the diagnostics at the sample time t
+        carry, _ = jax.lax.scan(guarded_step, carry, None, length=k_steps)
         kin = forward_kinematics(scenario.plant_params, y.zeta)
         x_E = jnp.concatenate([kin.p_E, euler_from_rotation(kin.I_R_E)])
         x_d = desired_pose(scenario.trajectory, t)
@@ -330,14 +354,14 @@ def _rollout(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: ClikGains, 
             zeta_r_dot=aux["zeta_r_dot"],
             zeta_r_ddot=aux["zeta_r_ddot"],
             tau_zeta=aux["tau_zeta"],
-            tau=body_input(p, y.zeta, aux["tau_zeta"]),
+            tau=body_input(p, y.zeta, aux["tau_zeta"], lapack=lapack),
             d=aux["d"],
             d_hat=aux["d_hat"],
             s=aux["s"],
             z2=aux["z2"],
             delta_hat=aux["delta_hat"],
             chi_hat=y.controller.chi_hat,
-            sigma_min=jnp.linalg.svd(ee_jacobian(p, y.zeta_r), compute_uv=False)[-1],
+            sigma_min=sigma_min(p, y.zeta_r, lapack=lapack),
             clik_error=aux["clik_error"],
         )
         return carry, rec
