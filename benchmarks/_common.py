@@ -14,7 +14,6 @@ import numpy as np
 __all__ = [
     "XLA_WORKAROUND",
     "apply_xla_workaround",
-    "apply_cpu_devices",
     "batch_sharding",
     "machine_info",
     "time_call",
@@ -48,17 +47,6 @@ def apply_xla_workaround() -> bool:
         if getattr(xb, "_backends", None):
             raise RuntimeError("apply_xla_workaround: JAX's backend is already initialised")
     os.environ["XLA_FLAGS"] = (flags + " " + XLA_WORKAROUND).strip()
-    return True
-
-
-def apply_cpu_devices(k: int) -> bool:
-    """Split the host CPU into `k` XLA devices (``--xla_force_host_platform_device_count``)
-    unless ``XLA_FLAGS`` already sets a count; must run before JAX initialises its backend.
-    Each device runs its shard of a batch on its own thread. **Returns:** whether it was set."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if k <= 1 or "xla_force_host_platform_device_count" in flags:
-        return False
-    os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={k}".strip()
     return True
 
 
@@ -113,10 +101,9 @@ def machine_info() -> dict:
         mj = mujoco.__version__
     except ImportError:  # the `bench` extra is not installed
         mj = None
-    try:
-        affinity = len(os.sched_getaffinity(0))
-    except AttributeError:
-        affinity = os.cpu_count()
+    from uvms_jax._setup import usable_cores
+
+    affinity = usable_cores()
     try:
         load = [round(x, 2) for x in os.getloadavg()]
     except OSError:

@@ -41,7 +41,6 @@ if __package__ in (None, ""):  # run as a script: make `benchmarks` importable
 
 from benchmarks._common import (  # noqa: E402
     XLA_WORKAROUND,
-    apply_cpu_devices,
     apply_xla_workaround,
     fmt_rate,
     machine_info,
@@ -53,17 +52,8 @@ SECTIONS = ("plant", "closed", "latency", "gradient", "profile")
 HERE = Path(__file__).resolve().parent
 
 
-def _usable_cores() -> int:
-    import os
-
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
 def _dev(r) -> str:
-    """" on N CPU devices" for a sharded row, else ""."""
+    """The suffix ' on N devices' for a row sharded over N > 1 devices, else ''."""
     n = r.get("devices", 1) if r else 1
     return f" on {n} devices" if n > 1 else ""
 
@@ -393,7 +383,9 @@ def main(argv=None):
     if args.cpu_devices is not None and args.cpu_devices < 1:
         ap.error(f"--cpu-devices = {args.cpu_devices}: allowed range is [1, inf)")
     workaround = False if args.xla_default else apply_xla_workaround()
-    apply_cpu_devices(_usable_cores() if args.cpu_devices is None else args.cpu_devices)
+    from uvms_jax._setup import force_cpu_devices, usable_cores
+
+    force_cpu_devices(usable_cores() if args.cpu_devices is None else args.cpu_devices)
     skip = {s for s in args.skip.split(",") if s}
     bad = skip - set(SECTIONS)
     if bad:

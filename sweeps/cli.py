@@ -15,11 +15,11 @@ figures. Exit status: 0 done, 2 bad input, 3 stopped early (``--max-chunks``).
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
 
+from uvms_jax._setup import force_cpu_devices, usable_cores
 from uvms_jax.simulation import SimConfig
 
 PRECISIONS = ("float64", "float32")
@@ -49,28 +49,12 @@ def build_parser():
     return ap
 
 
-def _cpu_count() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
-def force_cpu_devices(k: int) -> None:
-    """Ask XLA for `k` host CPU devices (one thread each), so that sharding the batch over
-    them uses `k` cores. Effective only before JAX initialises its backends; an explicit
-    ``--xla_force_host_platform_device_count`` in ``XLA_FLAGS`` wins."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if k > 1 and "xla_force_host_platform_device_count" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={k}".strip()
-
-
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if args.cpu_devices is not None and args.cpu_devices < 1:
         print(f"uvms-sweep: error: --cpu-devices = {args.cpu_devices}: allowed range is [1, inf)", file=sys.stderr)
         return 2
-    force_cpu_devices(_cpu_count() if args.cpu_devices is None else args.cpu_devices)
+    force_cpu_devices(usable_cores() if args.cpu_devices is None else args.cpu_devices)
     from uvms_jax import _setup
 
     _setup.enable_precision(args.precision)
