@@ -42,6 +42,13 @@ from .sampling import ScenarioFactors, SweepDistributions, factor_columns, load_
 
 __all__ = ["Sweep", "run_sweep", "summarize", "metric_columns", "chunk_data", "per_scenario_columns", "chunk_path", "FAST_COMPILE_OPTIONS", "CHUNK_FORMAT"]
 
+#: Largest per-device batch of the LAPACK-calling (Jacobian-form) rollout when the batch is
+#: sharded over several CPU devices: jaxlib's batched LAPACK kernels split a batch over
+#: XLA's thread pool and block a pool thread until the slices finish; with two devices
+#: both pool threads blocked so (stack dump: `jax::ParallelBatchMap`) at 64 per device,
+#: while 16 per device ran.
+MAX_LAPACK_SHARD = 16
+
 #: Bumped when the content of a chunk file changes meaning.
 CHUNK_FORMAT = 1
 #: XLA options of ``fast_compile``: about half the compile time, about twice the run time
@@ -140,6 +147,13 @@ class Sweep:
         if len(win) != 2 or not (0 <= win[0] < win[1] <= duration):
             raise ValueError(f"window = {window!r}: expected (t0, t1) with 0 <= t0 < t1 <= duration")
         job = SimJob.from_args(cases=cases, duration=float(duration), dt=float(dt), precision=precision, config=gains)
+        lapack = any(cfg.dynamics_method != "recursive" for cfg in job.configs.values())
+        if n_dev > 1 and lapack and chunk // n_dev > MAX_LAPACK_SHARD:
+            raise ValueError(
+                f"chunk = {chunk}: with dynamics_method 'auto'/'jacobian' sharded over {n_dev} devices the allowed "
+                f"range is [1, {MAX_LAPACK_SHARD * n_dev}] ({MAX_LAPACK_SHARD} per device): larger batched LAPACK "
+                "calls split over XLA's thread pool and can wait on each other for ever (jaxlib 0.10.2). Set "
+                "dynamics_method = 'recursive' in the [simulation] table (no LAPACK call) or use one device")
         opts = dict(FAST_COMPILE_OPTIONS) if fast_compile else None
         return cls(int(n), int(seed), int(chunk), job, dist, win, mesh, opts)
 

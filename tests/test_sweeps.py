@@ -131,10 +131,15 @@ def test_bad_input_before_compilation(tmp_path, monkeypatch, capsys):
         (dict(n=2.5), r"n = 2\.5"),
         (dict(n=4, cases=(4, 5)), r"cases: 5 is not a case"),
         (dict(n=4, chunk=6), r"chunk = 6: must be a multiple of the 4 devices"),
+        (dict(n=4, chunk=68), r"chunk = 68: with dynamics_method 'auto'/'jacobian' sharded over 4 devices.*\[1, 64\]"),
         (dict(n=4, duration=-1.0), r"duration = -1\.0"),
     ]:
         with pytest.raises(ValueError, match=match):
             run_sweep(out=tmp_path / "x", **{**COMMON, **kw})
+    # the LAPACK-free recursive form may be sharded in chunks of any size
+    rec = tmp_path / "recursive.toml"
+    rec.write_text('[simulation]\ndynamics_method = "recursive"\n')
+    assert Sweep.from_args(4, chunk=68, gains=rec, **COMMON).chunk == 68
     bad = tmp_path / "bad.toml"
     bad.write_text("[distributions]\ndisturbance_omega_scale = [0.0, 1.2]\n")
     with pytest.raises(ValueError, match=r"disturbance_omega_scale.*\(0, inf\)"):
