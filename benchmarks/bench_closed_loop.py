@@ -83,9 +83,11 @@ def run_throughput(batch: int, dtype: str, duration: float, *, min_time: float, 
 
     import uvms_jax as U
 
+    from uvms_jax.simulation.rollout import calls_lapack
+
     from ._common import batch_sharding
 
-    shard = method == "recursive" if shard is None else shard
+    shard = not calls_lapack(method) if shard is None else shard
     with precision(dtype) as dt:
         base, gains, clik = _setup(dt)
         cfg = U.SimConfig(case=4, duration=duration, dt=DT, dynamics_method=method)
@@ -106,7 +108,7 @@ def run_throughput(batch: int, dtype: str, duration: float, *, min_time: float, 
         "method": method,
         "dtype": dtype,
         "batch": batch,
-        "devices": len(shd[0].mesh.devices) if shd is not None else 1,
+        "devices": 1 if shd is None else shd[0].mesh.size,
         "duration_s": duration,
         "steps_per_rollout": steps,
         "compile_s": compile_s,

@@ -118,9 +118,11 @@ def run_jax(
     import jax
     import jax.numpy as jnp
 
+    from uvms_jax.simulation.rollout import calls_lapack
+
     from ._common import batch_sharding
 
-    shard = method == "recursive" if shard is None else shard
+    shard = not calls_lapack(method) if shard is None else shard
     zeta0, zd0, tau = initial_states(params, zeta_ref, batch)
     with precision(dtype) as dt:
         p = cast_floats(params, dt)
@@ -140,7 +142,7 @@ def run_jax(
         "method": method,
         "dtype": dtype,
         "batch": batch,
-        "devices": len(shd[0].mesh.devices) if shd is not None else 1,
+        "devices": 1 if shd is None else shd[0].mesh.size,
         "steps_per_call": n_steps,
         "compile_s": compile_s,
         "wall_best_s": tm["best"],

@@ -35,6 +35,7 @@ from uvms_jax._io import atomic_write as _atomic_write
 from uvms_jax._io import json_default as _json_default
 from uvms_jax.control import CASE_NAMES, CASES
 from uvms_jax.simulation import EE_NAMES, SimConfig, state_names
+from uvms_jax.simulation.rollout import calls_lapack
 from uvms_jax.simulation.job import SimJob
 
 from .batch import batch_mesh, batched_rollout, sweep_window
@@ -147,7 +148,7 @@ class Sweep:
         if len(win) != 2 or not (0 <= win[0] < win[1] <= duration):
             raise ValueError(f"window = {window!r}: expected (t0, t1) with 0 <= t0 < t1 <= duration")
         job = SimJob.from_args(cases=cases, duration=float(duration), dt=float(dt), precision=precision, config=gains)
-        lapack = any(cfg.dynamics_method != "recursive" for cfg in job.configs.values())
+        lapack = any(calls_lapack(cfg.dynamics_method) for cfg in job.configs.values())
         if n_dev > 1 and lapack and chunk // n_dev > MAX_LAPACK_SHARD:
             raise ValueError(
                 f"chunk = {chunk}: with dynamics_method 'auto'/'jacobian' sharded over {n_dev} devices the allowed "

@@ -175,6 +175,18 @@ def ee_error(x_E, x_d):
     return jnp.concatenate([e[..., :3], _wrap(e[..., 3:])], -1)
 
 
+def calls_lapack(method: str) -> bool:
+    """Whether a rollout with ``SimConfig.dynamics_method = method`` calls LAPACK routines.
+
+    The Jacobian form ("auto", "jacobian") solves with LU and takes sigma_min from an SVD;
+    the recursive form calls no LAPACK routine anywhere. Batched LAPACK calls split over
+    XLA's thread pool, and on a CPU split into several devices those splits can wait on
+    each other for ever (seen with jaxlib 0.10.2), so only LAPACK-free rollouts are safe to
+    shard there at any batch size.
+    """
+    return method != "recursive"
+
+
 def _method(cfg: SimConfig) -> str:
     """The dynamics evaluation of `cfg` ("auto" is "jacobian", see `SimConfig`)."""
     return "jacobian" if cfg.dynamics_method == "auto" else cfg.dynamics_method
@@ -282,10 +294,7 @@ def _rollout(cfg: SimConfig, scenario: Scenario, gains: Gains, clik: ClikGains, 
     k_steps = cfg.steps_per_record
     thr = jnp.asarray(cfg.divergence_threshold, dtype)
     use_noise = cfg.measurement_noise
-    # The recursive form calls no LAPACK routine anywhere in the rollout: batched LAPACK
-    # calls split over XLA's thread pool, and on a CPU split into several devices those
-    # splits can wait on each other for ever (seen with jaxlib 0.10.2).
-    lapack = method != "recursive"
+    lapack = calls_lapack(method)
     key = jax.random.PRNGKey(scenario.noise_seed)
 
     def noise_at(step):
