@@ -101,7 +101,7 @@ def machine_info() -> dict:
         mj = mujoco.__version__
     except ImportError:  # the `bench` extra is not installed
         mj = None
-    from uvms_jax._setup import usable_cores
+    from uvms_jax.runtime import usable_cores
 
     affinity = usable_cores()
     try:

@@ -39,7 +39,7 @@ def main(argv=None) -> int:
                     help="XLA host devices the batch is sharded over, as uvms-sweep does (default: the CPU cores; "
                          "1: one device). The loop always runs on one device.")
     args = ap.parse_args(argv)
-    from uvms_jax._setup import force_cpu_devices, usable_cores
+    from uvms_jax.runtime import force_cpu_devices, usable_cores
 
     force_cpu_devices(usable_cores() if args.cpu_devices is None else args.cpu_devices)  # before JAX starts
 

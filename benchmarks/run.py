@@ -383,7 +383,7 @@ def main(argv=None):
     if args.cpu_devices is not None and args.cpu_devices < 1:
         ap.error(f"--cpu-devices = {args.cpu_devices}: allowed range is [1, inf)")
     workaround = False if args.xla_default else apply_xla_workaround()
-    from uvms_jax._setup import force_cpu_devices, usable_cores
+    from uvms_jax.runtime import force_cpu_devices, usable_cores
 
     force_cpu_devices(usable_cores() if args.cpu_devices is None else args.cpu_devices)
     skip = {s for s in args.skip.split(",") if s}

@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from uvms_jax._setup import force_cpu_devices, usable_cores
+from uvms_jax.runtime import force_cpu_devices, usable_cores
 from uvms_jax.simulation import SimConfig
 
 PRECISIONS = ("float64", "float32")
@@ -55,9 +55,9 @@ def main(argv=None) -> int:
         print(f"uvms-sweep: error: --cpu-devices = {args.cpu_devices}: allowed range is [1, inf)", file=sys.stderr)
         return 2
     force_cpu_devices(usable_cores() if args.cpu_devices is None else args.cpu_devices)
-    from uvms_jax import _setup
+    from uvms_jax import runtime
 
-    _setup.enable_precision(args.precision)
+    runtime.enable_precision(args.precision)
     from .run import Sweep, run_sweep
 
     try:

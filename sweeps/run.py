@@ -30,9 +30,9 @@ import jax
 import numpy as np
 from jax.sharding import Mesh
 
-from uvms_jax._io import atomic_savez as _atomic_savez
-from uvms_jax._io import atomic_write as _atomic_write
-from uvms_jax._io import json_default as _json_default
+from uvms_jax.files import atomic_savez as _atomic_savez
+from uvms_jax.files import atomic_write as _atomic_write
+from uvms_jax.files import json_default as _json_default
 from uvms_jax.control import CASE_NAMES, CASES
 from uvms_jax.simulation import EE_NAMES, SimConfig, state_names
 from uvms_jax.simulation.rollout import calls_lapack

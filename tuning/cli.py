@@ -26,7 +26,7 @@ import sys
 import time
 from pathlib import Path
 
-from uvms_jax import _setup
+from uvms_jax import runtime
 
 from .train import TuneConfig
 
@@ -141,7 +141,7 @@ def main(argv=None, *, callback=None) -> int:
     `tuning.train.tune_case` (tests use it to interrupt a run).
     """
     args = parse_args(argv)
-    _setup.enable_precision("float64")
+    runtime.enable_precision("float64")
     import jax
 
     from uvms_jax._config import write_toml

@@ -19,7 +19,7 @@ from ._params import (
     paper_params,
     validate_params,
 )
-from ._setup import enable_precision
+from .runtime import enable_precision
 from .control import (
     CASE_NAMES,
     CASES,

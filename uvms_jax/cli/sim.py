@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import _setup
+from .. import runtime
 
 PRECISIONS = ("float64", "float32")
 
@@ -74,7 +74,7 @@ def print_tables(tables, paper, cases, out=None, t_end=50.0):
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    _setup.enable_precision(args.precision)
+    runtime.enable_precision(args.precision)
     from ..simulation.job import SimJob, run_job
 
     try:

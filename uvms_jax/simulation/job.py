@@ -33,9 +33,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._config import load_toml, params_from_dict, params_to_dict, pytree_from_dict, pytree_to_dict, write_toml
-from .._io import atomic_savez as _atomic_savez
-from .._io import atomic_write as _atomic_write
-from .._io import json_default as _json_default
+from ..files import atomic_savez as _atomic_savez
+from ..files import atomic_write as _atomic_write
+from ..files import json_default as _json_default
 from .._params import paper_params
 from ..control import CASE_NAMES, CASES, gains_from_dict, gains_to_dict, paper_gains, validate_gains
 from ..kinematics._clik import PAPER_Q0_GUESS, PAPER_X_E0, paper_clik_gains, paper_trajectory, solve_ik
@@ -88,7 +88,7 @@ class SimJob:
             raise ValueError(f"cases = {cases}: give each case once, at least one")
         dtype = jnp.float64 if precision == "float64" else jnp.float32
         if precision == "float64" and not jax.config.jax_enable_x64:
-            raise ValueError("precision float64 needs jax_enable_x64 (uvms_jax._setup.enable_precision)")
+            raise ValueError("precision float64 needs jax_enable_x64 (uvms_jax.runtime.enable_precision)")
         params = params_from_dict(d, base=None)
         params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
         base = dict(

@@ -1,0 +1,81 @@
+"""Process-level settings made by entry points (never on ``import uvms_jax``).
+
+- `enable_precision`: float64 (or float32) for JAX.
+- `enable_compilation_cache`: JAX's persistent compilation cache in a per-user folder, so a
+  second run of a command (or of the test suite) loads its compiled programs instead of
+  compiling them again. Off with the environment variable ``UVMS_JAX_NO_CACHE=1`` or the
+  commands' ``--no-cache``; ``UVMS_JAX_CACHE_DIR`` moves it.
+- `usable_cores`, `force_cpu_devices`: split the CPU into one XLA device per core.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+__all__ = ["PRECISIONS", "enable_precision", "enable_compilation_cache", "cache_dir", "usable_cores", "force_cpu_devices"]
+
+#: The floating-point precisions of the entry points.
+PRECISIONS = ("float64", "float32")
+
+
+def enable_precision(precision: str = "float64") -> None:
+    """Enable float64 in JAX for ``"float64"`` (entry points and tests call this)."""
+    import jax
+
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision = {precision!r}: allowed values are {PRECISIONS}")
+    jax.config.update("jax_enable_x64", precision == "float64")
+
+
+def cache_dir() -> Path:
+    """The persistent compilation cache folder: ``$UVMS_JAX_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/uvms_jax/jax`` (``~/.cache/uvms_jax/jax``)."""
+    env = os.environ.get("UVMS_JAX_CACHE_DIR")
+    if env:
+        return Path(env).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "uvms_jax" / "jax"
+
+
+def enable_compilation_cache(enabled: bool = True) -> Path | None:
+    """Turn on JAX's persistent compilation cache (every program that takes at least 0.5 s
+    to compile is stored and reused across processes).
+
+    Disabled when `enabled` is False or the environment sets ``UVMS_JAX_NO_CACHE`` to a
+    non-empty value other than ``0``. A folder that cannot be created disables the cache
+    (compilation still works, only slower on the next run).
+
+    **Returns:** the cache folder in use, or None.
+    """
+    flag = os.environ.get("UVMS_JAX_NO_CACHE", "")
+    if not enabled or (flag and flag != "0"):
+        return None
+    import jax
+
+    path = cache_dir()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return path
+
+
+def usable_cores() -> int:
+    """CPU cores this process may run on (its affinity mask; all cores off Linux)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def force_cpu_devices(k: int) -> None:
+    """Ask XLA for `k` host CPU devices (one thread each), so that sharding the batch over
+    them uses `k` cores. Effective only before JAX initialises its backends; an explicit
+    ``--xla_force_host_platform_device_count`` in ``XLA_FLAGS`` wins."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if k > 1 and "xla_force_host_platform_device_count" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={k}".strip()
