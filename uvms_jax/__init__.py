@@ -61,8 +61,22 @@ from .kinematics import (
     quaternion_error,
     solve_ik,
 )
-from .observer import ESOState, eso_dynamics, eso_init
+from .observer import ESOState, Observer, eso_dynamics, eso_init, fixed_time_eso
+from .integrators import EULER, HEUN, RK4, Integrator
+from ._math import safe_sqrt
 from .simulation import (
+    Actuator,
+    ActuatorRequest,
+    ClosedLoop,
+    SimState,
+    identity_actuator,
+    init_state,
+    paper_loop,
+    simulate,
+    simulate_batch,
+    state_names,
+    step,
+    vector_field,
     DisturbanceParams,
     Metrics,
     Record,

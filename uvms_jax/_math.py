@@ -26,6 +26,7 @@ __all__ = [
     "sign",
     "sat",
     "norm1",
+    "safe_sqrt",
 ]
 
 #: Default width `delta` of the smooth ``sig`` and ``norm1`` surrogates: below ``|x| ~ delta``
@@ -160,3 +161,13 @@ def norm1(x, smooth: bool = False, delta: float = SMOOTH_DELTA, axis: int = -1):
         d = jnp.asarray(delta, x.dtype)
         return jnp.sum(jnp.hypot(x, d) - d, axis=axis)
     return jnp.sum(x * jnp.sign(x), axis=axis)
+
+
+def safe_sqrt(x):
+    """sqrt(x) for x >= 0 with a finite gradient at 0.
+
+    Double where: sqrt'(0) is infinite; sqrt is evaluated at 1 where x == 0 and 0 returned
+    there, so the value is exact and the gradient is 0 (not NaN) at x == 0.
+    """
+    pos = x > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)

@@ -23,6 +23,8 @@ __all__ = [
     "neg",
     "total",
     "unstack",
+    "split",
+    "join",
     "vadd",
     "vsub",
     "vscale",
@@ -32,6 +34,8 @@ __all__ = [
     "mtv",
     "mm",
     "stack",
+    "full_matrix",
+    "sym_mv",
     "cholesky",
     "cho_solve",
     "spd_solve",
@@ -95,6 +99,23 @@ def unstack(x, n=None):
     return tuple(x[i] for i in range(n))
 
 
+def split(x):
+    """The entries of an array along its last axis, as a tuple (the other axes stay)."""
+    x = jnp.asarray(x)
+    return tuple(x[..., i] for i in range(x.shape[-1]))
+
+
+def join(entries, like=None):
+    """The inverse of `split`: stack entries on a new last axis, broadcasting them (and any
+    structural constant) to a common shape; `like` sets the dtype (and a minimum shape)."""
+    arrays = [e for e in entries if not _const(e)]
+    if like is not None:
+        arrays.append(jnp.asarray(like))
+    shape = jnp.broadcast_shapes(*[jnp.shape(a) for a in arrays]) if arrays else ()
+    dtype = jnp.result_type(*arrays) if arrays else jnp.result_type(float)
+    return jnp.stack([jnp.broadcast_to(jnp.asarray(e, dtype), shape) for e in entries], -1)
+
+
 def vadd(a, b):
     return tuple(add(x, y) for x, y in zip(a, b))
 
@@ -144,6 +165,18 @@ def stack(entries, like):
     if _const(entries):
         return jnp.full(jnp.shape(like), entries, jnp.result_type(like))
     return jnp.broadcast_to(entries, jnp.shape(like)).astype(jnp.result_type(like))
+
+
+def full_matrix(M):
+    """Rows of the full symmetric matrix from the rows of its lower triangle."""
+    n = len(M)
+    return tuple(tuple(M[max(i, j)][min(i, j)] for j in range(n)) for i in range(n))
+
+
+def sym_mv(M, x):
+    """M x for a symmetric M held as the rows of its lower triangle."""
+    n = len(M)
+    return tuple(total(mul(M[max(i, j)][min(i, j)], x[j]) for j in range(n)) for i in range(n))
 
 
 def cholesky(A):

@@ -20,12 +20,13 @@ tuning. The default (``smooth=False``) is the paper's law, with finite gradients
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Callable, NamedTuple
 
 import jax.numpy as jnp
 
 from .._math import SAT_MODES, SIGN_WIDTH, SMOOTH_DELTA, norm1, sig, sign
-from ..observer.eso import ESOState, eso_dynamics, eso_init
+from ..observer.eso import ESOState, Observer, fixed_time_eso
 from . import surfaces
 
 __all__ = [
@@ -50,19 +51,28 @@ CASE_NAMES = {
 
 
 class ControlInputs(NamedTuple):
-    """What a controller measures at time t (each shape (n,)).
+    """What a controller measures at time t (each shape (n,) but `t`).
 
     **Fields:**
     - `e1`: position error ``zeta - zeta_r`` (Section 3).
     - `z1`: velocity error ``zeta_dot - zeta_r_dot``.
-    - `zeta_r_ddot`: reference acceleration.
-    - `F`: nominal model term of Eq. (19), evaluated with the controller's model.
+    - `zeta_r_ddot`: reference acceleration (the CLIKA's, Remark 1).
+    - `F`: nominal model term of Eq. (19), ``-M_hat^-1 (C_hat + D_hat) zeta_dot - M_hat^-1
+      G_hat``, evaluated with the controller's model at the measured state.
+    - `t`: time, s.
+    - `zeta`, `zeta_dot`: the measured generalised coordinates and velocities.
+    - `zeta_r`, `zeta_r_dot`: the CLIKA's reference and its rate (Eqs. 9-11).
     """
 
     e1: Any
     z1: Any
     zeta_r_ddot: Any
     F: Any
+    t: Any = None
+    zeta: Any = None
+    zeta_dot: Any = None
+    zeta_r: Any = None
+    zeta_r_dot: Any = None
 
 
 class ControllerState(NamedTuple):
@@ -114,24 +124,30 @@ class ControllerAux(NamedTuple):
 class Controller(NamedTuple):
     """A controller as a pure pair of functions (optax-like; gains passed, not closed over).
 
+    Any pair of this shape runs in the closed loop (`uvms_jax.simulation.simulate`); the
+    four cases of Section 4 are instances (`make_controller`).
+
     **Fields:**
-    - `init(gains, n, dtype=None) -> ControllerState`: the all-zero initial state.
+    - `init(gains, n, dtype=None) -> state`: the initial state (any pytree; the paper's
+      cases return the all-zero `ControllerState`).
     - `dynamics(gains, state, inputs) -> (u, state_dot, aux)`: the commanded acceleration
-      ``u`` (``tau_zeta = M_hat_zeta u``), the `ControllerState` time derivative and a
-      `ControllerAux`.
+      ``u`` (the loop applies ``tau_zeta = M_hat_zeta u``, so ``u = zeta_r_ddot - F - K z1``
+      is a computed-torque law), the state's time derivative and any pytree of
+      diagnostics (recorded as ``Record.aux``).
     """
 
     init: Callable[..., ControllerState]
     dynamics: Callable[..., tuple]
 
 
-def _init(gains, n: int, dtype=None) -> ControllerState:
+def _init(gains, n: int, dtype, observer) -> ControllerState:
     """All-zero controller state (Section 4: observer and adaptive states start at zero).
 
     **Arguments:**
     - `gains`: a `Gains` (its dtype is used when `dtype` is None).
     - `n`: number of generalised coordinates.
     - `dtype`: floating dtype.
+    - `observer`: the `Observer` whose initial state is `eso`.
 
     **Returns:** a `ControllerState`.
     """
@@ -143,13 +159,14 @@ def _init(gains, n: int, dtype=None) -> ControllerState:
         int_sig_z1=zeros,
         int_sig_z2_a3=zeros,
         int_sig_z2_b1=zeros,
-        eso=eso_init(n, dtype),
+        eso=observer.init(n, dtype),
         delta_hat=jnp.zeros((), dtype),
         chi_hat=jnp.zeros((2 * n, n), dtype),
         int_sig_phi=zeros,
     )
 
 
+@functools.lru_cache(maxsize=None)
 def make_controller(
     case: int,
     *,
@@ -157,6 +174,7 @@ def make_controller(
     smooth: bool = False,
     delta: float = SMOOTH_DELTA,
     width: float = SIGN_WIDTH,
+    observer: Observer | None = None,
 ) -> Controller:
     """Build the controller of one case of Section 4.
 
@@ -189,14 +207,22 @@ def make_controller(
       (whatever `sat_mode`).
     - `delta`: width of the smooth sig and 1-norm (default `SMOOTH_DELTA`).
     - `width`: width of the smooth sign (default `SIGN_WIDTH`).
+    - `observer`: the disturbance observer the law composes (default: the fixed-time ESO
+      of Eqs. 26-27, `uvms_jax.observer.fixed_time_eso(sat_mode, smooth, delta)`); any
+      `Observer` whose state has a `d_hat` field.
 
-    **Returns:** a `Controller`.
+    **Returns:** a `Controller` (the same arguments give the same object, so the closed
+    loop built from it compiles once).
     """
     if isinstance(case, bool) or case not in CASES:
         raise ValueError(f"case = {case!r}: allowed values are {CASES}")
     if sat_mode not in SAT_MODES:
         raise ValueError(f"sat_mode = {sat_mode!r}: allowed values are {SAT_MODES}")
     case = int(case)
+    obs = fixed_time_eso(sat_mode=sat_mode, smooth=smooth, delta=delta) if observer is None else observer
+
+    def init(gains, n: int, dtype=None) -> ControllerState:
+        return _init(gains, n, dtype, obs)
 
     def _sig(x, a):
         return sig(x, a, smooth, delta)
@@ -218,7 +244,7 @@ def make_controller(
         **Returns:** ``(u, state_dot, aux)``: acceleration-level input (shape (n,)), the
         `ControllerState` derivative and a `ControllerAux`.
         """
-        e1, z1, zeta_r_ddot, F = inputs
+        e1, z1, zeta_r_ddot, F = inputs.e1, inputs.z1, inputs.zeta_r_ddot, inputs.F
         zero = jnp.zeros_like(state.int_sig_e1)
         zero_chi = jnp.zeros_like(state.chi_hat)
         d_hat = state.eso.d_hat
@@ -267,7 +293,7 @@ def make_controller(
             z_obs, nominal = z2, F - zeta_r_ddot + z0_dot + u
         else:  # Eq. (45): ESO on z1, z1_dot = F - zeta_r_ddot + u + d
             z_obs, nominal = z1, F - zeta_r_ddot + u
-        eso_dot = eso_dynamics(gains, state.eso, z_obs, nominal, sat_mode=sat_mode, smooth=smooth, delta=delta)
+        eso_dot = obs.dynamics(gains, state.eso, z_obs, nominal)
         state_dot = ControllerState(
             int_sig_e1=sig_e1,
             int_sig_z1=sig_z1,
@@ -284,4 +310,4 @@ def make_controller(
         )
         return u, state_dot, aux
 
-    return Controller(init=_init, dynamics=dynamics)
+    return Controller(init=init, dynamics=dynamics)

@@ -1,22 +1,28 @@
-"""Multibody dynamics of the UVMS with hydrodynamics (Eqs. 12-19)."""
+"""Multibody dynamics of the UVMS with hydrodynamics (Eqs. 12-19).
 
-from ._bodies import BodyMasses, LinkGeometry, body_mass_matrices, link_geometry, rigid_body_mass
+The body-level terms (Kirchhoff Coriolis, vehicle damping, cross-flow drag, restoring
+forces, current, uncertainty scaling) are written once (`_wrenches`); `_multibody` projects
+them in array form, `_recursive` entry by entry (`uvms_jax._evaluation`).
+"""
+
+from .._evaluation import AUTO_BATCH, DYNAMICS_METHODS, calls_lapack, resolve_method
+from ._bodies import SEGMENT_AXES, BodyMasses, LinkGeometry, body_mass_matrices, link_geometry, rigid_body_mass
 from ._multibody import (
-    DYNAMICS_METHODS,
     BiasForces,
     DynamicsTerms,
+    KinematicTerms,
+    ModelOps,
     bias_forces,
     current_velocity,
     dynamics_terms,
     forward_dynamics,
-    KinematicTerms,
     kinematic_terms,
     kinetic_energy,
-    model_and_plant_terms,
-    scale_terms,
-    terms_from_kinematics,
     mass_matrix,
+    model_and_plant_ops,
+    model_and_plant_terms,
     plant_terms,
     potential_energy,
+    scale_terms,
+    terms_from_kinematics,
 )
-from ._recursive import BodyTerms, Frames, body_terms, frames, recursive_terms

@@ -21,22 +21,26 @@ import numpy as np
 from .._params import UVMSParams
 from ..kinematics._rotations import smtrx
 
-__all__ = ["LinkGeometry", "link_geometry", "rigid_body_mass", "body_mass_matrices", "segment_points"]
+__all__ = ["SEGMENT_AXES", "LinkGeometry", "link_geometry", "rigid_body_mass", "body_mass_matrices", "segment_points"]
 
-_E_Z = np.array([0.0, 0.0, 1.0])
-_E_X = np.array([1.0, 0.0, 0.0])
+#: The unit axes of a link's two segments in its DH frame: segment 0 along z_i (the d_i
+#: offset), segment 1 along x_i (the next row's a_i offset). Python constants, so that the
+#: entry-wise evaluation drops their zeros at trace time.
+SEGMENT_AXES = ((0.0, 0.0, 1.0), (1.0, 0.0, 0.0))
 
 
 class LinkGeometry(NamedTuple):
     """Cylinder segments of every link, in the link's DH frame.
 
     - `center`: (n, 2, 3) segment centroids (segment 0 along z_i, segment 1 along x_i).
-    - `axis`: (n, 2, 3) unit axes (constant: z and x).
+    - `along`: (n, 2) the centroids' coordinates along their axes (center = along * axis).
+    - `axis`: (n, 2, 3) unit axes (`SEGMENT_AXES`).
     - `length`: (n, 2) lengths, m.
     - `radius`: (n,) radii, m.
     """
 
     center: jnp.ndarray
+    along: jnp.ndarray
     axis: jnp.ndarray
     length: jnp.ndarray
     radius: jnp.ndarray
@@ -51,9 +55,10 @@ def link_geometry(params: UVMSParams) -> LinkGeometry:
     c_d = jnp.stack([zero, zero, -0.5 * d], -1)
     c_a = jnp.stack([0.5 * a_next, zero, zero], -1)
     n = arm.n_joints
-    axis = np.broadcast_to(np.stack([_E_Z, _E_X]), (n, 2, 3))
+    axis = np.broadcast_to(np.asarray(SEGMENT_AXES), (n, 2, 3))
     return LinkGeometry(
         center=jnp.stack([c_d, c_a], 1),
+        along=jnp.stack([-0.5 * d, 0.5 * a_next], -1),
         axis=jnp.asarray(axis, d.dtype),
         length=jnp.stack([jnp.abs(d), jnp.abs(a_next)], -1),
         radius=jnp.asarray(arm.link_radius),

@@ -40,14 +40,17 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from .. import _scalar as S
 from .._linalg import einsum, mv
 from .._params import UVMSParams
 from ..kinematics._forward import body_jacobians, forward_kinematics
+from . import _wrenches as wr
+from .._vec import ARRAY
 from ._bodies import BodyMasses, body_mass_matrices, link_geometry, segment_points
-from ._recursive import BodyTerms, current_entries, full_matrix, model_and_plant_body_terms, recursive_terms
+from .._evaluation import DYNAMICS_METHODS, check_method
+from ._recursive import BodyTerms, model_and_plant_body_terms, recursive_terms
+from ._wrenches import current_entries
 
 __all__ = [
     "BiasForces",
@@ -66,22 +69,15 @@ __all__ = [
     "kinetic_energy",
     "potential_energy",
     "DYNAMICS_METHODS",
+    "ModelOps",
+    "model_and_plant_ops",
 ]
-
-#: The two evaluations of Eq. (13) (module docstring).
-DYNAMICS_METHODS = ("jacobian", "recursive")
-
-
-def _check_method(method):
-    if method not in DYNAMICS_METHODS:
-        raise ValueError(f"method = {method!r}: allowed values are {DYNAMICS_METHODS}")
-
 
 def _to_arrays(bt: BodyTerms, like) -> "DynamicsTerms":
     """`DynamicsTerms` arrays from the entries of a `BodyTerms`."""
     e = like[0]
     return DynamicsTerms(
-        S.stack(full_matrix(bt.M), e),
+        S.stack(S.full_matrix(bt.M), e),
         BiasForces(S.stack(bt.coriolis, e), S.stack(bt.damping, e), S.stack(bt.restoring, e)),
     )
 
@@ -119,20 +115,6 @@ def current_velocity(params: UVMSParams, dtype=None):
     return S.stack(current_entries(params, vc), vc[0])
 
 
-def _cross_star(V, P):
-    """Wrench cross product V x* P = [w x f; v x f + w x m] for twists V=[v; w], P=[f; m]."""
-    v, w = V[..., :3], V[..., 3:]
-    f, m = P[..., :3], P[..., 3:]
-    return jnp.concatenate([jnp.cross(w, f), jnp.cross(v, f) + jnp.cross(w, m)], -1)
-
-
-def _safe_norm(x):
-    """Euclidean norm over the last axis with a finite gradient at 0 (double where)."""
-    sq = jnp.sum(x * x, -1)
-    pos = sq > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
-
-
 def _masses(params, bm: BodyMasses):
     return bm.rigid + bm.added
 
@@ -149,45 +131,34 @@ def mass_matrix(params: UVMSParams, zeta):
     return jnp.einsum("kai,kab,kbj->ij", J_b, Mb, J_b)
 
 
-def _drag_wrenches(params, bm, V_r):
-    """Body-frame damping wrenches (acting on the bodies) for relative twists V_r (n+1, 6)."""
+def _drag_wrenches(params, V_r):
+    """Body-frame damping wrenches (acting on the bodies) for relative twists V_r (n+1, 6):
+    `vehicle_damping` and the links' `cross_flow_drag` at all quadrature points at once."""
     veh = params.vehicle
-    nu = V_r[0]
-    lin = jnp.asarray(veh.linear_damping)
-    quad = jnp.asarray(veh.quadratic_damping)
-    W_veh = (lin + quad * jnp.abs(nu)) * nu  # SNAME signs: derivatives are negative
+    W_veh = wr.vehicle_damping(jnp.asarray(veh.linear_damping), jnp.asarray(veh.quadratic_damping), V_r[0], ARRAY)
     if not params.fluid:
         return jnp.concatenate([W_veh[None], jnp.zeros_like(V_r[1:])], 0)
     fl = params.fluid_params
     geom = link_geometry(params)
     pts, w = segment_points(geom, params.n_quad)  # (n, 2, Q, 3), (n, 2, Q)
-    V = V_r[1:]
-    v_pt = V[:, None, None, :3] + jnp.cross(V[:, None, None, 3:], pts)  # (n, 2, Q, 3)
-    e = geom.axis[:, :, None, :]
-    v_n = v_pt - jnp.sum(v_pt * e, -1, keepdims=True) * e
     coef = 0.5 * fl.density * fl.drag_coefficient * 2.0 * geom.radius  # (n,)
-    f = -(coef[:, None, None] * w)[..., None] * _safe_norm(v_n)[..., None] * v_n
-    W_links = jnp.concatenate([f.sum((1, 2)), jnp.cross(pts, f).sum((1, 2))], -1)
+    f, m = wr.cross_flow_drag(V_r[1:, None, None, :], pts, geom.axis[:, :, None, :], coef[:, None, None] * w, ARRAY)
+    W_links = jnp.concatenate([f.sum((1, 2)), m.sum((1, 2))], -1)
     return jnp.concatenate([W_veh[None], W_links], 0)
 
 
 def _restoring_wrenches(params, bm, I_R_b):
-    """Body-frame gravity + buoyancy wrenches (n+1, 6) (Fossen's gvect, per body)."""
+    """Body-frame gravity + buoyancy wrenches (n+1, 6): `gvect` for the vehicle,
+    `link_restoring` for the links."""
     veh, fl = params.vehicle, params.fluid_params
     g = fl.gravity
-    ez = jnp.zeros((3,), I_R_b.dtype).at[2].set(1.0)  # NED: down
-    down_b = jnp.einsum("kba,b->ka", I_R_b, ez)  # earth z axis in each body frame
-    W = veh.mass * g
-    B = veh.buoyancy_ratio * W if params.fluid else 0.0
-    d0 = down_b[0]
-    f_g, f_b = W * d0, -B * d0
-    W_veh = jnp.concatenate(
-        [f_g + f_b, jnp.cross(jnp.asarray(veh.r_g), f_g) + jnp.cross(jnp.asarray(veh.r_b), f_b)]
-    )
+    down_b = I_R_b[:, 2, :]  # the earth z axis (NED: down) in each body frame
+    weight = veh.mass * g
+    buoy = veh.buoyancy_ratio * weight if params.fluid else 0.0
+    W_veh = wr.gvect(weight, buoy, jnp.asarray(veh.r_g), jnp.asarray(veh.r_b), down_b[0], ARRAY)
     rho = fl.density if params.fluid else 0.0
     net = (bm.mass[1:] - rho * bm.volume[1:]) * g  # (n,)
-    f = net[:, None] * down_b[1:]
-    W_links = jnp.concatenate([f, jnp.cross(bm.centroid[1:], f)], -1)
+    W_links = wr.link_restoring(net, bm.centroid[1:], down_b[1:], ARRAY)
     return jnp.concatenate([W_veh[None], W_links], 0)
 
 
@@ -228,9 +199,9 @@ def terms_from_kinematics(params: UVMSParams, kt: KinematicTerms, w, bm: BodyMas
     MJ = einsum("kab,kbj->kaj", Mb, J_b)
     M = einsum("kai,kaj->ij", J_b, MJ)
     MV = mv(Mb, V)
-    P_cor = mv(Mb, a_b) + _cross_star(V, MV)
+    P_cor = mv(Mb, a_b) + wr.m2c_wrench(V, MV, ARRAY)
     # One projection J_b^T (...) for the three wrenches, kept apart for the BiasForces.
-    W = jnp.stack([P_cor, -_drag_wrenches(params, bm, V), -_restoring_wrenches(params, bm, kt.I_R_b)])
+    W = jnp.stack([P_cor, -_drag_wrenches(params, V), -_restoring_wrenches(params, bm, kt.I_R_b)])
     cor, dmp, rst = einsum("kai,cka->ci", J_b, W)
     return DynamicsTerms(M, BiasForces(cor, dmp, rst))
 
@@ -245,7 +216,7 @@ def dynamics_terms(params: UVMSParams, zeta, zeta_dot, *, current: bool = False,
 
     **Returns:** `DynamicsTerms` of the nominal model (no uncertainty scaling).
     """
-    _check_method(method)
+    check_method(method)
     if method == "recursive":
         zeta_dot = jnp.asarray(zeta_dot)
         return _to_arrays(recursive_terms(params, zeta, zeta_dot, current=current), zeta_dot)
@@ -256,12 +227,9 @@ def dynamics_terms(params: UVMSParams, zeta, zeta_dot, *, current: bool = False,
 
 def scale_terms(params: UVMSParams, t: DynamicsTerms) -> DynamicsTerms:
     """The true plant's terms from the nominal ones: M, C, D, G times the uncertainty scales
-    (Eq. 17, NOTES.md)."""
-    u = params.uncertainty
-    return DynamicsTerms(
-        u.mass * t.mass_matrix,
-        BiasForces(u.coriolis * t.bias.coriolis, u.damping * t.bias.damping, u.restoring * t.bias.restoring),
-    )
+    (Eq. 17, NOTES.md; `_wrenches.scale_terms`)."""
+    M, cor, dmp, rst = wr.scale_terms(params.uncertainty, t.mass_matrix, *t.bias)
+    return DynamicsTerms(M, BiasForces(cor, dmp, rst))
 
 
 def model_and_plant_terms(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot, *, method: str = "jacobian"):
@@ -271,7 +239,7 @@ def model_and_plant_terms(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot, 
 
     **Returns:** ``(nominal, true)`` `DynamicsTerms`.
     """
-    _check_method(method)
+    check_method(method)
     if method == "recursive":
         zeta_dot = jnp.asarray(zeta_dot)
         nom, tru = model_and_plant_body_terms(model, plant, zeta, zeta_dot)
@@ -316,7 +284,7 @@ def forward_dynamics(
 
     **Returns:** zeta_ddot, (N,).
     """
-    _check_method(method)
+    check_method(method)
     if method == "recursive":
         zeta_dot = jnp.asarray(zeta_dot)
         N = params.n_dof
@@ -352,3 +320,69 @@ def potential_energy(params: UVMSParams, zeta):
     c_I = kin.I_p_i + jnp.einsum("iab,ib->ia", kin.I_R_i, bm.centroid[1:])
     net = (bm.mass[1:] - rho * bm.volume[1:]) * g
     return -W * z_g + B * z_b - jnp.sum(net * c_I[:, 2])
+
+
+class ModelOps(NamedTuple):
+    """A model's M_zeta and bias of Eq. (13) as the two operations a closed loop needs,
+    whatever the evaluation that produced them.
+
+    - `mul(x)`: M_zeta x.
+    - `accel(f)`: M_zeta^-1 (f - C zeta_dot - D zeta_dot - G); ``accel(None)`` is
+      -M_zeta^-1 (C zeta_dot + D zeta_dot + G), i.e. F of Eq. (19) for the nominal model.
+    """
+
+    mul: Any
+    accel: Any
+
+
+def model_and_plant_ops(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot, zeta_m=None, zeta_dot_m=None, *,
+                        method: str = "jacobian"):
+    """The controller's nominal model at the measured state (`zeta_m`, `zeta_dot_m`; the
+    true state when None) and the true plant (Eq. 17: current, uncertainty scales) at the
+    true state, as `ModelOps`. This is the one place where the evaluation is chosen:
+
+    - ``method="jacobian"``: `model_and_plant_terms` (one kinematics pass when the state
+      is measured exactly) and LU solves;
+    - ``method="recursive"``: the entry-wise recursion and unrolled Cholesky solves; M is
+      never stacked into an array.
+
+    **Returns:** ``(nominal, true)`` `ModelOps`.
+    """
+    check_method(method)
+    shared = zeta_m is None
+    zeta_m = zeta if shared else zeta_m
+    zeta_dot_m = zeta_dot if shared else zeta_dot_m
+    if method == "recursive":
+        n = model.n_dof
+        like = jnp.asarray(zeta_dot)[0]
+        if shared:
+            nom, tru = model_and_plant_body_terms(model, plant, zeta, zeta_dot)
+        else:
+            nom = recursive_terms(model, zeta_m, zeta_dot_m)
+            tru = recursive_terms(plant, zeta, zeta_dot, current=True, scaled=True)
+
+        def ops(t):
+            chol, b = S.cholesky(t.M), t.total()
+
+            def accel(f):
+                rhs = tuple(S.neg(x) for x in b) if f is None else S.vsub(S.unstack(f, n), b)
+                return S.stack(S.cho_solve(chol, rhs), like)
+
+            return ModelOps(mul=lambda x: S.stack(S.sym_mv(t.M, S.unstack(x, n)), like), accel=accel)
+
+        return ops(nom), ops(tru)
+    if shared:
+        nom, tru = model_and_plant_terms(model, plant, zeta, zeta_dot)
+    else:
+        nom = plant_terms(model, zeta_m, zeta_dot_m, true_plant=False)
+        tru = plant_terms(plant, zeta, zeta_dot, true_plant=True)
+
+    def ops(t):
+        M, b = t.mass_matrix, t.bias.total()
+
+        def accel(f):
+            return -jnp.linalg.solve(M, b) if f is None else jnp.linalg.solve(M, f - b)
+
+        return ModelOps(mul=lambda x: mv(M, x), accel=accel)
+
+    return ops(nom), ops(tru)

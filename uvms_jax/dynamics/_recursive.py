@@ -23,24 +23,22 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax.numpy as jnp
 import numpy as np
 
 from .. import _scalar as S
 from .._params import VEHICLE_DOF_NAMES, UVMSParams
-from ..kinematics._entries import cs as _cs, dh_entries, rzyx_entries as _rzyx, vehicle_entries as _vehicle_entries
-from ._bodies import body_mass_matrices, link_geometry
+from ..kinematics._entries import cs as _cs, dh_entries, j2_entries, rzyx_entries as _rzyx, vehicle_entries as _vehicle_entries
+from . import _wrenches as wr
+from ._wrenches import current_entries
+from ._bodies import SEGMENT_AXES, body_mass_matrices, link_geometry
 
 __all__ = [
     "Frames",
     "BodyTerms",
     "frames",
     "body_terms",
-    "current_entries",
     "recursive_terms",
     "model_and_plant_body_terms",
-    "sym_mv",
-    "full_matrix",
 ]
 
 
@@ -76,10 +74,8 @@ def frames(params: UVMSParams, zeta) -> Frames:
     eta = _vehicle_entries(params, zeta)
     phi, theta, psi = eta[3:]
     R_v = _rzyx(phi, theta, psi)
-    cf, sf = _cs(phi)
-    ct, st = _cs(theta)
     # J2 (Eq. 4): w = J2 eta2_dot; its columns are the vehicle's angular Jacobian columns.
-    J2 = ((1.0, 0.0, S.neg(st)), (0.0, cf, S.mul(ct, sf)), (0.0, S.neg(sf), S.mul(ct, cf)))
+    J2 = j2_entries(phi, theta)
     cols0 = []
     for k, name in enumerate(params.vehicle_dofs):
         i = VEHICLE_DOF_NAMES.index(name)
@@ -146,12 +142,6 @@ def _twists(params: UVMSParams, fr: Frames, w):
     return V, A
 
 
-def _cross_star(V, P):
-    v, w = V[:3], V[3:]
-    f, mo = P[:3], P[3:]
-    return S.cross(w, f) + S.vadd(S.cross(v, f), S.cross(w, mo))
-
-
 def _body_matrices(params: UVMSParams):
     bm = body_mass_matrices(params)
     Mb = bm.rigid + bm.added
@@ -160,12 +150,11 @@ def _body_matrices(params: UVMSParams):
 
 
 def _drag(params: UVMSParams, V):
-    """Damping wrenches acting on every body (vehicle: linear + quadratic; links: Morison
-    cross-flow drag by Gauss-Legendre quadrature over the two segments, Sec. `_bodies`)."""
+    """Damping wrenches acting on every body: `vehicle_damping`, and the links'
+    `cross_flow_drag` point by point (Gauss-Legendre over the two segments, `_bodies`),
+    with the segment axes as Python constants."""
     veh = params.vehicle
-    lin, quad = S.unstack(veh.linear_damping, 6), S.unstack(veh.quadratic_damping, 6)
-    nu = V[0]
-    out = [tuple(S.mul(S.add(lin[i], S.mul(quad[i], jnp.abs(nu[i]))), nu[i]) for i in range(6))]
+    out = [wr.vehicle_damping(S.unstack(veh.linear_damping, 6), S.unstack(veh.quadratic_damping, 6), V[0])]
     if not params.fluid:
         return out + [(0.0,) * 6] * params.n_joints
     fl = params.fluid_params
@@ -173,51 +162,28 @@ def _drag(params: UVMSParams, V):
     xi, wq = np.polynomial.legendre.leggauss(params.n_quad)
     coef = 0.5 * fl.density * fl.drag_coefficient * 2.0 * geom.radius
     for j in range(params.n_joints):
-        v, w = V[j + 1][:3], V[j + 1][3:]
-        f_tot = [0.0] * 3
-        m_tot = [0.0] * 3
-        # segment 0 along z_j: points (0, 0, z); segment 1 along x_j: points (x, 0, 0)
-        for seg in range(2):
-            c = geom.center[j, seg, 2] if seg == 0 else geom.center[j, seg, 0]
+        total = (0.0,) * 6
+        for seg, e in enumerate(SEGMENT_AXES):
             half = 0.5 * geom.length[j, seg]
             for xk, wk in zip(xi, wq):
-                s = c + half * float(xk)
-                k = coef[j] * (half * float(wk))
-                if seg == 0:  # v_n = (v_x + w_y z, v_y - w_x z, 0)
-                    vn = (v[0] + w[1] * s, v[1] - w[0] * s)
-                else:  # v_n = (0, v_y + w_z x, v_z - w_y x)
-                    vn = (v[1] + w[2] * s, v[2] - w[1] * s)
-                sq = vn[0] * vn[0] + vn[1] * vn[1]
-                pos = sq > 0
-                nrm = jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
-                fa, fb = -k * nrm * vn[0], -k * nrm * vn[1]
-                if seg == 0:  # f = (fa, fb, 0), p x f = (-z fb, z fa, 0)
-                    f_tot[0], f_tot[1] = S.add(f_tot[0], fa), S.add(f_tot[1], fb)
-                    m_tot[0], m_tot[1] = S.sub(m_tot[0], s * fb), S.add(m_tot[1], s * fa)
-                else:  # f = (0, fa, fb), p x f = (0, -x fb, x fa)
-                    f_tot[1], f_tot[2] = S.add(f_tot[1], fa), S.add(f_tot[2], fb)
-                    m_tot[1], m_tot[2] = S.sub(m_tot[1], s * fb), S.add(m_tot[2], s * fa)
-        out.append(S.barrier(tuple(f_tot) + tuple(m_tot)))
+                p = S.vscale(geom.along[j, seg] + half * float(xk), e)  # the point on the segment's axis
+                f, m = wr.cross_flow_drag(V[j + 1], p, e, coef[j] * (half * float(wk)))
+                total = S.vadd(total, f + m)
+        out.append(S.barrier(total))
     return out
 
 
 def _restoring(params: UVMSParams, bm, down):
-    """Gravity + buoyancy wrenches acting on every body (Fossen's gvect per body)."""
+    """Gravity + buoyancy wrenches acting on every body (`gvect`, `link_restoring`)."""
     veh, fl = params.vehicle, params.fluid_params
     g = fl.gravity
-    W = veh.mass * g
-    B = veh.buoyancy_ratio * W if params.fluid else 0.0
-    d0 = down[0]
-    f_g = S.vscale(W, d0)
-    f_b = S.vscale(S.neg(B), d0)
-    r_g, r_b = S.unstack(veh.r_g, 3), S.unstack(veh.r_b, 3)
-    out = [S.vadd(f_g, f_b) + S.vadd(S.cross(r_g, f_g), S.cross(r_b, f_b))]
+    weight = veh.mass * g
+    buoy = veh.buoyancy_ratio * weight if params.fluid else 0.0
+    out = [wr.gvect(weight, buoy, S.unstack(veh.r_g, 3), S.unstack(veh.r_b, 3), down[0])]
     rho = fl.density if params.fluid else 0.0
     for j in range(params.n_joints):
         net = (bm.mass[j + 1] - rho * bm.volume[j + 1]) * g
-        f = S.vscale(net, down[j + 1])
-        c = S.unstack(bm.centroid[j + 1], 3)
-        out.append(f + S.cross(c, f))
+        out.append(wr.link_restoring(net, S.unstack(bm.centroid[j + 1], 3), down[j + 1]))
     return out
 
 
@@ -247,7 +213,7 @@ def body_terms(params: UVMSParams, fr: Frames, w, *, scaled=False) -> BodyTerms:
     for b, cols in enumerate(fr.cols):
         Mbb = Mb[b]
         MV = S.mv(Mbb, V[b])
-        P = S.vadd(S.mv(Mbb, A[b]), _cross_star(V[b], MV))
+        P = S.vadd(S.mv(Mbb, A[b]), wr.m2c_wrench(V[b], MV))
         MJ = [S.mv(Mbb, c6) for _, c6 in cols]
         P, MJ = S.barrier((P, MJ))
         for x, (k, c6) in enumerate(cols):
@@ -259,24 +225,8 @@ def body_terms(params: UVMSParams, fr: Frames, w, *, scaled=False) -> BodyTerms:
                 M[kk][ll] = S.add(M[kk][ll], S.dot(c6, MJ[y]))
         M, cor, dmp, rst = S.barrier((M, cor, dmp, rst))
     if scaled:
-        u = params.uncertainty
-        M = [[S.mul(u.mass, x) for x in row] for row in M]
-        cor = [S.mul(u.coriolis, x) for x in cor]
-        dmp = [S.mul(u.damping, x) for x in dmp]
-        rst = [S.mul(u.restoring, x) for x in rst]
+        M, cor, dmp, rst = wr.scale_terms(params.uncertainty, M, cor, dmp, rst)
     return BodyTerms(M, tuple(cor), tuple(dmp), tuple(rst))
-
-
-def current_entries(params: UVMSParams, vc=None):
-    """v_c of Eq. (14) as entries (structural zeros on rotations and joints); `vc` the
-    earth-frame current (default ``params.fluid_params.current``)."""
-    vc = params.fluid_params.current if vc is None else vc
-    out = [0.0] * params.n_dof
-    for k, name in enumerate(params.vehicle_dofs):
-        i = VEHICLE_DOF_NAMES.index(name)
-        if i < 3:
-            out[k] = vc[i]
-    return out
 
 
 def recursive_terms(params: UVMSParams, zeta, zeta_dot, *, current: bool = False, scaled: bool = False, fr=None):
@@ -297,15 +247,3 @@ def model_and_plant_body_terms(model: UVMSParams, plant: UVMSParams, zeta, zeta_
     nom = body_terms(model, fr, w)
     tru = body_terms(plant, fr, S.vsub(w, current_entries(plant)), scaled=True)
     return nom, tru
-
-
-def sym_mv(M, x):
-    """M x for a symmetric M held as the rows of its lower triangle."""
-    n = len(M)
-    return tuple(S.total(S.mul(M[max(i, j)][min(i, j)], x[j]) for j in range(n)) for i in range(n))
-
-
-def full_matrix(M):
-    """Rows of the full symmetric matrix from the rows of its lower triangle."""
-    n = len(M)
-    return tuple(tuple(M[max(i, j)][min(i, j)] for j in range(n)) for i in range(n))

@@ -6,7 +6,6 @@ from ._forward import (
     UVMSKinematics,
     arm_forward_kinematics,
     body_jacobians,
-    dh_transform,
     ee_jacobian,
     ee_jacobian_euler,
     ee_pose,

@@ -10,10 +10,20 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _scalar as S
+from .._evaluation import check_method
 from .._linalg import mm, mv
 from .._params import UVMSParams, _pytree
-from ._entries import CLIK_METHODS, clik_velocity_entries
-from ._forward import ee_jacobian, ee_jacobian_euler, ee_pose, forward_kinematics, selection_matrix
+from .._vec import ARRAY, ENTRIES
+from ._entries import (
+    CLIK_METHODS,
+    ee_entries,
+    euler_from_rotation_entries,
+    j3_entries,
+    quat_from_euler_entries,
+    quat_from_rotation_entries,
+    quaternion_error_entries,
+)
+from ._forward import ee_jacobian, ee_jacobian_euler, ee_pose, forward_kinematics
 from ._rotations import euler_from_rotation, j3, quat_from_euler, quat_from_rotation, quaternion_error
 
 __all__ = [
@@ -25,6 +35,7 @@ __all__ = [
     "paper_clik_gains",
     "CLIK_METHODS",
     "damped_pinv",
+    "clik_law",
     "clik_velocity",
     "clik_acceleration",
     "solve_ik",
@@ -107,9 +118,101 @@ def damped_pinv(J, damping=0.0):
     return jnp.linalg.solve(JJt, J).T
 
 
+class _ArrayKinematics:
+    """The CLIKA's kinematics as arrays (`forward_kinematics`, `ee_jacobian`, LU solve)."""
+
+    ops = ARRAY
+
+    @staticmethod
+    def ee(params, zeta):
+        kin = forward_kinematics(params, zeta)
+        return kin.p_E, kin.I_R_E, ee_jacobian(params, zeta, kin)
+
+    vector = staticmethod(lambda x: x)
+    orientation_error = staticmethod(lambda R, eta: quaternion_error(quat_from_rotation(R), quat_from_euler(eta)))
+    euler = staticmethod(euler_from_rotation)
+    j3 = staticmethod(j3)
+    solve = staticmethod(jnp.linalg.solve)
+
+    @staticmethod
+    def split(x):
+        return tuple(x[i] for i in range(x.shape[0]))
+
+    @staticmethod
+    def rows(J, extra):
+        return jnp.concatenate([J, jnp.stack(extra)], 0)
+
+
+class _EntryKinematics:
+    """The CLIKA's kinematics entry by entry (`ee_entries`, unrolled Cholesky solve)."""
+
+    ops = ENTRIES
+    ee = staticmethod(ee_entries)
+    vector = staticmethod(lambda x: S.unstack(x, x.shape[0]))
+
+    @staticmethod
+    def orientation_error(R, eta):
+        return quaternion_error_entries(quat_from_rotation_entries(R), quat_from_euler_entries(*eta))
+
+    euler = staticmethod(euler_from_rotation_entries)
+
+    @staticmethod
+    def j3(eta):
+        return j3_entries(*eta)
+
+    @staticmethod
+    def solve(rows, b):
+        return S.cho_solve(S.cholesky(S.barrier(rows)), b)
+
+    split = staticmethod(tuple)
+
+    @staticmethod
+    def rows(J, extra):
+        return tuple(J) + S.barrier(tuple(extra))
+
+
+_CLIK_EVALUATIONS = {"jacobian": _ArrayKinematics, "recursive": _EntryKinematics}
+
+
+def clik_law(kin, ev, K, damping, x_d, x_d_dot, method: str):
+    """The CLIKA law (Eqs. 9-11), written once for both evaluations `ev` of the kinematics.
+
+    - ``method="quaternion"`` (Eq. 10): zeta_r_dot = J_E^+ (s_E,d_dot - K_E e_bar_E),
+      e_bar_E = [p_E - p_d; e_o,Quat], s_E,d_dot = [p_d_dot; J3(eta_d) eta_d_dot] (Eq. 11);
+    - ``method="euler"`` (Eq. 9): zeta_r_dot = J_OE^+ (x_E,d_dot - K_E (x_E - x_d)) with
+      J_OE = diag(I, J3(eta_E)^-1) J_E (A14) from the closed-form inverse of J3;
+
+    J^+ r = J^T (J J^T + lambda^2 I)^-1 r (lambda = 0: the paper's pseudo-inverse).
+
+    **Arguments:** `kin`: ``(p_E, I_R_E, J_E)`` in the evaluation's representation; `K`:
+    [K_p; K_o]; `damping`: lambda; `x_d`, `x_d_dot`: desired pose and rate.
+    **Returns:** ``(zeta_r_dot, e)``.
+    """
+    ops = ev.ops
+    p_E, R_E, J = kin
+    if method == "quaternion":
+        e = ops.cat(ops.sub(p_E, x_d[:3]), ev.orientation_error(R_E, x_d[3:]))
+        v = ops.cat(x_d_dot[:3], ops.mv(ev.j3(x_d[3:]), x_d_dot[3:]))
+    else:  # "euler"
+        eta_E = ev.euler(R_E)
+        e = ops.sub(ops.cat(p_E, eta_E), x_d)
+        v = x_d_dot
+        # J_OE = diag(I, J3(eta_E)^-1) J_E (A14) with the closed-form inverse of J3
+        _, theta, psi = ev.split(eta_E)
+        ct, st = jnp.cos(theta), jnp.sin(theta)
+        cp, sp = jnp.cos(psi), jnp.sin(psi)
+        wx, wy, wz = J[3], J[4], J[5]
+        phi_r = ops.scale(1.0 / ct, ops.add(ops.scale(cp, wx), ops.scale(sp, wy)))
+        theta_r = ops.sub(ops.scale(cp, wy), ops.scale(sp, wx))
+        psi_r = ops.add(wz, ops.scale(st, phi_r))
+        J = ev.rows(J[:3], (phi_r, theta_r, psi_r))
+    y = ev.solve(ops.gram(J, damping), ops.sub(v, ops.mul(K, e)))
+    return ops.mtv(J, y), e
+
+
 def clik_velocity(params: UVMSParams, gains: ClikGains, zeta_r, x_d, x_d_dot, *, method: str = "quaternion",
-                  entrywise: bool = False):
-    """Reference velocity zeta_r_dot of the CLIKA.
+                  evaluation: str = "jacobian"):
+    """Reference velocity zeta_r_dot of the CLIKA (`clik_law`, Eqs. 9-11).
 
     - ``method="quaternion"`` (Eq. 10): zeta_r_dot = J_E^+ (s_E,d_dot - K_E e_bar_E) with
       e_bar_E = [p_E,r - p_E,d; e_o,Quat] and s_E,d_dot = [p_d_dot; J3(eta_d) eta_d_dot]
@@ -117,38 +220,28 @@ def clik_velocity(params: UVMSParams, gains: ClikGains, zeta_r, x_d, x_d_dot, *,
     - ``method="euler"`` (Eq. 9): zeta_r_dot = J_OE^+ (x_E,d_dot - K_E (x_E,r - x_E,d)).
 
     **Arguments:** `params`; `gains`: `ClikGains`; `zeta_r`: (N,); `x_d`, `x_d_dot`: desired
-    pose and its rate, (6,); `entrywise`: evaluate entry by entry (`_entries`: unrolled
-    Cholesky instead of the LU solve, faster under ``vmap``; same values to rounding).
+    pose and its rate, (6,); `evaluation`: how the kinematics are evaluated
+    (`uvms_jax.dynamics.DYNAMICS_METHODS`): "jacobian" (arrays, one LU solve) or
+    "recursive" (entry by entry, unrolled Cholesky solve); same values to rounding.
     **Returns:** ``(zeta_r_dot, e)``: (N,) and the reconstruction error used, (6,).
     """
     if method not in CLIK_METHODS:
         raise ValueError(f"method = {method!r}: allowed values are {CLIK_METHODS}")
-    K = jnp.concatenate([gains.k_p, gains.k_o])
-    if entrywise:
-        zr_dot, e = clik_velocity_entries(params, S.unstack(K, 6), gains.damping, zeta_r, x_d, x_d_dot, method=method)
-        return S.stack(zr_dot, zeta_r[0]), S.stack(e, zeta_r[0])
-    if method == "quaternion":
-        kin = forward_kinematics(params, zeta_r)
-        J = ee_jacobian(params, zeta_r, kin)
-        e_p = kin.p_E - x_d[:3]
-        e_o = quaternion_error(quat_from_rotation(kin.I_R_E), quat_from_euler(x_d[3:]))
-        e = jnp.concatenate([e_p, e_o])
-        v = jnp.concatenate([x_d_dot[:3], mv(j3(x_d[3:]), x_d_dot[3:])])
-    else:  # "euler"
-        J = ee_jacobian_euler(params, zeta_r)
-        e = ee_pose(params, zeta_r) - x_d
-        v = x_d_dot
-    # J^+ r = J^T (J J^T + lambda^2 I)^-1 r: one 6x6 solve of a vector.
-    JJt = mm(J, J.T) + (gains.damping**2) * jnp.eye(6, dtype=J.dtype)
-    return mv(J.T, jnp.linalg.solve(JJt, v - K * e)), e
+    ev = _CLIK_EVALUATIONS[check_method(evaluation, "evaluation")]
+    K = ev.vector(jnp.concatenate([gains.k_p, gains.k_o]))
+    zr_dot, e = clik_law(ev.ee(params, zeta_r), ev, K, gains.damping, ev.vector(x_d), ev.vector(x_d_dot), method)
+    if ev is _EntryKinematics:
+        like = jnp.asarray(zeta_r)[0]
+        return S.stack(zr_dot, like), S.stack(e, like)
+    return zr_dot, e
 
 
 def clik_acceleration(params: UVMSParams, gains: ClikGains, traj: TrajectoryParams, zeta_r, t, *, method: str = "quaternion",
-                      entrywise: bool = False):
+                      evaluation: str = "jacobian"):
     """zeta_r_dot and its exact time derivative zeta_r_ddot along the CLIKA (Remark 1).
 
     zeta_r_ddot = d/dt f(zeta_r(t), t) with f the CLIKA law, computed by forward-mode
-    differentiation along (zeta_r_dot, 1), not by finite differences. `entrywise`: as in
+    differentiation along (zeta_r_dot, 1), not by finite differences. `evaluation`: as in
     `clik_velocity`.
 
     **Returns:** ``(zeta_r_dot, zeta_r_ddot, e)``.
@@ -157,7 +250,7 @@ def clik_acceleration(params: UVMSParams, gains: ClikGains, traj: TrajectoryPara
 
     def f(z, s):
         x_d, x_d_dot, _ = desired_rates(traj, s)
-        return clik_velocity(params, gains, z, x_d, x_d_dot, method=method, entrywise=entrywise)
+        return clik_velocity(params, gains, z, x_d, x_d_dot, method=method, evaluation=evaluation)
 
     zr_dot, e = f(zeta_r, t)
     _, zr_ddot = jax.jvp(lambda z, s: f(z, s)[0], (zeta_r, t), (zr_dot, jnp.ones_like(t)))

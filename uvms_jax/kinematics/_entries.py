@@ -15,9 +15,9 @@ import jax.numpy as jnp
 from .. import _scalar as S
 from .._params import VEHICLE_DOF_NAMES, UVMSParams
 
-__all__ = ["CLIK_METHODS", "cs", "rzyx_entries", "vehicle_entries", "dh_entries", "ee_entries",
+__all__ = ["CLIK_METHODS", "cs", "rzyx_entries", "j2_entries", "j3_entries", "vehicle_entries", "dh_rows", "dh_entries", "ee_entries",
            "quat_from_rotation_entries", "quat_from_euler_entries", "euler_from_rotation_entries",
-           "quaternion_error_entries", "clik_velocity_entries"]
+           "quaternion_error_entries"]
 
 #: The CLIKA laws: Eq. (10) ("quaternion") and Eq. (9) ("euler").
 CLIK_METHODS = ("quaternion", "euler")
@@ -50,21 +50,32 @@ def vehicle_entries(params: UVMSParams, x):
     return tuple(x[dofs.index(n)] if n in dofs else 0.0 for n in VEHICLE_DOF_NAMES)
 
 
+def dh_rows(alpha, a, d, theta):
+    """The modified (Craig) DH transform from frame i-1 to frame i (Table 3),
+    ``{i-1}_T_i = Rot_x(alpha_{i-1}) Trans_x(a_{i-1}) Rot_z(theta_i) Trans_z(d_i)``, as the
+    rows of {i-1}_R_i and the entries of {i-1}_p_i. Elementwise: the arguments may be
+    scalars (one joint) or arrays (all joints at once)."""
+    ca, sa = jnp.cos(alpha), jnp.sin(alpha)
+    c, s = jnp.cos(theta), jnp.sin(theta)
+    return ((c, -s, 0.0), (s * ca, c * ca, -sa), (s * sa, c * sa, ca)), (a, -sa * d, ca * d)
+
+
 def dh_entries(arm, q):
-    """``[(R, p)]`` per joint: the rows of {i-1}_R_i and the entries of {i-1}_p_i of the
-    modified DH transform (`dh_transform`, Table 3) at joint angles q (n,)."""
+    """``[(R, p)]`` per joint: `dh_rows` of each row of the DH table at joint angles q (n,)."""
     n = arm.n_joints
     alpha, a, d = S.unstack(arm.alpha, n), S.unstack(arm.a, n), S.unstack(arm.d, n)
     theta = S.unstack(q + arm.theta_offset, n)
-    out = []
-    for j in range(n):
-        ca, sa = jnp.cos(alpha[j]), jnp.sin(alpha[j])
-        c, s = jnp.cos(theta[j]), jnp.sin(theta[j])
-        out.append((((c, -s, 0.0), (s * ca, c * ca, -sa), (s * sa, c * sa, ca)), (a[j], -sa * d[j], ca * d[j])))
-    return out
+    return [dh_rows(alpha[j], a[j], d[j], theta[j]) for j in range(n)]
 
 
-def _j3_entries(phi, theta, psi):
+def j2_entries(phi, theta):
+    """Rows of J2(eta2) (Eq. 4), [p, q, r] = J2 eta2_dot."""
+    cf, sf = cs(phi)
+    ct, st = cs(theta)
+    return ((1.0, 0.0, S.neg(st)), (0.0, cf, S.mul(ct, sf)), (0.0, S.neg(sf), S.mul(ct, cf)))
+
+
+def j3_entries(phi, theta, psi):
     """Rows of J3(eta2) (Eq. A7), w = J3 eta2_dot in the earth frame."""
     del phi
     ct, st = cs(theta)
@@ -84,7 +95,7 @@ def ee_entries(params: UVMSParams, zeta):
     nv = params.n_vehicle
     eta = vehicle_entries(params, zeta)
     R = rzyx_entries(*eta[3:])
-    J3 = _j3_entries(*eta[3:])
+    J3 = j3_entries(*eta[3:])
     R_base = rzyx_entries(*S.unstack(arm.base_rpy, 3))
     p = S.vadd(eta[:3], S.mv(R, S.unstack(arm.base_position, 3)))
     R = S.mm(R, R_base)
@@ -166,38 +177,3 @@ def euler_from_rotation_entries(R):
     theta = jnp.arcsin(jnp.clip(-R[2][0], -1.0 + 1e-12, 1.0 - 1e-12))
     phi = jnp.arctan2(R[2][1], R[2][2])
     return phi, theta, psi
-
-
-def clik_velocity_entries(params: UVMSParams, k_e, damping, zeta_r, x_d, x_d_dot, *, method: str = "quaternion"):
-    """`clik_velocity` (Eqs. 9-11) entry by entry.
-
-    **Arguments:** `k_e`: the six gains [K_p; K_o] as entries; `damping`: lambda;
-    `zeta_r` (N,), `x_d`, `x_d_dot` (6,) arrays. **Returns:** ``(zeta_r_dot, e)`` as
-    tuples of N and 6 entries.
-    """
-    p_E, R_E, J = ee_entries(params, zeta_r)
-    xd, xdd = S.unstack(x_d, 6), S.unstack(x_d_dot, 6)
-    if method == "quaternion":
-        e_p = S.vsub(p_E, xd[:3])
-        e = e_p + quaternion_error_entries(quat_from_rotation_entries(R_E), quat_from_euler_entries(*xd[3:]))
-        v = xdd[:3] + S.mv(_j3_entries(*xd[3:]), xdd[3:])
-    elif method == "euler":
-        phi, theta, psi = euler_from_rotation_entries(R_E)
-        e = S.vsub(p_E + (phi, theta, psi), xd)
-        v = xdd
-        # J_OE = diag(I, J3(eta_E)^-1) J_E (A14) with the closed-form inverse of J3
-        ct, st = jnp.cos(theta), jnp.sin(theta)
-        cp, sp = jnp.cos(psi), jnp.sin(psi)
-        wx, wy, wz = J[3], J[4], J[5]
-        a = tuple(S.add(S.mul(cp, x), S.mul(sp, y)) for x, y in zip(wx, wy))
-        phi_r = tuple(S.mul(x, 1.0 / ct) for x in a)
-        theta_r = tuple(S.sub(S.mul(cp, y), S.mul(sp, x)) for x, y in zip(wx, wy))
-        psi_r = tuple(S.add(z, S.mul(st, x)) for z, x in zip(wz, phi_r))
-        J = J[:3] + S.barrier((phi_r, theta_r, psi_r))
-    else:
-        raise ValueError(f"method = {method!r}: allowed values are {CLIK_METHODS}")
-    r = tuple(S.sub(vi, S.mul(ki, ei)) for vi, ki, ei in zip(v, k_e, e))
-    lam2 = S.mul(damping, damping)
-    JJt = [[S.add(S.dot(J[i], J[k]), lam2 if i == k else 0.0) for k in range(i + 1)] for i in range(6)]
-    y = S.cho_solve(S.cholesky(S.barrier(JJt)), r)
-    return S.mtv(J, y), e

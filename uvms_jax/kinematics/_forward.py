@@ -18,13 +18,14 @@ import numpy as np
 
 from .._params import VEHICLE_DOF_NAMES, ArmParams, UVMSParams
 from .._linalg import einsum, mm, mv
-from ._rotations import euler_from_rotation, j2, j3, rzyx, smtrx
+from .. import _scalar as S
+from ._entries import dh_rows
+from ._rotations import euler_from_rotation, j3, rzyx, smtrx
 
 __all__ = [
     "selection_matrix",
     "select_columns",
     "eta_from_zeta",
-    "dh_transform",
     "arm_forward_kinematics",
     "ArmKinematics",
     "UVMSKinematics",
@@ -70,27 +71,6 @@ def select_columns(params: UVMSParams, J):
     return jnp.concatenate(runs + [J[..., 6:]], -1)
 
 
-def dh_transform(alpha, a, d, theta):
-    """Modified (Craig) DH transform from frame i-1 to frame i (Table 3 convention).
-
-    ``{i-1}_T_i = Rot_x(alpha_{i-1}) Trans_x(a_{i-1}) Rot_z(theta_i) Trans_z(d_i)``.
-
-    **Returns:** ``(R, p)``: rotation (3, 3) and origin of frame i in frame i-1 (3,).
-    """
-    ca, sa = jnp.cos(alpha), jnp.sin(alpha)
-    ct, st = jnp.cos(theta), jnp.sin(theta)
-    z = jnp.zeros_like(ct)
-    R = jnp.stack(
-        [
-            jnp.stack([ct, -st, z]),
-            jnp.stack([st * ca, ct * ca, -sa]),
-            jnp.stack([st * sa, ct * sa, ca]),
-        ]
-    )
-    p = jnp.stack([a, -sa * d, ca * d])
-    return R, p
-
-
 class ArmKinematics(NamedTuple):
     """Arm frames in the vehicle frame (Eq. A1).
 
@@ -116,20 +96,11 @@ def arm_forward_kinematics(arm: ArmParams, q) -> ArmKinematics:
     **Returns:** `ArmKinematics`.
     """
     n = arm.n_joints
-    alpha, a, d = jnp.asarray(arm.alpha), jnp.asarray(arm.a), jnp.asarray(arm.d)
     theta = q + arm.theta_offset
-    ca, sa = jnp.cos(alpha), jnp.sin(alpha)
-    ct, st = jnp.cos(theta), jnp.sin(theta)
-    z, o = jnp.zeros_like(ct), jnp.ones_like(ct)
-    T = jnp.stack(
-        [
-            jnp.stack([ct, -st, z, a], -1),
-            jnp.stack([st * ca, ct * ca, -sa, -sa * d], -1),
-            jnp.stack([st * sa, ct * sa, ca, ca * d], -1),
-            jnp.stack([z, z, z, o], -1),
-        ],
-        -2,
-    )  # (n, 4, 4): {i-1}_T_i
+    R_rows, p = dh_rows(jnp.asarray(arm.alpha), jnp.asarray(arm.a), jnp.asarray(arm.d), theta)
+    rows = [S.join(tuple(r) + (pc,), theta) for r, pc in zip(R_rows, p)]  # (n, 4) each
+    last = S.join((0.0, 0.0, 0.0, 1.0), theta)
+    T = jnp.stack(rows + [last], -2)  # (n, 4, 4): {i-1}_T_i
     base = jnp.eye(4, dtype=T.dtype)
     base = base.at[:3, :3].set(rzyx(arm.base_rpy)).at[:3, 3].set(arm.base_position)
     Ts = []

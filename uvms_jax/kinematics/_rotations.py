@@ -8,8 +8,12 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .. import _scalar as S
 from ._entries import (
     euler_from_rotation_entries,
+    j2_entries,
+    j3_entries,
+    rzyx_entries,
     quat_from_euler_entries,
     quat_from_rotation_entries,
     quaternion_error_entries,
@@ -46,26 +50,21 @@ def smtrx(a):
     )
 
 
+def _matrix(rows, like):
+    """A (..., 3, 3) array from rows of entries (structural constants broadcast)."""
+    return jnp.stack([S.join(r, like) for r in rows], -2)
+
+
 def rzyx(eta2):
     """Rotation from the vehicle frame to the earth frame, R = Rz(psi) Ry(theta) Rx(phi).
 
-    It equals J1(eta2)^T of Eq. (3) (``{}^I R_v`` of Appendix A).
+    It equals J1(eta2)^T of Eq. (3) (``{}^I R_v`` of Appendix A); the entries are those of
+    `rzyx_entries`.
 
     **Arguments:** `eta2`: [phi, theta, psi], shape (..., 3). **Returns:** shape (..., 3, 3).
     """
     eta2 = jnp.asarray(eta2)
-    phi, theta, psi = eta2[..., 0], eta2[..., 1], eta2[..., 2]
-    cphi, sphi = jnp.cos(phi), jnp.sin(phi)
-    cth, sth = jnp.cos(theta), jnp.sin(theta)
-    cpsi, spsi = jnp.cos(psi), jnp.sin(psi)
-    return jnp.stack(
-        [
-            jnp.stack([cpsi * cth, -spsi * cphi + cpsi * sth * sphi, spsi * sphi + cpsi * cphi * sth], -1),
-            jnp.stack([spsi * cth, cpsi * cphi + sphi * sth * spsi, -cpsi * sphi + sth * spsi * cphi], -1),
-            jnp.stack([-sth, cth * sphi, cth * cphi], -1),
-        ],
-        -2,
-    )
+    return _matrix(rzyx_entries(*S.split(eta2)), eta2[..., 0])
 
 
 def j1(eta2):
@@ -74,40 +73,18 @@ def j1(eta2):
 
 
 def j2(eta2):
-    """Angular velocity transformation, [p, q, r] = J2(eta2) eta2_dot (Eq. 4)."""
+    """Angular velocity transformation, [p, q, r] = J2(eta2) eta2_dot (Eq. 4; `j2_entries`)."""
     eta2 = jnp.asarray(eta2)
-    phi, theta = eta2[..., 0], eta2[..., 1]
-    cphi, sphi = jnp.cos(phi), jnp.sin(phi)
-    cth, sth = jnp.cos(theta), jnp.sin(theta)
-    o, z = jnp.ones_like(phi), jnp.zeros_like(phi)
-    return jnp.stack(
-        [
-            jnp.stack([o, z, -sth], -1),
-            jnp.stack([z, cphi, cth * sphi], -1),
-            jnp.stack([z, -sphi, cth * cphi], -1),
-        ],
-        -2,
-    )
+    return _matrix(j2_entries(eta2[..., 0], eta2[..., 1]), eta2[..., 0])
 
 
 def j3(eta2):
     """Earth-frame angular velocity from Euler rates, w = J3(eta2) eta2_dot (Eq. A7).
 
-    J3 = rzyx(eta2) @ j2(eta2).
+    J3 = rzyx(eta2) @ j2(eta2) (`j3_entries`).
     """
     eta2 = jnp.asarray(eta2)
-    theta, psi = eta2[..., 1], eta2[..., 2]
-    cth, sth = jnp.cos(theta), jnp.sin(theta)
-    cpsi, spsi = jnp.cos(psi), jnp.sin(psi)
-    o, z = jnp.ones_like(psi), jnp.zeros_like(psi)
-    return jnp.stack(
-        [
-            jnp.stack([cpsi * cth, -spsi, z], -1),
-            jnp.stack([spsi * cth, cpsi, z], -1),
-            jnp.stack([-sth, z, o], -1),
-        ],
-        -2,
-    )
+    return _matrix(j3_entries(*S.split(eta2)), eta2[..., 0])
 
 
 def tzyx(eta2):

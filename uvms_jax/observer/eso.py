@@ -27,13 +27,14 @@ What the equations give inside the boundary layer of Eq. (27) (``|z_tilde| < eps
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
-from .._math import SMOOTH_DELTA, sat, sig
+from .._math import SAT_MODES, SMOOTH_DELTA, sat, sig
 
-__all__ = ["ESOState", "eso_init", "eso_dynamics"]
+__all__ = ["ESOState", "Observer", "eso_init", "eso_dynamics", "fixed_time_eso"]
 
 
 class ESOState(NamedTuple):
@@ -102,3 +103,30 @@ def eso_dynamics(
     )
     d_hat_dot = gains.rho3 * sat(z_tilde, gains.eps1, mode)
     return ESOState(z_hat=z_hat_dot, d_hat=d_hat_dot)
+
+
+class Observer(NamedTuple):
+    """An observer as a pure pair (optax-like; gains passed, not closed over).
+
+    **Fields:**
+    - `init(n, dtype=None) -> state`: the initial state (zeros, Section 4).
+    - `dynamics(gains, state, z, nominal_rate) -> state_dot`: the state's time derivative
+      for the measured observed variable `z` and the known part of its rate.
+    """
+
+    init: Any
+    dynamics: Any
+
+
+@functools.lru_cache(maxsize=None)
+def fixed_time_eso(*, sat_mode: str = "paper", smooth: bool = False, delta: float = SMOOTH_DELTA) -> Observer:
+    """The fixed-time ESO of Eqs. (26)-(27) as an `Observer` (`eso_init`, `eso_dynamics`
+    with these options). The same options give the same object, so a closed loop built
+    from it compiles once."""
+    if sat_mode not in SAT_MODES:
+        raise ValueError(f"sat_mode = {sat_mode!r}: allowed values are {SAT_MODES}")
+
+    def dynamics(gains, state, z, nominal_rate):
+        return eso_dynamics(gains, state, z, nominal_rate, sat_mode=sat_mode, smooth=smooth, delta=delta)
+
+    return Observer(init=eso_init, dynamics=dynamics)

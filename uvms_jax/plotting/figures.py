@@ -93,7 +93,9 @@ _PANEL = (4.0, 2.1)  # inches per subplot (width, height)
 
 def _as_dict(rec: Any) -> dict[str, np.ndarray]:
     if hasattr(rec, "_asdict"):
-        rec = rec._asdict()
+        from ..simulation import record_arrays
+
+        rec = record_arrays(rec)
     return {k: v for k, v in rec.items() if v is not None}
 
 
@@ -104,8 +106,12 @@ def _normalise(records: Mapping[int, Any]) -> dict[int, dict[str, Any]]:
 
 
 def _get(recs: Mapping[int, Mapping[str, Any]], case: int, key: str) -> np.ndarray:
+    rec = recs[case]
+    for name in (key, f"aux.{key}", f"controller.{key}"):  # the controller's fields by their record paths
+        if name in rec:
+            return np.asarray(rec[name], dtype=float)
     try:
-        return np.asarray(recs[case][key], dtype=float)
+        return np.asarray(rec[key], dtype=float)
     except KeyError:
         raise KeyError(f"record of case {case} has no {key!r} (keys: {sorted(recs[case])})") from None
 

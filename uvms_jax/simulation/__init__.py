@@ -1,6 +1,28 @@
-"""The closed-loop simulation of Section 4: scenario pytrees, the rollout and metrics."""
+"""The closed-loop simulation: the loop assembled from pieces, scenario pytrees, metrics."""
 
-from .rollout import Record, RolloutResult, SimState, body_input, closed_loop_rhs, ee_error, make_rollout, rollout, state_names
+from .closed_loop import (
+    Actuator,
+    ActuatorRequest,
+    ClosedLoop,
+    Record,
+    RolloutResult,
+    SimState,
+    body_input,
+    compiled_rollout,
+    ee_error,
+    identity_actuator,
+    init_state,
+    make_rollout,
+    paper_loop,
+    record_arrays,
+    rollout,
+    sigma_min,
+    simulate,
+    simulate_batch,
+    state_names,
+    step,
+    vector_field,
+)
 from .scenario import (
     DisturbanceParams,
     Scenario,

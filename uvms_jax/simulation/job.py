@@ -40,7 +40,7 @@ from .._params import paper_params
 from ..control import CASE_NAMES, CASES, gains_from_dict, gains_to_dict, paper_gains, validate_gains
 from ..kinematics._clik import PAPER_Q0_GUESS, PAPER_X_E0, paper_clik_gains, paper_trajectory, solve_ik
 from .metrics import EE_NAMES, compute_metrics
-from .rollout import make_rollout, state_names
+from .closed_loop import init_state, make_rollout, record_arrays, state_names
 from .scenario import SimConfig, paper_disturbance, paper_scenario, validate_config, validate_scenario
 
 __all__ = ["SimJob", "run_job", "tables_from_metrics", "load_job_config"]
@@ -120,7 +120,7 @@ class SimJob:
             v = np.asarray(getattr(traj, f_.name))
             if v.shape != (6,) or not np.all(np.isfinite(v)):
                 raise ValueError(f"trajectory.{f_.name}: expected 6 finite values, got {v.tolist()}")
-        dist = pytree_from_dict(paper_disturbance(n, dtype), d.get("disturbance", {}), "disturbance")
+        dist = pytree_from_dict(paper_disturbance(params, dtype), d.get("disturbance", {}), "disturbance")
         init = dict(d.get("initial", {}))
         bad = set(init) - {"x_E0", "q_guess", "zeta0"}
         if bad:
@@ -183,7 +183,7 @@ def _run_case(job: SimJob, case, log):
     res = jax.block_until_ready(compiled(job.scenario, job.gains[case], job.clik))
     t2 = time.perf_counter()
     log(f" {t2 - t1:.2f} s")
-    rec = {k: np.asarray(v) for k, v in res.record._asdict().items()}
+    rec = record_arrays(res.record)
     health = dict(diverged=bool(res.diverged), fail_time=float(res.fail_time), fail_index=int(res.fail_index))
     return rec, health, dict(compile_s=t1 - t0, run_s=t2 - t1)
 
@@ -192,7 +192,6 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, log=print) -> di
     """Run (or resume) a job; returns the tables, divergence reports and written files."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    names = state_names(job.scenario.params.n_dof, job.scenario.params.dof_names)
     records, tables, diverged, timing = {}, {"table5": {}, "table6": {}, "table7": {}}, {}, {}
     extra = {"settling_time": {}, "chattering": {}}
     for case in job.cases:
@@ -210,15 +209,15 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, log=print) -> di
             _atomic_savez(path, _key=np.asarray(key), _health=np.asarray(json.dumps(health)), **rec)
         records[case] = rec
         if health["diverged"]:
+            shapes = jax.eval_shape(lambda: init_state(job.configs[case], job.scenario, job.gains[case]))
+            names = state_names(shapes, job.scenario.params.dof_names)
             diverged[f"case{case}"] = dict(
                 time=health["fail_time"], state=names[health["fail_index"]], threshold=job.configs[case].divergence_threshold
             )
             for t in tables:
                 tables[t][f"case{case}"] = None
             continue
-        from .rollout import Record
-
-        m = compute_metrics(Record(**{k: jnp.asarray(v) for k, v in rec.items()}))
+        m = compute_metrics(rec)
         tb = tables_from_metrics(m, job.scenario.params.n_dof)
         for t in tables:
             tables[t][f"case{case}"] = tb[t]

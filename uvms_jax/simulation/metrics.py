@@ -66,17 +66,26 @@ def chattering_index(t, x, window=TABLE_WINDOW):
     return tv / (window[1] - window[0])
 
 
+def _field(record, name):
+    """`record`'s field by its dotted path, for a `Record` or a flat mapping of arrays."""
+    if isinstance(record, dict):
+        return jnp.asarray(record[name])
+    for part in name.split("."):
+        record = getattr(record, part)
+    return record
+
+
 def compute_metrics(record, window=TABLE_WINDOW, band=0.01) -> Metrics:
     """Tables 5-7 (Eq. 54), settling times and the chattering index of a `Record`.
 
     The window's upper end is clipped to the record's last sample time, so a shorter
     rollout is measured over (t0, t_end].
     """
-    t = record.t
+    t, e_E, tau = _field(record, "t"), _field(record, "e_E"), _field(record, "tau")
     return Metrics(
-        E_ee=rms_window(t, record.e_E, window),
-        E_tau=rms_window(t, record.tau, window),
-        E_d=rms_window(t, record.d - record.d_hat, window),
-        settling=settling_time(t, record.e_E, band),
-        chattering=chattering_index(t, record.tau, window),
+        E_ee=rms_window(t, e_E, window),
+        E_tau=rms_window(t, tau, window),
+        E_d=rms_window(t, _field(record, "d") - _field(record, "aux.d_hat"), window),
+        settling=settling_time(t, e_E, band),
+        chattering=chattering_index(t, tau, window),
     )

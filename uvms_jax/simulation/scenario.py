@@ -14,15 +14,14 @@ from ..kinematics._clik import (
     CLIK_METHODS,
     PAPER_Q0_GUESS,
     PAPER_X_E0,
-    ClikGains,
     TrajectoryParams,
-    paper_clik_gains,
     paper_trajectory,
     solve_ik,
 )
 
 __all__ = [
     "DisturbanceParams",
+    "PAPER_DISTURBANCE",
     "paper_disturbance",
     "external_disturbance",
     "Scenario",
@@ -46,18 +45,34 @@ class DisturbanceParams:
     phase: Any
 
 
-def paper_disturbance(n_dof: int = 10, dtype=None) -> DisturbanceParams:
-    """d_zeta1..10 of Section 4 (sin/cos of pi t / 15). For other sizes the pattern is
-    truncated or padded with zeros (no external disturbance on the extra coordinates)."""
+#: Section 4's external disturbance accelerations by coordinate name: (amplitude, phase) of
+#: amplitude sin(pi t / 15 + phase) (m/s^2, rad/s^2; the cosines have phase pi / 2).
+PAPER_DISTURBANCE = {
+    "x": (0.2, 0.0), "y": (0.15, math.pi / 2), "z": (0.2, 0.0), "psi": (0.15, math.pi / 2),
+    "q1": (0.1, 0.0), "q2": (0.12, math.pi / 2), "q3": (0.12, 0.0), "q4": (0.11, math.pi / 2),
+    "q5": (0.1, 0.0), "q6": (0.1, math.pi / 2),
+}
+#: Coordinates the paper holds fixed (roll and pitch, Section 4): no external disturbance.
+PAPER_UNDISTURBED = ("phi", "theta")
+
+
+def paper_disturbance(params: UVMSParams | None = None, dtype=None) -> DisturbanceParams:
+    """d_zeta of Section 4 (sin/cos of pi t / 15), keyed by coordinate name
+    (`PAPER_DISTURBANCE`), for the coordinates of `params` (default `paper_params()`).
+
+    Roll and pitch, which the paper holds at zero, get no disturbance; a coordinate the
+    paper does not name (a joint beyond q6) raises ``ValueError``: pass a
+    `DisturbanceParams` of your own for such a model.
+    """
+    p = paper_params() if params is None else params
     f = lambda x: jnp.asarray(x, dtype=dtype if dtype is not None else jnp.result_type(float))
-    amp = np.array([0.2, 0.15, 0.2, 0.15, 0.1, 0.12, 0.12, 0.11, 0.1, 0.1])
-    cos = np.array([0, 1, 0, 1, 0, 1, 0, 1, 0, 1], bool)
-    a = np.zeros(n_dof)
-    ph = np.zeros(n_dof)
-    k = min(n_dof, 10)
-    a[:k] = amp[:k]
-    ph[:k] = np.where(cos[:k], math.pi / 2, 0.0)
-    return DisturbanceParams(amplitude=f(a), omega=f(np.full(n_dof, math.pi / 15)), phase=f(ph))
+    unknown = [n for n in p.dof_names if n not in PAPER_DISTURBANCE and n not in PAPER_UNDISTURBED]
+    if unknown:
+        raise ValueError(f"paper_disturbance: Section 4 gives no disturbance for coordinate(s) {unknown}; "
+                         "pass disturbance=DisturbanceParams(amplitude, omega, phase) for this model")
+    amp = [PAPER_DISTURBANCE.get(n, (0.0, 0.0))[0] for n in p.dof_names]
+    ph = [PAPER_DISTURBANCE.get(n, (0.0, 0.0))[1] for n in p.dof_names]
+    return DisturbanceParams(amplitude=f(amp), omega=f(np.full(p.n_dof, math.pi / 15)), phase=f(ph))
 
 
 def external_disturbance(dist: DisturbanceParams, t):
@@ -97,22 +112,42 @@ class Scenario:
     noise_seed: Any
 
 
-def paper_scenario(params: UVMSParams | None = None, dtype=None) -> Scenario:
-    """Section 4: Eq. (42), d_zeta1..10, zeta(0) from the inverse kinematics of the initial
-    pose (-0.09, 0.4, -1.19 m, 0, 0, 0) with the vehicle at the origin (NOTES.md)."""
+def paper_scenario(params: UVMSParams | None = None, dtype=None, *, zeta0=None, x_E0=PAPER_X_E0, q_guess=None,
+                   disturbance: DisturbanceParams | None = None) -> Scenario:
+    """Section 4: Eq. (42), d_zeta by coordinate name (`paper_disturbance`), zeta(0) from
+    the inverse kinematics of the initial pose (-0.09, 0.4, -1.19 m, 0, 0, 0) with the
+    vehicle at the origin (NOTES.md).
+
+    For another model: the joints are solved by inverse kinematics of `x_E0` for the given
+    arm, starting from `q_guess` (default: NOTES.md's q(0) for a 6-joint arm, zeros
+    otherwise); an arm that cannot reach the pose raises ``ValueError`` asking for `zeta0`
+    (or another `x_E0` / `q_guess`). `zeta0` (N,) skips the inverse kinematics;
+    `disturbance` replaces the paper's.
+    """
     p = paper_params(dtype=dtype) if params is None else params
     dt = jnp.asarray(p.vehicle.mass).dtype if dtype is None else dtype
     n = p.n_dof
-    guess = np.zeros(p.n_joints)
-    guess[: min(6, p.n_joints)] = PAPER_Q0_GUESS[: min(6, p.n_joints)]
-    z0 = solve_ik(p, PAPER_X_E0, guess) if p.n_joints == 6 else np.concatenate([np.zeros(p.n_vehicle), guess])
+    if zeta0 is None:
+        if q_guess is None:
+            q_guess = PAPER_Q0_GUESS if p.n_joints == 6 else np.zeros(p.n_joints)
+        if np.shape(q_guess) != (p.n_joints,):
+            raise ValueError(f"paper_scenario: q_guess has shape {np.shape(q_guess)}, expected ({p.n_joints},)")
+        try:
+            z0 = solve_ik(p, x_E0, q_guess)
+        except ValueError as e:
+            raise ValueError(f"paper_scenario: the initial end-effector pose {tuple(x_E0)} is not reached from "
+                             f"q_guess {tuple(np.round(q_guess, 4))} ({e}); pass zeta0=({n},) or a reachable x_E0 / q_guess") from None
+    else:
+        z0 = np.asarray(zeta0, float)
+        if z0.shape != (n,):
+            raise ValueError(f"paper_scenario: zeta0 has shape {z0.shape}, expected ({n},)")
     z0 = jnp.asarray(z0, dt)
     zeros = jnp.zeros((n,), dt)
     return Scenario(
         params=p,
         plant_params=p,
         trajectory=paper_trajectory(dt),
-        disturbance=paper_disturbance(n, dt),
+        disturbance=paper_disturbance(p, dt) if disturbance is None else disturbance,
         zeta0=z0,
         zeta_dot0=zeros,
         zeta_r0=z0,

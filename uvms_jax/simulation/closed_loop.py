@@ -1,0 +1,504 @@
+"""The closed loop of Section 4 (Fig. 3), assembled from pieces passed as values.
+
+A `ClosedLoop` holds the controller (any ``(init, dynamics)`` pair, `Controller`), the
+actuator stage between the controller and the plant (`Actuator`, identity by default) and
+the integrator (`uvms_jax.integrators.Integrator`, RK4 by default). With a `SimConfig` (the
+static settings) and a `Scenario` (the world) the loop's vector field is
+
+    zeta_r_dot, zeta_r_ddot = CLIKA(zeta_r, t)                       (Eqs. 10/9, Remark 1)
+    F = -M_hat^-1 (C_hat zeta_dot + D_hat zeta_dot + G_hat)          (Eq. 19, nominal model)
+    u, controller_dot, aux = controller(gains, state, inputs)        (Eqs. 20-51 for the paper)
+    tau_zeta, actuator_dot = actuator(M_hat u)                       (identity: tau_zeta = M_hat u)
+    zeta_ddot = true plant(tau_zeta, tau_zeta,d = -M_hat d_zeta(t))  (Eq. 17 with current)
+
+and the public pieces, in the style of MJX ``step(model, data)`` and brax ``reset``/``step``:
+
+- `init_state` -> `SimState`; `vector_field` -> ``f(t, y) -> y_dot`` (for any ODE solver,
+  e.g. ``diffrax.ODETerm(lambda t, y, args: f(t, y))``); `step`: one integrator step;
+- `simulate`: the scanned rollout with the record sampled every ``record_dt``, the
+  divergence guard and the checkpointing, jit-compiled with its static configuration;
+  `simulate_batch` maps it over a batch with per-argument axes.
+
+The true lumped disturbance of Eq. (18) is recorded as d = zeta_ddot - F - u.
+
+Divergence: after every step the new state is checked (finite and below
+``divergence_threshold``); the first failing step freezes the state, so a batch member that
+diverges never turns the others' numbers into NaN, and the result says when and which state
+component failed (`state_names`, from the state's pytree paths).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from .. import _scalar as S
+from .._evaluation import calls_lapack, resolve_method
+from .._linalg import eigvalsh_jacobi, mm, mv
+from ..control import ControlInputs, Controller, make_controller, validate_gains
+from ..dynamics import model_and_plant_ops
+from ..integrators import RK4, Integrator
+from ..kinematics import ClikGains, clik_acceleration, desired_pose, ee_jacobian, euler_from_rotation, forward_kinematics, j1, j2
+from ..kinematics import selection_matrix
+from .scenario import Scenario, SimConfig, external_disturbance, validate_config, validate_scenario
+
+__all__ = [
+    "Actuator",
+    "ActuatorRequest",
+    "identity_actuator",
+    "ClosedLoop",
+    "paper_loop",
+    "SimState",
+    "Record",
+    "RolloutResult",
+    "init_state",
+    "vector_field",
+    "step",
+    "simulate",
+    "simulate_batch",
+    "make_rollout",
+    "compiled_rollout",
+    "rollout",
+    "state_names",
+    "record_arrays",
+    "body_input",
+    "sigma_min",
+    "ee_error",
+]
+
+
+class ActuatorRequest(NamedTuple):
+    """What the actuator stage receives at time t.
+
+    - `t`: time, s; `zeta`, `zeta_dot`: the true generalised state, (N,);
+    - `tau_zeta`: the generalised force the controller asks for, (N,).
+    """
+
+    t: Any
+    zeta: Any
+    zeta_dot: Any
+    tau_zeta: Any
+
+
+class Actuator(NamedTuple):
+    """The stage between the controller and the plant, as a pure pair.
+
+    - `init(act_params, model_params, dtype) -> state` (any pytree, ``()`` if stateless);
+    - `dynamics(act_params, state, request, model_params) -> (tau_zeta, state_dot, aux)`:
+      the generalised force the plant receives, the state's derivative and diagnostics.
+    """
+
+    init: Callable
+    dynamics: Callable
+
+
+def _identity_init(act_params, model_params, dtype):
+    return ()
+
+
+def _identity_dynamics(act_params, state, request, model_params):
+    return request.tau_zeta, (), ()
+
+
+@functools.lru_cache(maxsize=None)
+def identity_actuator() -> Actuator:
+    """The paper's plant input: the plant receives what the controller asks for."""
+    return Actuator(_identity_init, _identity_dynamics)
+
+
+@dataclasses.dataclass(frozen=True)
+class ClosedLoop:
+    """The pieces of a closed loop (static, hashable: one compilation per combination).
+
+    - `controller`: a `Controller` ``(init, dynamics)``; its gains are an argument of
+      `simulate`, so ``grad`` and ``vmap`` reach them.
+    - `actuator`: an `Actuator` (default `identity_actuator()`).
+    - `integrator`: an `Integrator` (default `uvms_jax.integrators.RK4`).
+    """
+
+    controller: Controller
+    actuator: Actuator = dataclasses.field(default_factory=identity_actuator)
+    integrator: Integrator = RK4
+
+
+def paper_loop(cfg: SimConfig) -> ClosedLoop:
+    """The closed loop of Section 4 for ``cfg.case`` (`make_controller` with the config's
+    sat mode and smoothing), identity actuators and RK4."""
+    return ClosedLoop(controller=make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth))
+
+
+class SimState(NamedTuple):
+    """The augmented closed-loop state: plant, CLIKA reference, controller, actuators."""
+
+    zeta: Any
+    zeta_dot: Any
+    zeta_r: Any
+    controller: Any
+    actuator: Any = ()
+
+
+class Record(NamedTuple):
+    """Time series sampled every ``record_dt`` (leading axis: samples at t = 0 ... duration).
+
+    - `t`; `x_d`, `x_E`: desired and actual end-effector pose [p, phi, theta, psi] (6,);
+      `e_E`: x_E - x_d with angle differences wrapped to (-pi, pi];
+    - `zeta`, `zeta_dot`, `zeta_r`, `zeta_r_dot`, `zeta_r_ddot`: (N,);
+    - `tau_zeta`: the generalised input the plant receives; `tau`: its body-frame form
+      J^-T tau_zeta (Table 6);
+    - `d`: the true lumped disturbance (Eq. 18);
+    - `sigma_min`: smallest singular value of J_E(zeta_r) (CLIKA conditioning);
+    - `clik_error`: the CLIKA reconstruction error (6,);
+    - `controller`: the controller's state (for the paper's cases a `ControllerState`: the
+      adaptive chi_hat is ``controller.chi_hat``);
+    - `aux`: the controller's diagnostics (for the paper's cases a `ControllerAux`: the
+      ESO estimate ``aux.d_hat``, the sliding variable ``aux.s``, ``aux.z2``, ...);
+    - `actuator`: the actuator stage's diagnostics (``()`` for the identity).
+    """
+
+    t: Any
+    x_d: Any
+    x_E: Any
+    e_E: Any
+    zeta: Any
+    zeta_dot: Any
+    zeta_r: Any
+    zeta_r_dot: Any
+    zeta_r_ddot: Any
+    tau_zeta: Any
+    tau: Any
+    d: Any
+    sigma_min: Any
+    clik_error: Any
+    controller: Any
+    aux: Any
+    actuator: Any
+
+
+class RolloutResult(NamedTuple):
+    """A rollout's record and its health.
+
+    - `record`: `Record`.
+    - `diverged`: bool; `fail_time`: time of the first failing step, s (-1 if none);
+      `fail_index`: index into `state_names(...)` of the first bad component (-1 if none).
+      After a failure the state is frozen, so the record stays finite; a state that is not
+      finite from the start gives a record of zeros, flagged diverged at t = 0.
+    """
+
+    record: Record
+    diverged: Any
+    fail_time: Any
+    fail_index: Any
+
+
+def _path_name(path) -> str:
+    parts = []
+    for k in path:
+        if isinstance(k, jax.tree_util.GetAttrKey):
+            parts.append(k.name)
+        elif isinstance(k, jax.tree_util.DictKey):
+            parts.append(str(k.key))
+        elif isinstance(k, jax.tree_util.SequenceKey):
+            parts.append(str(k.idx))
+        else:
+            parts.append(str(k))
+    return ".".join(parts)
+
+
+def state_names(state, dof_names=None) -> list[str]:
+    """Names of the flattened components of a pytree (e.g. a `SimState`, or its shapes from
+    ``jax.eval_shape``), in the order of ``ravel_pytree``: the pytree path, and an index
+    per entry, with the coordinate names (`dof_names`) on every axis of length N.
+
+    E.g. ``zeta[psi]``, ``controller.eso.d_hat[q3]``, ``controller.chi_hat[q1,x]``.
+    """
+    names = []
+    n = None if dof_names is None else len(dof_names)
+    for path, leaf in jax.tree_util.tree_flatten_with_path(state)[0]:
+        base = _path_name(path)
+        shape = tuple(np.shape(leaf))
+        if not shape:
+            names.append(base)
+            continue
+        for idx in np.ndindex(*shape):
+            labels = [dof_names[i] if n is not None and size == n else str(i) for i, size in zip(idx, shape)]
+            names.append(f"{base}[{','.join(labels)}]")
+    return names
+
+
+def record_arrays(record) -> dict:
+    """A `Record` (or any pytree of arrays) as a flat dict of NumPy arrays named by their
+    pytree paths joined by dots: ``"zeta"``, ``"aux.d_hat"``, ``"controller.chi_hat"``."""
+    return {_path_name(path): np.asarray(leaf) for path, leaf in jax.tree_util.tree_flatten_with_path(record)[0]}
+
+
+def body_input(params, zeta, tau_zeta, *, method: str = "jacobian"):
+    """Body-frame input tau with tau_zeta = J^T tau (Eq. 13, J of Eq. 5 on the free dofs).
+
+    The recursive evaluation solves the normal equations (J J^T) tau = J tau_zeta by the
+    unrolled Cholesky factorisation instead of an LU call (J is invertible; same values to
+    rounding).
+    """
+    E = jnp.asarray(selection_matrix(params), zeta.dtype)
+    eta2 = (E @ zeta)[3:6]
+    n = params.n_joints
+    Jf = jnp.zeros((6 + n, 6 + n), zeta.dtype)
+    Jf = Jf.at[:3, :3].set(j1(eta2)).at[3:6, 3:6].set(j2(eta2)).at[6:, 6:].set(jnp.eye(n, dtype=zeta.dtype))
+    J = E.T @ Jf @ E  # rows: body velocities of the free dofs
+    if not calls_lapack(method):
+        return S.spd_solve(mm(J, J.T), mv(J, tau_zeta))
+    return jnp.linalg.solve(J.T, tau_zeta)
+
+
+def sigma_min(params, zeta_r, *, method: str = "jacobian"):
+    """Smallest singular value of J_E(zeta_r) (Eq. 8), the distance to a kinematic singularity.
+
+    The recursive evaluation takes sqrt(lambda_min(J_E J_E^T)) by Jacobi rotations
+    (`eigvalsh_jacobi`) instead of an SVD call; the square loses the relative accuracy of
+    the smallest values in float32.
+    """
+    J = ee_jacobian(params, zeta_r)
+    if calls_lapack(method):
+        return jnp.linalg.svd(J, compute_uv=False)[-1]
+    return jnp.sqrt(jnp.maximum(eigvalsh_jacobi(mm(J, J.T))[..., 0], 0.0))
+
+
+def _wrap(a):
+    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
+
+
+def ee_error(x_E, x_d):
+    """End-effector pose error x_E - x_d, angles wrapped to (-pi, pi] (Tables 5, Eq. 54)."""
+    e = x_E - x_d
+    return jnp.concatenate([e[..., :3], _wrap(e[..., 3:])], -1)
+
+
+def init_state(cfg: SimConfig, scenario: Scenario, gains, actuator_params=None, *, loop: ClosedLoop | None = None) -> SimState:
+    """The closed loop's initial state: the scenario's zeta0, zeta_dot0, zeta_r0, the
+    controller's and the actuator's initial states."""
+    loop = paper_loop(cfg) if loop is None else loop
+    dtype = jnp.asarray(scenario.zeta0).dtype
+    return SimState(
+        zeta=jnp.asarray(scenario.zeta0),
+        zeta_dot=jnp.asarray(scenario.zeta_dot0),
+        zeta_r=jnp.asarray(scenario.zeta_r0),
+        controller=loop.controller.init(gains, scenario.params.n_dof, dtype),
+        actuator=loop.actuator.init(actuator_params, scenario.params, dtype),
+    )
+
+
+def _field(loop: ClosedLoop, cfg: SimConfig, method: str, scenario, gains, clik, actuator_params, t, y: SimState, noise=None):
+    """Time derivative of the closed-loop state and the diagnostics at (t, y)."""
+    p = scenario.params
+    zr_dot, zr_ddot, e_clik = clik_acceleration(p, clik, scenario.trajectory, y.zeta_r, t, method=cfg.clik_method, evaluation=method)
+    if noise is None:
+        zeta_m, zeta_dot_m, measured = y.zeta, y.zeta_dot, (None, None)
+    else:
+        zeta_m, zeta_dot_m = y.zeta + noise[0], y.zeta_dot + noise[1]
+        measured = (zeta_m, zeta_dot_m)
+    nom, tru = model_and_plant_ops(p, scenario.plant_params, y.zeta, y.zeta_dot, *measured, method=method)
+    F = nom.accel(None)
+    inputs = ControlInputs(e1=zeta_m - y.zeta_r, z1=zeta_dot_m - zr_dot, zeta_r_ddot=zr_ddot, F=F, t=t, zeta=zeta_m,
+                           zeta_dot=zeta_dot_m, zeta_r=y.zeta_r, zeta_r_dot=zr_dot)
+    u, c_dot, c_aux = loop.controller.dynamics(gains, y.controller, inputs)
+    request = ActuatorRequest(t=t, zeta=y.zeta, zeta_dot=y.zeta_dot, tau_zeta=nom.mul(u))
+    tau_zeta, a_dot, a_aux = loop.actuator.dynamics(actuator_params, y.actuator, request, p)
+    d_zeta = external_disturbance(scenario.disturbance, t)
+    zeta_ddot = tru.accel(tau_zeta + nom.mul(d_zeta))  # tau_zeta,d = -M_hat d_zeta
+    y_dot = SimState(zeta=y.zeta_dot, zeta_dot=zeta_ddot, zeta_r=zr_dot, controller=c_dot, actuator=a_dot)
+    aux = dict(zeta_r_dot=zr_dot, zeta_r_ddot=zr_ddot, tau_zeta=tau_zeta, d=zeta_ddot - F - u, clik_error=e_clik,
+               aux=c_aux, actuator=a_aux)  # d: Eq. (18)
+    return y_dot, aux
+
+
+def vector_field(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains, actuator_params=None, *,
+                 loop: ClosedLoop | None = None, method: str | None = None):
+    """The closed loop's vector field ``f(t, y) -> y_dot`` on `SimState` (measured state
+    exact), for any ODE solver: with diffrax,
+    ``diffrax.diffeqsolve(diffrax.ODETerm(lambda t, y, args: f(t, y)), ...)`` from
+    `init_state`. `method`: the evaluation (default: ``cfg.dynamics_method`` for one
+    member)."""
+    loop = paper_loop(cfg) if loop is None else loop
+    method = resolve_method(cfg.dynamics_method if method is None else method)
+
+    def f(t, y):
+        return _field(loop, cfg, method, scenario, gains, clik, actuator_params, t, y)[0]
+
+    return f
+
+
+def step(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains, t, y: SimState, actuator_params=None, *,
+         loop: ClosedLoop | None = None, method: str | None = None, noise=None) -> SimState:
+    """One step of ``cfg.dt`` of the loop's integrator from (t, y); `noise`: the
+    measurement noise held over the step (``(noise_zeta, noise_zeta_dot)`` or None)."""
+    loop = paper_loop(cfg) if loop is None else loop
+    method = resolve_method(cfg.dynamics_method if method is None else method)
+    h = jnp.asarray(cfg.dt, jnp.asarray(y.zeta).dtype)
+
+    def f(s, x):
+        return _field(loop, cfg, method, scenario, gains, clik, actuator_params, s, x, noise)[0]
+
+    return loop.integrator.step(f, t, y, h)
+
+
+def _simulate(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario, gains, clik: ClikGains,
+              actuator_params=None) -> RolloutResult:
+    p = scenario.params
+    y0 = init_state(cfg, scenario, gains, actuator_params, loop=loop)
+    dtype = y0.zeta.dtype
+    h = jnp.asarray(cfg.dt, dtype)
+    k_steps = cfg.steps_per_record
+    thr = jnp.asarray(cfg.divergence_threshold, dtype)
+    key = jax.random.PRNGKey(scenario.noise_seed)
+
+    def noise_at(i):
+        if not cfg.measurement_noise:
+            return None
+        k1, k2 = jax.random.split(jax.random.fold_in(key, i))
+        n = p.n_dof
+        return (scenario.noise_zeta * jax.random.normal(k1, (n,), dtype),
+                scenario.noise_zeta_dot * jax.random.normal(k2, (n,), dtype))
+
+    def field(t, y, noise):
+        return _field(loop, cfg, method, scenario, gains, clik, actuator_params, t, y, noise)
+
+    def bad_components(y):
+        flat, _ = ravel_pytree(y)
+        return ~jnp.isfinite(flat) | (jnp.abs(flat) > thr)
+
+    def guarded_step(carry, _):
+        y, i, alive, fail_step, fail_idx = carry
+        t = i.astype(dtype) * h
+        noise = noise_at(i)
+        y_new = loop.integrator.step(lambda s, x: field(s, x, noise)[0], t, y, h)
+        bad = bad_components(y_new)
+        ok = ~jnp.any(bad)
+        newly = alive & ~ok
+        fail_step = jnp.where(newly, i + 1, fail_step)
+        fail_idx = jnp.where(newly, jnp.argmax(bad).astype(jnp.int32), fail_idx)
+        keep = alive & ok
+        y_next = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), y_new, y)
+        return (y_next, i + 1, keep, fail_step, fail_idx), None
+
+    def record_interval(carry, _):
+        y, i, alive = carry[0], carry[1], carry[2]
+        t = i.astype(dtype) * h
+        # The diagnostics at the sample time t: stage 1 of the step that starts there.
+        _, aux = field(t, y, noise_at(i))
+        carry, _ = jax.lax.scan(guarded_step, carry, None, length=k_steps)
+        kin = forward_kinematics(scenario.plant_params, y.zeta)
+        x_E = jnp.concatenate([kin.p_E, euler_from_rotation(kin.I_R_E)])
+        x_d = desired_pose(scenario.trajectory, t)
+        rec = Record(
+            t=t, x_d=x_d, x_E=x_E, e_E=ee_error(x_E, x_d), zeta=y.zeta, zeta_dot=y.zeta_dot, zeta_r=y.zeta_r,
+            zeta_r_dot=aux["zeta_r_dot"], zeta_r_ddot=aux["zeta_r_ddot"], tau_zeta=aux["tau_zeta"],
+            tau=body_input(p, y.zeta, aux["tau_zeta"], method=method), d=aux["d"],
+            sigma_min=sigma_min(p, y.zeta_r, method=method), clik_error=aux["clik_error"],
+            controller=y.controller, aux=aux["aux"], actuator=aux["actuator"],
+        )
+        # A state that was never finite (bad initial values) records zeros, not NaN.
+        rec = jax.tree_util.tree_map(lambda x: jnp.where(alive | (i > 0), x, jnp.zeros_like(x)), rec)
+        return carry, rec
+
+    bad0 = bad_components(y0)
+    alive0 = ~jnp.any(bad0)
+    body = jax.checkpoint(record_interval) if cfg.checkpoint else record_interval
+    carry0 = (y0, jnp.asarray(0, jnp.int32), alive0, jnp.where(alive0, -1, 0).astype(jnp.int32),
+              jnp.where(alive0, -1, jnp.argmax(bad0)).astype(jnp.int32))
+    carry, rec = jax.lax.scan(body, carry0, None, length=cfg.n_records)
+    _, _, alive, fail_step, fail_idx = carry
+    # A failure after the last sample is not part of the rollout.
+    last = (cfg.n_records - 1) * k_steps
+    diverged = (~alive) & (fail_step <= last)
+    fail_time = jnp.where(diverged, fail_step.astype(dtype) * h, -1.0)
+    return RolloutResult(rec, diverged, fail_time, jnp.where(diverged, fail_idx, -1))
+
+
+@functools.lru_cache(maxsize=None)
+def compiled_rollout(cfg: SimConfig, loop: ClosedLoop, method: str, in_axes: tuple | None = None):
+    """The one compiled rollout per static configuration: ``jit(f)`` (``jit(vmap(f,
+    in_axes))`` with `in_axes`) of ``f(scenario, gains, clik, actuator_params=None) ->
+    RolloutResult``, for the resolved evaluation `method`. `simulate`, `simulate_batch`
+    and `make_rollout` all return or call it; no argument validation here."""
+    fn = functools.partial(_simulate, cfg, loop, resolve_method(method))
+    return jax.jit(fn if in_axes is None else jax.vmap(fn, in_axes=in_axes))
+
+
+def _is_concrete(tree) -> bool:
+    return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
+
+
+def _validate(cfg, loop, scenario, gains, clik):
+    validate_config(cfg)
+    if not _is_concrete((scenario, gains, clik)):
+        return
+    validate_scenario(scenario, cfg)
+    if loop.controller is make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth):
+        validate_gains(gains, scenario.params.n_dof)
+
+
+def simulate(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains, actuator_params=None, *,
+             loop: ClosedLoop | None = None) -> RolloutResult:
+    """Simulate the closed loop for one scenario: ``cfg.duration`` s, steps of ``cfg.dt``,
+    the record every ``cfg.record_dt`` (jit-compiled once per static configuration).
+
+    **Arguments:**
+    - `cfg`: `SimConfig` (static: case, duration, step, modes, evaluation).
+    - `scenario`: `Scenario`; `gains`: the controller's gains (`Gains` for the paper's
+      cases); `clik`: `ClikGains`; `actuator_params`: the actuator stage's parameters.
+    - `loop`: a `ClosedLoop` (default `paper_loop(cfg)`, Section 4's case ``cfg.case``).
+
+    Differentiable and ``vmap``-able in every array argument; concrete arguments are
+    validated first (``ValueError`` naming the field). ``dynamics_method = "auto"`` takes
+    the Jacobian form here (one member); `simulate_batch` chooses by batch size.
+
+    **Returns:** `RolloutResult`.
+    """
+    loop = paper_loop(cfg) if loop is None else loop
+    _validate(cfg, loop, scenario, gains, clik)
+    return compiled_rollout(cfg, loop, resolve_method(cfg.dynamics_method, 1))(scenario, gains, clik, actuator_params)
+
+
+def _batch_size(args, in_axes) -> int:
+    sizes = {np.shape(x)[0] for a, ax in zip(args, in_axes) if ax is not None for x in jax.tree_util.tree_leaves(a)}
+    if len(sizes) != 1:
+        raise ValueError(f"simulate_batch: the batched arguments must share one leading size, got {sorted(sizes)}")
+    return sizes.pop()
+
+
+def simulate_batch(cfg: SimConfig, scenarios, gains, clik, actuator_params=None, *, loop: ClosedLoop | None = None,
+                   in_axes=(0, None, None, None)) -> RolloutResult:
+    """`simulate` over a batch: `in_axes` says which of (scenarios, gains, clik,
+    actuator_params) carry a leading batch axis (0) and which are shared (None), as in
+    ``jax.vmap``. ``dynamics_method = "auto"`` picks the evaluation by the batch size
+    (`uvms_jax._evaluation.resolve_method`).
+
+    **Returns:** `RolloutResult` with a leading batch axis.
+    """
+    loop = paper_loop(cfg) if loop is None else loop
+    in_axes = tuple(in_axes)
+    args = (scenarios, gains, clik, actuator_params)
+    validate_config(cfg)
+    b = _batch_size(args, in_axes)
+    return compiled_rollout(cfg, loop, resolve_method(cfg.dynamics_method, b), in_axes)(*args)
+
+
+def make_rollout(cfg: SimConfig, *, batch: bool = False, loop: ClosedLoop | None = None):
+    """The compiled ``f(scenario, gains, clik) -> RolloutResult`` for `cfg` and `loop`
+    (default `paper_loop(cfg)`): `compiled_rollout` without validation (``.lower`` works on
+    it). ``batch=True`` maps all three arguments over a leading axis (`simulate_batch`
+    chooses the axes per argument and the evaluation by the batch size)."""
+    validate_config(cfg)
+    loop = paper_loop(cfg) if loop is None else loop
+    return compiled_rollout(cfg, loop, resolve_method(cfg.dynamics_method, 1), (0, 0, 0) if batch else None)
+
+
+def rollout(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains) -> RolloutResult:
+    """Simulate the closed loop of Section 4 for one scenario (`simulate` with the paper's
+    loop for ``cfg.case``)."""
+    return simulate(cfg, scenario, gains, clik)
