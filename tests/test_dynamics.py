@@ -206,7 +206,7 @@ def test_energy_conserved_without_dissipation():
         vehicle=p.vehicle.replace(linear_damping=jnp.zeros(6), quadratic_damping=jnp.zeros(6)),
         fluid_params=p.fluid_params.replace(drag_coefficient=jnp.asarray(0.0), current=jnp.zeros(3), gravity=jnp.asarray(0.0)),
     )
-    from uvms_jax._integrators import rk4_step
+    from uvms_jax.integrators import rk4_step
 
     z, zd = _state(p, 5)
     zd = 0.5 * zd

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from uvms_jax._integrators import rk4_step
+from uvms_jax.integrators import rk4_step
 from uvms_jax.control import paper_gains
 from uvms_jax.observer import ESOState, eso_dynamics, eso_init
 

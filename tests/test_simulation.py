@@ -16,10 +16,13 @@ from uvms_jax.simulation import (
     compute_metrics,
     make_rollout,
     paper_scenario,
+    init_state,
     rollout,
     state_names,
+    step,
     validate_config,
 )
+import jax.flatten_util
 from uvms_jax.simulation.metrics import chattering_index, rms_window, settling_time
 
 CFG = SimConfig(case=4, duration=1.0, dt=0.01)
@@ -39,7 +42,7 @@ def short_run(setup):
 def test_record_shapes_and_health(short_run):
     r = short_run
     rec = r.record
-    assert rec.t.shape == (21,) and rec.zeta.shape == (21, 10) and rec.chi_hat.shape == (21, 20, 10)
+    assert rec.t.shape == (21,) and rec.zeta.shape == (21, 10) and rec.controller.chi_hat.shape == (21, 20, 10)
     np.testing.assert_allclose(rec.t, np.arange(21) * 0.05, atol=1e-12)
     assert not bool(r.diverged) and float(r.fail_time) == -1.0
     for leaf in jax.tree_util.tree_leaves(rec):
@@ -99,8 +102,32 @@ def test_unstable_gain_reported_as_diverged(setup):
     r = make_rollout(CFG)(sc, bad, c)
     assert bool(r.diverged)
     assert 0.0 < float(r.fail_time) <= 1.0
-    name = state_names(10, sc.params.dof_names)[int(r.fail_index)]
-    assert name.startswith(("zeta", "controller"))
+    shapes = jax.eval_shape(lambda: init_state(CFG, sc, bad))
+    name = state_names(shapes, sc.params.dof_names)[int(r.fail_index)]
+    # The observer's state is the one that leaves the range: step the loop by hand from
+    # the last recorded state and check which component crosses the threshold first.
+    k = int(round(float(r.fail_time) / CFG.dt))
+    y = init_state(CFG, sc, bad)
+    for i in range(k):
+        y_new = step(CFG, sc, bad, c, i * CFG.dt, y)
+        flat = np.asarray(jax.flatten_util.ravel_pytree(y_new)[0])
+        if i < k - 1:
+            y = y_new
+    bad_idx = np.nonzero(~np.isfinite(flat) | (np.abs(flat) > CFG.divergence_threshold))[0]
+    assert bad_idx.size and int(bad_idx[0]) == int(r.fail_index)
+    assert name.startswith("controller.eso.")
+    for leaf in jax.tree_util.tree_leaves(r.record):
+        assert np.all(np.isfinite(np.asarray(leaf)))
+
+
+def test_bad_initial_state_reported_at_t0(setup):
+    """A state out of range from the start: diverged at t = 0, named, a finite record."""
+    sc, g, c = setup
+    bad = sc.replace(zeta_dot0=sc.zeta_dot0.at[6].set(1e7))
+    r = make_rollout(CFG)(bad, g, c)
+    assert bool(r.diverged) and float(r.fail_time) == 0.0
+    shapes = jax.eval_shape(lambda: init_state(CFG, bad, g))
+    assert state_names(shapes, sc.params.dof_names)[int(r.fail_index)] == "zeta_dot[q3]"
     for leaf in jax.tree_util.tree_leaves(r.record):
         assert np.all(np.isfinite(np.asarray(leaf)))
 

@@ -23,7 +23,8 @@ class Metrics(NamedTuple):
 
     - `E_ee` (6,): Table 5, RMS end-effector errors over (10, 50] s (m, rad) (Eq. 54).
     - `E_tau` (N,): Table 6, RMS of the body-frame input (N, N m).
-    - `E_d` (N,): Table 7, RMS of the disturbance estimation error d - d_hat.
+    - `E_d` (N,): Table 7, RMS of the disturbance estimation error d - d_hat (None for a
+      controller whose diagnostics have no ``d_hat``).
     - `settling` (6,): time each end-effector error first enters and then stays within
       +-`band` (s; inf if it never settles).
     - `chattering` (N,): total variation of the body-frame input per second over the
@@ -66,12 +67,21 @@ def chattering_index(t, x, window=TABLE_WINDOW):
     return tv / (window[1] - window[0])
 
 
-def _field(record, name):
-    """`record`'s field by its dotted path, for a `Record` or a flat mapping of arrays."""
+def _field(record, name, optional=False):
+    """`record`'s field by its dotted path, for a `Record` or a flat mapping of arrays
+    (None when `optional` and the record has no such field, e.g. a controller without an
+    observer has no ``aux.d_hat``)."""
     if isinstance(record, dict):
+        if optional and name not in record:
+            return None
         return jnp.asarray(record[name])
     for part in name.split("."):
-        record = getattr(record, part)
+        if isinstance(record, dict):
+            record = record.get(part) if optional else record[part]
+        else:
+            record = getattr(record, part, None) if optional else getattr(record, part)
+        if record is None:
+            return None
     return record
 
 
@@ -82,10 +92,11 @@ def compute_metrics(record, window=TABLE_WINDOW, band=0.01) -> Metrics:
     rollout is measured over (t0, t_end].
     """
     t, e_E, tau = _field(record, "t"), _field(record, "e_E"), _field(record, "tau")
+    d_hat = _field(record, "aux.d_hat", optional=True)
     return Metrics(
         E_ee=rms_window(t, e_E, window),
         E_tau=rms_window(t, tau, window),
-        E_d=rms_window(t, _field(record, "d") - _field(record, "aux.d_hat"), window),
+        E_d=None if d_hat is None else rms_window(t, _field(record, "d") - d_hat, window),
         settling=settling_time(t, e_E, band),
         chattering=chattering_index(t, tau, window),
     )

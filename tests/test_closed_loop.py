@@ -1,0 +1,169 @@
+"""The public closed loop: a user's own controller, integrators as values, the vector field,
+every case executed, both evaluations executed, 12 DOF and measurement noise."""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import uvms_jax as uv
+
+CFG = uv.SimConfig(case=4, duration=1.0, dt=0.01)
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return uv.paper_scenario(), uv.paper_gains(10), uv.paper_clik_gains()
+
+
+# --- the README's worked example: a PD computed-torque law on the paper's plant --------
+class PDGains(NamedTuple):
+    kp: jax.Array  # (N,), 1/s^2
+    kd: jax.Array  # (N,), 1/s
+
+
+def pd_init(gains, n, dtype=None):
+    return ()  # no state
+
+
+def pd_dynamics(gains, state, inputs):
+    # u = zeta_r_ddot - Kd z1 - Kp e1 - F: tau = M_hat u = M_hat (...) + C + D + G
+    u = inputs.zeta_r_ddot - gains.kd * inputs.z1 - gains.kp * inputs.e1 - inputs.F
+    return u, (), {"u": u}
+
+
+PD = uv.ClosedLoop(controller=uv.Controller(pd_init, pd_dynamics))
+
+
+def pd_loss(scale, sc, clik):
+    n = sc.params.n_dof
+    g = PDGains(kp=scale * 100.0 * jnp.ones(n), kd=20.0 * jnp.ones(n))
+    rec = uv.simulate(CFG, sc, g, clik, loop=PD).record
+    return jnp.mean(rec.e_E[5:] ** 2)
+
+
+def test_user_controller_runs_vmaps_and_differentiates(paper):
+    sc, _, clik = paper
+    n = sc.params.n_dof
+    res = uv.simulate(CFG, sc, PDGains(100.0 * jnp.ones(n), 20.0 * jnp.ones(n)), clik, loop=PD)
+    assert not bool(res.diverged)
+    rec = res.record
+    # the recorded diagnostics are the controller's own, and tau_zeta = M_hat u
+    M = jax.vmap(lambda z: uv.mass_matrix(sc.params, z))(rec.zeta)
+    np.testing.assert_allclose(np.einsum("tij,tj->ti", M, rec.aux["u"]), rec.tau_zeta, rtol=1e-10, atol=1e-8)
+    # the computed-torque loop tracks the CLIKA reference; weaker gains track worse
+    e1 = np.abs(np.asarray(rec.zeta - rec.zeta_r))[10:].max()
+    weak = uv.simulate(CFG, sc, PDGains(4.0 * jnp.ones(n), 4.0 * jnp.ones(n)), clik, loop=PD).record
+    assert e1 < 0.02 < np.abs(np.asarray(weak.zeta - weak.zeta_r))[10:].max()
+    m = uv.compute_metrics(rec, window=(0.2, 1.0))
+    assert m.E_d is None and np.all(np.isfinite(np.asarray(m.E_ee)))
+    # vmap over the gains equals one rollout per gain
+    scales = jnp.asarray([0.5, 1.0, 2.0])
+    batched = jax.vmap(lambda s: pd_loss(s, sc, clik))(scales)
+    singles = [float(pd_loss(s, sc, clik)) for s in scales]
+    np.testing.assert_allclose(batched, singles, rtol=1e-10)
+    assert len(set(np.round(singles, 12))) == 3
+    # grad through the whole rollout against a central difference
+    g = float(jax.grad(pd_loss)(1.0, sc, clik))
+    h = 1e-4
+    fd = (float(pd_loss(1.0 + h, sc, clik)) - float(pd_loss(1.0 - h, sc, clik))) / (2 * h)
+    assert g != 0.0
+    np.testing.assert_allclose(g, fd, rtol=1e-5)
+
+
+def test_simulate_batch_axes_and_auto(paper):
+    sc, _, clik = paper
+    n = sc.params.n_dof
+    kps = jnp.asarray([2.0, 4.0])[:, None] * jnp.ones(n)
+    gains = PDGains(kp=kps, kd=jnp.full((2, n), 4.0))
+    res = uv.simulate_batch(CFG, sc, gains, clik, loop=PD, in_axes=(None, 0, None, None))
+    one = uv.simulate(CFG, sc, PDGains(kps[1], gains.kd[1]), clik, loop=PD)
+    np.testing.assert_allclose(np.asarray(res.record.zeta[1]), np.asarray(one.record.zeta), rtol=1e-12, atol=1e-14)
+    assert uv.dynamics.resolve_method("auto", 2) == "jacobian"
+    assert uv.dynamics.resolve_method("auto", uv.dynamics.AUTO_BATCH) == "recursive"
+    with pytest.raises(ValueError, match="leading size"):
+        uv.simulate_batch(CFG, sc, PDGains(kps, gains.kd[:1]), clik, loop=PD, in_axes=(None, 0, None, None))
+
+
+# --- integrators as values -------------------------------------------------------------
+def test_integrators_orders_and_tableau():
+    f = lambda t, y: {"a": -2.0 * y["a"] + jnp.cos(t)}
+    exact = lambda t: (2 * np.cos(t) + np.sin(t)) / 5 + (1 - 2 / 5) * np.exp(-2 * t)
+
+    def err(integ, h):
+        y, t = {"a": jnp.asarray(1.0)}, 0.0
+        for _ in range(int(round(1.0 / h))):
+            y = integ.step(f, t, y, h)
+            t += h
+        return abs(float(y["a"]) - exact(1.0))
+
+    for integ, order in ((uv.EULER, 1), (uv.HEUN, 2), (uv.RK4, 4)):
+        ratio = err(integ, 0.02) / err(integ, 0.01)
+        assert abs(np.log2(ratio) - order) < 0.2, (integ.name, ratio)
+    tab = uv.integrators.ButcherTableau(a=((), (0.5,), (0.0, 0.5), (0.0, 0.0, 1.0)), b=(1 / 6, 1 / 3, 1 / 3, 1 / 6),
+                                        c=(0.0, 0.5, 0.5, 1.0))
+    rk4_tab = uv.integrators.explicit_rk("rk4-tableau", tab)
+    y = {"a": jnp.asarray(0.3)}
+    np.testing.assert_allclose(rk4_tab.step(f, 0.1, y, 0.05)["a"], uv.RK4.step(f, 0.1, y, 0.05)["a"], rtol=1e-14)
+
+
+def test_loop_with_heun_and_vector_field(paper):
+    sc, g, c = paper
+    cfg = uv.SimConfig(case=4, duration=0.1, dt=0.01)
+    # the public vector field, stepped by hand with RK4, reproduces the scanned rollout
+    f = uv.vector_field(cfg, sc, g, c)
+    y = uv.init_state(cfg, sc, g)
+    for i in range(5):
+        y = uv.RK4.step(f, i * cfg.dt, y, cfg.dt)
+    rec = uv.simulate(cfg, sc, g, c).record
+    np.testing.assert_allclose(np.asarray(y.zeta), np.asarray(rec.zeta[1]), rtol=1e-12, atol=1e-12)
+    # another integrator is a value of the loop: Heun at the same step stays close to RK4
+    heun = uv.ClosedLoop(controller=uv.paper_loop(cfg).controller, integrator=uv.HEUN)
+    rh = uv.simulate(cfg, sc, g, c, loop=heun).record
+    assert 0 < float(jnp.abs(rh.zeta - rec.zeta).max()) < 1e-3
+
+
+# --- every case executed; the two evaluations executed against each other --------------
+@pytest.mark.parametrize("case", [1, 2, 3, 4])
+def test_every_case_runs(paper, case):
+    sc, g, c = paper
+    res = uv.simulate(uv.SimConfig(case=case, duration=1.0, dt=0.01), sc, g, c)
+    assert not bool(res.diverged)
+    m = uv.compute_metrics(res.record, window=(0.2, 1.0))
+    for v in (m.E_ee, m.E_tau, m.E_d):
+        assert np.all(np.isfinite(np.asarray(v))) and np.all(np.asarray(v) > 0)
+
+
+def test_recursive_rollout_equals_jacobian(paper):
+    sc, g, c = paper
+    kw = dict(case=4, duration=0.2, dt=0.01)
+    a = uv.simulate(uv.SimConfig(dynamics_method="jacobian", **kw), sc, g, c).record
+    b = uv.simulate(uv.SimConfig(dynamics_method="recursive", **kw), sc, g, c).record
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-9, atol=1e-9)
+
+
+def test_twelve_dof_closed_loop():
+    p = uv.paper_params(vehicle_dofs=("x", "y", "z", "phi", "theta", "psi"))
+    sc = uv.paper_scenario(p)
+    res = uv.simulate(uv.SimConfig(case=4, duration=1.0, dt=0.01), sc, uv.paper_gains(12), uv.paper_clik_gains())
+    assert not bool(res.diverged) and res.record.zeta.shape == (21, 12)
+    # the CLIKA uses roll and pitch too (redundancy), and the loop tracks them
+    rec = res.record
+    assert np.abs(np.asarray(rec.zeta_r[:, 3:5])).max() > 1e-2
+    assert np.abs(np.asarray(rec.zeta[:, 3:5] - rec.zeta_r[:, 3:5])).max() < 0.05
+
+
+def test_measurement_noise_in_a_rollout(paper):
+    sc, g, c = paper
+    cfg = uv.SimConfig(case=4, duration=0.5, dt=0.01, measurement_noise=True)
+    clean = uv.simulate(uv.SimConfig(case=4, duration=0.5, dt=0.01), sc, g, c).record
+    zero = uv.simulate(cfg, sc, g, c).record  # noise switched on with zero deviations
+    np.testing.assert_allclose(np.asarray(zero.zeta), np.asarray(clean.zeta), rtol=1e-12, atol=1e-12)
+    sig = 1e-3 * jnp.ones(10)
+    noisy = [uv.simulate(cfg, sc.replace(noise_zeta=sig, noise_seed=jnp.asarray(s, jnp.uint32)), g, c).record for s in (0, 1)]
+    d0 = float(jnp.abs(noisy[0].tau_zeta - clean.tau_zeta).max())
+    assert d0 > 1.0  # the controller acts on the noise
+    assert float(jnp.abs(noisy[0].tau_zeta - noisy[1].tau_zeta).max()) > 1.0  # another seed, other noise

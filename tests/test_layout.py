@@ -1,0 +1,38 @@
+"""Layering: packages talk through public names."""
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("uvms_jax", "sweeps", "tuning", "benchmarks")
+
+
+def _imports(path):
+    tree = ast.parse(path.read_text(), filename=str(path))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            yield node.lineno, node.module, [a.name for a in node.names]
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                yield node.lineno, a.name, []
+
+
+def test_no_private_names_across_packages():
+    bad = []
+    for pkg in PACKAGES:
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            for line, module, names in _imports(path):
+                top = module.split(".")[0]
+                if top not in PACKAGES or top == pkg:
+                    continue
+                private = [p for p in module.split(".")[1:] if p.startswith("_")] + [n for n in names if n.startswith("_")]
+                if private:
+                    bad.append(f"{path.relative_to(ROOT)}:{line}: {module} {names}")
+    assert not bad, "imports of another package's private names:\n" + "\n".join(bad)
+
+
+def test_the_checker_sees_a_private_import(tmp_path):
+    p = tmp_path / "x.py"
+    p.write_text("from uvms_jax.simulation._hidden import f\nfrom uvms_jax import _scalar\n")
+    found = [(m, n) for _, m, n in _imports(p)]
+    assert ("uvms_jax.simulation._hidden", ["f"]) in found and ("uvms_jax", ["_scalar"]) in found
