@@ -49,13 +49,22 @@ def _state(p, seed):
 
 
 @pytest.mark.parametrize("name", CONFIGS)
-def test_mass_matrix_spd(name):
+def test_mass_matrix_is_kinetic_energy_hessian(name):
+    """M_zeta is the zeta_dot-Hessian of the kinetic energy computed from the frame motion
+    (rigid bodies and Morison added mass, `_lagrangian_energies`), hence SPD; and
+    `kinetic_energy` is that energy."""
     p = CONFIGS[name]
-    mm = jax.jit(lambda z: D.mass_matrix(p, z))
-    for seed in range(5):
-        z, _ = _state(p, seed)
-        M = np.asarray(mm(z))
-        np.testing.assert_allclose(M, M.T, atol=1e-10)
+    T, _ = _lagrangian_energies(p)
+
+    @jax.jit
+    def f(z, zd):
+        return D.mass_matrix(p, z), jax.hessian(T, argnums=1)(z, zd), T(z, zd), D.kinetic_energy(p, z, zd)
+
+    for seed in range(3):
+        z, zd = _state(p, seed)
+        M, H, T_ind, T_pkg = map(np.asarray, f(z, zd))
+        np.testing.assert_allclose(M, H, rtol=1e-10, atol=1e-10 * np.abs(H).max())
+        np.testing.assert_allclose(T_pkg, T_ind, rtol=1e-12)
         assert np.linalg.eigvalsh(M).min() > 0
 
 
@@ -76,52 +85,112 @@ def test_power_balance(name):
         assert abs(rhs) > 1e-6 * abs(zd @ M @ zd)  # the check is not vacuous
 
 
-def _lagrangian_energies(p):
-    """Independent kinetic and potential energies (fluid off) from the frame motion alone.
-
-    Every body's kinetic energy is 0.5 m |v_c|^2 + 0.5 w^T I_c w with v_c from the time
-    derivative of the centre of mass position and w from R_dot R^T, both by AD of the
-    forward kinematics, and each link cylinder's inertia about its own centroid.
-    """
-    veh, arm, fl = p.vehicle, p.arm, p.fluid_params
+def _segments(p):
+    """Every link segment from the DH table (NOTES.md), independent of the package, as
+    arrays over the 2n segments: link index, centroid in the link frame, unit axis, length,
+    radius, mass and inertia about the centroid (solid cylinder)."""
+    arm = p.arm
     n = arm.n_joints
     a_next = np.concatenate([np.asarray(arm.a)[1:], [0.0]])
     d = np.asarray(arm.d)
-    r = np.asarray(arm.link_radius)
-    segs = []  # (link, centroid in frame, axis, mass, I_c)
-    for i in range(n):
-        for c, e, L in (([0, 0, -d[i] / 2], [0, 0, 1.0], abs(d[i])), ([a_next[i] / 2, 0, 0], [1.0, 0, 0], abs(a_next[i]))):
-            m = float(arm.density) * math.pi * r[i] ** 2 * L
-            e = np.asarray(e)
-            I = m * (3 * r[i] ** 2 + L**2) / 12 * (np.eye(3) - np.outer(e, e)) + m * r[i] ** 2 / 2 * np.outer(e, e)
-            segs.append((i, np.asarray(c, float), m, I))
+    r = np.repeat(np.asarray(arm.link_radius), 2)
+    link = np.repeat(np.arange(n), 2)
+    c = np.zeros((2 * n, 3))
+    c[0::2, 2], c[1::2, 0] = -d / 2, a_next / 2
+    e = np.tile(np.array([[0, 0, 1.0], [1.0, 0, 0]]), (n, 1))
+    L = np.stack([np.abs(d), np.abs(a_next)], 1).reshape(-1)
+    m = float(arm.density) * math.pi * r**2 * L
+    eeT = e[:, :, None] * e[:, None, :]
+    I = (m * (3 * r**2 + L**2) / 12)[:, None, None] * (np.eye(3) - eeT) + (m * r**2 / 2)[:, None, None] * eeT
+    return link, c, e, L, r, m, I
+
+
+def _vee(W):
+    return jnp.stack([W[..., 2, 1], W[..., 0, 2], W[..., 1, 0]], -1)
+
+
+def _motion(p, z, zd):
+    """Frames and their time derivatives along zd by forward-mode AD of the kinematics."""
 
     def poses(z):
         k = K.forward_kinematics(p, z)
         return k.I_R_v, k.eta[:3], k.I_R_i, k.I_p_i
 
+    return jax.jvp(poses, (z,), (zd,))
+
+
+def _lagrangian_energies(p):
+    """Independent kinetic and potential energies from the frame motion alone.
+
+    Every body's kinetic energy is 0.5 m |v_c|^2 + 0.5 w^T I_c w with v_c from the time
+    derivative of the centre of mass position and w from R^T R_dot, both by AD of the
+    forward kinematics, and each link cylinder's inertia about its own centroid. With the
+    fluid on, the added mass adds 0.5 nu^T diag(-added_mass) nu for the vehicle (body twist
+    nu) and, per link segment, the Morison strip energy 0.5 C_M rho pi r^2 times the integral
+    of |v_n|^2 along it: with the normal velocity a + s b of the centroid (a) and of the
+    rotation (b = w x e), 0.5 m_a (L |a|^2 + L^3 / 12 |b|^2). The potential energy adds the
+    vehicle's buoyancy at r_b and each segment's rho V g at its centroid.
+    """
+    veh, fl = p.vehicle, p.fluid_params
+    link, c, e, L, r, m, I = _segments(p)
+    rho = float(fl.density) if p.fluid else 0.0
+    m_a = rho * float(fl.added_mass_coefficient) * math.pi * r**2
+    Pn = np.eye(3) - e[:, :, None] * e[:, None, :]
+
     def T(z, zd):
-        (Rv, ov, Ri, oi), (Rvd, ovd, Rid, oid) = jax.jvp(poses, (z,), (zd,))
-        W = Rv.T @ Rvd
-        w = jnp.array([W[2, 1], W[0, 2], W[1, 0]])
+        (Rv, _, Ri, _), (Rvd, ovd, Rid, oid) = _motion(p, z, zd)
+        w = _vee(Rv.T @ Rvd)
         vg = ovd + Rvd @ veh.r_g
-        Ig = jnp.diag(veh.inertia)
-        E = 0.5 * veh.mass * vg @ vg + 0.5 * w @ Ig @ w
-        for i, c, m, I in segs:
-            vc = oid[i] + Rid[i] @ c
-            Wi = Ri[i].T @ Rid[i]
-            wi = jnp.array([Wi[2, 1], Wi[0, 2], Wi[1, 0]])
-            E = E + 0.5 * m * vc @ vc + 0.5 * wi @ I @ wi
+        E = 0.5 * veh.mass * vg @ vg + 0.5 * w @ (jnp.asarray(veh.inertia) * w)
+        vc = oid[link] + jnp.einsum("sab,sb->sa", Rid[link], c)  # centroid velocities, earth
+        wi = _vee(jnp.einsum("sba,sbc->sac", Ri[link], Rid[link]))  # body angular velocities
+        E = E + jnp.sum(0.5 * m * jnp.sum(vc**2, -1) + 0.5 * jnp.einsum("sa,sab,sb->s", wi, I, wi))
+        if p.fluid:
+            nu = jnp.concatenate([Rv.T @ ovd, w])
+            E = E - 0.5 * nu @ (jnp.asarray(veh.added_mass) * nu)
+            a = jnp.einsum("sab,scb,sc->sa", Pn, Ri[link], vc)  # normal centroid velocity, link frame
+            b = jnp.cross(wi, e)
+            E = E + jnp.sum(0.5 * m_a * (L * jnp.sum(a**2, -1) + L**3 / 12 * jnp.sum(b**2, -1)))
         return E
 
     def U(z):
-        Rv, ov, Ri, oi = poses(z)
-        E = -veh.mass * fl.gravity * (ov + Rv @ veh.r_g)[2]
-        for i, c, m, I in segs:
-            E = E - m * fl.gravity * (oi[i] + Ri[i] @ c)[2]
-        return E
+        (Rv, ov, Ri, oi), _ = _motion(p, z, jnp.zeros_like(z))
+        W = veh.mass * fl.gravity
+        E = -W * (ov + Rv @ veh.r_g)[2]
+        if p.fluid:
+            E = E + veh.buoyancy_ratio * W * (ov + Rv @ veh.r_b)[2]
+        zc = oi[link, 2] + jnp.einsum("sb,sb->s", Ri[link, 2], c)
+        return E - jnp.sum((m - rho * math.pi * r**2 * L) * fl.gravity * zc)
 
     return T, U
+
+
+def _rayleigh(p):
+    """Independent dissipation function R(zeta, w) with D zeta_dot = dR/dw at w.
+
+    Vehicle: -sum_k (X_k nu_k^2 / 2 + X_k|k| |nu_k|^3 / 3) over the body twist nu. Links: the
+    cross-flow drag per metre 0.5 rho C_D (2 r) |v_n| v_n is the w-gradient of
+    0.5 rho C_D (2 r) |v_n|^3 / 3, integrated along each segment with Gauss-Legendre points
+    (`n_quad`), the point velocities from AD of the forward kinematics.
+    """
+    veh, fl = p.vehicle, p.fluid_params
+    link, c, e, L, r, _, _ = _segments(p)
+    xi, wq = np.polynomial.legendre.leggauss(p.n_quad)
+    pts = c[:, None, :] + 0.5 * L[:, None, None] * xi[None, :, None] * e[:, None, :]  # (S, Q, 3)
+    coef = 0.5 * float(fl.density) * float(fl.drag_coefficient) * 2 * r[:, None] * 0.5 * L[:, None] * wq
+
+    def R(z, w):
+        (Rv, _, Ri, _), (Rvd, ovd, Rid, oid) = _motion(p, z, w)
+        nu = jnp.concatenate([Rv.T @ ovd, _vee(Rv.T @ Rvd)])
+        E = -jnp.sum(jnp.asarray(veh.linear_damping) * nu**2 / 2 + jnp.asarray(veh.quadratic_damping) * jnp.abs(nu) ** 3 / 3)
+        if not p.fluid:
+            return E
+        v = oid[link][:, None] + jnp.einsum("sab,sqb->sqa", Rid[link], pts)  # point velocities, earth
+        v = jnp.einsum("sba,sqb->sqa", Ri[link], v)  # in the link frame
+        v_n = v - jnp.sum(v * e[:, None], -1, keepdims=True) * e[:, None]
+        return E + jnp.sum(coef * jnp.sum(v_n**2, -1) ** 1.5 / 3)
+
+    return R
 
 
 @pytest.mark.parametrize("name", ["vacuum", "three_joints_six_dof_vacuum"])
@@ -227,17 +296,40 @@ def test_energy_conserved_without_dissipation():
 
 
 def test_true_plant_scaling():
-    p = paper_params()
-    z, zd = _state(p, 2)
-    nom = D.plant_terms(p, z, zd, true_plant=False)
-    tru = D.plant_terms(p, z, zd, true_plant=True)
-    np.testing.assert_allclose(tru.mass_matrix, 1.1 * nom.mass_matrix, rtol=1e-12)
-    np.testing.assert_allclose(tru.bias.restoring, 1.1 * nom.bias.restoring, rtol=1e-12)
-    rel = D.dynamics_terms(p, z, zd - D.current_velocity(p)).bias
-    np.testing.assert_allclose(tru.bias.damping, 1.1 * rel.damping, rtol=1e-12)
-    tau = jnp.asarray(np.random.default_rng(0).normal(size=10))
-    acc = D.forward_dynamics(p, z, zd, tau)
-    np.testing.assert_allclose(tru.mass_matrix @ acc + tru.bias.total(), tau, atol=1e-9)
+    """The true plant's M, D and G (Eq. 17) are the uncertainty scales times independent
+    computations: the frame-motion kinetic energy (2 T = zeta_dot^T M zeta_dot on more
+    velocities than M has entries), the gradient of the dissipation function at the
+    current-relative velocity, the gradient of the potential energy; and forward_dynamics
+    solves the true plant. Each scale differs, so a scale applied to the wrong term fails.
+    (The Coriolis scale: tests/test_fluid.py.)"""
+    p = paper_params(vehicle_dofs=SIX)
+    p = p.replace(
+        uncertainty=p.uncertainty.replace(
+            mass=jnp.asarray(1.3), coriolis=jnp.asarray(0.7), damping=jnp.asarray(1.9), restoring=jnp.asarray(1.15)
+        ),
+        fluid_params=p.fluid_params.replace(current=jnp.asarray([0.2, -0.1, 0.15])),
+    )
+    T, U = _lagrangian_energies(p)
+    R = _rayleigh(p)
+    vc = D.current_velocity(p)
+    N = p.n_dof
+    rng = np.random.default_rng(0)
+    tau = jnp.asarray(rng.normal(size=N))
+    V = jnp.asarray(rng.normal(size=(N * (N + 1) // 2 + 10, N)))  # determines a symmetric M
+
+    @jax.jit
+    def f(z, zd):
+        refs = jax.vmap(lambda v: 2 * T(z, v))(V), jax.grad(R, argnums=1)(z, zd - vc), jax.grad(U)(z)
+        return D.plant_terms(p, z, zd, true_plant=True), refs, D.forward_dynamics(p, z, zd, tau)
+
+    for seed in range(2):
+        z, zd = _state(p, 40 + seed)
+        tru, (two_T, dmp_ind, G_ind), acc = f(z, zd)
+        quad = jnp.einsum("ki,ij,kj->k", V, tru.mass_matrix, V)
+        np.testing.assert_allclose(quad, 1.3 * two_T, rtol=1e-10)
+        np.testing.assert_allclose(tru.bias.damping, 1.9 * dmp_ind, rtol=1e-10, atol=1e-10 * np.abs(dmp_ind).max())
+        np.testing.assert_allclose(tru.bias.restoring, 1.15 * G_ind, rtol=1e-10, atol=1e-10 * np.abs(G_ind).max())
+        np.testing.assert_allclose(tru.mass_matrix @ acc + tru.bias.total(), tau, atol=1e-9)
 
 
 def test_jit_vmap_grad():
