@@ -77,7 +77,7 @@ def test_init_and_dynamics_shapes():
     st = ESOState(z_hat=jnp.array([0.1, 0.0, 0.0]), d_hat=jnp.array([0.5, -0.5, 0.0]))
     out = eso_dynamics(g, st, z, nom)
     zt = np.asarray(z - st.z_hat)
-    sg = lambda x, a: np.abs(x) ** a * np.sign(x)  # noqa: E731
+    sg = lambda x, a: np.abs(x) ** a * np.sign(x)
     np.testing.assert_allclose(out.z_hat, nom + 5 * sg(zt, 0.5) + 8 * sg(zt, 1.5) + st.d_hat, rtol=1e-14)
     sat = np.where(np.abs(zt) <= 0.02, np.tanh(zt / 0.02), np.sign(zt))
     np.testing.assert_allclose(out.d_hat, 6 * sat, rtol=1e-14)
@@ -114,13 +114,17 @@ def test_constant_disturbance():
         # after the reaching phase |d~| decreases monotonically and keeps its sign
         assert np.all(np.diff(np.abs(d_tilde[j, i2:])) < 0)
         assert np.all(np.sign(d_tilde[j, i2:]) == np.sign(d_tilde[j, i10]))
-    # the vmapped run equals the single run
-    single = np.asarray(_run(paper_gains(1), jnp.array([0.7, 0.0, 0.0]), steps, h)[0])
-    np.testing.assert_allclose(single, d_tilde[0], rtol=1e-12, atol=1e-15)
 
 
 def test_sinusoidal_disturbance_floor():
-    """(b) d = A sin(w t): the steady-state floor matches NOTES.md and halves with eps / 4."""
+    """(b) d = A sin(w t): the steady-state floor matches NOTES.md and halves with eps / 4.
+
+    The peak of |d~| over the last period agrees with both floor expressions within 1 %
+    (measured: at most 0.65 % for the refined and 0.63 % for the first-order one, the same
+    at steps 1e-3, 5e-4 and 2.5e-4 s); the ratio for eps / 4 is 2 within 1 % (measured
+    0.5 %). The RMS follows the quasi-static shape peak sqrt(|cos w t|) within 6 %
+    (measured 5.2 %): d~ lags the quasi-static value near the zero crossings of cos.
+    """
     g = paper_gains(1)
     eps = (0.02, 0.005)
     gb = _gains_eps(eps)
@@ -134,26 +138,36 @@ def test_sinusoidal_disturbance_floor():
         peaks = np.abs(last).max(axis=1)
         for j, e in enumerate(eps):
             first_order, refined = _floor_formula(g, amp, w, e)
-            assert peaks[j] == pytest.approx(refined, rel=0.05), (amp, w, e, peaks[j], refined)
-            assert peaks[j] == pytest.approx(first_order, rel=0.20)
+            assert peaks[j] == pytest.approx(refined, rel=0.01), (amp, w, e, peaks[j], refined)
+            assert peaks[j] == pytest.approx(first_order, rel=0.01), (amp, w, e, peaks[j], first_order)
             # quasi-static d~ ~ peak sqrt(|cos w t|): RMS = peak sqrt(2 / pi)
             rms = np.sqrt(np.mean(last[j] ** 2))
-            assert rms == pytest.approx(first_order * np.sqrt(2 / np.pi), rel=0.10)
-        assert peaks[0] / peaks[1] == pytest.approx(2.0, rel=0.05)
+            assert rms == pytest.approx(first_order * np.sqrt(2 / np.pi), rel=0.06)
+        assert peaks[0] / peaks[1] == pytest.approx(2.0, rel=0.01)
 
 
 def test_jit_vmap_and_gradients():
-    """(c) jit + vmap over gains; finite gradients of an observer cost w.r.t. every gain."""
+    """(c) jit + vmap over gains; finite gradients of an observer cost w.r.t. every gain.
+
+    The vmapped run and the single runs share the static arguments of the cost's forward
+    pass (3000 steps, smooth), so the single-run comparison and the finite differences
+    reuse one compiled function.
+    """
     d_par = jnp.array([0.3, 0.5, 2.0])
+    steps = 3000
     gb = _gains_eps((0.02, 0.01, 0.005))
-    batched = np.asarray(jax.vmap(_run, (0, None, None))(gb, d_par, 2000)[0])
-    assert batched.shape == (3, 2000) and np.all(np.isfinite(batched))
+    batched = np.asarray(jax.vmap(_run, (0, None, None, None, None, None))(gb, d_par, steps, H, "paper", True)[0])
+    assert batched.shape == (3, steps) and np.all(np.isfinite(batched))
     g = paper_gains(1)
-    np.testing.assert_allclose(batched[2], _run(g.replace(eps1=jnp.full((1,), 0.005)), d_par, 2000)[0], rtol=1e-12)
 
     def cost(gains, smooth):
-        d_tilde, _ = _run(gains, d_par, 3000, smooth=smooth)
+        d_tilde, _ = _run(gains, d_par, steps, H, "paper", smooth)
         return jnp.mean(d_tilde**2)
+
+    single = np.asarray(_run(g.replace(eps1=jnp.full((1,), 0.005)), d_par, steps, H, "paper", True)[0])
+    np.testing.assert_allclose(batched[2], single, rtol=1e-12, atol=1e-15)
+    # the vmapped run is not the same for every member
+    assert np.abs(batched[0] - batched[2]).max() > 1e-3
 
     grad_cost = jax.jit(jax.grad(cost), static_argnums=1)
     for smooth in (True, False):
