@@ -1,7 +1,5 @@
 """Kinematics: Jacobians against AD of the forward kinematics, rotations, CLIKA convergence."""
 
-import math
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -91,7 +89,7 @@ def test_body_jacobians_match_autodiff(params):
     z = _random_zeta(p, 7)
     zd = jnp.asarray(np.random.default_rng(8).normal(size=p.n_dof))
     kin = K.forward_kinematics(p, z)
-    I_R_b, J_b = K.body_jacobians(p, kin)
+    _, J_b = K.body_jacobians(p, kin)
 
     def frames(z):
         k = K.forward_kinematics(p, z)
@@ -99,7 +97,7 @@ def test_body_jacobians_match_autodiff(params):
         o = jnp.concatenate([k.eta[None, :3], k.I_p_i], 0)
         return R, o
 
-    (R, o), (Rd, od) = jax.jvp(frames, (z,), (zd,))
+    (R, _), (Rd, od) = jax.jvp(frames, (z,), (zd,))
     V = J_b @ zd
     for b in range(R.shape[0]):
         np.testing.assert_allclose(V[b, :3], R[b].T @ od[b], atol=1e-11)
@@ -114,7 +112,7 @@ def test_clik_acceleration_is_exact():
     for method in K.CLIK_METHODS:
         zd, zdd, _ = K.clik_acceleration(p, g, tr, z, 3.0, method=method)
         h = 1e-5
-        f = lambda z, t: K.clik_acceleration(p, g, tr, z, t, method=method)[0]
+        f = lambda z, t, method=method: K.clik_acceleration(p, g, tr, z, t, method=method)[0]
         fd = (f(z + h * zd, 3.0 + h) - f(z - h * zd, 3.0 - h)) / (2 * h)
         np.testing.assert_allclose(zdd, fd, rtol=1e-6, atol=1e-8)
 
@@ -133,19 +131,30 @@ def test_damped_pinv_reduces_to_pinv():
 
 @pytest.mark.parametrize("method", K.CLIK_METHODS)
 def test_clik_converges_along_eq42(method):
-    """CLIKA alone, RK4 at 5 ms: reference error < 1e-3 within 15 s and kept to 50 s."""
+    """CLIKA alone: reference error < 1e-3 within 15 s and kept over the 50 s of Section 4.
+
+    RK4 at 25 ms (2000 steps): the CLIKA's error dynamics have a 1 s time constant and the
+    trajectory periods are 50 and 60 s, so the step is far from limiting; the errors after
+    15 s (at most 4.3e-7 m, 1.0e-4 rad) equal those at 5 ms to 1e-9 m and 1e-11 rad.
+    """
     p = paper_params()
     g, tr = K.paper_clik_gains(), K.paper_trajectory()
     z0 = jnp.asarray(K.solve_ik(p, K.PAPER_X_E0, K.PAPER_Q0_GUESS))
-    h = 0.005
+    h = 0.025
     f = lambda z, t: K.clik_acceleration(p, g, tr, z, t, method=method)[0]
 
+    # RK4 with its four stages as a scan, so the CLIKA is compiled once, not four times:
+    # stage i evaluates f at z + c_i h k_{i-1} and adds b_i k_i.
+    c_b = jnp.array([[0.0, 1 / 6], [0.5, 1 / 3], [0.5, 1 / 3], [1.0, 1 / 6]])
+
     def body(z, t):
-        k1 = f(z, t)
-        k2 = f(z + h / 2 * k1, t + h / 2)
-        k3 = f(z + h / 2 * k2, t + h / 2)
-        k4 = f(z + h * k3, t + h)
-        z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        def stage(carry, cb):
+            k, acc = carry
+            k = f(z + cb[0] * h * k, t + cb[0] * h)
+            return (k, acc + cb[1] * k), None
+
+        (_, acc), _ = jax.lax.scan(stage, (jnp.zeros_like(z), jnp.zeros_like(z)), c_b)
+        z = z + h * acc
         kin = K.forward_kinematics(p, z)
         x_d = K.desired_pose(tr, t + h)
         e_p = kin.p_E - x_d[:3]
@@ -154,7 +163,7 @@ def test_clik_converges_along_eq42(method):
         ang = jnp.arccos(jnp.clip((jnp.trace(R_err) - 1) / 2, -1.0, 1.0))
         return z, (jnp.max(jnp.abs(e_p)), ang)
 
-    ts = jnp.arange(int(50 / h)) * h
+    ts = jnp.arange(round(50 / h)) * h
     _, (ep, eo) = jax.jit(lambda z: jax.lax.scan(body, z, ts))(z0)
     ep, eo = np.asarray(ep), np.asarray(eo)
     after = ts + h >= 15.0
