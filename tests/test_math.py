@@ -144,7 +144,7 @@ def test_jit_vmap():
 
 def test_rk4_step_pytree():
     # y' = [-y0, t]: exact y0 = exp(-t), y1 = t^2 / 2; RK4 is exact for the polynomial part.
-    f = lambda t, y: {"a": -y["a"], "b": t}  # noqa: E731
+    f = lambda t, y: {"a": -y["a"], "b": t}
     y, h = {"a": jnp.asarray(1.0), "b": jnp.asarray(0.0)}, 0.01
     for k in range(100):
         y = rk4_step(f, k * h, y, h)
