@@ -11,15 +11,9 @@ recomputes). ``tables.json`` holds Tables 5-7 in SI units with the paper's value
 from __future__ import annotations
 
 import argparse
-import hashlib
-import json
 import math
-import os
 import sys
-import time
 from pathlib import Path
-
-import numpy as np
 
 from .. import runtime
 
@@ -50,9 +44,10 @@ def _fmt(v, width=10):
     return f"{v:>{width}.4g}"
 
 
-def print_tables(tables, paper, cases, out=None, t_end=50.0):
+def print_tables(tables, paper, cases, window, out=None):
+    """Tables 5-7 with the paper's values beside ours; the titles carry the window."""
     out = sys.stdout if out is None else out
-    w = f"(10, {min(t_end, 50.0):g}] s"
+    w = f"({window[0]:g}, {window[1]:g}] s"
     titles = {
         "table5": f"Table 5: RMS end-effector errors over {w} (m, rad)",
         "table6": f"Table 6: RMS body-frame inputs over {w} (N, N m)",
@@ -97,7 +92,7 @@ def main(argv=None) -> int:
     result = run_job(job, args.out, force=args.force, figures=not args.no_figures, log=print)
     from ..simulation.paper_values import PAPER_TABLES
 
-    print_tables(result["tables"], PAPER_TABLES, job.cases, t_end=job.configs[job.cases[0]].duration)
+    print_tables(result["tables"], PAPER_TABLES, job.cases, job.window)
     for c, info in result["diverged"].items():
         print(f"\n{c} DIVERGED at t = {info['time']:.3f} s: {info['state']} left the finite range "
               f"(|x| <= {info['threshold']:g}); its table entries are omitted.")

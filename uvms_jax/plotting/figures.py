@@ -19,6 +19,7 @@ of a notebook that imports this module). Importing `uvms_jax` does not import th
 from __future__ import annotations
 
 import math
+import os
 import pathlib
 import re
 from collections.abc import Callable, Mapping, Sequence
@@ -32,23 +33,23 @@ from matplotlib.ticker import MaxNLocator
 from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the "3d" projection)
 
 __all__ = [
-    "CASE_LABELS",
     "CASE_COLORS",
+    "CASE_LABELS",
     "FIGURE_FILES",
-    "plot_all",
-    "save_figure",
-    "fig_ee_path_3d",
-    "fig_ee_pose",
-    "fig_ee_error",
-    "fig_vehicle_pose",
-    "fig_vehicle_error",
-    "fig_joint_error",
-    "fig_vehicle_input",
-    "fig_joint_torque",
+    "fig_adaptive",
     "fig_disturbance",
     "fig_disturbance_error",
-    "fig_adaptive",
+    "fig_ee_error",
+    "fig_ee_path_3d",
+    "fig_ee_pose",
+    "fig_joint_error",
+    "fig_joint_torque",
     "fig_sigma_min",
+    "fig_vehicle_error",
+    "fig_vehicle_input",
+    "fig_vehicle_pose",
+    "plot_all",
+    "save_figure",
 ]
 
 #: Legend label of each case (Section 4, Table 4).
@@ -91,10 +92,28 @@ _PANEL = (4.0, 2.1)  # inches per subplot (width, height)
 # Small helpers
 
 
+def _flat(rec: Any, prefix: str = "") -> dict[str, Any]:
+    items = rec._asdict().items() if hasattr(rec, "_asdict") else rec.items()
+    out = {}
+    for k, v in items:
+        if v is None:
+            continue
+        if hasattr(v, "_asdict") or isinstance(v, Mapping):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
 def _as_dict(rec: Any) -> dict[str, np.ndarray]:
-    if hasattr(rec, "_asdict"):
-        rec = rec._asdict()
-    return {k: v for k, v in rec.items() if v is not None}
+    # A record's fields by name: nested records (``aux``, ``controller``) flattened with
+    # dots ("aux.d_hat"), each also under its last part ("d_hat") when that is free.
+    flat = _flat(rec)
+    for k in list(flat):
+        short = k.rsplit(".", 1)[-1]
+        if short not in flat:
+            flat[short] = flat[k]
+    return flat
 
 
 def _normalise(records: Mapping[int, Any]) -> dict[int, dict[str, Any]]:
@@ -668,17 +687,32 @@ def save_figure(fig: Figure, path: str | pathlib.Path, *, dpi: int = 120) -> pat
 
     **Returns:** the path written.
     """
+    from ..files import ResultWriteError
+
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     # zlib level 1: PNG encoding otherwise takes a sixth of the time, for files ~1.3x smaller.
     extra = {"pil_kwargs": {"compress_level": 1}} if path.suffix.lower() == ".png" else {}
-    fig.savefig(path, dpi=dpi, **extra)
-    fig.clear()  # break the figure <-> artist cycles now rather than at the next GC
+    # Written to a temporary file in the same folder, then renamed: no half-written figure.
+    tmp = path.with_name(f"{path.name}.tmp{os.getpid()}{path.suffix}")
+    try:
+        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or None, **extra)
+        os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise ResultWriteError(f"{path}: not written ({e.strerror or e})") from e
+    finally:
+        fig.clear()  # break the figure <-> artist cycles now rather than at the next GC
     return path
 
 
 def plot_all(
-    records: Mapping[int, Any], out_dir: str | pathlib.Path, *, dof_names: Sequence[str], dpi: int = 120
+    records: Mapping[int, Any],
+    out_dir: str | pathlib.Path,
+    *,
+    dof_names: Sequence[str],
+    dpi: int = 120,
+    window: tuple[float, float] = ZOOM_WINDOW,
 ) -> list[pathlib.Path]:
     """Write every figure of Section 4 for the cases present in `records` as PNG files.
 
@@ -690,6 +724,7 @@ def plot_all(
       ``("x", "y", "z", "psi", "q1", ..., "q6")``; names in `VEHICLE_NAMES` are the
       vehicle's, the others the manipulator's joints.
     - `dpi`: resolution.
+    - `window`: (t0, t1) of the zoomed end-effector error figure (the metrics window).
 
     **Returns:** the paths written, in the order of `FIGURE_FILES`; the joint figures are
     skipped when `dof_names` has no joint, the vehicle ones when it has no vehicle coordinate.
@@ -705,7 +740,7 @@ def plot_all(
         "fig05_ee_path_3d.png": lambda: fig_ee_path_3d(recs),
         "fig06_11_ee_pose.png": lambda: fig_ee_pose(recs),
         "fig12_17_ee_error.png": lambda: fig_ee_error(recs),
-        "fig12_17_ee_error_zoom.png": lambda: fig_ee_error(recs, t_window=ZOOM_WINDOW),
+        "fig12_17_ee_error_zoom.png": lambda: fig_ee_error(recs, t_window=tuple(window)),
         "fig18_21_vehicle_pose.png": lambda: fig_vehicle_pose(recs, dof_names=dof_names),
         "fig22_25_vehicle_error.png": lambda: fig_vehicle_error(recs, dof_names=dof_names),
         "figS_joint_error.png": lambda: fig_joint_error(recs, dof_names=dof_names),

@@ -22,8 +22,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -32,18 +30,43 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._config import load_toml, params_from_dict, params_to_dict, pytree_from_dict, pytree_to_dict, write_toml
+from .._config import (
+    load_toml,
+    params_from_dict,
+    params_to_dict,
+    pytree_from_dict,
+    pytree_to_dict,
+    write_toml,
+)
+from ..control import (
+    CASE_NAMES,
+    CASES,
+    gains_from_dict,
+    gains_to_dict,
+    paper_gains,
+    validate_gains,
+)
 from ..files import atomic_savez as _atomic_savez
 from ..files import atomic_write as _atomic_write
 from ..files import json_default as _json_default
-from .._params import paper_params
-from ..control import CASE_NAMES, CASES, gains_from_dict, gains_to_dict, paper_gains, validate_gains
-from ..kinematics._clik import PAPER_Q0_GUESS, PAPER_X_E0, paper_clik_gains, paper_trajectory, solve_ik
-from .metrics import EE_NAMES, compute_metrics
+from ..kinematics._clik import (
+    PAPER_Q0_GUESS,
+    PAPER_X_E0,
+    paper_clik_gains,
+    paper_trajectory,
+    solve_ik,
+)
+from .metrics import EE_NAMES, compute_metrics, metrics_window
 from .rollout import make_rollout, state_names
-from .scenario import SimConfig, paper_disturbance, paper_scenario, validate_config, validate_scenario
+from .scenario import (
+    SimConfig,
+    paper_disturbance,
+    paper_scenario,
+    validate_config,
+    validate_scenario,
+)
 
-__all__ = ["SimJob", "run_job", "tables_from_metrics", "load_job_config"]
+__all__ = ["SimJob", "load_job_config", "run_job", "tables_from_metrics"]
 
 _SIM_KEYS = {"cases", "duration", "dt", "record_dt", "clik_method", "sat_mode", "divergence_threshold", "dynamics_method"}
 _KNOWN = {"model", "vehicle", "arm", "fluid", "uncertainty", "gains", "clik", "trajectory", "disturbance", "initial", "simulation"} | {
@@ -148,6 +171,11 @@ class SimJob:
         raw["simulation"] = {"cases": list(cases), **base}
         return cls(cases, configs, sc, gains, clik_g, precision, raw)
 
+    @property
+    def window(self) -> tuple:
+        """The metrics window (t0, t1] of this job (`metrics_window` of its duration)."""
+        return metrics_window(self.configs[self.cases[0]].duration)
+
     def write_config(self, path):
         write_toml(path, self.raw)
 
@@ -195,6 +223,7 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, log=print) -> di
     names = state_names(job.scenario.params.n_dof, job.scenario.params.dof_names)
     records, tables, diverged, timing = {}, {"table5": {}, "table6": {}, "table7": {}}, {}, {}
     extra = {"settling_time": {}, "chattering": {}}
+    window = job.window
     for case in job.cases:
         path = out / f"timeseries_case{case}.npz"
         key = job.case_key(case)
@@ -216,9 +245,7 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, log=print) -> di
             for t in tables:
                 tables[t][f"case{case}"] = None
             continue
-        from .rollout import Record
-
-        m = compute_metrics(Record(**{k: jnp.asarray(v) for k, v in rec.items()}))
+        m = compute_metrics(rec, window=window)
         tb = tables_from_metrics(m, job.scenario.params.n_dof)
         for t in tables:
             tables[t][f"case{case}"] = tb[t]
@@ -230,7 +257,9 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, log=print) -> di
 
     doc = dict(
         tables,
-        units="SI (m, rad, N, N m, m/s^2, rad/s^2); window (10, 50] s, samples every 0.05 s (Eq. 54)",
+        units="SI (m, rad, N, N m, m/s^2, rad/s^2)",
+        window=list(window),
+        window_rule=f"RMS over ({window[0]:g}, {window[1]:g}] s, samples every {job.configs[job.cases[0]].record_dt:g} s (Eq. 54)",
         tau_frame="body-frame input tau = J^-T tau_zeta",
         settling_time=extra["settling_time"],
         chattering=extra["chattering"],
@@ -242,26 +271,28 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, log=print) -> di
     )
     _atomic_write(out / "tables.json", json.dumps(doc, indent=1, allow_nan=False, default=_json_default))
     _atomic_savez(out / "timeseries.npz", **{f"case{c}/{k}": v for c, r in records.items() for k, v in r.items()})
-    _atomic_write(out / "tables.md", tables_markdown(tables, PAPER_TABLES, job.cases))
+    _atomic_write(out / "tables.md", tables_markdown(tables, PAPER_TABLES, job.cases, window))
     figs = []
     if figures:
         from ..plotting import plot_all
 
         log("writing figures ...", end="", flush=True)
-        figs = plot_all(records, out, dof_names=job.scenario.params.dof_names)
+        figs = plot_all(records, out, dof_names=job.scenario.params.dof_names, window=window)
         log(f" {len(figs)} PNG files")
     return dict(tables=tables, diverged=diverged, figures=figs, records=records, doc=doc)
 
 
 
-def tables_markdown(tables, paper, cases) -> str:
+def tables_markdown(tables, paper, cases, window) -> str:
+    """Tables 5-7 as Markdown, ours / paper, with the window in each title."""
+    w = f"RMS over ({window[0]:g}, {window[1]:g}] s"
     lines = []
-    for key, title, scale, unit in (
-        ("table5", "Table 5 (x 1e-3 m, rad)", 1e3, ""),
-        ("table6", "Table 6 (N, N m)", 1.0, ""),
-        ("table7", "Table 7 (x 1e-3 m/s^2, rad/s^2)", 1e3, ""),
+    for key, title, scale in (
+        ("table5", "Table 5 (x 1e-3 m, rad)", 1e3),
+        ("table6", "Table 6 (N, N m)", 1.0),
+        ("table7", "Table 7 (x 1e-3 m/s^2, rad/s^2)", 1e3),
     ):
-        lines.append(f"**{title}**, ours / paper\n")
+        lines.append(f"**{title}**, {w}, ours / paper\n")
         lines.append("| | " + " | ".join(f"case {c}" for c in cases) + " |")
         lines.append("|---|" + "---|" * len(cases))
         for name in paper[key]["case1"]:
