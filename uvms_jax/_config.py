@@ -26,7 +26,8 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from ._params import UVMSParams, validate_params
+from ._params import VEHICLE_DOF_NAMES, UVMSParams, _is_real_numbers, tree_replace, validate_params
+from .files import atomic_write
 
 __all__ = [
     "load_toml",
@@ -36,6 +37,7 @@ __all__ = [
     "pytree_from_dict",
     "params_to_dict",
     "params_from_dict",
+    "PARAM_TABLES",
 ]
 
 _GROUPS = {"vehicle": "vehicle", "arm": "arm", "fluid": "fluid_params", "uncertainty": "uncertainty"}
@@ -87,11 +89,9 @@ def dump_toml(d: dict) -> str:
 
 
 def write_toml(path, d: dict) -> None:
-    """Write `d` as TOML atomically (temporary file, then rename)."""
-    tmp = f"{os.fspath(path)}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        f.write(dump_toml(d))
-    os.replace(tmp, path)
+    """Write `d` as TOML atomically (`uvms_jax.files.atomic_write`: temporary file, then
+    rename; a failed write removes it and raises `ResultWriteError` naming `path`)."""
+    atomic_write(path, dump_toml(d))
 
 
 def _to_py(x):
@@ -104,18 +104,42 @@ def pytree_to_dict(obj, skip=()) -> dict:
     return {f.name: _to_py(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.name not in skip}
 
 
-def pytree_from_dict(base, d: dict, where: str, static=()):
-    """Replace fields of `base` by the values in `d`; unknown keys raise ``ValueError``."""
+def _check_table(d, where: str) -> dict:
+    if not isinstance(d, dict):
+        raise ValueError(f"[{where}]: expected a table of keys, got {type(d).__name__} {d!r}")
+    return d
+
+
+def pytree_from_dict(base, d: dict, where: str, static=(), shapes=None):
+    """Replace fields of `base` by the values in `d`, strictly.
+
+    Each value must be a real number or a list of them (not a bool or a string), of exactly
+    the shape of the field it replaces (or ``shapes[name]``), and finite; the leaf keeps the
+    dtype of `base`'s leaf. Unknown keys raise too.
+
+    **Raises:** ``ValueError`` naming ``[where] key`` and the expected shape or type.
+    """
+    _check_table(d, where)
     names = {f.name for f in dataclasses.fields(base)} - set(static)
+    shapes = shapes or {}
     kw = {}
     for k, v in d.items():
         if k not in names:
             raise ValueError(f"[{where}] unknown key {k!r}; allowed keys: {sorted(names)}")
-        old = getattr(base, k)
+        old = jnp.asarray(getattr(base, k))
+        want = tuple(shapes.get(k, old.shape))
+        desc = "a number" if want == () else f"{want[0]} numbers" if len(want) == 1 else f"an array of shape {want}"
+        if not _is_real_numbers(v):
+            raise ValueError(f"[{where}] {k} = {v!r}: expected {desc}")
         try:
-            kw[k] = jnp.asarray(v, dtype=jnp.asarray(old).dtype)
+            x = np.asarray(v, dtype=np.float64)
         except (TypeError, ValueError):
-            raise ValueError(f"[{where}] {k} = {v!r}: expected a number or a list of numbers") from None
+            raise ValueError(f"[{where}] {k} = {v!r}: expected {desc}") from None
+        if x.shape != want:
+            raise ValueError(f"[{where}] {k} has shape {x.shape}: expected {desc} (shape {want})")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"[{where}] {k} = {x.tolist()}: must be finite")
+        kw[k] = jnp.asarray(x, dtype=old.dtype)
     return base.replace(**kw)
 
 
@@ -126,30 +150,57 @@ def params_to_dict(p: UVMSParams) -> dict:
     return out
 
 
+#: The tables `params_from_dict` reads.
+PARAM_TABLES = ("model", *_GROUPS)
+_PER_JOINT = ("alpha", "a", "d", "theta_offset", "link_radius")
+
+
 def params_from_dict(d: dict, base: UVMSParams | None = None) -> UVMSParams:
     """Build `UVMSParams` from tables (missing keys keep `base`, default the paper's).
 
-    The joint count follows the length of the DH table given in ``[arm]``; the result is
-    validated (``ValueError`` naming the field and its allowed range).
+    Reads the tables ``[model]``, ``[vehicle]``, ``[arm]``, ``[fluid]`` and
+    ``[uncertainty]``; any other table is an error (pass a job file's other tables
+    elsewhere, e.g. ``{k: d[k] for k in PARAM_TABLES if k in d}``). Types and shapes are
+    strict (`pytree_from_dict`): ``fluid`` a bool, ``n_quad`` an integer, ``vehicle_dofs``
+    a list of names, every array the shape of the field. The joint count follows the
+    length of the DH table given in ``[arm]``; the result is validated (``ValueError``
+    naming the field and its allowed range).
     """
     from ._params import paper_params
 
-    model = dict(d.get("model", {}))
-    unknown = set(model) - {"vehicle_dofs", "fluid", "n_quad"}
+    if not isinstance(d, dict):
+        raise ValueError(f"parameters: expected a mapping of tables, got {type(d).__name__}")
+    unknown = sorted(set(d) - set(PARAM_TABLES))
     if unknown:
-        raise ValueError(f"[model] unknown key(s) {sorted(unknown)}; allowed: ['fluid', 'n_quad', 'vehicle_dofs']")
+        raise ValueError(f"unknown table(s) {unknown}; allowed: {sorted(PARAM_TABLES)}")
+    model = dict(_check_table(d.get("model", {}), "model"))
+    bad = set(model) - {"vehicle_dofs", "fluid", "n_quad"}
+    if bad:
+        raise ValueError(f"[model] unknown key(s) {sorted(bad)}; allowed: ['fluid', 'n_quad', 'vehicle_dofs']")
+    dofs = model.get("vehicle_dofs", base.vehicle_dofs if base is not None else ("x", "y", "z", "psi"))
+    if isinstance(dofs, str) or not isinstance(dofs, (list, tuple)) or not all(isinstance(x, str) for x in dofs):
+        raise ValueError(f"[model] vehicle_dofs = {dofs!r}: expected a list of names from {VEHICLE_DOF_NAMES}")
+    fluid = model.get("fluid", base.fluid if base is not None else True)
+    if not isinstance(fluid, bool):
+        raise ValueError(f"[model] fluid = {fluid!r}: expected true or false")
+    n_quad = model.get("n_quad", base.n_quad if base is not None else 6)
+    if isinstance(n_quad, bool) or not isinstance(n_quad, int):
+        raise ValueError(f"[model] n_quad = {n_quad!r}: expected an integer in [1, 32]")
     if base is None:
-        base = paper_params(vehicle_dofs=tuple(model.get("vehicle_dofs", ("x", "y", "z", "psi"))))
-    p = base.replace(
-        vehicle_dofs=tuple(model.get("vehicle_dofs", base.vehicle_dofs)),
-        fluid=bool(model.get("fluid", base.fluid)),
-        n_quad=int(model.get("n_quad", base.n_quad)),
-    )
+        base = paper_params(vehicle_dofs=tuple(dofs))
+    p = tree_replace(base, {"vehicle_dofs": tuple(dofs), "fluid": fluid, "n_quad": n_quad})
     for table, group in _GROUPS.items():
-        if table in d:
-            sub = getattr(p, group)
-            new = pytree_from_dict(sub, d[table], table, static=_STATIC_ARM if table == "arm" else ())
-            if table == "arm" and "d" in d[table]:
-                new = new.replace(n_joints=int(np.asarray(d[table]["d"]).shape[-1]))
-            p = p.replace(**{group: new})
+        if table not in d:
+            continue
+        sub = _check_table(d[table], table)
+        shapes = None
+        if table == "arm" and "d" in sub:
+            if not _is_real_numbers(sub["d"]) or np.ndim(sub["d"]) != 1:
+                raise ValueError(f"[arm] d = {sub['d']!r}: expected a list of numbers, one per joint")
+            n = len(sub["d"])
+            shapes = {k: (n,) for k in _PER_JOINT}
+        new = pytree_from_dict(getattr(p, group), sub, table, static=_STATIC_ARM if table == "arm" else (), shapes=shapes)
+        if shapes is not None:
+            new = tree_replace(new, "n_joints", len(sub["d"]))
+        p = tree_replace(p, group, new)
     return validate_params(p)

@@ -27,6 +27,10 @@ __all__ = [
     "UVMSParams",
     "paper_params",
     "validate_params",
+    "check_field_types",
+    "check_state",
+    "check_float_dtype",
+    "tree_replace",
     "VEHICLE_DOF_NAMES",
 ]
 
@@ -205,6 +209,9 @@ def paper_params(
 
     **Returns:** a validated `UVMSParams`.
     """
+    _check_structure(vehicle_dofs, fluid, n_quad, "paper_params: ")
+    if dtype is not None:
+        check_float_dtype(dtype, "paper_params: dtype")
     f = lambda x: jnp.asarray(x, dtype=dtype if dtype is not None else jnp.result_type(float))
     vehicle = VehicleParams(
         mass=f(180.0),
@@ -303,6 +310,189 @@ def _is_concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
+def _is_real_numbers(v) -> bool:
+    """A real number (not a bool, not a string) or a (nested) list or array of them."""
+    if isinstance(v, (bool, np.bool_, str, bytes)):
+        return False
+    if isinstance(v, (int, float, np.integer, np.floating)):
+        return True
+    if isinstance(v, (list, tuple)):
+        return all(_is_real_numbers(x) for x in v)
+    if isinstance(v, (np.ndarray, jax.Array)):
+        dt = np.asarray(v).dtype
+        return np.issubdtype(dt, np.number) and not np.issubdtype(dt, np.complexfloating)
+    return False
+
+
+def check_float_dtype(dtype, what: str = "dtype"):
+    """Raise ``ValueError`` unless `dtype` is a real floating dtype (float32 or float64).
+
+    **Returns:** the dtype as a ``numpy.dtype``.
+    """
+    try:
+        dt = np.dtype(dtype)
+    except TypeError:
+        raise ValueError(f"{what} = {dtype!r}: not a dtype; expected float32 or float64") from None
+    if not np.issubdtype(dt, np.floating):
+        raise ValueError(f"{what} = {dt.name}: not a floating dtype; expected float32 or float64")
+    return dt
+
+
+def _check_structure(vehicle_dofs, fluid, n_quad, prefix: str) -> None:
+    if isinstance(vehicle_dofs, str) or not isinstance(vehicle_dofs, (tuple, list)) or not all(
+        isinstance(d, str) for d in vehicle_dofs
+    ):
+        raise ValueError(
+            f"{prefix}vehicle_dofs = {vehicle_dofs!r}: expected a sequence of names from {VEHICLE_DOF_NAMES}"
+        )
+    if not isinstance(fluid, (bool, np.bool_)):
+        raise ValueError(f"{prefix}fluid = {fluid!r}: expected true or false (a bool)")
+    if isinstance(n_quad, (bool, np.bool_)) or not isinstance(n_quad, (int, np.integer)):
+        raise ValueError(f"{prefix}n_quad = {n_quad!r}: expected an integer in [1, 32]")
+
+
+def check_field_types(obj, where: str = "config"):
+    """Check the Python types of a dataclass's fields against the types of their defaults.
+
+    A field whose default is a bool must be a bool; an int, an integer (not a bool); a
+    float, a real number (int or float, not a bool); a str, a str. Fields without a default
+    are not checked. Used for static settings such as `SimConfig`, whose values select code
+    paths (``smooth="yes"`` would otherwise be true).
+
+    **Raises:** ``ValueError`` naming ``where.field``, the value and the expected type.
+
+    **Returns:** `obj` unchanged.
+    """
+    for f in dataclasses.fields(obj):
+        if f.default is dataclasses.MISSING:
+            continue
+        v = getattr(obj, f.name)
+        d = f.default
+        is_bool = isinstance(v, (bool, np.bool_))
+        if isinstance(d, bool):
+            ok, want = is_bool, "true or false (a bool)"
+        elif isinstance(d, int):
+            ok, want = isinstance(v, (int, np.integer)) and not is_bool, "an integer"
+        elif isinstance(d, float):
+            ok, want = isinstance(v, (int, float, np.integer, np.floating)) and not is_bool, "a number"
+        elif isinstance(d, str):
+            ok, want = isinstance(v, str), "a string"
+        else:
+            continue
+        if not ok:
+            raise ValueError(f"{where}.{f.name} = {v!r}: expected {want}, got {type(v).__name__}")
+    return obj
+
+
+def check_state(params, name: str, x, *, batch: bool = False):
+    """Check that a generalised-coordinate vector has shape (N,), N = ``params.n_dof``.
+
+    Works on concrete arrays and on tracers (shapes are static), so it costs nothing at run
+    time; public functions call it on their state arguments before any arithmetic.
+
+    **Arguments:**
+    - `params`: the `UVMSParams` (gives N).
+    - `name`: the argument's name for the message, e.g. ``"zeta"``.
+    - `x`: the array.
+    - `batch`: accept leading batch axes, shape (..., N).
+
+    **Raises:** ``ValueError`` such as ``zeta: expected shape (10,), got (9,)``.
+
+    **Returns:** `x` unchanged.
+    """
+    n = params.n_dof
+    shape = tuple(np.shape(x))
+    ok = shape[-1:] == (n,) if batch else shape == (n,)
+    if not ok:
+        want = f"(..., {n})" if batch else f"({n},)"
+        raise ValueError(f"{name}: expected shape {want}, got {shape}")
+    dt = getattr(x, "dtype", None)
+    if dt is not None and not (np.issubdtype(dt, np.floating) or np.issubdtype(dt, np.integer)):
+        raise ValueError(f"{name}: expected real numbers, got dtype {dt}")
+    return x
+
+
+def _replace_one(tree, key: str, value, path: str):
+    if isinstance(tree, dict):
+        if key not in tree:
+            raise ValueError(f"tree_replace: {path!r}: no key {key!r} (keys: {sorted(tree)})")
+        return {**tree, key: value}
+    if dataclasses.is_dataclass(tree) and not isinstance(tree, type):
+        names = [f.name for f in dataclasses.fields(tree)]
+        if key not in names:
+            raise ValueError(f"tree_replace: {path!r}: {type(tree).__name__} has no field {key!r} (fields: {names})")
+        return dataclasses.replace(tree, **{key: value})
+    if hasattr(tree, "_replace") and hasattr(tree, "_fields"):
+        if key not in tree._fields:
+            raise ValueError(f"tree_replace: {path!r}: {type(tree).__name__} has no field {key!r} (fields: {list(tree._fields)})")
+        return tree._replace(**{key: value})
+    raise ValueError(f"tree_replace: {path!r}: cannot descend into a {type(tree).__name__} at {key!r}")
+
+
+def _get_one(tree, key: str, path: str):
+    if isinstance(tree, dict):
+        if key not in tree:
+            raise ValueError(f"tree_replace: {path!r}: no key {key!r} (keys: {sorted(tree)})")
+        return tree[key]
+    if not hasattr(tree, key):
+        raise ValueError(f"tree_replace: {path!r}: {type(tree).__name__} has no field {key!r}")
+    return getattr(tree, key)
+
+
+def tree_replace(tree, path, value=None, /, **more):
+    """A copy of `tree` with the leaf (or subtree) at a dotted `path` replaced.
+
+    ``tree_replace(p, "vehicle.mass", 200.0)`` is
+    ``p.replace(vehicle=p.vehicle.replace(mass=200.0))``. Works through frozen dataclasses
+    (the parameter pytrees, `Gains`, `SimConfig`), NamedTuples and dicts. Several paths at
+    once: ``tree_replace(p, {"vehicle.mass": 200.0, "fluid_params.density": 1000.0})``.
+
+    **Arguments:**
+    - `tree`: the pytree.
+    - `path`: ``"a.b.c"`` or a sequence of names; or a dict ``{path: value}``.
+    - `value`: the new value.
+
+    **Raises:** ``ValueError`` naming the path and the missing field.
+
+    **Returns:** the new tree (`tree` is not changed).
+    """
+    if more:
+        raise TypeError("tree_replace: pass paths as a dict, e.g. {'vehicle.mass': 200.0}")
+    if isinstance(path, dict):
+        for k, v in path.items():
+            tree = tree_replace(tree, k, v)
+        return tree
+    parts = path.split(".") if isinstance(path, str) else list(path)
+    name = ".".join(str(p) for p in parts)
+    if not parts or any(not isinstance(p, str) or not p for p in parts):
+        raise ValueError(f"tree_replace: {name!r}: not a dotted path of field names")
+    return _replace_path(tree, parts, value, name)
+
+
+def _replace_path(tree, parts, value, name):
+    if len(parts) == 1:
+        return _replace_one(tree, parts[0], value, name)
+    sub = _get_one(tree, parts[0], name)
+    return _replace_one(tree, parts[0], _replace_path(sub, parts[1:], value, name), name)
+
+
+def _check_common_batch(batches: dict) -> None:
+    # A leading batch axis is legal only when every leaf has the same one (a stacked batch
+    # of parameter sets, as vmap needs); one leaf with an extra axis is a shape error.
+    if not batches:
+        return
+    counts = {}
+    for b, _ in batches.values():
+        counts[b] = counts.get(b, 0) + 1
+    common = max(counts, key=lambda b: (counts[b], b == ()))
+    for what, (b, shape) in batches.items():
+        if b != common:
+            expect = shape if common == () else common + shape
+            raise ValueError(
+                f"{what} has shape {b + shape}, expected {expect} (a leading batch axis must be shared by every leaf)"
+            )
+
+
 def validate_params(p: UVMSParams) -> UVMSParams:
     """Check a `UVMSParams` and raise ``ValueError`` naming the first bad field.
 
@@ -310,12 +500,15 @@ def validate_params(p: UVMSParams) -> UVMSParams:
     every leaf's shape and finiteness, and the allowed ranges (positive masses, radii,
     densities; non-positive hydrodynamic derivatives). Leaves that are tracers (inside
     ``jit``/``vmap``/``grad``) are skipped: validation belongs before compilation.
-    Batched leaves (a leading batch axis) are accepted: the trailing axes are checked.
+    Batched leaves are accepted when every leaf carries the same leading batch shape (a
+    stacked batch of parameter sets); a single leaf with an extra axis (a list where a
+    scalar belongs) is an error giving the expected shape. Leaves must be floating.
 
     **Returns:** `p` unchanged.
     """
     if not isinstance(p, UVMSParams):
         raise TypeError(f"params must be a UVMSParams, got {type(p).__name__}")
+    _check_structure(p.vehicle_dofs, p.fluid, p.n_quad, "params.")
     dofs = tuple(p.vehicle_dofs)
     if len(dofs) == 0 or any(d not in VEHICLE_DOF_NAMES for d in dofs) or len(set(dofs)) != len(dofs):
         raise ValueError(
@@ -323,7 +516,7 @@ def validate_params(p: UVMSParams) -> UVMSParams:
         )
     if list(dofs) != [d for d in VEHICLE_DOF_NAMES if d in dofs]:
         raise ValueError(f"params.vehicle_dofs = {dofs!r}: must be in the order {VEHICLE_DOF_NAMES}")
-    if not (isinstance(p.n_quad, int) and 1 <= p.n_quad <= 32):
+    if not (1 <= p.n_quad <= 32):
         raise ValueError(f"params.n_quad = {p.n_quad!r}: must be an integer in [1, 32]")
     n = p.arm.n_joints
     if not (isinstance(n, int) and n >= 1):
@@ -331,6 +524,7 @@ def validate_params(p: UVMSParams) -> UVMSParams:
     shapes = dict(_SHAPES)
     for name in ("alpha", "a", "d", "theta_offset", "link_radius"):
         shapes[("arm", name)] = (n,)
+    batches = {}
     for (group, field), shape in shapes.items():
         x = getattr(getattr(p, group), field)
         if not _is_concrete(x):
@@ -344,6 +538,9 @@ def validate_params(p: UVMSParams) -> UVMSParams:
                     f"(n_joints = {n}), expected shape ({n},)"
                 )
             raise ValueError(f"{what} has shape {x.shape}, expected {shape}")
+        if not (np.issubdtype(x.dtype, np.floating)):
+            raise ValueError(f"{what} has dtype {x.dtype}: expected a floating dtype (float32 or float64)")
+        batches[what] = (x.shape[: x.ndim - len(shape)], shape)
         if not np.all(np.isfinite(x)):
             raise ValueError(f"{what} = {x.tolist()}: must be finite")
         if (group, field) in _RANGES:
@@ -351,6 +548,7 @@ def validate_params(p: UVMSParams) -> UVMSParams:
             ok = (x >= lo if lo_incl else x > lo) & (x <= hi)
             if not np.all(ok):
                 raise ValueError(f"{what} = {x.tolist()}: allowed range is {desc}")
+    _check_common_batch(batches)
     d, a = p.arm.d, p.arm.a
     if _is_concrete(d) and _is_concrete(a):
         d, a = np.asarray(d), np.asarray(a)

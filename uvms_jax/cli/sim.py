@@ -6,6 +6,8 @@
 Each case's time series is written to ``DIR/timeseries_caseK.npz`` as soon as it finishes;
 re-running with the same options and output folder reuses the finished cases (``--force``
 recomputes). ``tables.json`` holds Tables 5-7 in SI units with the paper's values beside.
+Standard output carries the tables and the final ``wrote`` line only; progress goes to
+standard error.
 """
 
 from __future__ import annotations
@@ -16,23 +18,51 @@ import sys
 from pathlib import Path
 
 from .. import runtime
+from ..files import ResultWriteError, check_output_dir
 
-PRECISIONS = ("float64", "float32")
+PRECISIONS = runtime.PRECISIONS
+
+EPILOG = """exit status: 0 done; 1 a case diverged (reported with its time and state; its table
+entries are null); 2 bad input, an unusable file or folder, results of other options in
+--out without --force, or a result that could not be written.
+
+The metrics window is Eq. (54)'s (10, 50] s clipped to the run; for runs of 10 s or less
+(duration/5, duration]. The tables' titles and tables.json give the window used."""
 
 
 def build_parser():
-    ap = argparse.ArgumentParser(prog="uvms-sim", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--cases", type=int, nargs="+", default=[1, 2, 3, 4], help="controller cases to run (1-4)")
-    ap.add_argument("--duration", type=float, default=None, help="simulated time, s (default 50)")
-    ap.add_argument("--dt", type=float, default=None, help="RK4 step, s (default 0.0025; must divide 0.05)")
-    ap.add_argument("--precision", choices=PRECISIONS, default="float64")
-    ap.add_argument("--config", type=Path, default=None, help="TOML file overriding parameters, gains, trajectory, ...")
-    ap.add_argument("--out", type=Path, default=Path("uvms_out"), help="output folder (default ./uvms_out)")
-    ap.add_argument("--clik", choices=("quaternion", "euler"), default=None, help="CLIKA law (default quaternion, Eq. 10)")
-    ap.add_argument("--sat", choices=("paper", "continuous"), default=None, help="ESO sat (default: as printed, Eq. 27)")
-    ap.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    ap.add_argument("--force", action="store_true", help="recompute cases already in the output folder")
-    ap.add_argument("--write-config", type=Path, default=None, help="write the full effective configuration as TOML and exit")
+    ap = argparse.ArgumentParser(
+        prog="uvms-sim",
+        description=__doc__.split("\n\n")[0].replace("``", ""),
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("--cases", type=int, nargs="+", default=None, metavar="K",
+                    help="controller cases to run, from 1-4 (default: [simulation] cases of --config, else 1 2 3 4)")
+    ap.add_argument("--duration", type=float, default=None, metavar="S",
+                    help="simulated time in s (default 50)")
+    ap.add_argument("--dt", type=float, default=None, metavar="S",
+                    help="RK4 step in s; must divide the 0.05 s sampling (default 0.0025)")
+    ap.add_argument("--precision", choices=PRECISIONS, default="float64",
+                    help="floating-point precision of the whole run (default float64)")
+    ap.add_argument("--config", type=Path, default=None, metavar="FILE.toml",
+                    help="TOML file overriding parameters, gains, CLIKA gains, trajectory, disturbance, "
+                         "initial state and [simulation] settings (see --write-config for every key)")
+    ap.add_argument("--out", type=Path, default=Path("uvms_out"), metavar="DIR",
+                    help="output folder, created if needed (default ./uvms_out)")
+    ap.add_argument("--clik", choices=("quaternion", "euler"), default=None,
+                    help="CLIKA law: quaternion (Eq. 10) or euler (Eq. 9) (default quaternion)")
+    ap.add_argument("--sat", choices=("paper", "continuous"), default=None,
+                    help="the ESO's sat: as printed in Eq. (27), or continuous (default paper)")
+    ap.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
+    ap.add_argument("--force", action="store_true",
+                    help="recompute finished cases, and replace results in --out (or the --write-config "
+                         "file) made with other options")
+    ap.add_argument("--write-config", type=Path, default=None, metavar="FILE.toml",
+                    help="write the full effective configuration as TOML and exit without simulating")
+    ap.add_argument("--quiet", action="store_true", help="no progress on standard error")
+    ap.add_argument("--no-cache", action="store_true",
+                    help="do not use JAX's persistent compilation cache (UVMS_JAX_NO_CACHE=1 does the same)")
     return ap
 
 
@@ -67,12 +97,31 @@ def print_tables(tables, paper, cases, window, out=None):
             print(row, file=out)
 
 
+def _error(msg) -> int:
+    print("uvms-sim: error: " + " ".join(str(msg).split()), file=sys.stderr)
+    return 2
+
+
+def _check_write_config(path: Path, force: bool) -> None:
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise ValueError(f"--write-config {path}: folder {parent} does not exist")
+    if path.is_dir():
+        raise ValueError(f"--write-config {path}: is a folder, not a file")
+    if path.exists() and not force:
+        raise ValueError(f"--write-config {path}: exists; pass --force to replace it or choose another file")
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     runtime.enable_precision(args.precision)
-    from ..simulation.job import SimJob, run_job
+    if not args.no_cache:
+        runtime.enable_compilation_cache()
+    from ..simulation.job import SimJob, conflict_message, run_job
 
     try:
+        if args.write_config is not None:
+            _check_write_config(args.write_config, args.force)
         job = SimJob.from_args(
             cases=args.cases,
             duration=args.duration,
@@ -82,17 +131,27 @@ def main(argv=None) -> int:
             clik=args.clik,
             sat=args.sat,
         )
+        if args.write_config is None:
+            check_output_dir(args.out, "--out")
+            clash = [] if args.force else job.conflicts(args.out)
+            if clash:
+                raise ValueError(conflict_message(args.out, clash))
     except ValueError as e:
-        print(f"uvms-sim: error: {e}", file=sys.stderr)
-        return 2
+        return _error(e)
     if args.write_config is not None:
-        job.write_config(args.write_config)
+        try:
+            job.write_config(args.write_config)
+        except ResultWriteError as e:
+            return _error(e)
         print(f"wrote {args.write_config}")
         return 0
-    result = run_job(job, args.out, force=args.force, figures=not args.no_figures, log=print)
+    try:
+        result = run_job(job, args.out, force=args.force, figures=not args.no_figures, quiet=args.quiet)
+    except (ResultWriteError, ValueError) as e:
+        return _error(e)
     from ..simulation.paper_values import PAPER_TABLES
 
-    print_tables(result["tables"], PAPER_TABLES, job.cases, job.window)
+    print_tables(result["tables"], PAPER_TABLES, job.cases, result["window"])
     for c, info in result["diverged"].items():
         print(f"\n{c} DIVERGED at t = {info['time']:.3f} s: {info['state']} left the finite range "
               f"(|x| <= {info['threshold']:g}); its table entries are omitted.")

@@ -17,6 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._params import _is_real_numbers, check_float_dtype
+
 __all__ = [
     "Gains",
     "PER_COORDINATE_FIELDS",
@@ -129,8 +131,11 @@ def paper_gains(n: int = 10, dtype=None) -> Gains:
 
     **Returns:** a `Gains`.
     """
-    if not (isinstance(n, int) and n >= 1):
+    if isinstance(n, bool) or not (isinstance(n, int) and n >= 1):
         raise ValueError(f"n = {n!r}: must be an integer >= 1")
+    # An explicit dtype makes the leaves strongly typed: a later replacement by an array of
+    # the same dtype then hits the same compiled program (a weak-typed default would not).
+    dtype = jnp.result_type(float) if dtype is None else check_float_dtype(dtype, "paper_gains: dtype")
     kw = {k: jnp.full((n,), _PAPER_VALUES[k], dtype=dtype) for k in PER_COORDINATE_FIELDS}
     kw.update({k: jnp.asarray(_PAPER_VALUES[k], dtype=dtype) for k in SCALAR_FIELDS})
     return Gains(**kw)
@@ -165,7 +170,7 @@ def validate_gains(g: Gains, n: int | None = None) -> Gains:
     }
     if n is None and "c1" in concrete and concrete["c1"].ndim >= 1:
         n = concrete["c1"].shape[-1]
-    batch = ()
+    batches = {}
     for name in PER_COORDINATE_FIELDS:
         if name not in concrete:
             continue
@@ -174,16 +179,24 @@ def validate_gains(g: Gains, n: int | None = None) -> Gains:
             raise ValueError(
                 f"gains.{name} has shape {x.shape}: per-coordinate gains must have length n = {n}"
             )
-        if x.shape[:-1]:
-            if batch and x.shape[:-1] != batch:
-                raise ValueError(f"gains.{name} has batch shape {x.shape[:-1]}, others have {batch}")
-            batch = x.shape[:-1]
+        batches[name] = x.shape[:-1]
     for name in SCALAR_FIELDS:
-        if name not in concrete:
-            continue
-        x = concrete[name]
-        if x.shape not in ((), batch):
-            raise ValueError(f"gains.{name} has shape {x.shape}: must be a scalar (shape ())")
+        if name in concrete:
+            batches[name] = concrete[name].shape
+    # One leading batch shape for every leaf (a stacked batch of gain sets) or none.
+    counts = {}
+    for b in batches.values():
+        counts[b] = counts.get(b, 0) + 1
+    common = max(counts, key=lambda b: (counts[b], b == ())) if counts else ()
+    for name, b in batches.items():
+        if b != common:
+            per = name in PER_COORDINATE_FIELDS
+            want = common + ((n,) if per else ())
+            what = f"per-coordinate gains have shape {want}" if per else f"must be a scalar (shape {want})"
+            shape = concrete[name].shape
+            raise ValueError(
+                f"gains.{name} has shape {shape}: {what} (a leading batch axis must be shared by every gain)"
+            )
     for name, x in concrete.items():
         if not np.issubdtype(x.dtype, np.number) or np.issubdtype(x.dtype, np.complexfloating):
             raise ValueError(f"gains.{name} has dtype {x.dtype}: must be real")
@@ -231,11 +244,20 @@ def gains_from_dict(d: dict, n: int, base: Gains | None = None) -> Gains:
         if key not in names:
             raise ValueError(f"unknown gains key {key!r}: allowed keys are {names}")
         dtype = jnp.asarray(getattr(base, key)).dtype
+        per = key in PER_COORDINATE_FIELDS
+        want = f"a number or a list of {n} numbers" if per else "a number"
+        if not _is_real_numbers(value):
+            raise ValueError(f"gains.{key} = {value!r}: expected {want}")
         try:
             x = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError) as err:
-            raise ValueError(f"gains.{key} = {value!r}: must be a number or a list of numbers") from err
-        if key in PER_COORDINATE_FIELDS and x.ndim == 0:
+            raise ValueError(f"gains.{key} = {value!r}: expected {want}") from err
+        if per and x.ndim == 0:
             x = np.full((n,), float(x))
+        if x.shape != ((n,) if per else ()):
+            rule = f"per-coordinate gains must have length n = {n}" if per else "must be a scalar (shape ())"
+            raise ValueError(f"gains.{key} has shape {x.shape}: {rule}; expected {want}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"gains.{key} = {x.tolist()}: must be finite")
         kw[key] = jnp.asarray(x, dtype=dtype)
     return validate_gains(base.replace(**kw), n)

@@ -13,8 +13,16 @@ Configuration files (TOML) may contain the tables of `uvms_jax._config` ([model]
 - ``[disturbance]``: amplitude, omega, phase (N each);
 - ``[initial]``: x_E0 (initial end-effector pose), q_guess (inverse-kinematics start), or
   zeta0 directly;
-- ``[simulation]``: cases, duration, dt, record_dt, clik_method, sat_mode,
-  divergence_threshold.
+- ``[simulation]``: cases (used when no cases are passed), duration, dt, record_dt,
+  clik_method, sat_mode, divergence_threshold, dynamics_method.
+
+Every value is checked strictly, by name: its type (a bool is not a number, a string is not
+a number), its shape (a list where a scalar belongs is an error giving the expected shape),
+finiteness and range. The record a case keeps in memory is bounded (`MAX_RECORD_BYTES`).
+
+Result files are labelled (`uvms_jax.files.save_npz`; names and units from
+`uvms_jax.simulation.labels`) and written atomically. A folder holding results made with
+other options is not written into unless ``force`` (`SimJob.conflicts`).
 """
 
 from __future__ import annotations
@@ -22,7 +30,9 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import time
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +40,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import progress
 from .._config import (
+    PARAM_TABLES,
     load_toml,
     params_from_dict,
     params_to_dict,
@@ -38,48 +50,132 @@ from .._config import (
     pytree_to_dict,
     write_toml,
 )
-from ..control import (
-    CASE_NAMES,
-    CASES,
-    gains_from_dict,
-    gains_to_dict,
-    paper_gains,
-    validate_gains,
-)
-from ..files import atomic_savez as _atomic_savez
-from ..files import atomic_write as _atomic_write
-from ..files import json_default as _json_default
-from ..kinematics._clik import (
-    PAPER_Q0_GUESS,
-    PAPER_X_E0,
-    paper_clik_gains,
-    paper_trajectory,
-    solve_ik,
-)
+from .._params import _is_real_numbers, check_field_types
+from ..control import CASE_NAMES, CASES, gains_from_dict, gains_to_dict, paper_gains, validate_gains
+from ..files import LABELS_KEY, atomic_write, json_default, load_npz, save_npz
+from ..kinematics._clik import PAPER_Q0_GUESS, PAPER_X_E0, paper_clik_gains, paper_trajectory, solve_ik
+from ..runtime import PRECISIONS
+from .labels import flatten_record, record_labels
 from .metrics import EE_NAMES, compute_metrics, metrics_window
 from .rollout import make_rollout, state_names
-from .scenario import (
-    SimConfig,
-    paper_disturbance,
-    paper_scenario,
-    validate_config,
-    validate_scenario,
-)
+from .scenario import SimConfig, paper_disturbance, paper_scenario, validate_config, validate_scenario
 
-__all__ = ["SimJob", "load_job_config", "run_job", "tables_from_metrics"]
+__all__ = [
+    "MAX_RECORD_BYTES",
+    "SimJob",
+    "check_config_types",
+    "load_job_config",
+    "record_bytes",
+    "run_job",
+    "tables_from_metrics",
+    "tables_markdown",
+]
 
-_SIM_KEYS = {"cases", "duration", "dt", "record_dt", "clik_method", "sat_mode", "divergence_threshold", "dynamics_method"}
-_KNOWN = {"model", "vehicle", "arm", "fluid", "uncertainty", "gains", "clik", "trajectory", "disturbance", "initial", "simulation"} | {
+#: Largest record one case may hold in memory, bytes (2 GiB: about 20 000 s of simulated
+#: time at the default 0.05 s sampling of the paper's 10-DOF system).
+MAX_RECORD_BYTES = 2 * 1024**3
+#: Version of the case files' layout (labelled archives; older unlabelled ones are read too).
+CASE_FILE_FORMAT = 2
+
+# [simulation] key -> (kind, default)
+_SIM = {
+    "cases": ("cases", None),
+    "duration": ("positive", 50.0),
+    "dt": ("positive", SimConfig.dt),
+    "record_dt": ("positive", SimConfig.record_dt),
+    "clik_method": ("str", SimConfig.clik_method),
+    "sat_mode": ("str", SimConfig.sat_mode),
+    "divergence_threshold": ("positive", SimConfig.divergence_threshold),
+    "dynamics_method": ("str", SimConfig.dynamics_method),
+}
+_KNOWN = {*PARAM_TABLES, "gains", "clik", "trajectory", "disturbance", "initial", "simulation"} | {
     f"gains_case{c}" for c in CASES
 }
 
 
 def load_job_config(path) -> dict:
-    d = load_toml(path)
+    """Read a job's TOML file; unknown tables and tables that are not tables are errors."""
+    p = Path(path)
+    if not p.exists():
+        raise ValueError(f"--config {p}: no such file")
+    if p.is_dir():
+        raise ValueError(f"--config {p}: is a folder, not a TOML file")
+    try:
+        d = load_toml(p)
+    except OSError as e:
+        raise ValueError(f"--config {p}: cannot be read ({e.strerror or e})") from None
     unknown = set(d) - _KNOWN
     if unknown:
         raise ValueError(f"{path}: unknown table(s) {sorted(unknown)}; allowed: {sorted(_KNOWN)}")
+    for k, v in d.items():
+        if not isinstance(v, dict):
+            raise ValueError(f"{path}: [{k}] must be a table of keys, got {type(v).__name__} {v!r}")
     return d
+
+
+def check_config_types(cfg: SimConfig) -> SimConfig:
+    """Strict Python types of a `SimConfig`'s fields (``duration=True`` or ``smooth="yes"``
+    are errors naming the field): `uvms_jax._params.check_field_types` with ``config``."""
+    return check_field_types(cfg, "config")
+
+
+def _cases(value, where: str) -> tuple:
+    if isinstance(value, (str, bool, int)) or not isinstance(value, (list, tuple)):
+        raise ValueError(f"{where} = {value!r}: expected a list of case numbers from {CASES}")
+    for c in value:
+        if isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c not in CASES:
+            raise ValueError(f"{where}: {c!r} is not a case; allowed values are {CASES}")
+    if len(set(value)) != len(value) or not value:
+        raise ValueError(f"{where} = {list(value)}: give each case once, at least one")
+    return tuple(int(c) for c in value)
+
+
+def _sim_value(sim: dict, key: str):
+    kind, default = _SIM[key]
+    if key not in sim:
+        return default
+    v = sim[key]
+    if kind == "cases":
+        return _cases(v, "[simulation] cases")
+    if kind == "str":
+        if not isinstance(v, str):
+            raise ValueError(f"[simulation] {key} = {v!r}: expected a string")
+        return v
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ValueError(f"[simulation] {key} = {v!r}: expected a number in (0, inf)")
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"[simulation] {key} = {v!r}: allowed range is (0, inf)")
+    return float(v)
+
+
+def record_bytes(cfg: SimConfig, n_dof: int, itemsize: int = 8) -> int:
+    """An upper estimate of the bytes one rollout's record holds: per sample the pose
+    signals (4 x 6), the per-coordinate signals (about 20 N, controller states included)
+    and chi_hat (2 N x N) twice over (the record and its host copy)."""
+    per_sample = 2 * (26 + 20 * n_dof + 2 * n_dof * n_dof)
+    return int(cfg.n_records) * per_sample * itemsize
+
+
+def _check_record_size(cfg: SimConfig, n_dof: int, itemsize: int) -> None:
+    m = cfg.duration / cfg.record_dt
+    per = record_bytes(dataclasses.replace(cfg, duration=cfg.record_dt), n_dof, itemsize) / 2
+    limit_s = MAX_RECORD_BYTES / per * cfg.record_dt
+    if m + 1 > MAX_RECORD_BYTES / per:
+        raise ValueError(
+            f"config.duration = {cfg.duration:g} s: the record would hold {m + 1:.3g} samples "
+            f"({(m + 1) * per / 2**30:.3g} GiB, over the {MAX_RECORD_BYTES / 2**30:g} GiB limit); "
+            f"allowed range is (0, {limit_s:.6g}] s at record_dt = {cfg.record_dt:g} s"
+        )
+
+
+def _vector(init: dict, key: str, n: int):
+    v = init[key]
+    if not _is_real_numbers(v) or np.shape(v) != (n,):
+        raise ValueError(f"[initial] {key} = {v!r}: expected {n} numbers")
+    x = np.asarray(v, float)
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"[initial] {key} = {x.tolist()}: must be finite")
+    return x
 
 
 @dataclasses.dataclass
@@ -95,36 +191,42 @@ class SimJob:
     raw: dict  # the effective configuration, TOML-ready
 
     @classmethod
-    def from_args(cls, cases=(1, 2, 3, 4), duration=None, dt=None, precision="float64", config=None, clik=None, sat=None):
+    def from_args(cls, cases=None, duration=None, dt=None, precision="float64", config=None, clik=None, sat=None):
+        """Build and validate a job (nothing is compiled).
+
+        **Arguments:** `cases` (default: ``[simulation] cases`` of the file, else 1-4),
+        `duration`, `dt`, `clik` (clik_method), `sat` (sat_mode): override the file's
+        ``[simulation]`` values; `precision`: "float64" or "float32"; `config`: a TOML path.
+
+        **Raises:** ``ValueError`` naming the bad value and its allowed range or shape.
+        """
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision = {precision!r}: allowed values are {PRECISIONS}")
         d = load_job_config(config) if config is not None else {}
         sim = dict(d.get("simulation", {}))
-        bad = set(sim) - _SIM_KEYS
+        bad = set(sim) - set(_SIM)
         if bad:
-            raise ValueError(f"[simulation] unknown key(s) {sorted(bad)}; allowed: {sorted(_SIM_KEYS)}")
-        if "cases" in sim and cases is None:
-            cases = sim["cases"]
-        cases = tuple(int(c) for c in cases)
-        for c in cases:
-            if c not in CASES:
-                raise ValueError(f"cases: {c} is not a case; allowed values are {CASES}")
-        if len(set(cases)) != len(cases) or not cases:
-            raise ValueError(f"cases = {cases}: give each case once, at least one")
+            raise ValueError(f"[simulation] unknown key(s) {sorted(bad)}; allowed: {sorted(_SIM)}")
+        file_cases = _sim_value(sim, "cases")
+        if cases is None:
+            cases = file_cases if file_cases is not None else CASES
+        cases = _cases(list(cases), "cases")
         dtype = jnp.float64 if precision == "float64" else jnp.float32
         if precision == "float64" and not jax.config.jax_enable_x64:
             raise ValueError("precision float64 needs jax_enable_x64 (uvms_jax.runtime.enable_precision)")
-        params = params_from_dict(d, base=None)
+        params = params_from_dict({k: d[k] for k in PARAM_TABLES if k in d}, base=None)
         params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
-        base = dict(
-            duration=float(duration if duration is not None else sim.get("duration", 50.0)),
-            dt=float(dt if dt is not None else sim.get("dt", SimConfig.dt)),
-            record_dt=float(sim.get("record_dt", 0.05)),
-            clik_method=str(clik or sim.get("clik_method", "quaternion")),
-            sat_mode=str(sat or sim.get("sat_mode", "paper")),
-            divergence_threshold=float(sim.get("divergence_threshold", 1e6)),
-            dynamics_method=str(sim.get("dynamics_method", "auto")),
-        )
-        configs = {c: validate_config(SimConfig(case=c, **base)) for c in cases}
+        base = {k: _sim_value(sim, k) for k in _SIM if k != "cases"}
+        for k, v in (("duration", duration), ("dt", dt), ("clik_method", clik), ("sat_mode", sat)):
+            if v is not None:
+                base[k] = v
+        configs = {}
         n = params.n_dof
+        for c in cases:
+            cfg = check_config_types(SimConfig(case=c, **base))
+            configs[c] = validate_config(cfg)
+            _check_record_size(cfg, n, np.dtype(dtype).itemsize)
+        base = {k: getattr(configs[cases[0]], k) for k in base}
         g_all = gains_from_dict(d.get("gains", {}), n, base=paper_gains(n, dtype))
         gains = {}
         for c in cases:
@@ -133,27 +235,25 @@ class SimJob:
         clik_g = pytree_from_dict(paper_clik_gains(dtype), d.get("clik", {}), "clik")
         for name in ("k_p", "k_o"):
             v = np.asarray(getattr(clik_g, name))
-            if v.shape != (3,) or not np.all(np.isfinite(v)) or np.any(v <= 0):
-                raise ValueError(f"clik.{name} = {v.tolist()}: expected 3 values in (0, inf)")
-        if not (np.isfinite(clik_g.damping) and clik_g.damping >= 0):
-            raise ValueError(f"clik.damping = {float(clik_g.damping)}: allowed range is [0, inf)")
+            if np.any(v <= 0):
+                raise ValueError(f"[clik] {name} = {v.tolist()}: allowed range is (0, inf)")
+        if not clik_g.damping >= 0:
+            raise ValueError(f"[clik] damping = {float(clik_g.damping)}: allowed range is [0, inf)")
         sc = paper_scenario(params, dtype=dtype)
         traj = pytree_from_dict(paper_trajectory(dtype), d.get("trajectory", {}), "trajectory")
-        for f_ in dataclasses.fields(traj):
-            v = np.asarray(getattr(traj, f_.name))
-            if v.shape != (6,) or not np.all(np.isfinite(v)):
-                raise ValueError(f"trajectory.{f_.name}: expected 6 finite values, got {v.tolist()}")
         dist = pytree_from_dict(paper_disturbance(n, dtype), d.get("disturbance", {}), "disturbance")
         init = dict(d.get("initial", {}))
         bad = set(init) - {"x_E0", "q_guess", "zeta0"}
         if bad:
             raise ValueError(f"[initial] unknown key(s) {sorted(bad)}; allowed: ['q_guess', 'x_E0', 'zeta0']")
         if "zeta0" in init:
-            z0 = np.asarray(init["zeta0"], float)
-            if z0.shape != (n,):
-                raise ValueError(f"initial.zeta0: expected {n} values, got {z0.shape}")
+            if set(init) - {"zeta0"}:
+                raise ValueError("[initial]: give zeta0 or x_E0/q_guess, not both")
+            z0 = _vector(init, "zeta0", n)
         elif "x_E0" in init or "q_guess" in init:
-            z0 = solve_ik(params, init.get("x_E0", PAPER_X_E0), init.get("q_guess", PAPER_Q0_GUESS))
+            x_e0 = _vector(init, "x_E0", 6) if "x_E0" in init else PAPER_X_E0
+            q_g = _vector(init, "q_guess", params.n_joints) if "q_guess" in init else PAPER_Q0_GUESS
+            z0 = solve_ik(params, x_e0, q_g)
         else:
             z0 = np.asarray(sc.zeta0)
         z0 = jnp.asarray(z0, dtype)
@@ -177,6 +277,7 @@ class SimJob:
         return metrics_window(self.configs[self.cases[0]].duration)
 
     def write_config(self, path):
+        """Write the full effective configuration as TOML (atomically)."""
         write_toml(path, self.raw)
 
     def case_key(self, case) -> str:
@@ -189,6 +290,62 @@ class SimJob:
         blob["jax"] = jax.__version__
         return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
 
+    def job_key(self) -> str:
+        """A hash of the whole job (every case's key and the case list): the identity of
+        ``tables.json``, ``tables.md`` and ``timeseries.npz``."""
+        blob = {"cases": list(self.cases), "keys": [self.case_key(c) for c in self.cases]}
+        return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
+
+    def conflicts(self, out_dir) -> list:
+        """Files in `out_dir` that this job would replace though another job made them:
+        ``[(file name, reason)]`` (empty when the folder is new or holds this job's files)."""
+        out = Path(out_dir)
+        found = []
+        for case in self.cases:
+            path = out / f"timeseries_case{case}.npz"
+            if path.exists():
+                try:
+                    key, _ = _read_case_header(path)
+                except ValueError:
+                    found.append((path.name, "damaged"))
+                    continue
+                if key != self.case_key(case):
+                    found.append((path.name, "other options"))
+        doc = out / "tables.json"
+        if doc.exists():
+            try:
+                made = json.loads(doc.read_text()).get("job_key")
+            except (OSError, ValueError, AttributeError):
+                made = "damaged"
+            if made != self.job_key():
+                found.append((doc.name, "damaged" if made == "damaged" else "other options"))
+                for name in ("timeseries.npz", "tables.md"):
+                    if (out / name).exists():
+                        found.append((name, "other options"))
+        return found
+
+
+def _read_case_header(path: Path):
+    """(key, health) of a case file: the labelled format or the older unlabelled one."""
+    try:
+        with np.load(path) as z:
+            if LABELS_KEY in z.files:
+                meta = json.loads(str(z[LABELS_KEY])).get("meta", {})
+                return meta["key"], meta["health"]
+            return str(z["_key"]), json.loads(str(z["_health"]))
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
+        raise ValueError(f"{path}: damaged ({type(e).__name__}); rerun with --force to recompute it") from None
+
+
+def _read_case(path: Path) -> dict:
+    with np.load(path) as z:
+        labelled = LABELS_KEY in z.files
+    if labelled:
+        arrays, _ = load_npz(path)
+        return {k: v.data for k, v in arrays.items()}
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files if not k.startswith("_")}
+
 
 def tables_from_metrics(metrics, n_dof) -> dict:
     """Tables 5-7 of one case as plain floats (SI units)."""
@@ -198,68 +355,85 @@ def tables_from_metrics(metrics, n_dof) -> dict:
     return {"table5": t5, "table6": t6, "table7": t7}
 
 
-
-
-def _run_case(job: SimJob, case, log):
+def _run_case(job: SimJob, case, quiet):
     cfg = job.configs[case]
     fn = make_rollout(cfg)
-    t0 = time.perf_counter()
-    log(f"case {case} ({CASE_NAMES[case]}): compiling ...", end="", flush=True)
-    compiled = fn.lower(job.scenario, job.gains[case], job.clik).compile()
+    with progress.compiling(f"case {case}", quiet=quiet) as info:
+        compiled = fn.lower(job.scenario, job.gains[case], job.clik).compile()
     t1 = time.perf_counter()
-    log(f" {t1 - t0:.1f} s; simulating {cfg.duration:g} s at dt = {cfg.dt:g} s ...", end="", flush=True)
     res = jax.block_until_ready(compiled(job.scenario, job.gains[case], job.clik))
     t2 = time.perf_counter()
-    log(f" {t2 - t1:.2f} s")
-    rec = {k: np.asarray(v) for k, v in res.record._asdict().items()}
-    health = dict(diverged=bool(res.diverged), fail_time=float(res.fail_time), fail_index=int(res.fail_index))
-    return rec, health, dict(compile_s=t1 - t0, run_s=t2 - t1)
+    rec = flatten_record(res.record)
+    health = {"diverged": bool(res.diverged), "fail_time": float(res.fail_time), "fail_index": int(res.fail_index)}
+    return rec, health, {"compile_s": info["seconds"], "run_s": t2 - t1}
 
 
-def run_job(job: SimJob, out_dir, *, force=False, figures=True, log=print) -> dict:
-    """Run (or resume) a job; returns the tables, divergence reports and written files."""
+def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> dict:
+    """Run (or resume) a job; returns the tables, divergence reports and written files.
+
+    Progress (compiling, a bar over the cases with ETA) goes to standard error unless
+    `quiet`. Finished cases with the same options are reused unless `force`.
+
+    **Raises:** ``ValueError`` when `out_dir` holds results of another job and not
+    `force`; `uvms_jax.files.ResultWriteError` naming a result that could not be written.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    names = state_names(job.scenario.params.n_dof, job.scenario.params.dof_names)
+    if not force:
+        clash = job.conflicts(out)
+        if clash:
+            raise ValueError(conflict_message(out, clash))
+    params = job.scenario.params
+    names = state_names(params.n_dof, params.dof_names)
     records, tables, diverged, timing = {}, {"table5": {}, "table6": {}, "table7": {}}, {}, {}
     extra = {"settling_time": {}, "chattering": {}}
     window = job.window
-    for case in job.cases:
-        path = out / f"timeseries_case{case}.npz"
-        key = job.case_key(case)
-        rec = None
-        if path.exists() and not force:
-            with np.load(path) as z:
-                if str(z["_key"]) == key:
-                    rec = {k: z[k] for k in z.files if not k.startswith("_")}
-                    health = json.loads(str(z["_health"]))
-                    log(f"case {case} ({CASE_NAMES[case]}): reusing {path}")
-        if rec is None:
-            rec, health, timing[f"case{case}"] = _run_case(job, case, log)
-            _atomic_savez(path, _key=np.asarray(key), _health=np.asarray(json.dumps(health)), **rec)
-        records[case] = rec
-        if health["diverged"]:
-            diverged[f"case{case}"] = dict(
-                time=health["fail_time"], state=names[health["fail_index"]], threshold=job.configs[case].divergence_threshold
-            )
-            for t in tables:
-                tables[t][f"case{case}"] = None
-            continue
-        m = compute_metrics(rec, window=window)
-        tb = tables_from_metrics(m, job.scenario.params.n_dof)
-        for t in tables:
-            tables[t][f"case{case}"] = tb[t]
-        extra["settling_time"][f"case{case}"] = {
-            f"t_{k}": (float(v) if np.isfinite(v) else None) for k, v in zip(EE_NAMES, np.asarray(m.settling))
-        }  # None: never settles within +-0.01
-        extra["chattering"][f"case{case}"] = {f"TV_tau{j + 1}": float(v) for j, v in enumerate(np.asarray(m.chattering))}
+    bar = progress.bar(total=len(job.cases), desc="cases", unit="case", quiet=quiet)
+    try:
+        for case in job.cases:
+            path = out / f"timeseries_case{case}.npz"
+            key = job.case_key(case)
+            rec = None
+            if path.exists() and not force:
+                stored, health = _read_case_header(path)
+                if stored == key:
+                    rec = _read_case(path)
+                    progress.log(f"case {case} ({CASE_NAMES[case]}): reusing {path}", quiet=quiet)
+            if rec is None:
+                bar.set_postfix_str(f"case {case}")
+                rec, health, timing[f"case{case}"] = _run_case(job, case, quiet)
+                meta = {"key": key, "health": health, "case": case, "format": CASE_FILE_FORMAT,
+                        "window": list(window), "dof_names": list(params.dof_names)}
+                save_npz(path, rec, record_labels(rec, params), meta=meta)
+            bar.update(1)
+            records[case] = rec
+            if health["diverged"]:
+                diverged[f"case{case}"] = {
+                    "time": health["fail_time"],
+                    "state": names[health["fail_index"]],
+                    "threshold": job.configs[case].divergence_threshold,
+                }
+                for table in tables.values():
+                    table[f"case{case}"] = None
+                continue
+            m = compute_metrics(rec, window=window)
+            tb = tables_from_metrics(m, params.n_dof)
+            for t, table in tables.items():
+                table[f"case{case}"] = tb[t]
+            extra["settling_time"][f"case{case}"] = {
+                f"t_{k}": (float(v) if np.isfinite(v) else None) for k, v in zip(EE_NAMES, np.asarray(m.settling))
+            }  # None: never settles within +-0.01
+            extra["chattering"][f"case{case}"] = {f"TV_tau{j + 1}": float(v) for j, v in enumerate(np.asarray(m.chattering))}
+    finally:
+        bar.close()
     from .paper_values import PAPER_TABLES
 
+    record_dt = job.configs[job.cases[0]].record_dt
     doc = dict(
         tables,
         units="SI (m, rad, N, N m, m/s^2, rad/s^2)",
         window=list(window),
-        window_rule=f"RMS over ({window[0]:g}, {window[1]:g}] s, samples every {job.configs[job.cases[0]].record_dt:g} s (Eq. 54)",
+        window_rule=f"RMS over ({window[0]:g}, {window[1]:g}] s, samples every {record_dt:g} s (Eq. 54)",
         tau_frame="body-frame input tau = J^-T tau_zeta",
         settling_time=extra["settling_time"],
         chattering=extra["chattering"],
@@ -267,20 +441,31 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, log=print) -> di
         paper=PAPER_TABLES,
         timing=timing,
         config=job.raw,
-        dof_names=list(job.scenario.params.dof_names),
+        precision=job.precision,
+        dof_names=list(params.dof_names),
+        job_key=job.job_key(),
     )
-    _atomic_write(out / "tables.json", json.dumps(doc, indent=1, allow_nan=False, default=_json_default))
-    _atomic_savez(out / "timeseries.npz", **{f"case{c}/{k}": v for c, r in records.items() for k, v in r.items()})
-    _atomic_write(out / "tables.md", tables_markdown(tables, PAPER_TABLES, job.cases, window))
+    atomic_write(out / "tables.json", json.dumps(doc, indent=1, allow_nan=False, default=json_default))
+    flat = {f"case{c}/{k}": v for c, r in records.items() for k, v in r.items()}
+    save_npz(out / "timeseries.npz", flat, record_labels(flat, params),
+             meta={"cases": list(records), "window": list(window), "config": job.raw, "job_key": job.job_key()})
+    atomic_write(out / "tables.md", tables_markdown(tables, PAPER_TABLES, job.cases, window))
     figs = []
     if figures:
         from ..plotting import plot_all
 
-        log("writing figures ...", end="", flush=True)
-        figs = plot_all(records, out, dof_names=job.scenario.params.dof_names, window=window)
-        log(f" {len(figs)} PNG files")
-    return dict(tables=tables, diverged=diverged, figures=figs, records=records, doc=doc)
+        progress.log("writing figures ...", quiet=quiet)
+        figs = plot_all(records, out, dof_names=params.dof_names, window=window)
+    return {"tables": tables, "diverged": diverged, "figures": figs, "records": records, "doc": doc, "window": window}
 
+
+def conflict_message(out: Path, clash: list) -> str:
+    """One line saying which files of `out` another job made and how to proceed."""
+    files = ", ".join(f"{name} ({why})" for name, why in clash)
+    return (
+        f"--out {out} holds results this run would replace: {files}; "
+        "pass --force to replace them or choose another --out"
+    )
 
 
 def tables_markdown(tables, paper, cases, window) -> str:

@@ -1,0 +1,128 @@
+"""Reading the results of ``uvms-sim``, ``uvms-sweep`` and ``uvms-tune`` with their labels.
+
+`load_results(folder)` reads every labelled NPZ archive (`uvms_jax.files.save_npz`), every
+CSV whose header names carry units (``name [unit]``) and every JSON document of a result
+folder, and returns them with names, units and the run's configuration:
+
+    res = uvms_jax.load_results("uvms_out")
+    z = res.arrays["timeseries_case4"]["zeta"]     # a Labelled: data, dims, coords, units
+    z.coords[1], z.units                            # ("x", ..., "q6"), ["m", ..., "rad"]
+    res.config["simulation"]["duration"]
+    import pandas as pd; pd.DataFrame(res.tables["per_scenario"].columns)
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from .files import LABELS_KEY, Labelled, load_npz
+
+__all__ = ["Labelled", "Results", "Table", "column_name", "load_results", "split_column"]
+
+_UNIT_RE = re.compile(r"^(?P<name>.*?)\s*\[(?P<unit>[^\[\]]*)\]\s*$")
+
+
+def column_name(name: str, unit) -> str:
+    """``"name [unit]"`` (just `name` when `unit` is None): the column naming of every CSV
+    and data frame of this package."""
+    return name if unit is None else f"{name} [{unit}]"
+
+
+def split_column(header: str) -> tuple:
+    """Split ``"name [unit]"`` into ``(name, unit)``; ``(header, None)`` without a unit."""
+    m = _UNIT_RE.match(header.strip())
+    return (m["name"], m["unit"]) if m else (header.strip(), None)
+
+
+class Table(NamedTuple):
+    """A CSV table: `columns` maps the full header (``"E_x [m]"``) to a 1-D array (floats
+    where every entry parses, strings otherwise); `names` and `units` map it to its parts."""
+
+    columns: dict
+    names: dict
+    units: dict
+
+
+class Results(NamedTuple):
+    """What `load_results` found in a folder.
+
+    - `arrays`: file stem -> {array name -> `uvms_jax.files.Labelled`}.
+    - `meta`: file stem -> the metadata stored in that archive.
+    - `tables`: CSV stem -> `Table`.
+    - `documents`: JSON stem -> the parsed document (``tables.json``, ``sweep_config.json``, ...).
+    - `config`: the run's configuration (the ``config`` entry of a document or archive), or {}.
+    - `unlabelled`: NPZ files without labels (not read).
+    """
+
+    arrays: dict
+    meta: dict
+    tables: dict
+    documents: dict
+    config: dict
+    unlabelled: list
+
+
+def _read_csv(path: Path) -> Table:
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return Table({}, {}, {})
+    header, body = rows[0], rows[1:]
+    columns, names, units = {}, {}, {}
+    for j, h in enumerate(header):
+        vals = [r[j] if j < len(r) else "" for r in body]
+        try:
+            arr: Any = np.asarray([float(v) if v != "" else np.nan for v in vals])
+        except ValueError:
+            arr = np.asarray(vals)
+        columns[h] = arr
+        names[h], units[h] = split_column(h)
+    return Table(columns, names, units)
+
+
+def load_results(folder) -> Results:
+    """Load a result folder of any of the three commands.
+
+    **Arguments:** `folder`: the command's ``--out`` folder.
+
+    **Returns:** `Results` (labelled arrays, CSV tables with units, JSON documents, the
+    configuration).
+
+    **Raises:** ``ValueError`` when `folder` is not a folder or holds no result.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ValueError(f"load_results: {folder} is not a folder")
+    arrays, meta, tables, docs, unlabelled = {}, {}, {}, {}, []
+    config: dict = {}
+    for path in sorted(folder.glob("*.npz")):
+        if ".tmp" in path.name:
+            continue
+        with np.load(path) as z:
+            labelled = LABELS_KEY in z.files
+        if not labelled:
+            unlabelled.append(path.name)
+            continue
+        arrays[path.stem], meta[path.stem] = load_npz(path)
+        if not config and isinstance(meta[path.stem].get("config"), dict):
+            config = meta[path.stem]["config"]
+    for path in sorted(folder.glob("*.csv")):
+        tables[path.stem] = _read_csv(path)
+    for path in sorted(folder.glob("*.json")):
+        try:
+            docs[path.stem] = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise ValueError(f"load_results: {path} is damaged ({e}); rerun the command with --force") from None
+        d = docs[path.stem]
+        if isinstance(d, dict) and isinstance(d.get("config"), dict):
+            config = d["config"]
+    if not (arrays or tables or docs):
+        raise ValueError(f"load_results: {folder} holds no labelled result (NPZ, CSV or JSON)")
+    return Results(arrays, meta, tables, docs, config, unlabelled)
+
