@@ -16,9 +16,13 @@ from ._params import (
     UncertaintyParams,
     UVMSParams,
     VehicleParams,
+    check_field_types,
+    check_state,
     paper_params,
+    tree_replace,
     validate_params,
 )
+from .results import load_results
 from .runtime import enable_precision
 from .control import (
     CASE_NAMES,
@@ -74,5 +78,7 @@ from .simulation import (
     paper_scenario,
     rollout,
 )
+from .simulation.labels import flatten_record, record_columns, record_labels
+from .simulation.metrics import metrics_window, safe_sqrt
 
 __version__ = "0.1.0"

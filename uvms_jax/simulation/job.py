@@ -239,22 +239,22 @@ class SimJob:
                 raise ValueError(f"[clik] {name} = {v.tolist()}: allowed range is (0, inf)")
         if not clik_g.damping >= 0:
             raise ValueError(f"[clik] damping = {float(clik_g.damping)}: allowed range is [0, inf)")
-        sc = paper_scenario(params, dtype=dtype)
         traj = pytree_from_dict(paper_trajectory(dtype), d.get("trajectory", {}), "trajectory")
         dist = pytree_from_dict(paper_disturbance(n, dtype), d.get("disturbance", {}), "disturbance")
         init = dict(d.get("initial", {}))
         bad = set(init) - {"x_E0", "q_guess", "zeta0"}
         if bad:
             raise ValueError(f"[initial] unknown key(s) {sorted(bad)}; allowed: ['q_guess', 'x_E0', 'zeta0']")
-        if "zeta0" in init:
-            if set(init) - {"zeta0"}:
-                raise ValueError("[initial]: give zeta0 or x_E0/q_guess, not both")
-            z0 = _vector(init, "zeta0", n)
-        elif "x_E0" in init or "q_guess" in init:
-            x_e0 = _vector(init, "x_E0", 6) if "x_E0" in init else PAPER_X_E0
-            q_g = _vector(init, "q_guess", params.n_joints) if "q_guess" in init else PAPER_Q0_GUESS
-            z0 = solve_ik(params, x_e0, q_g)
-        else:
+        if "zeta0" in init and set(init) - {"zeta0"}:
+            raise ValueError("[initial]: give zeta0 or x_E0/q_guess, not both")
+        z0 = _vector(init, "zeta0", n) if "zeta0" in init else None
+        x_e0 = _vector(init, "x_E0", 6) if "x_E0" in init else None
+        q_g = _vector(init, "q_guess", params.n_joints) if "q_guess" in init else None
+        # Everything above is checked; the inverse kinematics below is the first heavy step.
+        sc = paper_scenario(params, dtype=dtype)
+        if z0 is None and (x_e0 is not None or q_g is not None):
+            z0 = solve_ik(params, PAPER_X_E0 if x_e0 is None else x_e0, PAPER_Q0_GUESS if q_g is None else q_g)
+        elif z0 is None:
             z0 = np.asarray(sc.zeta0)
         z0 = jnp.asarray(z0, dtype)
         sc = sc.replace(trajectory=traj, disturbance=dist, zeta0=z0, zeta_r0=z0)
