@@ -14,7 +14,8 @@ selects its row of `FIELD_KINDS`, which gives its axes and its unit:
 
 `record_columns` turns a record into a dict of named 1-D arrays that ``pandas.DataFrame``
 takes directly. Column names: ``"<field>.<coordinate> [<unit>]"``, e.g. ``"zeta.x [m]"``,
-``"e_E.psi [rad]"``, ``"t [s]"``, ``"controller.chi_hat.3.2 [mixed]"`` (the same
+``"e_E.psi [rad]"``, ``"t [s]"``, ``"controller.chi_hat.int_x.q2 [mixed]"`` (rows of
+chi_hat: the entries of phi = [s; int sig(s)^alpha4]; the same
 ``name [unit]`` convention as the CSV headers of the commands; `uvms_jax.results.split_column`
 splits a name from its unit).
 """
@@ -40,8 +41,9 @@ UNITS = {
 }
 
 #: field name -> (axes after the time axis, kind or fixed unit, description).
-#: Axes: "dof" (N generalised coordinates), "ee" (6 pose components), "dof2" (2N) and
-#: "dof" (N) for chi_hat; () for a scalar per sample.
+#: Axes: "dof" (N generalised coordinates, named by ``params.dof_names``), "ee" (6 pose
+#: components), "dof2" (the 2N entries of phi = [s; int sig(s)^alpha4], named
+#: ``x ... q6, int_x ... int_q6``); () for a scalar per sample.
 FIELD_KINDS = {
     "t": ((), "s", "sample time"),
     "x_d": (("ee",), "position", "desired end-effector pose [p, phi, theta, psi] (Eq. 42)"),
@@ -114,7 +116,12 @@ def _label(name: str, shape: tuple, dof_names: tuple) -> dict:
     dims = [f"batch{i}" if lead > 1 else "batch" for i in range(lead)] + ["t", *axes]
     coords = [None] * (lead + 1)
     for ax in axes:
-        coords.append(list(dof_names) if ax == "dof" else list(EE_NAMES) if ax == "ee" else None)
+        if ax == "dof":
+            coords.append(list(dof_names))
+        elif ax == "ee":
+            coords.append(list(EE_NAMES))
+        else:  # the rows of phi = [s; int sig(s)^alpha4] (Eqs. 35-36)
+            coords.append([*dof_names, *(f"int_{d}" for d in dof_names)])
     if unit in UNITS:
         names = dof_names if axes == ("dof",) else EE_NAMES
         units = coordinate_units(unit, names)

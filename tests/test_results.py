@@ -1,0 +1,240 @@
+"""The files of ``uvms-sim``: labelled arrays read back by `uvms_jax.load_results` with
+names, units and shapes; tables.json against an independent computation; resuming, --force,
+a failed write, the older unlabelled case files, --write-config and --precision float32."""
+
+import contextlib
+import io
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import uvms_jax as uv
+from uvms_jax.files import load_npz
+
+ARGS = ["--cases", "4", "--duration", "1", "--dt", "0.01", "--no-figures", "--no-cache"]
+DOF = ("x", "y", "z", "psi", "q1", "q2", "q3", "q4", "q5", "q6")
+LIN = ["m", "m", "m", "rad", "rad", "rad", "rad", "rad", "rad", "rad"]
+
+
+def _main(argv):
+    from uvms_jax.cli.sim import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(argv)
+    return rc, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sim") / "o"
+    rc, stdout, stderr = _main([*ARGS, "--out", str(out)])
+    assert rc == 0, stderr
+    return out, stdout, stderr
+
+
+class Forbidden(Exception):
+    pass
+
+
+@pytest.fixture
+def no_rollout(monkeypatch):
+    import uvms_jax.simulation.job as job_mod
+
+    def forbidden(*a, **k):
+        raise Forbidden("the rollout was built")
+
+    monkeypatch.setattr(job_mod, "make_rollout", forbidden)
+
+
+def test_streams(run):
+    _, stdout, stderr = run
+    assert "compiling" not in stdout and "cases" not in stdout.split("Table 5")[0]
+    assert stdout.strip().splitlines()[-1].startswith("wrote ")
+    assert "Table 5: RMS end-effector errors over (0.2, 1] s" in stdout
+    assert "compiling case 4 ..." in stderr and "1/1" in stderr
+
+
+def test_load_results_names_units_shapes(run):
+    out, _, _ = run
+    res = uv.load_results(out)
+    case = res.arrays["timeseries_case4"]
+    T = 21
+    expect = {
+        "t": (("t",), "s", (T,)),
+        "x_d": (("t", "ee"), ["m", "m", "m", "rad", "rad", "rad"], (T, 6)),
+        "x_E": (("t", "ee"), ["m", "m", "m", "rad", "rad", "rad"], (T, 6)),
+        "e_E": (("t", "ee"), ["m", "m", "m", "rad", "rad", "rad"], (T, 6)),
+        "clik_error": (("t", "ee"), ["m", "m", "m", "rad", "rad", "rad"], (T, 6)),
+        "zeta": (("t", "dof"), LIN, (T, 10)),
+        "zeta_r": (("t", "dof"), LIN, (T, 10)),
+        "zeta_dot": (("t", "dof"), [u + "/s" for u in LIN], (T, 10)),
+        "zeta_r_dot": (("t", "dof"), [u + "/s" for u in LIN], (T, 10)),
+        "zeta_r_ddot": (("t", "dof"), [u + "/s^2" for u in LIN], (T, 10)),
+        "tau_zeta": (("t", "dof"), ["N", "N", "N"] + ["N m"] * 7, (T, 10)),
+        "tau": (("t", "dof"), ["N", "N", "N"] + ["N m"] * 7, (T, 10)),
+        "d": (("t", "dof"), [u + "/s^2" for u in LIN], (T, 10)),
+        "d_hat": (("t", "dof"), [u + "/s^2" for u in LIN], (T, 10)),
+        "s": (("t", "dof"), [u + "/s" for u in LIN], (T, 10)),
+        "z2": (("t", "dof"), [u + "/s" for u in LIN], (T, 10)),
+        "delta_hat": (("t",), "m/s^2, rad/s^2", (T,)),
+        "chi_hat": (("t", "dof2", "dof"), "mixed", (T, 20, 10)),
+        "sigma_min": (("t",), "mixed", (T,)),
+    }
+    # the record's fields, flat or in the aux / controller sub-records
+    short = {k.rsplit(".", 1)[-1]: k for k in case}
+    assert set(expect) <= set(short), sorted(set(expect) - set(short))
+    for name, (dims, units, shape) in expect.items():
+        a = case[short[name]]
+        assert a.dims == dims, name
+        assert a.units == units, name
+        assert a.data.shape == shape, name
+        assert a.data.dtype == np.float64 and np.all(np.isfinite(a.data)), name
+        for ax, coords in zip(dims, a.coords):
+            if ax == "dof":
+                assert tuple(coords) == DOF
+            elif ax == "ee":
+                assert tuple(coords) == ("x", "y", "z", "phi", "theta", "psi")
+            elif ax == "dof2":
+                assert tuple(coords) == DOF + tuple(f"int_{d}" for d in DOF)
+            else:
+                assert coords is None
+    np.testing.assert_allclose(case["t"].data, np.arange(T) * 0.05, atol=1e-12)
+    # the combined archive holds the same arrays under caseK/, with the same labels
+    combined = res.arrays["timeseries"]
+    for k, a in case.items():
+        b = combined[f"case4/{k}"]
+        np.testing.assert_array_equal(a.data, b.data)
+        assert (a.dims, a.units) == (b.dims, b.units)
+    assert res.meta["timeseries_case4"]["health"]["diverged"] is False
+    assert res.config["simulation"]["duration"] == 1.0 and res.config["simulation"]["cases"] == [4]
+    assert res.documents["tables"]["window"] == [0.2, 1.0]
+    assert res.unlabelled == []
+
+
+def test_tables_json_against_numpy(run):
+    out, _, _ = run
+    doc = json.loads((out / "tables.json").read_text())
+    arrays, _ = load_npz(out / "timeseries_case4.npz")
+    get = {k.rsplit(".", 1)[-1]: v.data for k, v in arrays.items()}
+    t = get["t"]
+    m = (t > 0.2 + 1e-9) & (t <= 1.0 + 1e-9)
+    assert m.sum() == 16
+    rms = lambda x: np.sqrt(np.mean(x[m] ** 2, axis=0))
+    for name, v in zip(("x", "y", "z", "phi", "theta", "psi"), rms(get["e_E"])):
+        assert doc["table5"]["case4"][f"E_{name}"] == pytest.approx(v, rel=1e-12)
+    for j, v in enumerate(rms(get["tau"])):
+        assert doc["table6"]["case4"][f"E_tau{j + 1}"] == pytest.approx(v, rel=1e-12)
+    for j, v in enumerate(rms(get["d"] - get["d_hat"])):
+        assert doc["table7"]["case4"][f"E_d{j + 1}"] == pytest.approx(v, rel=1e-12)
+    assert doc["window"] == [0.2, 1.0] and "(0.2, 1] s" in doc["window_rule"]
+    assert doc["precision"] == "float64" and doc["dof_names"] == list(DOF)
+    assert doc["diverged"] == {} and set(doc["paper"]) == {"table5", "table6", "table7"}
+    assert doc["config"]["simulation"]["dt"] == 0.01 and len(doc["job_key"]) == 16
+    assert "RMS over (0.2, 1] s" in (out / "tables.md").read_text()
+
+
+def test_record_columns(run):
+    out, _, _ = run
+    arrays, _ = load_npz(out / "timeseries_case4.npz")
+    flat = {k: v.data for k, v in arrays.items()}
+    cols = uv.record_columns(flat, uv.paper_params())
+    lengths = {v.shape for v in cols.values()}
+    assert lengths == {(21,)}
+    short = {k.rsplit(".", 1)[-1]: k for k in flat}
+    z = flat[short["zeta"]]
+    assert np.array_equal(cols[f"{short['zeta']}.x [m]"], z[:, 0])
+    assert np.array_equal(cols[f"{short['zeta']}.q6 [rad]"], z[:, 9])
+    assert np.array_equal(cols[f"{short['tau']}.q1 [N m]"], flat[short["tau"]][:, 4])
+    assert np.array_equal(cols["t [s]"], flat["t"])
+    assert np.array_equal(cols[f"{short['chi_hat']}.psi.q3 [mixed]"], flat[short["chi_hat"]][:, 3, 6])
+    assert np.array_equal(cols[f"{short['chi_hat']}.int_x.y [mixed]"], flat[short["chi_hat"]][:, 10, 1])
+    # one column per scalar entry
+    assert len(cols) == sum(int(np.prod(v.shape[1:])) for v in flat.values())
+    from uvms_jax.results import split_column
+
+    assert split_column("zeta.x [m]") == ("zeta.x", "m") and split_column("E_x") == ("E_x", None)
+
+
+def test_resume_reuses_and_force_recomputes(run, no_rollout):
+    out, _, _ = run
+    case = out / "timeseries_case4.npz"
+    stamp = case.stat().st_mtime_ns
+    rc, stdout, stderr = _main([*ARGS, "--out", str(out)])
+    assert rc == 0 and "reusing" in stderr and "compiling" not in stderr
+    assert case.stat().st_mtime_ns == stamp
+    with pytest.raises(Forbidden):
+        _main([*ARGS, "--out", str(out), "--force"])
+    assert case.stat().st_mtime_ns == stamp
+
+
+def test_legacy_case_file_resumes(run, no_rollout, tmp_path):
+    out, _, _ = run
+    arrays, meta = load_npz(out / "timeseries_case4.npz")
+    legacy = tmp_path / "legacy"
+    legacy.mkdir()
+    np.savez(legacy / "timeseries_case4.npz", _key=np.asarray(meta["key"]), _health=np.asarray(json.dumps(meta["health"])),
+             **{k.rsplit(".", 1)[-1]: v.data for k, v in arrays.items()})
+    rc, _, stderr = _main([*ARGS, "--out", str(legacy), "--quiet"])
+    assert rc == 0, stderr
+    a = json.loads((legacy / "tables.json").read_text())
+    b = json.loads((out / "tables.json").read_text())
+    assert a["table5"] == b["table5"] and a["table7"] == b["table7"]
+
+
+def test_failed_write_names_result_and_leaves_nothing(run, no_rollout, monkeypatch):
+    out, _, _ = run
+    import uvms_jax.files as files
+
+    before = (out / "tables.json").read_bytes()
+    real = os.replace
+
+    def full_disk(src, dst):
+        if str(dst).endswith("tables.json"):
+            raise OSError(28, "No space left on device")
+        return real(src, dst)
+
+    monkeypatch.setattr(files.os, "replace", full_disk)
+    rc, stdout, stderr = _main([*ARGS, "--out", str(out)])
+    assert rc == 2 and stdout == ""
+    line = stderr.strip().splitlines()[-1]
+    assert line == f"uvms-sim: error: {out / 'tables.json'}: not written (No space left on device)"
+    assert (out / "tables.json").read_bytes() == before
+    assert not list(out.glob("*.tmp*"))
+
+
+def test_write_config_round_trip(run, tmp_path):
+    from uvms_jax.simulation.job import SimJob
+
+    full = tmp_path / "full.toml"
+    rc, stdout, _ = _main(["--cases", "4", "--duration", "1", "--dt", "0.01", "--write-config", str(full), "--no-cache"])
+    assert rc == 0 and stdout.strip() == f"wrote {full}"
+    d = uv.load_toml(full)
+    assert {"model", "vehicle", "arm", "fluid", "uncertainty", "gains", "clik", "trajectory", "disturbance",
+            "initial", "simulation"} <= set(d)
+    job = SimJob.from_args(config=full)
+    out, _, _ = run
+    # the written file reproduces the run's job exactly (same identity as its tables.json)
+    assert job.job_key() == json.loads((out / "tables.json").read_text())["job_key"]
+
+
+def test_precision_float32(run, tmp_path):
+    out32 = tmp_path / "o32"
+    env = dict(os.environ, PYTHONPATH=os.getcwd())
+    p = subprocess.run([sys.executable, "-m", "uvms_jax.cli.sim", *ARGS, "--precision", "float32", "--quiet",
+                        "--out", str(out32)], capture_output=True, text=True, env=env, timeout=600)
+    assert p.returncode == 0, p.stderr
+    assert p.stderr == ""
+    arrays, _ = load_npz(out32 / "timeseries_case4.npz")
+    assert all(a.data.dtype == np.float32 for a in arrays.values())
+    d32 = json.loads((out32 / "tables.json").read_text())
+    out, _, _ = run
+    d64 = json.loads((out / "tables.json").read_text())
+    assert d32["precision"] == "float32"
+    for table in ("table5", "table6"):
+        for k, v in d64[table]["case4"].items():
+            assert d32[table]["case4"][k] == pytest.approx(v, rel=2e-3, abs=1e-6), (table, k)
