@@ -73,3 +73,75 @@ def test_toml_errors(tmp_path):
     bad.write_text("[vehicle\nmass = 1")
     with pytest.raises(ValueError, match="not valid TOML"):
         load_toml(bad)
+
+
+def _random_params(seed):
+    """Every field of `UVMSParams` drawn at random inside its allowed range."""
+    import dataclasses
+
+    from uvms_jax._params import _RANGES, VEHICLE_DOF_NAMES
+
+    rng = np.random.default_rng(seed)
+    dofs = tuple(d for d in VEHICLE_DOF_NAMES if rng.random() < 0.6) or ("z",)
+    n = int(rng.integers(2, 8))
+    p = paper_params(vehicle_dofs=dofs, fluid=bool(rng.integers(2)), n_quad=int(rng.integers(1, 33)))
+    groups = {}
+    for group in ("vehicle", "arm", "fluid_params", "uncertainty"):
+        sub = getattr(p, group)
+        kw = {}
+        for f in dataclasses.fields(sub):
+            if f.name == "n_joints":
+                continue
+            shape = np.shape(getattr(sub, f.name))
+            if group == "arm" and f.name in ("alpha", "a", "d", "theta_offset", "link_radius"):
+                shape = (n,)
+            lo, hi, _, _ = _RANGES.get((group, f.name), (-2.0, 2.0, True, ""))
+            lo, hi = max(lo, -50.0), min(hi, 50.0)
+            x = rng.uniform(lo, hi, size=shape)
+            if lo == 0.0:
+                x = x + 1e-3  # strictly inside (0, ...)
+            if group == "arm" and f.name == "d":
+                x = np.where(np.abs(x) < 1e-2, 0.1, x)  # every link has a length
+            kw[f.name] = jnp.asarray(x)
+        if group == "arm":
+            kw["n_joints"] = n
+        groups[group] = sub.replace(**kw)
+    return validate_params(p.replace(**groups))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_toml_round_trip_every_field_random(tmp_path, seed):
+    p = _random_params(seed)
+    path = tmp_path / "p.toml"
+    write_toml(path, params_to_dict(p))
+    q = params_from_dict(load_toml(path))
+    assert (q.vehicle_dofs, q.fluid, q.n_quad, q.n_joints) == (p.vehicle_dofs, p.fluid, p.n_quad, p.n_joints)
+    pl, pt = jax.tree_util.tree_flatten_with_path(p)
+    ql, qt = jax.tree_util.tree_flatten_with_path(q)
+    assert pt == qt
+    for (path_p, a), (_, b) in zip(pl, ql):
+        # bit for bit: every float is written with repr and read back exactly
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=jax.tree_util.keystr(path_p))
+    # and the file changes when any one field changes (nothing is dropped on the way)
+    d = params_to_dict(p)
+    d["fluid"]["gravity"] = float(d["fluid"]["gravity"]) + 0.5
+    assert float(params_from_dict(d).fluid_params.gravity) == float(p.fluid_params.gravity) + 0.5
+
+
+def test_write_toml_is_atomic(tmp_path, monkeypatch):
+    import os
+
+    import uvms_jax.files as files
+    from uvms_jax.files import ResultWriteError
+
+    path = tmp_path / "p.toml"
+    path.write_text("earlier = 1\n")
+
+    def fail(src, dst):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(files.os, "replace", fail)
+    with pytest.raises(ResultWriteError, match=r"p\.toml: not written \(No space left on device\)"):
+        write_toml(path, params_to_dict(paper_params()))
+    assert path.read_text() == "earlier = 1\n"
+    assert sorted(os.listdir(tmp_path)) == ["p.toml"]
