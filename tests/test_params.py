@@ -131,7 +131,7 @@ def test_toml_round_trip_every_field_random(tmp_path, seed):
 def test_write_toml_is_atomic(tmp_path, monkeypatch):
     import os
 
-    import uvms_jax.files as files
+    from uvms_jax import files
     from uvms_jax.files import ResultWriteError
 
     path = tmp_path / "p.toml"

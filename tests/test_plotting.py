@@ -91,7 +91,7 @@ def test_wrong_width_is_reported(tmp_path):
 
 def test_import_uvms_jax_does_not_import_matplotlib():
     code = "import sys, uvms_jax; print(any(m == 'matplotlib' or m.startswith('matplotlib.') for m in sys.modules))"
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    res = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "False"
 

@@ -164,7 +164,7 @@ def test_resume_reuses_and_force_recomputes(run, no_rollout):
     out, _, _ = run
     case = out / "timeseries_case4.npz"
     stamp = case.stat().st_mtime_ns
-    rc, stdout, stderr = _main([*ARGS, "--out", str(out)])
+    rc, _stdout, stderr = _main([*ARGS, "--out", str(out)])
     assert rc == 0 and "reusing" in stderr and "compiling" not in stderr
     assert case.stat().st_mtime_ns == stamp
     with pytest.raises(Forbidden):
@@ -188,7 +188,7 @@ def test_legacy_case_file_resumes(run, no_rollout, tmp_path):
 
 def test_failed_write_names_result_and_leaves_nothing(run, no_rollout, monkeypatch):
     out, _, _ = run
-    import uvms_jax.files as files
+    from uvms_jax import files
 
     before = (out / "tables.json").read_bytes()
     real = os.replace
@@ -226,7 +226,7 @@ def test_precision_float32(run, tmp_path):
     out32 = tmp_path / "o32"
     env = dict(os.environ, PYTHONPATH=os.getcwd())
     p = subprocess.run([sys.executable, "-m", "uvms_jax.cli.sim", *ARGS, "--precision", "float32", "--quiet",
-                        "--out", str(out32)], capture_output=True, text=True, env=env, timeout=600)
+                        "--out", str(out32)], capture_output=True, text=True, env=env, timeout=600, check=False)
     assert p.returncode == 0, p.stderr
     assert p.stderr == ""
     arrays, _ = load_npz(out32 / "timeseries_case4.npz")

@@ -1,6 +1,9 @@
 """Bad inputs to the library and to ``uvms-sim``: each a one-line error naming the field and
 its allowed range, exit status 2, before anything is compiled; nothing earlier replaced."""
 
+import dataclasses
+import hashlib
+import json
 import math
 import re
 
@@ -8,7 +11,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
+import uvms_jax as uv
+from uvms_jax._config import params_from_dict
+from uvms_jax._params import (
+    check_field_types,
+    check_state,
+    paper_params,
+    tree_replace,
+    validate_params,
+)
+from uvms_jax.control import gains_from_dict, paper_gains, validate_gains
+from uvms_jax.simulation import SimConfig
+from uvms_jax.simulation.job import check_config_types
 from uvms_jax.simulation.metrics import (
     EE_NAMES,
     check_window,
@@ -121,29 +138,16 @@ def test_rms_window_is_eq54():
 
 # ---------------------------------------------------------------- library: types and shapes
 
-import dataclasses  # noqa: E402
-import hashlib  # noqa: E402
-import json  # noqa: E402
-
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-
-import uvms_jax as uv  # noqa: E402
-from uvms_jax._config import params_from_dict  # noqa: E402
-from uvms_jax._params import check_field_types, check_state, paper_params, tree_replace, validate_params  # noqa: E402
-from uvms_jax.control import gains_from_dict, paper_gains, validate_gains  # noqa: E402
-from uvms_jax.simulation import SimConfig  # noqa: E402
-from uvms_jax.simulation.job import SimJob, check_config_types  # noqa: E402
 
 
 @pytest.mark.parametrize(
     "kw, match",
     [
-        (dict(duration=True), r"config\.duration = True: expected a number, got bool"),
-        (dict(smooth="yes"), r"config\.smooth = 'yes': expected true or false"),
-        (dict(case=4.0), r"config\.case = 4\.0: expected an integer"),
-        (dict(clik_method=1), r"config\.clik_method = 1: expected a string"),
-        (dict(checkpoint=1), r"config\.checkpoint = 1: expected true or false"),
+        ({"duration": True}, r"config\.duration = True: expected a number, got bool"),
+        ({"smooth": "yes"}, r"config\.smooth = 'yes': expected true or false"),
+        ({"case": 4.0}, r"config\.case = 4\.0: expected an integer"),
+        ({"clik_method": 1}, r"config\.clik_method = 1: expected a string"),
+        ({"checkpoint": 1}, r"config\.checkpoint = 1: expected true or false"),
     ],
 )
 def test_simconfig_types(kw, match):
@@ -159,11 +163,11 @@ def test_simconfig_good_types_pass():
 @pytest.mark.parametrize(
     "kw, match",
     [
-        (dict(fluid="no"), r"fluid = 'no': expected true or false"),
-        (dict(n_quad=2.7), r"n_quad = 2\.7: expected an integer in \[1, 32\]"),
-        (dict(n_quad=True), r"n_quad = True: expected an integer"),
-        (dict(vehicle_dofs="xyz"), r"vehicle_dofs = 'xyz'"),
-        (dict(dtype=jnp.int32), r"dtype = int32: not a floating dtype"),
+        ({"fluid": "no"}, r"fluid = 'no': expected true or false"),
+        ({"n_quad": 2.7}, r"n_quad = 2\.7: expected an integer in \[1, 32\]"),
+        ({"n_quad": True}, r"n_quad = True: expected an integer"),
+        ({"vehicle_dofs": "xyz"}, r"vehicle_dofs = 'xyz'"),
+        ({"dtype": jnp.int32}, r"dtype = int32: not a floating dtype"),
     ],
 )
 def test_paper_params_types(kw, match):
@@ -307,7 +311,7 @@ def test_random_out_of_range_values_are_named(field, scale):
 
     if (group, name) not in _RANGES:
         return  # unconstrained field (positions): any finite value is allowed
-    lo, hi, _, desc = _RANGES[(group, name)]
+    _lo, hi, _, desc = _RANGES[(group, name)]
     value = (np.ones_like(old) * (abs(scale) if hi <= 0 else scale)).tolist()
     if hi <= 0:
         value = (np.ones_like(old) * abs(scale)).tolist()

@@ -22,8 +22,6 @@ from ._params import (
     tree_replace,
     validate_params,
 )
-from .results import load_results
-from .runtime import enable_precision
 from .control import (
     CASE_NAMES,
     CASES,
@@ -66,6 +64,8 @@ from .kinematics import (
     solve_ik,
 )
 from .observer import ESOState, eso_dynamics, eso_init
+from .results import load_results
+from .runtime import enable_precision
 from .simulation import (
     DisturbanceParams,
     Metrics,
@@ -82,3 +82,75 @@ from .simulation.labels import flatten_record, record_columns, record_labels
 from .simulation.metrics import metrics_window, safe_sqrt
 
 __version__ = "0.1.0"
+
+__all__ = [
+    "CASES",
+    "CASE_NAMES",
+    "ArmParams",
+    "BiasForces",
+    "ClikGains",
+    "ControlInputs",
+    "Controller",
+    "ControllerState",
+    "DisturbanceParams",
+    "ESOState",
+    "FluidParams",
+    "Gains",
+    "Metrics",
+    "Record",
+    "RolloutResult",
+    "Scenario",
+    "SimConfig",
+    "TrajectoryParams",
+    "UVMSParams",
+    "UncertaintyParams",
+    "VehicleParams",
+    "bias_forces",
+    "check_field_types",
+    "check_state",
+    "clik_acceleration",
+    "clik_velocity",
+    "compute_metrics",
+    "current_velocity",
+    "desired_pose",
+    "desired_rates",
+    "dynamics_terms",
+    "ee_jacobian",
+    "ee_jacobian_euler",
+    "ee_pose",
+    "enable_precision",
+    "eso_dynamics",
+    "eso_init",
+    "flatten_record",
+    "forward_dynamics",
+    "forward_kinematics",
+    "gains_from_dict",
+    "gains_to_dict",
+    "k_ee",
+    "kinetic_energy",
+    "load_results",
+    "load_toml",
+    "make_controller",
+    "make_rollout",
+    "mass_matrix",
+    "metrics_window",
+    "paper_clik_gains",
+    "paper_gains",
+    "paper_params",
+    "paper_scenario",
+    "paper_trajectory",
+    "params_from_dict",
+    "params_to_dict",
+    "plant_terms",
+    "potential_energy",
+    "quaternion_error",
+    "record_columns",
+    "record_labels",
+    "rollout",
+    "safe_sqrt",
+    "solve_ik",
+    "tree_replace",
+    "validate_gains",
+    "validate_params",
+    "write_toml",
+]

@@ -21,23 +21,28 @@ import dataclasses
 import math
 import os
 import tomllib
-from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
 
-from ._params import VEHICLE_DOF_NAMES, UVMSParams, _is_real_numbers, tree_replace, validate_params
+from ._params import (
+    VEHICLE_DOF_NAMES,
+    UVMSParams,
+    _is_real_numbers,
+    tree_replace,
+    validate_params,
+)
 from .files import atomic_write
 
 __all__ = [
-    "load_toml",
-    "dump_toml",
-    "write_toml",
-    "pytree_to_dict",
-    "pytree_from_dict",
-    "params_to_dict",
-    "params_from_dict",
     "PARAM_TABLES",
+    "dump_toml",
+    "load_toml",
+    "params_from_dict",
+    "params_to_dict",
+    "pytree_from_dict",
+    "pytree_to_dict",
+    "write_toml",
 ]
 
 _GROUPS = {"vehicle": "vehicle", "arm": "arm", "fluid": "fluid_params", "uncertainty": "uncertainty"}
@@ -83,7 +88,7 @@ def dump_toml(d: dict) -> str:
         lines.append(f"[{name}]")
         for k, v in table.items():
             if isinstance(v, dict):
-                raise ValueError(f"dump_toml: table [{name}] key {k!r}: nested tables are not supported")
+                raise ValueError(f"dump_toml: table [{name}] key {k!r}: nested tables are not supported")  # noqa: TRY004 (bad input is a ValueError everywhere)
             lines.append(f"{k} = {_fmt(v)}")
     return "\n".join(lines).lstrip("\n") + "\n"
 
@@ -106,7 +111,7 @@ def pytree_to_dict(obj, skip=()) -> dict:
 
 def _check_table(d, where: str) -> dict:
     if not isinstance(d, dict):
-        raise ValueError(f"[{where}]: expected a table of keys, got {type(d).__name__} {d!r}")
+        raise ValueError(f"[{where}]: expected a table of keys, got {type(d).__name__} {d!r}")  # noqa: TRY004 (bad input is a ValueError everywhere)
     return d
 
 
@@ -169,7 +174,7 @@ def params_from_dict(d: dict, base: UVMSParams | None = None) -> UVMSParams:
     from ._params import paper_params
 
     if not isinstance(d, dict):
-        raise ValueError(f"parameters: expected a mapping of tables, got {type(d).__name__}")
+        raise ValueError(f"parameters: expected a mapping of tables, got {type(d).__name__}")  # noqa: TRY004 (bad input is a ValueError everywhere)
     unknown = sorted(set(d) - set(PARAM_TABLES))
     if unknown:
         raise ValueError(f"unknown table(s) {unknown}; allowed: {sorted(PARAM_TABLES)}")
@@ -182,10 +187,10 @@ def params_from_dict(d: dict, base: UVMSParams | None = None) -> UVMSParams:
         raise ValueError(f"[model] vehicle_dofs = {dofs!r}: expected a list of names from {VEHICLE_DOF_NAMES}")
     fluid = model.get("fluid", base.fluid if base is not None else True)
     if not isinstance(fluid, bool):
-        raise ValueError(f"[model] fluid = {fluid!r}: expected true or false")
+        raise ValueError(f"[model] fluid = {fluid!r}: expected true or false")  # noqa: TRY004 (bad input is a ValueError everywhere)
     n_quad = model.get("n_quad", base.n_quad if base is not None else 6)
     if isinstance(n_quad, bool) or not isinstance(n_quad, int):
-        raise ValueError(f"[model] n_quad = {n_quad!r}: expected an integer in [1, 32]")
+        raise ValueError(f"[model] n_quad = {n_quad!r}: expected an integer in [1, 32]")  # noqa: TRY004 (bad input is a ValueError everywhere)
     if base is None:
         base = paper_params(vehicle_dofs=tuple(dofs))
     p = tree_replace(base, {"vehicle_dofs": tuple(dofs), "fluid": fluid, "n_quad": n_quad})

@@ -20,18 +20,18 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = [
-    "VehicleParams",
+    "VEHICLE_DOF_NAMES",
     "ArmParams",
     "FluidParams",
-    "UncertaintyParams",
     "UVMSParams",
-    "paper_params",
-    "validate_params",
+    "UncertaintyParams",
+    "VehicleParams",
     "check_field_types",
-    "check_state",
     "check_float_dtype",
+    "check_state",
+    "paper_params",
     "tree_replace",
-    "VEHICLE_DOF_NAMES",
+    "validate_params",
 ]
 
 #: Names of the six vehicle coordinates eta = [x, y, z, phi, theta, psi] (Table 1).
@@ -346,9 +346,9 @@ def _check_structure(vehicle_dofs, fluid, n_quad, prefix: str) -> None:
             f"{prefix}vehicle_dofs = {vehicle_dofs!r}: expected a sequence of names from {VEHICLE_DOF_NAMES}"
         )
     if not isinstance(fluid, (bool, np.bool_)):
-        raise ValueError(f"{prefix}fluid = {fluid!r}: expected true or false (a bool)")
+        raise ValueError(f"{prefix}fluid = {fluid!r}: expected true or false (a bool)")  # noqa: TRY004 (bad input is a ValueError everywhere)
     if isinstance(n_quad, (bool, np.bool_)) or not isinstance(n_quad, (int, np.integer)):
-        raise ValueError(f"{prefix}n_quad = {n_quad!r}: expected an integer in [1, 32]")
+        raise ValueError(f"{prefix}n_quad = {n_quad!r}: expected an integer in [1, 32]")  # noqa: TRY004 (bad input is a ValueError everywhere)
 
 
 def check_field_types(obj, where: str = "config"):

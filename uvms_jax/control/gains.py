@@ -20,13 +20,13 @@ import numpy as np
 from .._params import _is_real_numbers, check_float_dtype
 
 __all__ = [
-    "Gains",
     "PER_COORDINATE_FIELDS",
     "SCALAR_FIELDS",
+    "Gains",
+    "gains_from_dict",
+    "gains_to_dict",
     "paper_gains",
     "validate_gains",
-    "gains_to_dict",
-    "gains_from_dict",
 ]
 
 #: Fields of shape (n,), one value per generalised coordinate.
@@ -82,7 +82,7 @@ class Gains:
         """Number of generalised coordinates (the trailing length of the per-coordinate gains)."""
         return int(jnp.shape(self.c1)[-1])
 
-    def replace(self, **kw) -> "Gains":
+    def replace(self, **kw) -> Gains:
         """A copy with the named fields replaced (``dataclasses.replace``)."""
         return dataclasses.replace(self, **kw)
 

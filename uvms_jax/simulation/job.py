@@ -51,14 +51,33 @@ from .._config import (
     write_toml,
 )
 from .._params import _is_real_numbers, check_field_types
-from ..control import CASE_NAMES, CASES, gains_from_dict, gains_to_dict, paper_gains, validate_gains
+from ..control import (
+    CASE_NAMES,
+    CASES,
+    gains_from_dict,
+    gains_to_dict,
+    paper_gains,
+    validate_gains,
+)
 from ..files import LABELS_KEY, atomic_write, json_default, load_npz, save_npz
-from ..kinematics._clik import PAPER_Q0_GUESS, PAPER_X_E0, paper_clik_gains, paper_trajectory, solve_ik
+from ..kinematics._clik import (
+    PAPER_Q0_GUESS,
+    PAPER_X_E0,
+    paper_clik_gains,
+    paper_trajectory,
+    solve_ik,
+)
 from ..runtime import PRECISIONS
 from .labels import flatten_record, record_labels
 from .metrics import EE_NAMES, compute_metrics, metrics_window
 from .rollout import make_rollout, state_names
-from .scenario import SimConfig, paper_disturbance, paper_scenario, validate_config, validate_scenario
+from .scenario import (
+    SimConfig,
+    paper_disturbance,
+    paper_scenario,
+    validate_config,
+    validate_scenario,
+)
 
 __all__ = [
     "MAX_RECORD_BYTES",
@@ -109,7 +128,7 @@ def load_job_config(path) -> dict:
         raise ValueError(f"{path}: unknown table(s) {sorted(unknown)}; allowed: {sorted(_KNOWN)}")
     for k, v in d.items():
         if not isinstance(v, dict):
-            raise ValueError(f"{path}: [{k}] must be a table of keys, got {type(v).__name__} {v!r}")
+            raise ValueError(f"{path}: [{k}] must be a table of keys, got {type(v).__name__} {v!r}")  # noqa: TRY004 (bad input is a ValueError everywhere)
     return d
 
 
@@ -121,7 +140,7 @@ def check_config_types(cfg: SimConfig) -> SimConfig:
 
 def _cases(value, where: str) -> tuple:
     if isinstance(value, (str, bool, int)) or not isinstance(value, (list, tuple)):
-        raise ValueError(f"{where} = {value!r}: expected a list of case numbers from {CASES}")
+        raise ValueError(f"{where} = {value!r}: expected a list of case numbers from {CASES}")  # noqa: TRY004 (bad input is a ValueError everywhere)
     for c in value:
         if isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c not in CASES:
             raise ValueError(f"{where}: {c!r} is not a case; allowed values are {CASES}")
@@ -142,7 +161,7 @@ def _sim_value(sim: dict, key: str):
             raise ValueError(f"[simulation] {key} = {v!r}: expected a string")
         return v
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ValueError(f"[simulation] {key} = {v!r}: expected a number in (0, inf)")
+        raise ValueError(f"[simulation] {key} = {v!r}: expected a number in (0, inf)")  # noqa: TRY004 (bad input is a ValueError everywhere)
     if not (math.isfinite(v) and v > 0):
         raise ValueError(f"[simulation] {key} = {v!r}: allowed range is (0, inf)")
     return float(v)

@@ -29,7 +29,7 @@ import numpy as np
 from ..results import column_name
 from .metrics import EE_NAMES
 
-__all__ = ["FIELD_KINDS", "UNITS", "flatten_record", "record_labels", "record_columns", "coordinate_units"]
+__all__ = ["FIELD_KINDS", "UNITS", "coordinate_units", "flatten_record", "record_columns", "record_labels"]
 
 _LINEAR = ("x", "y", "z")
 #: Unit pairs (linear coordinate, angular coordinate) of each kind of quantity.
