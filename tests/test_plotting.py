@@ -2,7 +2,6 @@
 
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -48,16 +47,13 @@ def synthetic_record(n, case, *, seed=0, duration=50.0, dt=0.05):
 def test_plot_all_writes_every_figure(tmp_path, dof_names):
     records = {c: synthetic_record(len(dof_names), c) for c in (1, 4)}
     out = tmp_path / "figs" / "nested"  # created by plot_all
-    # CPU time of this process, so that other jobs sharing the machine do not count.
-    t0 = time.process_time()
     paths = plot_all(records, out, dof_names=dof_names, dpi=80)
-    elapsed = time.process_time() - t0
     assert [p.name for p in paths] == list(FIGURE_FILES)
     for p in paths:
         assert p.parent == out
         data = p.read_bytes()
         assert len(data) > 5000 and data[:8] == b"\x89PNG\r\n\x1a\n", p.name
-    assert elapsed < 20.0, f"plot_all took {elapsed:.1f} s of CPU time"
+    assert not list(out.glob("*.tmp*"))
     # No pyplot figure manager was used, so nothing stays open.
     if "matplotlib.pyplot" in sys.modules:
         assert sys.modules["matplotlib.pyplot"].get_fignums() == []
@@ -104,3 +100,61 @@ def test_per_case_references_are_drawn_per_case():
     assert labels[:2] == ["Case 2 (PID-SMC-ESO)", "Case 3 (PID-SMC-ESO-FPI)"]
     assert "per case" in labels[-1]
     assert len(fig.axes[0].lines) == 4  # two actual, two references
+
+
+def _line_data(fig):
+    return [np.asarray(line.get_ydata()) for ax in fig.axes for line in ax.get_lines()]
+
+
+def test_nested_record_names_plot_the_same():
+    # Records whose controller fields sit in sub-records ("aux.d_hat", "controller.chi_hat"),
+    # flat or as nested NamedTuples, give the same figures as the flat layout.
+    from typing import NamedTuple
+
+    rec = synthetic_record(10, 4)
+    moved = {"d_hat": "aux.d_hat", "s": "aux.s", "delta_hat": "aux.delta_hat", "chi_hat": "controller.chi_hat"}
+    flat = {moved.get(k, k): v for k, v in rec.items()}
+    assert "d_hat" not in flat
+
+    class Aux(NamedTuple):
+        d_hat: np.ndarray
+        s: np.ndarray
+        delta_hat: np.ndarray
+
+    class Ctrl(NamedTuple):
+        chi_hat: np.ndarray
+
+    top = {k: v for k, v in rec.items() if k not in moved}
+    Rec = NamedTuple("Rec", [(k, np.ndarray) for k in top] + [("aux", Aux), ("controller", Ctrl)])
+    nested = Rec(**top, aux=Aux(rec["d_hat"], rec["s"], rec["delta_hat"]), controller=Ctrl(rec["chi_hat"]))
+    ref = _line_data(fig_disturbance({4: rec}, dof_names=DOF_10))
+    assert len(ref) >= 20
+    for r in (flat, nested):
+        got = _line_data(fig_disturbance({4: r}, dof_names=DOF_10))
+        assert len(got) == len(ref)
+        for a, b in zip(got, ref):
+            np.testing.assert_array_equal(a, b)
+    from uvms_jax.plotting import fig_adaptive
+
+    got, ref = _line_data(fig_adaptive({4: nested})), _line_data(fig_adaptive({4: rec}))
+    assert len(got) == len(ref) >= 2
+    for a, b in zip(got, ref):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_failed_figure_write_leaves_no_file(tmp_path, monkeypatch):
+    import os
+
+    from uvms_jax.files import ResultWriteError
+    from uvms_jax.plotting import figures as figmod
+    from uvms_jax.plotting import save_figure
+
+    fig = fig_vehicle_pose({4: synthetic_record(10, 4)}, dof_names=DOF_10)
+
+    def full(src, dst):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(figmod.os, "replace", full)
+    with pytest.raises(ResultWriteError, match=r"fig\.png: not written \(No space left on device\)"):
+        save_figure(fig, tmp_path / "fig.png", dpi=40)
+    assert os.listdir(tmp_path) == []

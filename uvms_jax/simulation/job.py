@@ -112,17 +112,19 @@ _KNOWN = {*PARAM_TABLES, "gains", "clik", "trajectory", "disturbance", "initial"
 }
 
 
-def load_job_config(path) -> dict:
-    """Read a job's TOML file; unknown tables and tables that are not tables are errors."""
+def load_job_config(path, option: str = "--config") -> dict:
+    """Read a job's TOML file; unknown tables and tables that are not tables are errors.
+
+    `option` names the file in messages (the command-line option that gave it)."""
     p = Path(path)
     if not p.exists():
-        raise ValueError(f"--config {p}: no such file")
+        raise ValueError(f"{option} {p}: no such file")
     if p.is_dir():
-        raise ValueError(f"--config {p}: is a folder, not a TOML file")
+        raise ValueError(f"{option} {p}: is a folder, not a TOML file")
     try:
         d = load_toml(p)
     except OSError as e:
-        raise ValueError(f"--config {p}: cannot be read ({e.strerror or e})") from None
+        raise ValueError(f"{option} {p}: cannot be read ({e.strerror or e})") from None
     unknown = set(d) - _KNOWN
     if unknown:
         raise ValueError(f"{path}: unknown table(s) {sorted(unknown)}; allowed: {sorted(_KNOWN)}")
@@ -210,18 +212,20 @@ class SimJob:
     raw: dict  # the effective configuration, TOML-ready
 
     @classmethod
-    def from_args(cls, cases=None, duration=None, dt=None, precision="float64", config=None, clik=None, sat=None):
+    def from_args(cls, cases=None, duration=None, dt=None, precision="float64", config=None, clik=None, sat=None,
+                  config_option="--config"):
         """Build and validate a job (nothing is compiled).
 
         **Arguments:** `cases` (default: ``[simulation] cases`` of the file, else 1-4),
         `duration`, `dt`, `clik` (clik_method), `sat` (sat_mode): override the file's
-        ``[simulation]`` values; `precision`: "float64" or "float32"; `config`: a TOML path.
+        ``[simulation]`` values; `precision`: "float64" or "float32"; `config`: a TOML path
+        (`config_option` names it in messages).
 
         **Raises:** ``ValueError`` naming the bad value and its allowed range or shape.
         """
         if precision not in PRECISIONS:
             raise ValueError(f"precision = {precision!r}: allowed values are {PRECISIONS}")
-        d = load_job_config(config) if config is not None else {}
+        d = load_job_config(config, config_option) if config is not None else {}
         sim = dict(d.get("simulation", {}))
         bad = set(sim) - set(_SIM)
         if bad:
