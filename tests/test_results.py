@@ -238,3 +238,33 @@ def test_precision_float32(run, tmp_path):
     for table in ("table5", "table6"):
         for k, v in d64[table]["case4"].items():
             assert d32[table]["case4"][k] == pytest.approx(v, rel=2e-3, abs=1e-6), (table, k)
+
+
+def test_load_results_generic_csv_and_npz(tmp_path):
+    # The layout of any command's folder: labelled archives, CSVs with "name [unit]" headers,
+    # JSON documents.
+    from uvms_jax.files import save_npz
+
+    (tmp_path / "per_scenario.csv").write_text("member,case,E_x [m],E_psi [rad],note\n0,4,0.001,0.002,ok\n1,4,0.003,,late\n")
+    save_npz(tmp_path / "metrics.npz", {"E_ee": np.ones((2, 6))},
+             {"E_ee": {"dims": ["member", "ee"], "coords": [None, ["x", "y", "z", "phi", "theta", "psi"]],
+                       "units": ["m", "m", "m", "rad", "rad", "rad"]}},
+             meta={"config": {"seed": 3}})
+    np.savez(tmp_path / "old.npz", a=np.zeros(2))
+    (tmp_path / "sweep_config.json").write_text(json.dumps({"window": [0.2, 1.0]}))
+    res = uv.load_results(tmp_path)
+    tab = res.tables["per_scenario"]
+    np.testing.assert_array_equal(tab.columns["E_x [m]"], [0.001, 0.003])
+    assert np.isnan(tab.columns["E_psi [rad]"][1])
+    assert tab.units["E_x [m]"] == "m" and tab.names["E_psi [rad]"] == "E_psi" and tab.units["member"] is None
+    assert list(tab.columns["note"]) == ["ok", "late"]
+    e = res.arrays["metrics"]["E_ee"]
+    assert e.dims == ("member", "ee") and e.units[3] == "rad" and e.data.shape == (2, 6)
+    assert res.config == {"seed": 3} and res.documents["sweep_config"]["window"] == [0.2, 1.0]
+    assert res.unlabelled == ["old.npz"]
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(ValueError, match="holds no labelled result"):
+        uv.load_results(empty)
+    with pytest.raises(ValueError, match="is not a folder"):
+        uv.load_results(tmp_path / "per_scenario.csv")

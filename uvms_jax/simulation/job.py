@@ -31,6 +31,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import sys
 import time
 import zipfile
 from pathlib import Path
@@ -378,11 +379,13 @@ def tables_from_metrics(metrics, n_dof) -> dict:
     return {"table5": t5, "table6": t6, "table7": t7}
 
 
-def _run_case(job: SimJob, case, quiet):
+def _run_case(job: SimJob, case, quiet, bar):
     cfg = job.configs[case]
     fn = make_rollout(cfg)
+    bar.clear()  # the compile counter gets its own line
     with progress.compiling(f"case {case}", quiet=quiet) as info:
         compiled = fn.lower(job.scenario, job.gains[case], job.clik).compile()
+    bar.refresh()
     t1 = time.perf_counter()
     res = jax.block_until_ready(compiled(job.scenario, job.gains[case], job.clik))
     t2 = time.perf_counter()
@@ -421,10 +424,11 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
                 stored, health = _read_case_header(path)
                 if stored == key:
                     rec = _read_case(path)
-                    progress.log(f"case {case} ({CASE_NAMES[case]}): reusing {path}", quiet=quiet)
+                    if not quiet:  # above the bar, on standard error
+                        bar.write(f"case {case} ({CASE_NAMES[case]}): reusing {path}", file=sys.stderr)
             if rec is None:
                 bar.set_postfix_str(f"case {case}")
-                rec, health, timing[f"case{case}"] = _run_case(job, case, quiet)
+                rec, health, timing[f"case{case}"] = _run_case(job, case, quiet, bar)
                 meta = {"key": key, "health": health, "case": case, "format": CASE_FILE_FORMAT,
                         "window": list(window), "dof_names": list(params.dof_names)}
                 save_npz(path, rec, record_labels(rec, params), meta=meta)
