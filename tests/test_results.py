@@ -268,3 +268,24 @@ def test_load_results_generic_csv_and_npz(tmp_path):
         uv.load_results(empty)
     with pytest.raises(ValueError, match="is not a folder"):
         uv.load_results(tmp_path / "per_scenario.csv")
+
+
+def test_folder_of_an_earlier_version_resumes(run, no_rollout, tmp_path):
+    # Files as the previous version wrote them: unlabelled case archive, tables.json without
+    # a job key. Same options: reused, not refused; other options: refused.
+    out, _, _ = run
+    arrays, meta = load_npz(out / "timeseries_case4.npz")
+    old = tmp_path / "old"
+    old.mkdir()
+    np.savez(old / "timeseries_case4.npz", _key=np.asarray(meta["key"]), _health=np.asarray(json.dumps(meta["health"])),
+             **{k.rsplit(".", 1)[-1]: v.data for k, v in arrays.items()})
+    doc = json.loads((out / "tables.json").read_text())
+    doc.pop("job_key")
+    (old / "tables.json").write_text(json.dumps(doc))
+    rc, _, stderr = _main([*ARGS, "--out", str(old), "--quiet"])
+    assert rc == 0, stderr
+    assert "job_key" in json.loads((old / "tables.json").read_text())
+    doc["config"]["simulation"]["dt"] = 0.005
+    (old / "tables.json").write_text(json.dumps(doc))
+    rc, _, stderr = _main([*ARGS, "--out", str(old), "--quiet"])
+    assert rc == 2 and "tables.json (other options)" in stderr

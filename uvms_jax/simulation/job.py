@@ -250,7 +250,8 @@ class SimJob:
             cfg = check_config_types(SimConfig(case=c, **base))
             configs[c] = validate_config(cfg)
             _check_record_size(cfg, n, np.dtype(dtype).itemsize)
-        base = {k: getattr(configs[cases[0]], k) for k in base}
+        # Plain floats for the float fields, so that 1 and 1.0 make the same case key.
+        base = {k: float(v) if isinstance(getattr(SimConfig, k), float) else v for k, v in base.items()}
         g_all = gains_from_dict(d.get("gains", {}), n, base=paper_gains(n, dtype))
         gains = {}
         for c in cases:
@@ -320,6 +321,14 @@ class SimJob:
         blob = {"cases": list(self.cases), "keys": [self.case_key(c) for c in self.cases]}
         return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
 
+    def _legacy_job_key(self, prev: dict):
+        # tables.json of an earlier version (no job_key): the same job when it holds the same
+        # configuration and the same cases.
+        same = json.loads(json.dumps(self.raw, default=json_default)) == prev.get("config") and set(
+            prev.get("table5", {})
+        ) == {f"case{c}" for c in self.cases}
+        return self.job_key() if same else None
+
     def conflicts(self, out_dir) -> list:
         """Files in `out_dir` that this job would replace though another job made them:
         ``[(file name, reason)]`` (empty when the folder is new or holds this job's files)."""
@@ -338,7 +347,8 @@ class SimJob:
         doc = out / "tables.json"
         if doc.exists():
             try:
-                made = json.loads(doc.read_text()).get("job_key")
+                prev = json.loads(doc.read_text())
+                made = prev.get("job_key") or self._legacy_job_key(prev)
             except (OSError, ValueError, AttributeError):
                 made = "damaged"
             if made != self.job_key():
