@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -220,13 +221,19 @@ def compute_metrics(record, window=None, band=0.01) -> Metrics:
             raise ValueError("window: required for a traced record; pass window=metrics_window(cfg.duration)")
         window = metrics_window(float(np.max(np.asarray(t))))
     window = check_window(record_field(record, "t"), window)
-    e_E = jnp.asarray(record_field(record, "e_E"))
-    tau = jnp.asarray(record_field(record, "tau"))
-    d_err = jnp.asarray(record_field(record, "d")) - jnp.asarray(record_field(record, "d_hat"))
+    e_E, tau = record_field(record, "e_E"), record_field(record, "tau")
+    d, d_hat = record_field(record, "d"), record_field(record, "d_hat")
+    return _metrics(t, e_E, tau, d, d_hat, window, float(band))
+
+
+@partial(jax.jit, static_argnames=("window", "band"))
+def _metrics(t, e_E, tau, d, d_hat, window, band):
+    # One compiled program (on concrete records, eager evaluation would compile each
+    # primitive separately); inlined when called inside another transformation.
     return Metrics(
         E_ee=rms_window(t, e_E, window),
         E_tau=rms_window(t, tau, window),
-        E_d=rms_window(t, d_err, window),
+        E_d=rms_window(t, d - d_hat, window),
         settling=settling_time(t, e_E, band),
         chattering=chattering_index(t, tau, window),
     )
