@@ -68,6 +68,25 @@ def test_window_rule_matches_numpy_rms():
     np.testing.assert_allclose(m.E_d, np.sqrt(((r["d"] - r["aux.d_hat"])[idx] ** 2).mean(0)), rtol=1e-12)
 
 
+def test_record_with_aux_subrecord_gives_same_metrics():
+    from typing import NamedTuple
+
+    class Aux(NamedTuple):
+        d_hat: np.ndarray
+
+    class Rec(NamedTuple):
+        t: np.ndarray
+        e_E: np.ndarray
+        tau: np.ndarray
+        d: np.ndarray
+        aux: Aux
+
+    r = flat_record()
+    rec = Rec(r["t"], r["e_E"], r["tau"], r["d"], Aux(r["aux.d_hat"]))
+    for a, b in zip(compute_metrics(rec), compute_metrics(r)):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_legacy_d_hat_key_gives_same_metrics():
     r = flat_record()
     legacy = dict(r)
