@@ -14,6 +14,7 @@ import pytest
 
 import uvms_jax as uv
 from uvms_jax.files import load_npz
+from uvms_jax.simulation.metrics import record_field
 
 ARGS = ["--cases", "4", "--duration", "1", "--dt", "0.01", "--no-figures", "--no-cache"]
 DOF = ("x", "y", "z", "psi", "q1", "q2", "q3", "q4", "q5", "q6")
@@ -85,11 +86,22 @@ def test_load_results_names_units_shapes(run):
         "chi_hat": (("t", "dof2", "dof"), "mixed", (T, 20, 10)),
         "sigma_min": (("t",), "mixed", (T,)),
     }
-    # the record's fields, flat or in the aux / controller sub-records
-    short = {k.rsplit(".", 1)[-1]: k for k in case}
-    assert set(expect) <= set(short), sorted(set(expect) - set(short))
-    for name, (dims, units, shape) in expect.items():
-        a = case[short[name]]
+    required = set(expect)
+    # controller states and diagnostics a record may also carry in its sub-records
+    expect.update({
+        "z_hat": (("t", "dof"), [u + "/s" for u in LIN], (T, 10)),
+        "z_tilde": (("t", "dof"), [u + "/s" for u in LIN], (T, 10)),
+        "u_r": (("t", "dof"), [u + "/s^2" for u in LIN], (T, 10)),
+        **{k: (("t", "dof"), "mixed", (T, 10))
+           for k in ("int_sig_e1", "int_sig_z1", "int_sig_z2_a3", "int_sig_z2_b1", "int_sig_phi")},
+    })
+    # every array of the file, flat or in the aux / controller sub-records, is labelled
+    base = {k: k.rsplit(".", 1)[-1] for k in case}
+    assert required <= set(base.values()), sorted(required - set(base.values()))
+    assert set(base.values()) <= set(expect), sorted(set(base.values()) - set(expect))
+    for key, name in base.items():
+        dims, units, shape = expect[name]
+        a = case[key]
         assert a.dims == dims, name
         assert a.units == units, name
         assert a.data.shape == shape, name
@@ -120,7 +132,8 @@ def test_tables_json_against_numpy(run):
     out, _, _ = run
     doc = json.loads((out / "tables.json").read_text())
     arrays, _ = load_npz(out / "timeseries_case4.npz")
-    get = {k.rsplit(".", 1)[-1]: v.data for k, v in arrays.items()}
+    flat = {k: v.data for k, v in arrays.items()}
+    get = {name: record_field(flat, name) for name in ("t", "e_E", "tau", "d", "d_hat")}
     t = get["t"]
     m = (t > 0.2 + 1e-9) & (t <= 1.0 + 1e-9)
     assert m.sum() == 16

@@ -87,6 +87,30 @@ def test_record_with_aux_subrecord_gives_same_metrics():
         np.testing.assert_array_equal(a, b)
 
 
+def test_flatten_record_paths():
+    from typing import NamedTuple
+
+    from uvms_jax.simulation.labels import flatten_record
+
+    class Eso(NamedTuple):
+        z_hat: np.ndarray
+        d_hat: np.ndarray
+
+    class Ctrl(NamedTuple):
+        eso: Eso
+        chi_hat: np.ndarray
+
+    class Rec(NamedTuple):
+        t: np.ndarray
+        controller: Ctrl
+        actuator: tuple
+
+    r = Rec(np.zeros(3), Ctrl(Eso(np.ones((3, 2)), 2 * np.ones((3, 2))), np.zeros((3, 4, 2))), ())
+    flat = flatten_record(r)
+    assert list(flat) == ["t", "controller.eso.z_hat", "controller.eso.d_hat", "controller.chi_hat"]
+    assert flat["controller.eso.d_hat"][0, 0] == 2.0
+
+
 def test_legacy_d_hat_key_gives_same_metrics():
     r = flat_record()
     legacy = dict(r)

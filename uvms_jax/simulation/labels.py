@@ -85,19 +85,24 @@ def coordinate_units(kind: str, names) -> list:
     return [lin if _is_linear(n) else ang for n in names]
 
 
-def flatten_record(record, prefix: str = "") -> dict:
-    """A record (a `Record`, a NamedTuple of NamedTuples, or a nested mapping) as a flat
-    dict of NumPy arrays named by their dotted paths (``"aux.d_hat"``)."""
-    items = record._asdict().items() if hasattr(record, "_asdict") else record.items()
-    out = {}
-    for k, v in items:
-        if v is None:
-            continue
-        if hasattr(v, "_asdict") or isinstance(v, Mapping):
-            out.update(flatten_record(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = np.asarray(v)
-    return out
+def _path_name(path) -> str:
+    parts = []
+    for k in path:
+        for attr in ("name", "key", "idx"):
+            if hasattr(k, attr):
+                parts.append(str(getattr(k, attr)))
+                break
+    return ".".join(parts)
+
+
+def flatten_record(record) -> dict:
+    """A record (a `Record`, any pytree of arrays, or a nested mapping) as a flat dict of
+    NumPy arrays named by their pytree paths joined by dots (``"aux.d_hat"``); empty
+    sub-records (``()``) contribute nothing."""
+    import jax
+
+    leaves = jax.tree_util.tree_flatten_with_path(record)[0]
+    return {_path_name(path): np.asarray(leaf) for path, leaf in leaves}
 
 
 def _field(name: str) -> str:
