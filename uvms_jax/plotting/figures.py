@@ -96,7 +96,7 @@ def _flat(rec: Any, prefix: str = "") -> dict[str, Any]:
     items = rec._asdict().items() if hasattr(rec, "_asdict") else rec.items()
     out = {}
     for k, v in items:
-        if v is None:
+        if v is None or (isinstance(v, tuple) and not v):  # an empty sub-record, e.g. ()
             continue
         if hasattr(v, "_asdict") or isinstance(v, Mapping):
             out.update(_flat(v, f"{prefix}{k}."))
