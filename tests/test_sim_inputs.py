@@ -543,3 +543,23 @@ def test_help_texts():
         assert action.help.count("default") <= 1, action.help
     for opt in ("--quiet", "--no-cache", "--force", "--write-config", "--precision"):
         assert opt in text
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    name=st.sampled_from(sorted(paper_gains().__dataclass_fields__)),
+    bad=st.one_of(
+        st.booleans(),
+        st.text(max_size=4),
+        st.just(float("nan")),
+        st.just(float("-inf")),
+        st.lists(st.floats(0.1, 0.5), min_size=2, max_size=4),
+        st.lists(st.lists(st.floats(0.1, 0.5), min_size=10, max_size=10), min_size=2, max_size=2),
+        st.floats(-100.0, -1e-6),
+    ),
+)
+def test_random_invalid_gains_are_named(name, bad):
+    with pytest.raises(ValueError) as err:
+        gains_from_dict({name: bad}, 10)
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith(f"gains.{name} "), msg
