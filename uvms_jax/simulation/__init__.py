@@ -14,7 +14,6 @@ from .closed_loop import (
     init_state,
     make_rollout,
     paper_loop,
-    record_arrays,
     rollout,
     sigma_min,
     simulate,

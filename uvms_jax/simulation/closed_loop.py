@@ -46,6 +46,7 @@ from ..dynamics import model_and_plant_ops
 from ..integrators import RK4, Integrator
 from ..kinematics import ClikGains, clik_acceleration, desired_pose, ee_jacobian, euler_from_rotation, forward_kinematics, j1, j2
 from ..kinematics import selection_matrix
+from .labels import path_name
 from .scenario import Scenario, SimConfig, external_disturbance, validate_config, validate_scenario
 
 __all__ = [
@@ -66,7 +67,6 @@ __all__ = [
     "compiled_rollout",
     "rollout",
     "state_names",
-    "record_arrays",
     "body_input",
     "sigma_min",
     "ee_error",
@@ -196,20 +196,6 @@ class RolloutResult(NamedTuple):
     fail_index: Any
 
 
-def _path_name(path) -> str:
-    parts = []
-    for k in path:
-        if isinstance(k, jax.tree_util.GetAttrKey):
-            parts.append(k.name)
-        elif isinstance(k, jax.tree_util.DictKey):
-            parts.append(str(k.key))
-        elif isinstance(k, jax.tree_util.SequenceKey):
-            parts.append(str(k.idx))
-        else:
-            parts.append(str(k))
-    return ".".join(parts)
-
-
 def state_names(state, dof_names=None) -> list[str]:
     """Names of the flattened components of a pytree (e.g. a `SimState`, or its shapes from
     ``jax.eval_shape``), in the order of ``ravel_pytree``: the pytree path, and an index
@@ -220,7 +206,7 @@ def state_names(state, dof_names=None) -> list[str]:
     names = []
     n = None if dof_names is None else len(dof_names)
     for path, leaf in jax.tree_util.tree_flatten_with_path(state)[0]:
-        base = _path_name(path)
+        base = path_name(path)
         shape = tuple(np.shape(leaf))
         if not shape:
             names.append(base)
@@ -229,12 +215,6 @@ def state_names(state, dof_names=None) -> list[str]:
             labels = [dof_names[i] if n is not None and size == n else str(i) for i, size in zip(idx, shape)]
             names.append(f"{base}[{','.join(labels)}]")
     return names
-
-
-def record_arrays(record) -> dict:
-    """A `Record` (or any pytree of arrays) as a flat dict of NumPy arrays named by their
-    pytree paths joined by dots: ``"zeta"``, ``"aux.d_hat"``, ``"controller.chi_hat"``."""
-    return {_path_name(path): np.asarray(leaf) for path, leaf in jax.tree_util.tree_flatten_with_path(record)[0]}
 
 
 def body_input(params, zeta, tau_zeta, *, method: str = "jacobian"):
