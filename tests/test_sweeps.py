@@ -1,9 +1,10 @@
-"""Monte Carlo sweeps (issue 4): sampling, divergence isolation, sharding, resume, CLI.
+"""Monte Carlo sweeps: sampling, divergence isolation, sharding, resume, CLI.
 
-Short horizons (2 s at dt = 0.01 s) and XLA's fast-compile options keep this file quick;
-three compiled rollouts are shared: sharded over the 4 forced CPU devices with chunks of 4
-(the module-scoped reference sweep and most tests), unsharded with chunks of 1, and (slow)
-sharded with chunks of 8.
+Short horizons (1 s at dt = 0.01 s) and XLA's fast-compile options keep this file quick;
+the compiled rollouts are shared: sharded over the 4 forced CPU devices with chunks of 8
+(two members per device: the module-scoped reference sweep and most tests), unsharded with
+chunks of 2, and (slow) sharded with chunks of 4. The tests fail (never skip) without the
+4 CPU devices of conftest.py.
 """
 
 import csv
@@ -29,11 +30,11 @@ from sweeps.cli import main as sweep_main
 from sweeps.run import chunk_data, chunk_path, per_scenario_columns, summarize
 from uvms_jax.simulation import paper_scenario, state_names
 
-DUR, DT = 2.0, 0.01
+DUR, DT = 1.0, 0.01
 COMMON = dict(cases=(4,), duration=DUR, dt=DT, fast_compile=True)
-N, CHUNK = 10, 4  # 3 chunks, the last padded with 2 extra scenarios
+N, CHUNK = 20, 8  # 3 chunks, the last padded with 4 extra scenarios; 2 members per device
 
-pytestmark = pytest.mark.skipif(len(jax.devices()) != 4, reason="needs the 4 forced CPU devices of conftest.py")
+pytestmark = pytest.mark.usefixtures("cpu_devices")
 
 
 @pytest.fixture(scope="module")
@@ -171,45 +172,47 @@ def test_gains_file(tmp_path):
 # ------------------------------------------------------------------------------ rollouts
 def test_diverging_member_does_not_poison_the_others(reference):
     """Member 2's plant mass is scaled by 0.05: the controller's inputs (built for the nominal
-    mass) then destabilise it within 0.1 s. The others are bitwise unchanged."""
+    mass) then destabilise it within 0.1 s. The 7 others of the sharded batch of 8 (two per
+    device, member 3 on the same device as member 2) are bitwise unchanged."""
     sw = Sweep.from_args(N, chunk=CHUNK, seed=7, **COMMON)
     cfg = sw.job.configs[4]
-    fac, sc = sweeps.sample_with_factors(jax.random.key(sw.seed), np.arange(4), sw.job.scenario, sw.dist)
+    fac, sc = sweeps.sample_with_factors(jax.random.key(sw.seed), np.arange(CHUNK), sw.job.scenario, sw.dist)
     pp = sc.plant_params
     bad = sc.replace(plant_params=pp.replace(uncertainty=pp.uncertainty.replace(mass=pp.uncertainty.mass.at[2].set(0.05))))
     run = lambda s: sweeps.batched_rollout(cfg, s, sw.job.gains[4], sw.job.clik, mesh=sw.mesh, window=sw.window, compiler_options=sw.compiler_options)
     m0, h0 = run(sc)
     m1, h1 = run(bad)
-    np.testing.assert_array_equal(np.asarray(h0.diverged), [False] * 4)
-    np.testing.assert_array_equal(np.asarray(h1.diverged), [False, False, True, False])
+    np.testing.assert_array_equal(np.asarray(h0.diverged), [False] * CHUNK)
+    np.testing.assert_array_equal(np.asarray(h1.diverged), [k == 2 for k in range(CHUNK)])
     assert 0 < float(h1.fail_time[2]) <= DUR and int(h1.fail_index[2]) >= 0
-    keep = np.array([0, 1, 3])
+    keep = np.array([k for k in range(CHUNK) if k != 2])
     for f in m0._fields:
         a, b = np.asarray(getattr(m0, f)), np.asarray(getattr(m1, f))
         np.testing.assert_array_equal(a[keep], b[keep], err_msg=f)
         assert np.all(np.isfinite(b[np.isfinite(a)])), f  # the frozen member stays finite
     # the unperturbed batch is the reference sweep's first chunk
-    np.testing.assert_array_equal(np.asarray(m0.E_ee)[:, 0], _columns(reference)["E_x"][:4])
+    np.testing.assert_array_equal(np.asarray(m0.E_ee)[:, 0], _columns(reference)["E_x"][:CHUNK])
     # reporting: exactly that member fails, its metrics are NaN, the statistics skip it
-    results = {4: chunk_data(np.arange(4), m1, h1, fac)}
+    results = {4: chunk_data(np.arange(CHUNK), m1, h1, fac)}
     cols = per_scenario_columns(sw, results)[4]
     names = state_names(sw.job.scenario.params.n_dof, sw.job.scenario.params.dof_names)
-    assert cols["fail_state"].tolist() == ["", "", names[int(h1.fail_index[2])], ""]
+    assert cols["fail_state"].tolist() == [names[int(h1.fail_index[2])] if k == 2 else "" for k in range(CHUNK)]
     assert np.isnan(cols["E_x"][2]) and np.all(np.isfinite(cols["E_x"][keep]))
     s = summarize(sw, {4: cols})["cases"]["case4"]
-    assert s["n_failed"] == 1 and s["failure_rate"] == 0.25
+    assert s["n_failed"] == 1 and s["failure_rate"] == 1 / CHUNK
     assert s["metrics"]["E_x"]["median"] == pytest.approx(float(np.median(cols["E_x"][keep])))
 
 
 def test_sharded_equals_unsharded(reference, tmp_path):
-    """The reference shards chunks of 4 over 4 devices (one member per device); on one
-    device with chunks of 1 every member runs the same program, and the numbers are the
-    same (so this also checks chunk-size independence, 1 vs 4). (One-device chunks of 4 vectorise differently: rounding differences, amplified by
-    the controllers' discontinuous sat/sign, then reach about 1e-7 relative after 2 s.)"""
-    res = run_sweep(out=tmp_path, n=4, chunk=1, seed=7, mesh=None, figures=False, progress=False, **COMMON)
+    """The reference shards chunks of 8 over 4 devices (two members per device, the vmapped
+    layout of a sweep); on one device with chunks of 2 every member runs in the same
+    two-member program, and the numbers are bitwise the same. (One-device chunks of 8
+    vectorise differently: rounding differences, amplified by the controllers'
+    discontinuous sat/sign, then reach about 1e-7 relative after 2 s.)"""
+    res = run_sweep(out=tmp_path, n=CHUNK, chunk=2, seed=7, mesh=None, figures=False, progress=False, **COMMON)
     assert res["summary"]["config"]["devices"] == 1 and reference["summary"]["config"]["devices"] == 4
-    ref = {k: v[:4] for k, v in _columns(reference).items()}
-    _assert_same_columns(_columns(res), ref, rtol=1e-12)
+    ref = {k: v[:CHUNK] for k, v in _columns(reference).items()}
+    _assert_same_columns(_columns(res), ref, rtol=0.0)
 
 
 def test_resume_recomputes_only_missing_chunks(reference, tmp_path):
