@@ -1,18 +1,33 @@
-"""Monte Carlo robustness sweeps of the UVMS controllers (GitHub issue 4).
+"""Monte Carlo robustness sweeps and gain grids of the UVMS controllers.
 
-    from sweeps import load_distributions, sample_scenarios, batched_rollout, run_sweep
+    from sweeps import load_distributions, sample_scenarios, batched_rollout, run_sweep, load_sweep
 
 - `SweepDistributions` / `load_distributions`: how the plant, the current, the disturbance,
   the initial state and the measurement noise vary (defaults: ``sweeps/default.toml``).
 - `sample_scenarios(key, n, base_scenario, dist)`: a batched `Scenario`, pure JAX.
-- `batched_rollout(cfg, scenarios, gains, clik, *, mesh=None)`: one compiled vmapped
-  (optionally sharded) rollout returning per-scenario `Metrics` and `Health`.
-- `run_sweep(...)`: N scenarios x cases in resumable chunks, with tables and figures
-  (the ``uvms-sweep`` command).
+- `batched_rollout(cfg, scenarios, gains, clik, *, in_axes=(0, None, None), mesh=None)`:
+  one compiled vmapped (optionally sharded) rollout returning per-member `Metrics` and
+  `Health`; scenarios, gains or both batched.
+- `stack_gains(list_of_Gains)`, `gain_grid(base, {"rho1": values, ...})`: batched gains.
+- `run_sweep(...)`: N scenarios (x a gain grid) x cases in resumable chunks, with tables
+  and figures (the ``uvms-sweep`` command); `merge_sweeps` joins the parts of a sweep
+  split over processes; `load_sweep(folder)` reads the results back with names and units.
 """
 
-from .batch import Health, batch_mesh, batched_rollout, compiled_batched_rollout, sweep_window
-from .run import FAST_COMPILE_OPTIONS, Sweep, metric_columns, run_sweep, summarize
+from .batch import SCENARIO_AXES, Health, batch_mesh, batched_rollout, compiled_batched_rollout, sweep_window
+from .grid import GAIN_NAMES, gain_grid, parse_grid_spec, stack_gains
+from .run import (
+    FAST_COMPILE_OPTIONS,
+    Sweep,
+    SweepConflict,
+    SweepResults,
+    diverged_members,
+    load_sweep,
+    merge_sweeps,
+    metric_columns,
+    run_sweep,
+    summarize,
+)
 from .sampling import (
     ScenarioFactors,
     SweepDistributions,
@@ -27,24 +42,34 @@ from .sampling import (
 )
 
 __all__ = [
-    "SweepDistributions",
-    "ScenarioFactors",
-    "load_distributions",
-    "distributions_from_dict",
-    "validate_distributions",
-    "sample_factors",
-    "apply_factors",
-    "sample_scenarios",
-    "sample_with_factors",
-    "factor_columns",
+    "FAST_COMPILE_OPTIONS",
+    "GAIN_NAMES",
+    "SCENARIO_AXES",
     "Health",
+    "ScenarioFactors",
+    "Sweep",
+    "SweepConflict",
+    "SweepDistributions",
+    "SweepResults",
+    "apply_factors",
+    "batch_mesh",
     "batched_rollout",
     "compiled_batched_rollout",
-    "batch_mesh",
-    "sweep_window",
-    "Sweep",
-    "run_sweep",
-    "summarize",
+    "distributions_from_dict",
+    "diverged_members",
+    "factor_columns",
+    "gain_grid",
+    "load_distributions",
+    "load_sweep",
+    "merge_sweeps",
     "metric_columns",
-    "FAST_COMPILE_OPTIONS",
+    "parse_grid_spec",
+    "run_sweep",
+    "sample_factors",
+    "sample_scenarios",
+    "sample_with_factors",
+    "stack_gains",
+    "summarize",
+    "sweep_window",
+    "validate_distributions",
 ]

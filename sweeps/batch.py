@@ -2,8 +2,8 @@
 
 The record of a 50 s rollout is about a megabyte per scenario; the metrics of Eq. (54) are a
 few dozen numbers. `batched_rollout` computes them inside the compiled function, so a chunk
-of scenarios returns small arrays. The gains and CLIKA gains are shared by the whole batch
-(not batched). With a `jax.sharding.Mesh` the batch axis is split across its devices; every
+of scenarios returns small arrays. Each argument is batched or shared (`in_axes`): by default
+the scenarios are batched and the gains shared; a gain grid batches the gains. With a `jax.sharding.Mesh` the batch axis is split across its devices; every
 member is simulated independently, so the numbers do not depend on the sharding.
 """
 
@@ -15,11 +15,11 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from uvms_jax.simulation import Metrics, SimConfig, compute_metrics, validate_config
+from uvms_jax.simulation import SimConfig, compute_metrics, validate_config
 from uvms_jax.simulation.metrics import TABLE_WINDOW
 from uvms_jax.simulation.rollout import _method, _rollout
 
-__all__ = ["Health", "batched_rollout", "sweep_window", "batch_mesh", "compiled_batched_rollout"]
+__all__ = ["SCENARIO_AXES", "Health", "batch_mesh", "batch_size", "batched_rollout", "compiled_batched_rollout", "place_batch", "sweep_window"]
 
 
 class Health(NamedTuple):
@@ -56,51 +56,97 @@ def batch_mesh(devices=None) -> Mesh | None:
 
 _CACHE = {}
 
+#: Default batch axes of (scenarios, gains, clik): scenarios batched, gains and CLIKA gains shared.
+SCENARIO_AXES = (0, None, None)
 
-def compiled_batched_rollout(cfg: SimConfig, window: tuple | None = None, mesh: Mesh | None = None, compiler_options=None):
+
+def _check_axes(in_axes) -> tuple:
+    in_axes = tuple(in_axes)
+    if len(in_axes) != 3 or any(a not in (0, None) for a in in_axes):
+        raise ValueError(f"in_axes = {in_axes!r}: expected three entries, each 0 (batched) or None (shared), for (scenarios, gains, clik)")
+    if in_axes[2] is not None:
+        raise ValueError("in_axes: the CLIKA gains are shared by the batch (give None for clik)")
+    if in_axes == (None, None, None):
+        raise ValueError("in_axes = (None, None, None): batch the scenarios, the gains or both")
+    return in_axes
+
+
+def compiled_batched_rollout(cfg: SimConfig, window: tuple | None = None, mesh: Mesh | None = None, compiler_options=None,
+                             in_axes=SCENARIO_AXES):
     """The jitted ``f(scenarios, gains, clik) -> (Metrics, Health)`` (cached per arguments;
-    `compiler_options` are passed to XLA, e.g. ``{"xla_backend_optimization_level": 0}``)."""
+    `compiler_options` are passed to XLA, e.g. ``{"xla_backend_optimization_level": 0}``;
+    `in_axes` as in `batched_rollout`)."""
     validate_config(cfg)
+    in_axes = _check_axes(in_axes)
     window = sweep_window(cfg.duration) if window is None else tuple(float(w) for w in window)
     opts = dict(compiler_options) if compiler_options else None
-    key = (cfg, window, mesh, None if opts is None else tuple(sorted(opts.items())))
+    key = (cfg, window, mesh, None if opts is None else tuple(sorted(opts.items())), in_axes)
     if key not in _CACHE:
 
         def one(sc, gains, clik):
             res = _rollout(cfg, sc, gains, clik, _method(cfg))
             return compute_metrics(res.record, window=window), Health(res.diverged, res.fail_time, res.fail_index)
 
-        fn = jax.vmap(one, in_axes=(0, None, None))
+        fn = jax.vmap(one, in_axes=in_axes)
         if mesh is None:
             _CACHE[key] = jax.jit(fn, compiler_options=opts)
         else:
             batch = NamedSharding(mesh, PartitionSpec("batch"))
             rep = NamedSharding(mesh, PartitionSpec())
-            _CACHE[key] = jax.jit(fn, in_shardings=(batch, rep, rep), out_shardings=batch, compiler_options=opts)
+            shard = tuple(rep if a is None else batch for a in in_axes)
+            _CACHE[key] = jax.jit(fn, in_shardings=shard, out_shardings=batch, compiler_options=opts)
     return _CACHE[key]
 
 
-def batched_rollout(cfg: SimConfig, scenarios, gains, clik, *, mesh: Mesh | None = None, window=None, compiler_options=None):
-    """Simulate a batch of scenarios with shared gains; return their metrics and health.
+def batch_size(args, in_axes=SCENARIO_AXES) -> int:
+    """The common leading length of the batched arguments (``ValueError`` if they differ)."""
+    sizes = {}
+    for name, a, ax in zip(("scenarios", "gains", "clik"), args, _check_axes(in_axes)):
+        if ax is not None:
+            shapes = {np.shape(x)[0] if np.ndim(x) else None for x in jax.tree_util.tree_leaves(a)}
+            if len(shapes) != 1 or None in shapes:
+                raise ValueError(f"{name}: every leaf of a batched argument needs the same leading batch axis, got lengths {sorted(map(str, shapes))}")
+            sizes[name] = shapes.pop()
+    if len(set(sizes.values())) > 1:
+        raise ValueError(f"batched arguments of different lengths: {sizes}")
+    return next(iter(sizes.values()))
+
+
+def place_batch(args, in_axes=SCENARIO_AXES, mesh: Mesh | None = None):
+    """Lay `(scenarios, gains, clik)` out as the compiled function expects them: batched
+    arguments split along the mesh's ``"batch"`` axis, shared ones replicated."""
+    if mesh is None:
+        return tuple(args)
+    batch = NamedSharding(mesh, PartitionSpec("batch"))
+    rep = NamedSharding(mesh, PartitionSpec())
+    return tuple(jax.device_put(a, rep if ax is None else batch) for a, ax in zip(args, _check_axes(in_axes)))
+
+
+def batched_rollout(cfg: SimConfig, scenarios, gains, clik, *, in_axes=SCENARIO_AXES, mesh: Mesh | None = None, window=None,
+                    compiler_options=None):
+    """Simulate a batch of closed loops; return their metrics and health.
 
     **Arguments:**
     - `cfg`: `SimConfig` (static).
-    - `scenarios`: a `Scenario` whose leaves all have a leading batch axis (B,)
-      (e.g. from `sample_scenarios`).
-    - `gains`: `Gains` and `clik`: `ClikGains`, unbatched, shared by every member.
+    - `scenarios`: a `Scenario`; `gains`: `Gains`; `clik`: `ClikGains`. An argument whose
+      entry of `in_axes` is 0 has a leading batch axis (B,) on every leaf (scenarios from
+      `sample_scenarios`, gains from `stack_gains` / `gain_grid`); one whose entry is None
+      is shared by every member.
+    - `in_axes`: batch axes of (scenarios, gains, clik), as ``jax.vmap``'s: ``(0, None,
+      None)`` (default: scenarios batched, gains shared), ``(None, 0, None)`` (one scenario,
+      a batch of gain sets) or ``(0, 0, None)`` (member k: scenario k with gain set k).
+      The CLIKA gains are always shared.
     - `mesh`: optional one-axis `Mesh` named ``"batch"`` (`batch_mesh`); B must then be a
-      multiple of its size. Results equal the unsharded ones.
+      multiple of its size. Results equal the unsharded ones with B / (mesh size) members.
     - `window`: metrics window (t0, t1], default `sweep_window(cfg.duration)`.
     - `compiler_options`: XLA options (e.g. `sweeps.FAST_COMPILE_OPTIONS`).
 
     **Returns:** ``(metrics, health)``: `Metrics` and `Health` with leading axis B. A
     member that diverges is reported in `health` and does not affect the others.
     """
-    b = jax.tree_util.tree_leaves(scenarios)[0].shape[0]
+    args = (scenarios, gains, clik)
+    b = batch_size(args, in_axes)
     if mesh is not None and b % mesh.size:
         raise ValueError(f"batch size {b}: must be a multiple of the mesh's {mesh.size} devices")
-    fn = compiled_batched_rollout(cfg, window, mesh, compiler_options)
-    if mesh is not None:  # lay the inputs out as the compiled function expects them
-        scenarios = jax.device_put(scenarios, NamedSharding(mesh, PartitionSpec("batch")))
-        gains, clik = jax.device_put((gains, clik), NamedSharding(mesh, PartitionSpec()))
-    return fn(scenarios, gains, clik)
+    fn = compiled_batched_rollout(cfg, window, mesh, compiler_options, in_axes)
+    return fn(*place_batch(args, in_axes, mesh))

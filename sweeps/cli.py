@@ -1,15 +1,23 @@
-"""``uvms-sweep``: Monte Carlo robustness sweep of the four controllers (issue 4).
+"""``uvms-sweep``: Monte Carlo robustness sweep and gain grids of the four controllers.
 
-    uvms-sweep                                   # 16 scenarios x cases 1-4, 50 s, ./sweep_out/ (~7 min, 2 cores)
+    uvms-sweep                                   # 16 scenarios x cases 1-4, 50 s, ./sweep_out/
     uvms-sweep --n 256 --chunk 32 --cases 2 4 --config my_dist.toml --out big
+    uvms-sweep --cases 4 --grid rho1=2:10:8 eps1=log:1e-4:0.02:7    # 56 gain sets, nominal scenario
+    uvms-sweep --shard 0/2 --out part0 ...; uvms-sweep --shard 1/2 --out part1 ...; uvms-sweep --merge part0 part1 --out all
 
 N random scenarios (plant scales, added mass, drag, current, disturbance, initial offsets,
-noise; see ``sweeps/default.toml``) are simulated for every case in chunks through one
-compiled vmapped rollout per case, sharded over all devices when there are several (on a
-CPU the cores are made into XLA devices, ``--cpu-devices``). Each
-chunk is written to ``OUT/chunks/`` as soon as it is done; re-running the same command
-resumes. Outputs: ``per_scenario.csv``/``.npz``, ``summary.csv``/``.json`` and three PNG
-figures. Exit status: 0 done, 2 bad input, 3 stopped early (``--max-chunks``).
+noise; see ``sweeps/default.toml``), optionally crossed with a grid of gains, are simulated
+for every case in chunks through one compiled vmapped rollout per case, sharded over all
+devices when there are several (on a CPU the cores are made into XLA devices,
+``--cpu-devices``). Each chunk is written to ``OUT/chunks/`` as soon as it is done;
+re-running the same command resumes, a folder made with other options is refused unless
+``--force``. Outputs: ``per_scenario.csv``/``.npz``, ``summary.csv``/``.json`` and PNG
+figures. Progress and compile times go to stderr, the summary table to stdout.
+
+Exit status: 0 done (with ``--shard``: this part done); 1 done, but at least one member
+diverged (each is listed on stderr with its time and state, and in ``per_scenario.csv``);
+2 bad input, an output folder that cannot be used, or a result that could not be written;
+3 stopped early (``--max-chunks``; run again to resume).
 """
 
 from __future__ import annotations
@@ -19,88 +27,186 @@ import sys
 import time
 from pathlib import Path
 
-from uvms_jax.runtime import force_cpu_devices, usable_cores
-from uvms_jax.simulation import SimConfig
+from uvms_jax.runtime import PRECISIONS, force_cpu_devices, usable_cores
 
-PRECISIONS = ("float64", "float32")
+EXIT_DIVERGED, EXIT_USAGE, EXIT_STOPPED = 1, 2, 3
+
+
+class _Usage(ValueError):
+    pass
 
 
 def build_parser():
-    ap = argparse.ArgumentParser(prog="uvms-sweep", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--n", type=int, default=16, help="number of random scenarios (default 16: about 2 min per case for 50 s rollouts on 2 CPU cores)")
+    ap = argparse.ArgumentParser(prog="uvms-sweep", description=__doc__.split("\n\n")[0].strip("`"),
+                                 epilog=__doc__.split("\n\n")[-1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--n", type=int, default=None,
+                    help="number of random scenarios (default 16; with --grid and no --n, every grid point runs on the nominal scenario only)")
     ap.add_argument("--cases", type=int, nargs="+", default=[1, 2, 3, 4], help="controller cases (default 1 2 3 4)")
-    ap.add_argument("--seed", type=int, default=0, help="PRNG seed of the scenarios (default 0)")
-    ap.add_argument("--chunk", type=int, default=None, help="scenarios per compiled batch (default min(16, N), a multiple of the device count)")
+    ap.add_argument("--seed", type=int, default=0, help="PRNG seed of the scenarios, in [0, 2^32 - 1] (default 0)")
+    ap.add_argument("--chunk", type=int, default=None,
+                    help="members per compiled batch (default min(16, members), a multiple of the device count)")
     ap.add_argument("--duration", type=float, default=50.0, help="simulated time, s (default 50)")
-    ap.add_argument("--dt", type=float, default=SimConfig.dt, help=f"RK4 step, s (default {SimConfig.dt:g}, as uvms-sim; must divide 0.05)")
-    ap.add_argument("--config", type=Path, default=None, help="TOML with a [distributions] table overriding sweeps/default.toml")
+    ap.add_argument("--dt", type=float, default=None, help="RK4 step, s (default 0.0025, as uvms-sim; must divide 0.05)")
+    ap.add_argument("--config", "--distributions", dest="config", type=Path, default=None,
+                    help="TOML with a [distributions] table overriding sweeps/default.toml and optionally a [grid] table")
     ap.add_argument("--gains", type=Path, default=None, help="TOML with [gains] / [gains_caseK] tables (as uvms-sim --config reads)")
+    ap.add_argument("--grid", nargs="+", default=None, metavar="GAIN=SPEC",
+                    help="vary gains over every combination: GAIN=start:stop:count (lin-spaced), GAIN=log:start:stop:count "
+                         "or GAIN=v1,v2,...; GAIN a field of uvms_jax.control.Gains (rho1, c1, eps1, ...)")
     ap.add_argument("--out", type=Path, default=Path("sweep_out"), help="output folder (default ./sweep_out)")
-    ap.add_argument("--precision", choices=PRECISIONS, default="float64")
-    ap.add_argument("--window-start", type=float, default=None, help="metrics window start t0, s (default 10, or duration/5 for runs of 10 s or less)")
+    ap.add_argument("--precision", choices=PRECISIONS, default="float64", help="floating-point precision (default float64)")
+    ap.add_argument("--window-start", type=float, default=None,
+                    help="metrics window start t0, s (default 10, or duration/5 for runs of 10 s or less)")
     ap.add_argument("--fast-compile", action="store_true", help="lower XLA optimisation: about half the compile time, twice the run time")
     ap.add_argument("--max-chunks", type=int, default=None, help="compute at most this many chunks, then stop (resume later)")
-    ap.add_argument("--force", action="store_true", help="recompute chunks already in the output folder")
+    ap.add_argument("--shard", default=None, metavar="I/K",
+                    help="compute only part I of K (0 <= I < K) of the chunks, e.g. one array job of a scheduler; "
+                         "the outputs are written when every part is in --out (or join folders with --merge)")
+    ap.add_argument("--merge", nargs="+", type=Path, default=None, metavar="DIR",
+                    help="join the parts of one sweep computed into these folders and write the outputs into --out (no simulation)")
+    ap.add_argument("--force", action="store_true", help="recompute and replace results already in the output folder, even of other options")
     ap.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar or compile times on stderr")
+    ap.add_argument("--no-cache", action="store_true", help="do not use JAX's persistent compilation cache (also: UVMS_JAX_NO_CACHE=1)")
     ap.add_argument("--cpu-devices", type=int, default=None,
                     help="split the host CPU into this many XLA devices so the batch is sharded over the cores "
-                         "(default: the number of cores; ignored when XLA_FLAGS already sets a device count)")
+                         "(default: the number of usable cores; ignored when XLA_FLAGS already sets a device count)")
     return ap
 
 
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.cpu_devices is not None and args.cpu_devices < 1:
-        print(f"uvms-sweep: error: --cpu-devices = {args.cpu_devices}: allowed range is [1, inf)", file=sys.stderr)
-        return 2
-    force_cpu_devices(usable_cores() if args.cpu_devices is None else args.cpu_devices)
-    from uvms_jax import runtime
+def _check_file(path: Path | None, option: str) -> None:
+    if path is None:
+        return
+    if not path.exists():
+        raise _Usage(f"{option} {path}: no such file")
+    if not path.is_file():
+        raise _Usage(f"{option} {path}: is a folder, not a TOML file")
 
-    runtime.enable_precision(args.precision)
-    from .run import Sweep, run_sweep
 
+def _parse_shard(text):
+    if text is None:
+        return None
+    i, sep, k = text.partition("/")
     try:
-        window = None if args.window_start is None else (args.window_start, args.duration)
-        sweep = Sweep.from_args(
-            args.n,
-            cases=args.cases,
-            seed=args.seed,
-            chunk=args.chunk,
-            duration=args.duration,
-            dt=args.dt,
-            distributions=args.config,
-            gains=args.gains,
-            precision=args.precision,
-            window=window,
-            fast_compile=args.fast_compile,
-        )
-        if args.max_chunks is not None and args.max_chunks < 0:
-            raise ValueError(f"--max-chunks = {args.max_chunks}: allowed range is [0, inf)")
-    except (ValueError, OSError) as e:
-        print(f"uvms-sweep: error: {e}", file=sys.stderr)
-        return 2
-    t0 = time.perf_counter()
-    d = sweep.describe()
-    print(
-        f"uvms-sweep: {sweep.n} scenarios x cases {list(sweep.cases)}, {d['duration']:g} s at dt = {d['dt']:g} s, "
-        f"chunks of {sweep.chunk} on {d['devices']} device(s), seed {sweep.seed} -> {args.out}/",
-        file=sys.stderr,
-    )
-    res = run_sweep(sweep, args.out, force=args.force, stop_after=args.max_chunks, figures=not args.no_figures, progress=not args.quiet)
-    wall = time.perf_counter() - t0
-    if not res["complete"]:
-        print(f"uvms-sweep: stopped after {len(res['computed'])} new chunk(s) ({wall:.1f} s); run again to resume", file=sys.stderr)
-        return 3
-    print(f"\n{'case':>4} {'failed':>8} {'E_x med [p5, p95] (m)':>34} {'E_psi med [p5, p95] (rad)':>34}")
-    for cs in res["summary"]["cases"].values():
+        i, k = int(i), int(k)
+    except ValueError:
+        raise _Usage(f"--shard {text!r}: expected I/K with integers, e.g. 0/2") from None
+    if not sep or k < 1 or not 0 <= i < k:
+        raise _Usage(f"--shard {text}: expected I/K with K >= 1 and 0 <= I < K")
+    return i, k
+
+
+def _check_args(args) -> None:
+    """Everything that needs no JAX, before JAX starts (its device count is set here)."""
+    cores = usable_cores()
+    if args.cpu_devices is not None and not 1 <= args.cpu_devices <= cores:
+        raise _Usage(f"--cpu-devices = {args.cpu_devices}: this machine has {cores} usable cores; allowed range is [1, {cores}]")
+    for name in ("n", "chunk"):
+        v = getattr(args, name)
+        if v is not None and v < 1:
+            raise _Usage(f"--{name} = {v}: allowed range is [1, inf)")
+    if not 0 <= args.seed <= 2**32 - 1:
+        raise _Usage(f"--seed = {args.seed}: allowed range is [0, {2**32 - 1}]")
+    if args.max_chunks is not None and args.max_chunks < 0:
+        raise _Usage(f"--max-chunks = {args.max_chunks}: allowed range is [0, inf)")
+    _check_file(args.config, "--config")
+    _check_file(args.gains, "--gains")
+    if args.merge is not None and (args.shard is not None or args.grid is not None):
+        raise _Usage("--merge: joins finished parts; give it only with --out, --force, --no-figures and --quiet")
+    _parse_shard(args.shard)
+
+
+def _report_divergence(rows, stream) -> None:
+    by_case = {}
+    for r in rows:
+        by_case.setdefault(r["case"], []).append(r)
+    for case, rs in by_case.items():
+        shown = []
+        for r in rs[:10]:
+            who = "nominal scenario" if r["index"] < 0 else f"scenario {r['index']}"
+            if r["grid_point"] is not None:
+                who += f" at grid point {r['grid_point']}"
+            shown.append(f"{who} at t = {r['time']:.4g} s ({r['state']})")
+        more = f"; {len(rs) - 10} more in per_scenario.csv" if len(rs) > 10 else ""
+        print(f"uvms-sweep: case {case}: {len(rs)} member(s) diverged: " + "; ".join(shown) + more, file=stream)
+
+
+def _print_summary(summary) -> None:
+    print(f"\n{'case':>4} {'failed':>8} {'E_x [m] median [p5, p95]':>34} {'E_psi [rad] median [p5, p95]':>34}")
+    for cs in summary["cases"].values():
         row = f"{cs['case']:>4} {cs['n_failed']:>3}/{cs['n']:<4}"
         for k in ("E_x", "E_psi"):
             s = cs["metrics"][k]
             row += "  " + ("-" * 32 if s["median"] is None else f"{s['median']:10.4g} [{s['p5']:9.4g}, {s['p95']:9.4g}]")
         print(row)
-    print(f"\n{len(res['computed'])} chunk(s) computed, {len(res['reused'])} reused, {wall:.1f} s; wrote "
-          + ", ".join(str(Path(f).name) for f in res["files"]) + f" into {args.out}/")
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    err = lambda msg: print(f"uvms-sweep: error: {msg}", file=sys.stderr)
+    try:
+        _check_args(args)
+    except _Usage as e:
+        err(e)
+        return EXIT_USAGE
+    if args.merge is None:
+        force_cpu_devices(usable_cores() if args.cpu_devices is None else args.cpu_devices)
+    from uvms_jax import runtime
+
+    runtime.enable_precision(args.precision)
+    runtime.enable_compilation_cache(not args.no_cache)
+    from .grid import parse_grid_args
+    from .run import Sweep, check_folder, merge_sweeps, run_sweep
+
+    t0 = time.perf_counter()
+    try:
+        if args.merge is not None:
+            res = merge_sweeps(args.merge, args.out, force=args.force, figures=not args.no_figures)
+        else:
+            from uvms_jax.simulation import SimConfig
+
+            window = None if args.window_start is None else (args.window_start, args.duration)
+            sweep = Sweep.from_args(
+                args.n,
+                cases=args.cases,
+                seed=args.seed,
+                chunk=args.chunk,
+                duration=args.duration,
+                dt=SimConfig.dt if args.dt is None else args.dt,
+                distributions=args.config,
+                gains=args.gains,
+                grid=None if args.grid is None else parse_grid_args(args.grid),
+                precision=args.precision,
+                window=window,
+                fast_compile=args.fast_compile,
+            )
+            check_folder(sweep, args.out, force=args.force)  # before compiling: a folder it cannot use is refused
+            d = sweep.describe()
+            grid = "" if sweep.grid is None else f" x {sweep.n_grid} grid points"
+            what = f"{sweep.n} scenarios" if sweep.sampled else "the nominal scenario"
+            if not args.quiet:
+                print(f"uvms-sweep: {what}{grid} x cases {list(sweep.cases)}, {d['duration']:g} s at dt = {d['dt']:g} s, "
+                      f"chunks of {sweep.chunk} on {d['devices']} device(s), seed {sweep.seed} -> {args.out}/", file=sys.stderr)
+            res = run_sweep(sweep, args.out, force=args.force, stop_after=args.max_chunks, shard=_parse_shard(args.shard),
+                            figures=not args.no_figures, progress=not args.quiet)
+    except (ValueError, OSError) as e:  # ResultWriteError is an OSError naming the result
+        err(e)
+        return EXIT_USAGE
+    wall = time.perf_counter() - t0
+    if not res["complete"]:
+        if res["missing"]:
+            print(f"uvms-sweep: part {args.shard} done ({len(res['computed'])} chunk(s) computed, {wall:.1f} s); "
+                  f"{len(res['missing'])} chunk(s) of other parts are not in {args.out}/ yet: the outputs are written "
+                  "when the last part finishes there, or with --merge", file=sys.stderr)
+            return 0
+        print(f"uvms-sweep: stopped after {len(res['computed'])} new chunk(s) ({wall:.1f} s); run again to resume", file=sys.stderr)
+        return EXIT_STOPPED
+    _print_summary(res["summary"])
+    done = "merged" if args.merge is not None else f"{len(res['computed'])} chunk(s) computed, {len(res['reused'])} reused"
+    print(f"\n{done}, {wall:.1f} s; wrote " + ", ".join(str(Path(f).name) for f in res["files"]) + f" into {args.out}/")
+    if res["diverged"]:
+        _report_divergence(res["diverged"], sys.stderr)
+        return EXIT_DIVERGED
     return 0
 
 

@@ -7,15 +7,21 @@ backend is left alone), as ``uvms_jax.plotting`` does.
 - ``sweep_failure_rate.png``: failure rate against the current speed and against the
   disturbance severity (the mean amplitude scale of the external disturbance).
 - ``sweep_error_cdf.png``: empirical CDFs of the position and orientation error norms.
+- With a gain grid instead: ``sweep_grid_heatmap.png`` (two gains varied: the median RMS
+  position and orientation error norms at every grid point, one row per case) or
+  ``sweep_grid_lines.png`` (one gain varied).
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_sweep", "fig_ee_errors", "fig_failure_rate", "fig_error_cdf"]
+from uvms_jax.files import ResultWriteError
+
+__all__ = ["fig_ee_errors", "fig_error_cdf", "fig_failure_rate", "fig_grid_heatmap", "fig_grid_lines", "plot_sweep"]
 
 _COLORS = {1: "tab:blue", 2: "tab:orange", 3: "tab:green", 4: "tab:red"}
 _EE = (("x", "m"), ("y", "m"), ("z", "m"), ("phi", "rad"), ("theta", "rad"), ("psi", "rad"))
@@ -89,7 +95,7 @@ def fig_failure_rate(per_scenario: dict, n_bins: int | None = None):
         (("current_speed", "current speed (m/s)"), ("disturbance_severity", "disturbance amplitude scale (mean over components, -)")),
     ):
         for case, c in per_scenario.items():
-            centers, rate, count, edges = _bin_rate(c[col], np.asarray(c["diverged"], float), n_bins)
+            centers, rate, count, _ = _bin_rate(c[col], np.asarray(c["diverged"], float), n_bins)
             ax.plot(centers, 100 * rate, "o-", color=_COLORS.get(case, None), label=f"case {case} ({100 * np.mean(c['diverged']):.1f} % overall)")
             for x, y, k in zip(centers, rate, count):
                 if k:
@@ -132,18 +138,108 @@ def fig_error_cdf(per_scenario: dict, window=None):
     return fig
 
 
-def plot_sweep(per_scenario: dict, out, window=None) -> list:
-    """Write the three sweep figures into `out`; returns their paths."""
-    out = Path(out)
-    files = []
-    for name, fig in (
-        ("sweep_ee_errors.png", fig_ee_errors(per_scenario, window)),
-        ("sweep_failure_rate.png", fig_failure_rate(per_scenario)),
-        ("sweep_error_cdf.png", fig_error_cdf(per_scenario, window)),
-    ):
-        path = out / name
-        tmp = path.with_name(path.name + ".tmp.png")
+def _norms(c):
+    ok = _ok(c)
+    pos = np.sqrt(sum(np.asarray(c[f"E_{k}"], float) ** 2 for k in ("x", "y", "z")))
+    ori = np.sqrt(sum(np.asarray(c[f"E_{k}"], float) ** 2 for k in ("phi", "theta", "psi")))
+    return np.where(ok, pos, np.nan), np.where(ok, ori, np.nan)
+
+
+def _grid_medians(c, n_points):
+    """Per grid point: median position / orientation error norm over the members that did
+    not diverge (NaN where all diverged) and the failure fraction."""
+    pos, ori = _norms(c)
+    g = np.asarray(c["grid_point"])
+    med = lambda v, k: float(np.nanmedian(v[g == k])) if np.any(np.isfinite(v[g == k])) else np.nan
+    fail = np.asarray([np.mean(~_ok(c)[g == k]) for k in range(n_points)])
+    return np.asarray([med(pos, k) for k in range(n_points)]), np.asarray([med(ori, k) for k in range(n_points)]), fail
+
+
+def fig_grid_heatmap(per_scenario: dict, grid: dict, window=None):
+    """Heat maps of the median RMS position and orientation error norms over a grid of two
+    gains (one row per case); cells where every member diverged are marked."""
+    (n1, v1), (n2, v2) = list(grid.items())
+    x, y = np.unique(np.asarray(v1)), np.unique(np.asarray(v2))
+    cases = list(per_scenario)
+    fig = _figure(11, 4.2 * len(cases))
+    axes = np.atleast_2d(fig.subplots(len(cases), 2, squeeze=False))
+    n_points = len(v1)
+    for row, case in zip(axes, cases):
+        pos, ori, fail = _grid_medians(per_scenario[case], n_points)
+        for ax, vals, label in ((row[0], pos, "position error norm (m)"), (row[1], ori, "orientation error norm (rad)")):
+            img = np.full((len(y), len(x)), np.nan)
+            failed = np.zeros((len(y), len(x)), bool)
+            for k in range(n_points):
+                i, j = np.searchsorted(y, v2[k]), np.searchsorted(x, v1[k])
+                img[i, j] = vals[k]
+                failed[i, j] = fail[k] == 1.0
+            finite = img[np.isfinite(img)]
+            data = np.log10(img) if finite.size and finite.min() > 0 else img
+            im = ax.imshow(data, origin="lower", aspect="auto", cmap="viridis")
+            cb = fig.colorbar(im, ax=ax)
+            cb.set_label(("log10 " if data is not img else "") + label)
+            for i in range(len(y)):
+                for j in range(len(x)):
+                    txt = "diverged" if failed[i, j] else ("" if not np.isfinite(img[i, j]) else f"{img[i, j]:.3g}")
+                    ax.text(j, i, txt, ha="center", va="center", fontsize=7, color="w")
+            ax.set_xticks(range(len(x)), [f"{v:.3g}" for v in x])
+            ax.set_yticks(range(len(y)), [f"{v:.3g}" for v in y])
+            ax.set_xlabel(f"gain {n1}")
+            ax.set_ylabel(f"gain {n2}")
+            ax.set_title(f"case {case}: median RMS {label}")
+    w = "" if window is None else f" over ({window[0]:g}, {window[1]:g}] s"
+    fig.suptitle(f"Gain grid {n1} x {n2}: median RMS end-effector errors{w}")
+    return fig
+
+
+def fig_grid_lines(per_scenario: dict, grid: dict, window=None):
+    """Median RMS position and orientation error norms against the one gain of a grid."""
+    ((name, vals),) = list(grid.items())
+    fig = _figure(11, 4.5)
+    axes = fig.subplots(1, 2)
+    for case, c in per_scenario.items():
+        pos, ori, _ = _grid_medians(c, len(vals))
+        for ax, v in zip(axes, (pos, ori)):
+            ax.plot(vals, v, "o-", color=_COLORS.get(case, None), label=f"case {case}")
+    for ax, label in zip(axes, ("position error norm (m)", "orientation error norm (rad)")):
+        ax.set_xlabel(f"gain {name}")
+        ax.set_ylabel(f"median RMS {label}")
+        if np.all(np.asarray(vals) > 0) and np.max(vals) / np.min(vals) > 20:
+            ax.set_xscale("log")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    w = "" if window is None else f" over ({window[0]:g}, {window[1]:g}] s"
+    fig.suptitle(f"Gain {name}: median RMS end-effector errors{w}")
+    return fig
+
+
+def _save(fig, path: Path) -> Path:
+    """Write a figure atomically; a failed write removes its temporary file and says so."""
+    tmp = path.with_name(f"{path.name}.tmp{os.getpid()}.png")
+    try:
         fig.savefig(tmp, dpi=110)
-        tmp.replace(path)
-        files.append(path)
-    return files
+        os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise ResultWriteError(f"{path}: not written ({e.strerror or e})") from e
+    return path
+
+
+def plot_sweep(per_scenario: dict, out, window=None, grid=None, summary=None) -> list:
+    """Write the sweep figures into `out`; returns their paths. Without a grid: the three
+    scenario figures; with a `grid` (``{gain: (G,) values per grid point}``) of two gains
+    the heat map, of one gain the line plot, of more none."""
+    out = Path(out)
+    if grid is None:
+        figs = (
+            ("sweep_ee_errors.png", lambda: fig_ee_errors(per_scenario, window)),
+            ("sweep_failure_rate.png", lambda: fig_failure_rate(per_scenario)),
+            ("sweep_error_cdf.png", lambda: fig_error_cdf(per_scenario, window)),
+        )
+    elif len(grid) == 2:
+        figs = (("sweep_grid_heatmap.png", lambda: fig_grid_heatmap(per_scenario, grid, window)),)
+    elif len(grid) == 1:
+        figs = (("sweep_grid_lines.png", lambda: fig_grid_lines(per_scenario, grid, window)),)
+    else:
+        figs = ()
+    return [_save(make(), out / name) for name, make in figs]

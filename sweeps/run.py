@@ -1,15 +1,20 @@
-"""A resumable Monte Carlo sweep: N random scenarios x controller cases, in chunks.
+"""A resumable Monte Carlo sweep: N random scenarios (and optionally a gain grid) x cases.
 
 `Sweep.from_args` validates everything (before anything is compiled); `run_sweep` runs it:
 per case, ONE compiled vmapped rollout (`batched_rollout`) is applied to chunks of the same
-size (the last one padded with extra scenarios whose results are dropped). Every finished
-chunk is written at once, atomically, to ``OUT/chunks/caseK_chunkIIII.npz`` with a hash of
-the configuration; a later run with the same configuration skips it (a file with another
-hash is recomputed). When every chunk is there, the per-scenario table, the per-case summary
-and the figures are written.
+size (the last one padded with repeated members whose results are dropped). The members of
+a sweep are the pairs (grid point g, scenario i), member k = g * N + i (without a grid: the
+scenarios). Every finished chunk is written at once, atomically, to
+``OUT/chunks/caseK_chunkIIII.npz`` with a hash of the configuration; a later run with the
+same configuration skips it. A folder made with other options, or holding a damaged chunk
+file, is refused (`SweepConflict`) unless ``force``. When every chunk is there, the
+per-scenario table, the summary and the figures are written.
 
-Scenario i is the same for every case (common random numbers: the cases are compared on the
-same worlds) and does not depend on the chunk size: it is drawn from ``fold_in(key(seed), i)``.
+Scenario i is the same for every case and every grid point (common random numbers: the cases
+and the gains are compared on the same worlds) and does not depend on the chunk size: it is
+drawn from ``fold_in(key(seed), i)``. A sweep may be split over processes (`run_sweep`'s
+``shard``): each computes a disjoint set of chunks, into one folder or several
+(`merge_sweeps` gives the union).
 """
 
 from __future__ import annotations
@@ -21,27 +26,48 @@ import io
 import json
 import math
 import os
-import sys
-import time
+import re
+import shutil
+import zipfile
+import zlib
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
 from jax.sharding import Mesh
 
-from uvms_jax.files import atomic_savez as _atomic_savez
-from uvms_jax.files import atomic_write as _atomic_write
-from uvms_jax.files import json_default as _json_default
+from uvms_jax import progress as _progress
 from uvms_jax.control import CASE_NAMES, CASES
+from uvms_jax.files import atomic_savez, atomic_write, check_output_dir, json_default, load_npz, save_npz
 from uvms_jax.simulation import EE_NAMES, SimConfig, state_names
-from uvms_jax.simulation.rollout import calls_lapack
 from uvms_jax.simulation.job import SimJob
+from uvms_jax.simulation.rollout import calls_lapack
 
-from .batch import batch_mesh, batched_rollout, sweep_window
-from .sampling import ScenarioFactors, SweepDistributions, factor_columns, load_distributions, sample_with_factors, validate_distributions
+from .batch import batch_mesh, compiled_batched_rollout, place_batch, sweep_window
+from .grid import gain_grid
+from .sampling import ScenarioFactors, SweepDistributions, factor_columns, load_sweep_file, sample_with_factors, validate_distributions
 
-__all__ = ["Sweep", "run_sweep", "summarize", "metric_columns", "chunk_data", "per_scenario_columns", "chunk_path", "FAST_COMPILE_OPTIONS", "CHUNK_FORMAT"]
+__all__ = [
+    "CHUNK_FORMAT",
+    "FAST_COMPILE_OPTIONS",
+    "MAX_SEED",
+    "Sweep",
+    "SweepConflict",
+    "SweepResults",
+    "chunk_data",
+    "chunk_path",
+    "column_units",
+    "diverged_members",
+    "load_sweep",
+    "merge_sweeps",
+    "metric_columns",
+    "per_scenario_columns",
+    "run_sweep",
+    "shard_chunks",
+    "summarize",
+]
 
 #: Largest per-device batch of the LAPACK-calling (Jacobian-form) rollout when the batch is
 #: sharded over several CPU devices: jaxlib's batched LAPACK kernels split a batch over
@@ -51,12 +77,21 @@ __all__ = ["Sweep", "run_sweep", "summarize", "metric_columns", "chunk_data", "p
 MAX_LAPACK_SHARD = 16
 
 #: Bumped when the content of a chunk file changes meaning.
-CHUNK_FORMAT = 1
+CHUNK_FORMAT = 2
 #: XLA options of ``fast_compile``: about half the compile time, about twice the run time
 #: (worth it for short sweeps and tests).
 FAST_COMPILE_OPTIONS = {"xla_backend_optimization_level": 0}
+DEFAULT_N = 16
 DEFAULT_CHUNK = 16
+#: Largest seed: the PRNG key takes an unsigned 32-bit integer.
+MAX_SEED = 2**32 - 1
 _METRIC_FIELDS = ("E_ee", "E_tau", "E_d", "settling", "chattering")
+CONFIG_FILE = "sweep_config.json"
+
+
+class SweepConflict(ValueError):
+    """The output folder holds results this sweep would replace or cannot use (made with
+    other options, or a damaged chunk file); the message says what and what to do."""
 
 
 def _is_int(x) -> bool:
@@ -65,9 +100,13 @@ def _is_int(x) -> bool:
 
 @dataclasses.dataclass
 class Sweep:
-    """A validated sweep: the per-case simulation job, the distributions and the chunking.
+    """A validated sweep: the per-case simulation job, the distributions, the gain grid and
+    the chunking.
 
-    Build it with `Sweep.from_args`; `run_sweep` accepts one or the same keyword arguments.
+    `n` is the number of sampled scenarios (per grid point); with ``sampled=False`` the one
+    nominal scenario of the job is used instead (a gain grid on the paper's scenario).
+    `grid` is None or ``{gain name: (G,) values of each grid point}`` (the product already
+    formed, `gain_grid`). Build it with `Sweep.from_args`.
     """
 
     n: int
@@ -78,11 +117,14 @@ class Sweep:
     window: tuple
     mesh: Any
     compiler_options: dict | None
+    grid: dict | None = None
+    sampled: bool = True
+    grid_axes: dict | None = None
 
     @classmethod
     def from_args(
         cls,
-        n: int = 16,
+        n: int | None = None,
         *,
         cases=(1, 2, 3, 4),
         seed: int = 0,
@@ -91,33 +133,39 @@ class Sweep:
         dt: float = SimConfig.dt,
         distributions: SweepDistributions | str | os.PathLike | None = None,
         gains=None,
+        grid: dict | None = None,
         precision: str = "float64",
         mesh="auto",
         window=None,
         fast_compile: bool = False,
-    ) -> "Sweep":
+    ) -> Sweep:
         """Validate the arguments (``ValueError`` naming the bad one) and build the job.
 
         **Arguments:**
-        - `n`: number of scenarios (> 0). `cases`: controller cases (1-4). `seed`: integer.
-        - `chunk`: scenarios per compiled batch (default ``min(16, n)`` rounded up to a
-          multiple of the device count); with several devices a multiple of their number.
+        - `n`: number of random scenarios (> 0). Default 16; with a grid, None runs every
+          grid point on the job's nominal scenario only (no sampling).
+        - `cases`: controller cases (1-4). `seed`: integer in [0, 2^32 - 1].
+        - `chunk`: members per compiled batch (default ``min(16, members)`` rounded up to
+          a multiple of the device count); with several devices a multiple of their number.
         - `duration`, `dt`: rollout length and RK4 step, s.
-        - `distributions`: `SweepDistributions`, or a TOML file overriding
-          ``sweeps/default.toml``, or None (the defaults).
+        - `distributions`: `SweepDistributions`, or a TOML file with a ``[distributions]``
+          table overriding ``sweeps/default.toml`` and optionally a ``[grid]`` table, or
+          None (the defaults).
         - `gains`: None, or a TOML file as ``uvms-sim --config`` reads it (``[gains]``,
           ``[gains_caseK]``, and optionally the model/scenario tables of
           `uvms_jax.simulation.job`).
+        - `grid`: ``{gain name: values}`` (`sweeps.grid.parse_grid_spec`); overrides the
+          same names of the file's ``[grid]`` table. Every combination is run.
         - `precision`: "float64" or "float32".
         - `mesh`: "auto" (shard the batch axis over ``jax.devices()`` when there are several),
           None (one device) or a one-axis `Mesh` named "batch".
         - `window`: metrics window (t0, t1], default `sweep_window(duration)`.
         - `fast_compile`: compile with `FAST_COMPILE_OPTIONS`.
         """
-        if not _is_int(n) or n <= 0:
+        if n is not None and (not _is_int(n) or n <= 0):
             raise ValueError(f"n = {n!r}: the number of scenarios must be an integer in [1, inf)")
-        if not _is_int(seed):
-            raise ValueError(f"seed = {seed!r}: must be an integer")
+        if not _is_int(seed) or not 0 <= seed <= MAX_SEED:
+            raise ValueError(f"seed = {seed!r}: must be an integer in [0, {MAX_SEED}]")
         cases = tuple(cases)
         for c in cases:
             if not _is_int(c) or c not in CASES:
@@ -128,9 +176,12 @@ class Sweep:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} = {v!r}: allowed range is (0, inf) s")
         if isinstance(distributions, SweepDistributions):
-            dist = validate_distributions(distributions)
+            dist, file_grid = validate_distributions(distributions), {}
         else:
-            dist = load_distributions(distributions)
+            dist, file_grid = load_sweep_file(distributions)
+        axes = {**file_grid, **(grid or {})}
+        sampled = n is not None or not axes
+        n = (DEFAULT_N if n is None else n) if sampled else 1
         if isinstance(mesh, str):
             if mesh != "auto":
                 raise ValueError(f"mesh = {mesh!r}: give 'auto', None or a jax.sharding.Mesh")
@@ -138,16 +189,21 @@ class Sweep:
         if mesh is not None and (not isinstance(mesh, Mesh) or mesh.axis_names != ("batch",)):
             raise ValueError("mesh: must be a jax.sharding.Mesh with the single axis 'batch'")
         n_dev = 1 if mesh is None else mesh.size
-        if chunk is None:
-            chunk = -(-min(DEFAULT_CHUNK, n) // n_dev) * n_dev
-        if not _is_int(chunk) or chunk <= 0:
-            raise ValueError(f"chunk = {chunk!r}: must be an integer in [1, inf)")
-        if chunk % n_dev:
-            raise ValueError(f"chunk = {chunk}: must be a multiple of the {n_dev} devices the batch is sharded over")
         win = sweep_window(float(duration)) if window is None else tuple(float(w) for w in window)
         if len(win) != 2 or not (0 <= win[0] < win[1] <= duration):
             raise ValueError(f"window = {window!r}: expected (t0, t1) with 0 <= t0 < t1 <= duration")
         job = SimJob.from_args(cases=cases, duration=float(duration), dt=float(dt), precision=precision, config=gains)
+        table = None
+        if axes:
+            for case in job.cases:  # every case's grid must be valid (the base gains may differ per case)
+                _, table = gain_grid(job.gains[case], axes)
+        members = n * (1 if table is None else len(next(iter(table.values()))))
+        if chunk is None:
+            chunk = -(-min(DEFAULT_CHUNK, members) // n_dev) * n_dev
+        if not _is_int(chunk) or chunk <= 0:
+            raise ValueError(f"chunk = {chunk!r}: must be an integer in [1, inf)")
+        if chunk % n_dev:
+            raise ValueError(f"chunk = {chunk}: must be a multiple of the {n_dev} devices the batch is sharded over")
         lapack = any(calls_lapack(cfg.dynamics_method) for cfg in job.configs.values())
         if n_dev > 1 and lapack and chunk // n_dev > MAX_LAPACK_SHARD:
             raise ValueError(
@@ -156,120 +212,288 @@ class Sweep:
                 "calls split over XLA's thread pool and can wait on each other for ever (jaxlib 0.10.2). Set "
                 "dynamics_method = 'recursive' in the [simulation] table (no LAPACK call) or use one device")
         opts = dict(FAST_COMPILE_OPTIONS) if fast_compile else None
-        return cls(int(n), int(seed), int(chunk), job, dist, win, mesh, opts)
+        return cls(int(n), int(seed), int(chunk), job, dist, win, mesh, opts, table, sampled,
+                   {k: np.asarray(v, float) for k, v in axes.items()} or None)
 
     @property
     def cases(self) -> tuple:
         return self.job.cases
 
     @property
+    def n_grid(self) -> int:
+        """Number of grid points (1 without a grid)."""
+        return 1 if self.grid is None else len(next(iter(self.grid.values())))
+
+    @property
+    def members(self) -> int:
+        """Members per case: grid points x scenarios."""
+        return self.n_grid * self.n
+
+    @property
     def n_chunks(self) -> int:
-        return -(-self.n // self.chunk)
+        return -(-self.members // self.chunk)
 
     def chunk_key(self, case) -> str:
         """Hash of everything that determines a chunk's numbers (stored in each chunk file)."""
-        blob = dict(
-            format=CHUNK_FORMAT,
-            job=self.job.case_key(case),
-            dist=self.dist.to_dict(),
-            seed=self.seed,
-            n=self.n,
-            chunk=self.chunk,
-            window=list(self.window),
-            compiler_options=self.compiler_options,
-        )
-        return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
+        blob = {
+            "format": CHUNK_FORMAT,
+            "job": self.job.case_key(case),
+            "sweep": {k: v for k, v in self.describe().items() if k not in ("job", "cases")},
+        }
+        return hashlib.sha256(json.dumps(blob, sort_keys=True, default=json_default).encode()).hexdigest()[:16]
+
+    def fingerprint(self) -> str:
+        """Hash of the whole configuration (every case): equal for the parts of one sweep."""
+        blob = {"sweep": self.describe(), "chunks": {str(c): self.chunk_key(c) for c in self.cases}}
+        return hashlib.sha256(json.dumps(blob, sort_keys=True, default=json_default).encode()).hexdigest()[:16]
 
     def describe(self) -> dict:
-        """The effective configuration (JSON-ready)."""
-        return dict(
-            n=self.n,
-            seed=self.seed,
-            chunk=self.chunk,
-            cases=list(self.cases),
-            duration=self.job.configs[self.cases[0]].duration,
-            dt=self.job.configs[self.cases[0]].dt,
-            window=list(self.window),
-            precision=self.job.precision,
-            devices=1 if self.mesh is None else int(self.mesh.size),
-            fast_compile=self.compiler_options is not None,
-            distributions=self.dist.to_dict(),
-            job=self.job.raw,
-        )
+        """The effective configuration (JSON-ready); with the names the tables need."""
+        p = self.job.scenario.params
+        cfg = self.job.configs[self.cases[0]]
+        return {
+            "n": self.n,
+            "sampled": self.sampled,
+            "seed": self.seed,
+            "chunk": self.chunk,
+            "cases": list(self.cases),
+            "duration": cfg.duration,
+            "dt": cfg.dt,
+            "record_dt": cfg.record_dt,
+            "window": list(self.window),
+            "precision": self.job.precision,
+            "devices": 1 if self.mesh is None else int(self.mesh.size),
+            "fast_compile": self.compiler_options is not None,
+            "grid": None if self.grid is None else {k: np.asarray(v).tolist() for k, v in self.grid_axes.items()},
+            "distributions": self.dist.to_dict(),
+            "job": self.job.raw,
+            "dof_names": list(p.dof_names),
+            "state_names": state_names(p.n_dof, p.dof_names),
+        }
+
+    def meta(self) -> dict:
+        """`describe` with the grid table and the fingerprint: what ``sweep_config.json`` holds."""
+        d = self.describe()
+        d["grid_points"] = None if self.grid is None else {k: np.asarray(v).tolist() for k, v in self.grid.items()}
+        d["fingerprint"] = self.fingerprint()
+        d["chunk_keys"] = {str(c): self.chunk_key(c) for c in self.cases}
+        d["n_chunks"] = self.n_chunks
+        return d
 
 
-# ------------------------------------------------------------------------------ metric names
+def _meta(sw) -> dict:
+    return sw.meta() if isinstance(sw, Sweep) else sw
+
+
+# ------------------------------------------------------------------------------ names and units
+def _lin(name) -> bool:
+    return name in ("x", "y", "z")
+
+
 def metric_columns(dof_names) -> list[tuple[str, str, str, int]]:
     """(column, Metrics field, unit, component) for every per-scenario metric:
     E_x..E_psi (Table 5), E_tau1..N (Table 6), E_d1..N (Table 7), settling times
     t_settle_x..psi and chattering indices TV_tau1..N."""
-    lin = lambda name: name in ("x", "y", "z")
     ee_unit = lambda k: "m" if k < 3 else "rad"
     cols = [(f"E_{k}", "E_ee", ee_unit(i), i) for i, k in enumerate(EE_NAMES)]
-    cols += [(f"E_tau{j + 1}", "E_tau", "N" if lin(d) else "N m", j) for j, d in enumerate(dof_names)]
-    cols += [(f"E_d{j + 1}", "E_d", "m/s^2" if lin(d) else "rad/s^2", j) for j, d in enumerate(dof_names)]
+    cols += [(f"E_tau{j + 1}", "E_tau", "N" if _lin(d) else "N m", j) for j, d in enumerate(dof_names)]
+    cols += [(f"E_d{j + 1}", "E_d", "m/s^2" if _lin(d) else "rad/s^2", j) for j, d in enumerate(dof_names)]
     cols += [(f"t_settle_{k}", "settling", "s", i) for i, k in enumerate(EE_NAMES)]
-    cols += [(f"TV_tau{j + 1}", "chattering", "N/s" if lin(d) else "N m/s", j) for j, d in enumerate(dof_names)]
+    cols += [(f"TV_tau{j + 1}", "chattering", "N/s" if _lin(d) else "N m/s", j) for j, d in enumerate(dof_names)]
     return cols
 
 
+#: Units of the scalar factor columns (`sampling.factor_columns`); "-": dimensionless.
+FACTOR_UNITS = {
+    "current_speed": "m/s",
+    "current_heading": "rad",
+    "unc_mass": "-",
+    "unc_coriolis": "-",
+    "unc_damping": "-",
+    "unc_restoring": "-",
+    "added_mass_scale_mean": "-",
+    "drag_scale_mean": "-",
+    "disturbance_severity": "-",
+    "disturbance_omega_scale_mean": "-",
+    "zeta0_offset_max": "m or rad",
+    "noise_seed": None,
+}
+
+
+def column_units(meta) -> dict:
+    """Column -> unit (None: a label or count) of ``per_scenario.csv``/``.npz``."""
+    meta = _meta(meta)
+    units = {"case": None, "grid_point": None}
+    for name in meta["grid_points"] or {}:
+        units[name] = None  # a gain of Table 4 (units as the gain's, see uvms_jax.control.Gains)
+    units["index"] = None
+    units.update({col: unit for col, _, unit, _ in metric_columns(meta["dof_names"])})
+    units.update({"diverged": None, "fail_time": "s", "fail_state": None})
+    if meta["sampled"]:
+        units.update(FACTOR_UNITS)
+    units.update({"window_t0": "s", "window_t1": "s"})
+    return units
+
+
+def _header(name, unit) -> str:
+    return name if unit is None else f"{name} [{unit}]"
+
+
+def _factor_labels(meta) -> dict:
+    """Labels of the full factor arrays in the NPZ."""
+    dof = meta["dof_names"]
+    z_units = ["m" if _lin(d) else "rad" for d in dof]
+    veh = ["X_udot", "Y_vdot", "Z_wdot", "K_pdot", "M_qdot", "N_rdot"]
+    lin6 = ["X_u", "Y_v", "Z_w", "K_p", "M_q", "N_r"]
+    lab = lambda coords, units: {"dims": ["scenario", "component"], "coords": [None, coords], "units": units}
+    return {
+        "factor_current_speed": {"dims": ["scenario"], "units": "m/s"},
+        "factor_current_heading": {"dims": ["scenario"], "units": "rad"},
+        "factor_uncertainty": lab(["mass", "coriolis", "damping", "restoring"], "-"),
+        "factor_added_mass_scale": lab([*veh, "C_M"], "-"),
+        "factor_drag_scale": lab([*lin6, *(f"{k}|{k[2]}|" for k in lin6), "C_D"], "-"),
+        "factor_amplitude_scale": lab(dof, "-"),
+        "factor_omega_scale": lab(dof, "-"),
+        "factor_phase_offset": lab(dof, "rad"),
+        "factor_zeta0_offset": lab(dof, z_units),
+        "factor_noise_seed": {"dims": ["scenario"], "units": None},
+    }
+
+
 # ------------------------------------------------------------------------------ files
-
-
 def chunk_path(out, case, i) -> Path:
     return Path(out) / "chunks" / f"case{case}_chunk{i:04d}.npz"
 
 
-def _load_chunk(path: Path, key: str):
-    """The chunk's arrays if the file exists, is readable and has hash `key`; else None."""
+def _read_chunk(path: Path, key: str):
+    """``("ok", arrays)``, ``("missing", None)``, ``("damaged", reason)`` or ``("other", None)``."""
     if not path.exists():
-        return None
+        return "missing", None
     try:
         with np.load(path) as z:
+            if "_key" not in z.files:
+                return "damaged", "no configuration hash in it"
             if str(z["_key"]) != key:
-                return "mismatch"
-            return {k: z[k] for k in z.files if not k.startswith("_")}
-    except Exception:  # a truncated or foreign file is recomputed
-        return "mismatch"
+                return "other", None
+            return "ok", {k: z[k] for k in z.files if not k.startswith("_")}
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as e:  # truncated or not an NPZ
+        return "damaged", f"{type(e).__name__}: {e}"
 
 
-class _Progress:
-    """Plain-text progress on stderr: chunks done, scenarios and scenarios/s."""
+def _differences(old: dict, new: dict) -> list[str]:
+    keys = [k for k in new if k not in ("job", "state_names", "dof_names", "fingerprint", "chunk_keys", "n_chunks", "grid_points")]
+    def short(v):
+        text = json.dumps(v, default=json_default)
+        return text if len(text) <= 60 else text[:57] + "..."
 
-    def __init__(self, case, total, chunk, stream=None, enabled=True):
-        self.case, self.total, self.chunk = case, total, chunk
-        self.stream = sys.stderr if stream is None else stream
-        self.enabled = enabled
-        self.tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
-        self.done = self.computed = 0
-        self.t0 = time.perf_counter()
-        self.t_first = None
+    out = []
+    for k in keys:
+        if old.get(k) != json.loads(json.dumps(new[k], default=json_default)):
+            out.append(f"{k}: {short(old.get(k))} there, {short(new[k])} now")
+    if not out and old.get("job") != json.loads(json.dumps(new["job"], default=json_default)):
+        out.append("the model, gains or simulation settings (--gains file)")
+    return out or ["the software version or the configuration hash"]
 
-    def update(self, computed: bool, n_valid: int):
-        self.done += 1
-        now = time.perf_counter()
-        if computed:
-            self.computed += 1
-            if self.t_first is None:
-                self.t_first, self.n_after = now, 0
-            else:
-                self.n_after += n_valid
-        if not self.enabled:
-            return
-        width = 24
-        fill = int(width * self.done / self.total)
-        if self.computed >= 2:
-            rate = f"{self.n_after / (now - self.t_first):.2f} scenarios/s"
-        elif self.computed == 1:
-            rate = f"{self.chunk / (now - self.t0):.2f} scenarios/s incl. compile"
-        else:
-            rate = "reused"
-        msg = (
-            f"case {self.case}: [{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total} chunks, "
-            f"{self.computed} computed, {rate}, {now - self.t0:.0f} s"
-        )
-        end = "" if self.tty and self.done < self.total else "\n"
-        print(("\r" if self.tty else "") + msg, end=end, file=self.stream, flush=True)
+
+_TMP = re.compile(r"\.tmp(\d+)")
+
+
+def _remove_stale_temporaries(folder: Path) -> None:
+    """Remove temporary files left by a process that was killed while writing."""
+    if not folder.is_dir():
+        return
+    for f in folder.iterdir():
+        m = _TMP.search(f.name)
+        if m is None or int(m.group(1)) == os.getpid():
+            continue
+        try:
+            os.kill(int(m.group(1)), 0)
+        except ProcessLookupError:
+            f.unlink(missing_ok=True)
+        except OSError:
+            pass
+
+
+def check_folder(sw: Sweep, out, *, force: bool = False) -> dict:
+    """Check `out` before anything is compiled: writable, and holding no results of
+    another sweep (``sweep_config.json`` or chunk files made with other options) and no
+    damaged chunk file, unless `force`.
+
+    **Returns:** ``{(case, i): arrays}`` of the chunks already there (empty with `force`).
+
+    **Raises:** ``ValueError`` for an unusable folder, `SweepConflict` for results it would
+    replace or cannot read.
+    """
+    out = check_output_dir(out)
+    _remove_stale_temporaries(out)
+    _remove_stale_temporaries(out / "chunks")
+    meta = sw.meta()
+    cfg_file = out / CONFIG_FILE
+    if cfg_file.exists() and not force:
+        try:
+            old = json.loads(cfg_file.read_text())
+        except (OSError, ValueError) as e:
+            raise SweepConflict(f"{cfg_file}: damaged ({e}); delete it or use --force") from None
+        if old.get("fingerprint") != meta["fingerprint"]:
+            raise SweepConflict(
+                f"--out {out}: holds a sweep made with other options ({'; '.join(_differences(old, meta))}); "
+                "use another --out, or --force to replace its results"
+            )
+    done = {}
+    if force:
+        return done
+    for case in sw.cases:
+        key = sw.chunk_key(case)
+        for i in range(sw.n_chunks):
+            path = chunk_path(out, case, i)
+            status, data = _read_chunk(path, key)
+            if status == "damaged":
+                raise SweepConflict(f"{path}: damaged ({data}); delete it (it is recomputed) or use --force")
+            if status == "other":
+                raise SweepConflict(f"{path}: made with other options than this sweep; use another --out, or --force to replace it")
+            if status == "ok":
+                done[(case, i)] = data
+    return done
+
+
+def shard_chunks(n_chunks: int, shard) -> range:
+    """The chunk indices of part I of K (``shard = (I, K)``, 0 <= I < K): a contiguous range,
+    the parts together cover every chunk once."""
+    if shard is None:
+        return range(n_chunks)
+    i, k = shard
+    if not (_is_int(i) and _is_int(k) and k >= 1 and 0 <= i < k):
+        raise ValueError(f"shard = {i}/{k}: expected I/K with K >= 1 and 0 <= I < K")
+    return range(i * n_chunks // k, (i + 1) * n_chunks // k)
+
+
+def _chunk_inputs(sw: Sweep, case: int, i: int, key):
+    """The batch of chunk `i`: (args, in_axes, indices, grid indices, factors, valid)."""
+    ks = np.arange(i * sw.chunk, (i + 1) * sw.chunk)
+    valid = int(min(sw.chunk, sw.members - i * sw.chunk))
+    kc = np.minimum(ks, sw.members - 1)  # padding repeats the last member; its results are dropped
+    g_idx, s_idx = kc // sw.n, kc % sw.n
+    fac = None
+    if sw.sampled:
+        fac, sc = sample_with_factors(key, s_idx, sw.job.scenario, sw.dist)
+        s_axis = 0
+    else:
+        sc, s_axis = sw.job.scenario, None
+        s_idx = np.full_like(s_idx, -1)
+    if sw.grid is None:
+        gains, g_axis = sw.job.gains[case], None
+    else:
+        stacked, _ = gain_grid(sw.job.gains[case], sw.grid_axes, validate=False)
+        gains, g_axis = jax.tree_util.tree_map(lambda x: x[g_idx], stacked), 0
+    return (sc, gains, sw.job.clik), (s_axis, g_axis, None), s_idx, g_idx, fac, valid
+
+
+def _config_for(sw: Sweep, case):
+    cfg = sw.job.configs[case]
+    if sw.sampled and (sw.dist.noise_zeta > 0 or sw.dist.noise_zeta_dot > 0):
+        # the controller sees noisy measurements only with this static switch on
+        cfg = dataclasses.replace(cfg, measurement_noise=True)
+    return cfg
 
 
 # ------------------------------------------------------------------------------ running
@@ -279,10 +503,11 @@ def run_sweep(
     *,
     force: bool = False,
     stop_after: int | None = None,
+    shard=None,
     on_chunk: Callable | None = None,
     figures: bool = True,
     progress: bool = True,
-    log: Callable = print,
+    log: Callable | None = None,
     **kwargs,
 ) -> dict:
     """Run (or resume) a sweep and write its outputs.
@@ -290,163 +515,204 @@ def run_sweep(
     **Arguments:**
     - `sweep`: a `Sweep`, or None to build one from `kwargs` (`Sweep.from_args`).
     - `out`: output folder (default ``./sweep_out``).
-    - `force`: recompute chunks already in ``out/chunks``.
+    - `force`: recompute every chunk and replace the folder's results even when they were
+      made with other options (without it such a folder is refused: `SweepConflict`).
     - `stop_after`: compute at most this many chunks in this call, then return
       (``complete=False`` if any are left); a later call resumes.
+    - `shard`: ``(I, K)``: compute only part I of K of the chunks (`shard_chunks`); the
+      outputs are written once every chunk of the sweep is in `out`.
     - `on_chunk`: called as ``on_chunk(case, index, path, computed)`` after each chunk.
-    - `figures`: write the PNG figures; `progress`: progress lines on stderr; `log`:
-      where other messages go.
+    - `figures`: write the PNG figures; `progress`: progress bar and compile times on
+      stderr; `log`: where other messages go (default: stderr).
 
     **Returns:** a dict with ``complete``; ``computed`` and ``reused`` lists of
-    (case, chunk index); when complete also ``per_scenario`` (case -> dict of NumPy
-    columns), ``summary`` (as in ``summary.json``) and ``files``.
+    (case, chunk index); ``missing`` (chunks of other parts not yet in `out`); when
+    complete also ``per_scenario`` (case -> dict of NumPy columns), ``summary`` (as in
+    ``summary.json``), ``diverged`` (`diverged_members`) and ``files``.
     """
     if sweep is not None and kwargs:
         raise ValueError(f"run_sweep: give either a Sweep or its arguments, not both (got {sorted(kwargs)})")
     sw = Sweep.from_args(**kwargs) if sweep is None else sweep
+    if log is None:
+        log = lambda msg: _progress.log(msg, quiet=not progress)
     out = Path("sweep_out" if out is None else out)
-    (out / "chunks").mkdir(parents=True, exist_ok=True)
-    _atomic_write(out / "sweep_config.json", json.dumps(sw.describe(), indent=1, default=_json_default))
-    base = sw.job.scenario
+    mine = shard_chunks(sw.n_chunks, shard)
+    done = check_folder(sw, out, force=force)
+    (out / "chunks").mkdir(exist_ok=True)
+    meta = sw.meta()
+    atomic_write(out / CONFIG_FILE, json.dumps(meta, indent=1, default=json_default))
     key = jax.random.key(sw.seed)
     computed, reused, budget = [], [], stop_after
-    results = {}
     for case in sw.cases:
-        cfg = sw.job.configs[case]
-        if sw.dist.noise_zeta > 0 or sw.dist.noise_zeta_dot > 0:
-            # the controller sees noisy measurements only with this static switch on
-            cfg = dataclasses.replace(cfg, measurement_noise=True)
+        cfg = _config_for(sw, case)
         ckey = sw.chunk_key(case)
-        first = True
-        prog = _Progress(case, sw.n_chunks, sw.chunk, enabled=progress)
-        parts = []
-        for i in range(sw.n_chunks):
-            path = chunk_path(out, case, i)
-            data = None if force else _load_chunk(path, ckey)
-            if data == "mismatch":
-                log(f"case {case}: {path} was made with another configuration; recomputing it")
-                data = None
-            if data is None:
+        todo = [i for i in mine if (case, i) not in done]
+        exe = None
+        with _progress.bar(total=len(mine), desc=f"case {case}", unit="chunk", quiet=not progress,
+                           initial=len(mine) - len(todo)) as bar:
+            for i in mine:
+                path = chunk_path(out, case, i)
+                if (case, i) in done:
+                    reused.append((case, i))
+                    if on_chunk is not None:
+                        on_chunk(case, i, path, False)
+                    continue
                 if budget is not None and budget <= 0:
-                    return dict(complete=False, computed=computed, reused=reused, out=out)
-                if first and progress:
-                    print(f"case {case} ({CASE_NAMES[case]}): compiling and running a chunk of "
-                          f"{sw.chunk} scenarios ...", file=sys.stderr, flush=True)
-                first = False
-                idx = np.arange(i * sw.chunk, (i + 1) * sw.chunk)
-                valid = int(min(sw.chunk, sw.n - i * sw.chunk))
-                fac, sc = sample_with_factors(key, idx, base, sw.dist)
-                metrics, health = batched_rollout(
-                    cfg, sc, sw.job.gains[case], sw.job.clik, mesh=sw.mesh, window=sw.window, compiler_options=sw.compiler_options
-                )
-                data = chunk_data(idx, metrics, health, fac, valid)
-                _atomic_savez(path, _key=np.asarray(ckey), **data)
+                    return {"complete": False, "computed": computed, "reused": reused, "missing": [], "out": out}
+                args, in_axes, s_idx, g_idx, fac, valid = _chunk_inputs(sw, case, i, key)
+                args = place_batch(args, in_axes, sw.mesh)
+                if exe is None:
+                    fn = compiled_batched_rollout(cfg, sw.window, sw.mesh, sw.compiler_options, in_axes)
+                    bar.clear()
+                    with _progress.compiling(f"case {case} ({CASE_NAMES[case]}), chunks of {sw.chunk}", quiet=not progress):
+                        exe = fn.lower(*args).compile()
+                    bar.refresh()
+                metrics, health = exe(*args)
+                data = chunk_data(s_idx, metrics, health, fac, valid, grid_index=g_idx if sw.grid is not None else None)
+                atomic_savez(path, _key=np.asarray(ckey), **data)
+                done[(case, i)] = data
                 computed.append((case, i))
                 if budget is not None:
                     budget -= 1
-                was_computed = True
-            else:
-                reused.append((case, i))
-                was_computed = False
-            parts.append(data)
-            prog.update(was_computed, len(data["index"]))
-            if on_chunk is not None:
-                on_chunk(case, i, path, was_computed)
-        results[case] = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    per_scenario = per_scenario_columns(sw, results)
-    summary = summarize(sw, per_scenario)
-    files = _write_outputs(sw, out, per_scenario, summary, results)
-    if figures:
-        from .plots import plot_sweep
+                bar.update(1)
+                bar.set_postfix_str(f"{valid} members/chunk", refresh=False)
+                if on_chunk is not None:
+                    on_chunk(case, i, path, True)
+    missing = []
+    if shard is not None:  # the other parts may have finished into the same folder
+        for case in sw.cases:
+            ckey = sw.chunk_key(case)
+            for i in range(sw.n_chunks):
+                if (case, i) not in done:
+                    status, data = _read_chunk(chunk_path(out, case, i), ckey)
+                    if status == "ok":
+                        done[(case, i)] = data
+                    else:
+                        missing.append((case, i))
+    if missing:
+        return {"complete": False, "computed": computed, "reused": reused, "missing": missing, "out": out}
+    results = {case: _concat([done[(case, i)] for i in range(sw.n_chunks)]) for case in sw.cases}
+    res = write_outputs(meta, out, results, figures=figures)
+    return {"complete": True, "computed": computed, "reused": reused, "missing": [], "out": out, **res}
 
-        files += plot_sweep(per_scenario, out, window=sw.window)
-    return dict(complete=True, computed=computed, reused=reused, per_scenario=per_scenario, summary=summary, files=files, out=out)
+
+def _concat(parts) -> dict:
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-def chunk_data(indices, metrics, health, factors, valid=None) -> dict:
-    """The NumPy arrays of one chunk file (the first `valid` members; padding dropped)."""
+def chunk_data(indices, metrics, health, factors, valid=None, *, grid_index=None) -> dict:
+    """The NumPy arrays of one chunk file (the first `valid` members; padding dropped):
+    the metrics, ``health_*``, ``factor_*`` (when sampled), ``index`` (scenario index,
+    -1 for the nominal scenario) and ``grid_index`` (with a grid)."""
     valid = len(indices) if valid is None else valid
     data = {f: np.asarray(getattr(metrics, f))[:valid] for f in _METRIC_FIELDS}
     data.update({f"health_{f}": np.asarray(v)[:valid] for f, v in health._asdict().items()})
-    data.update({f"factor_{f}": np.asarray(v)[:valid] for f, v in factors._asdict().items()})
+    if factors is not None:
+        data.update({f"factor_{f}": np.asarray(v)[:valid] for f, v in factors._asdict().items()})
     data["index"] = np.asarray(indices)[:valid]
+    if grid_index is not None:
+        data["grid_index"] = np.asarray(grid_index)[:valid]
     return data
 
 
-def per_scenario_columns(sw: Sweep, results: dict) -> dict:
+def per_scenario_columns(sw, results: dict) -> dict:
     """Per case, the columns of ``per_scenario.csv`` from its concatenated chunk arrays:
-    case, index, the metrics (NaN for a diverged member), diverged, fail_time, fail_state
-    and the scalar scenario factors (`factor_columns`)."""
-    p = sw.job.scenario.params
-    names = state_names(p.n_dof, p.dof_names)
+    case, (grid_point and the grid's gains), index, the metrics (NaN for a diverged
+    member), diverged, fail_time, fail_state, (the scalar scenario factors,
+    `factor_columns`) and the metrics window. `sw`: a `Sweep` or its ``sweep_config.json``."""
+    meta = _meta(sw)
+    names = meta["state_names"]
+    table = meta["grid_points"]
+    w0, w1 = meta["window"]
     out = {}
     for case, r in results.items():
         div = r["health_diverged"].astype(bool)
-        cols = {"case": np.full(len(div), case), "index": r["index"]}
-        for col, field, _, j in metric_columns(p.dof_names):
+        m = len(div)
+        cols = {"case": np.full(m, case)}
+        if table is not None:
+            g = r["grid_index"]
+            cols["grid_point"] = g
+            cols.update({name: np.asarray(v, float)[g] for name, v in table.items()})
+        cols["index"] = r["index"]
+        for col, field, _, j in metric_columns(meta["dof_names"]):
             v = r[field][:, j].astype(float)
             cols[col] = np.where(div, np.nan, v)  # a diverged member's metrics are meaningless
         cols["diverged"] = div
         cols["fail_time"] = r["health_fail_time"].astype(float)
         cols["fail_state"] = np.asarray([names[k] if d else "" for k, d in zip(r["health_fail_index"], div)], dtype=object)
-        fac = ScenarioFactors(**{f: r[f"factor_{f}"] for f in ScenarioFactors._fields})
-        cols.update(factor_columns(fac))
+        if meta["sampled"]:
+            fac = ScenarioFactors(**{f: r[f"factor_{f}"] for f in ScenarioFactors._fields})
+            cols.update(factor_columns(fac))
+        cols["window_t0"] = np.full(m, float(w0))
+        cols["window_t1"] = np.full(m, float(w1))
         out[case] = cols
     return out
+
+
+def diverged_members(per_scenario: dict) -> list[dict]:
+    """Every diverged member: case, scenario index, grid point (or None), fail time (s) and
+    the first state that left the finite range."""
+    rows = []
+    for case, c in per_scenario.items():
+        for r in np.flatnonzero(c["diverged"]):
+            rows.append({
+                "case": int(case),
+                "index": int(c["index"][r]),
+                "grid_point": int(c["grid_point"][r]) if "grid_point" in c else None,
+                "time": float(c["fail_time"][r]),
+                "state": str(c["fail_state"][r]),
+            })
+    return rows
 
 
 def _quantile(x: np.ndarray, q: float) -> float:
     """Linear-interpolated quantile that handles +inf (never settled) without inf - inf."""
     x = np.sort(x)
     pos = q * (len(x) - 1)
-    lo, hi = int(math.floor(pos)), int(math.ceil(pos))
+    lo, hi = math.floor(pos), math.ceil(pos)
     if lo == hi or not np.isfinite(x[hi]):
         return float(x[lo] if lo == hi or pos - lo < 1e-12 else x[hi])
     return float(x[lo] + (pos - lo) * (x[hi] - x[lo]))
 
 
-def summarize(sw: Sweep, per_scenario: dict) -> dict:
-    """Per case: failure rate, the first failing states, and the median, 5th and 95th
-    percentile of every metric over the members that did not diverge (null if none)."""
-    p = sw.job.scenario.params
-    cols = metric_columns(p.dof_names)
-    doc = {}
+def _stats(c: dict, rows: np.ndarray, cols) -> dict:
+    div = c["diverged"][rows]
+    fails = {}
+    for s in c["fail_state"][rows][div]:
+        fails[s] = fails.get(s, 0) + 1
+    m = {}
+    for col, _, unit, _ in cols:
+        v = c[col][rows][~div]
+        m[col] = {
+            "unit": unit,
+            "median": _quantile(v, 0.5) if len(v) else None,
+            "p5": _quantile(v, 0.05) if len(v) else None,
+            "p95": _quantile(v, 0.95) if len(v) else None,
+        }
+    return {"n": len(div), "n_failed": int(div.sum()), "failure_rate": float(div.mean()), "fail_states": fails, "metrics": m}
+
+
+def summarize(sw, per_scenario: dict) -> dict:
+    """Per case (and per grid point): failure rate, the first failing states, and the
+    median, 5th and 95th percentile of every metric over the members that did not diverge
+    (null if none). `sw`: a `Sweep` or its ``sweep_config.json``."""
+    meta = _meta(sw)
+    cols = metric_columns(meta["dof_names"])
+    doc, grid = {}, {}
     for case, c in per_scenario.items():
-        div = c["diverged"]
-        ok = ~div
-        fails = {}
-        for s in c["fail_state"][div]:
-            fails[s] = fails.get(s, 0) + 1
-        m = {}
-        for col, _, unit, _ in cols:
-            v = c[col][ok]
-            m[col] = dict(
-                unit=unit,
-                median=_quantile(v, 0.5) if len(v) else None,
-                p5=_quantile(v, 0.05) if len(v) else None,
-                p95=_quantile(v, 0.95) if len(v) else None,
-            )
-        doc[f"case{case}"] = dict(
-            case=case,
-            name=CASE_NAMES[case],
-            n=int(len(div)),
-            n_failed=int(div.sum()),
-            failure_rate=float(div.mean()),
-            fail_states=fails,
-            metrics=m,
-        )
-    return dict(
-        cases=doc,
-        window=list(sw.window),
-        note="statistics over the members that did not diverge; t_settle = inf (JSON null): never settled within +-0.01",
-        config=sw.describe(),
-    )
-
-
-def _json_num(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
+        every = np.arange(len(c["diverged"]))
+        doc[f"case{case}"] = {"case": case, "name": CASE_NAMES[case], **_stats(c, every, cols)}
+        if meta["grid_points"] is not None:
+            pts = []
+            for g in range(len(next(iter(meta["grid_points"].values())))):
+                rows = np.flatnonzero(c["grid_point"] == g)
+                gains = {k: v[g] for k, v in meta["grid_points"].items()}
+                pts.append({"case": case, "grid_point": g, "gains": gains, **_stats(c, rows, cols)})
+            grid[f"case{case}"] = pts
+    note = "statistics over the members that did not diverge; t_settle = inf (JSON null): never settled within +-0.01"
+    if grid:
+        note += "; 'cases' pools every grid point, 'grid' gives each point"
+    return {"cases": doc, "grid": grid or None, "window": list(meta["window"]), "note": note, "config": meta}
 
 
 def _clean(o):
@@ -454,45 +720,182 @@ def _clean(o):
         return {k: _clean(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
         return [_clean(v) for v in o]
-    return _json_num(o)
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
 
 
+def _cell(v):
+    if isinstance(v, (bool, np.bool_)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return "" if np.isnan(v) else repr(float(v))
+    return v
 
-def _write_outputs(sw: Sweep, out: Path, per_scenario: dict, summary: dict, results: dict) -> list:
-    files = []
-    keys = list(next(iter(per_scenario.values())).keys())
+
+def _csv(rows) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(keys)
-    for case, c in per_scenario.items():
-        for r in range(len(c["index"])):
-            row = []
-            for k in keys:
-                v = c[k][r]
-                if isinstance(v, (bool, np.bool_)):
-                    row.append(int(v))
-                elif isinstance(v, (float, np.floating)):
-                    row.append("" if np.isnan(v) else repr(float(v)))
-                else:
-                    row.append(v)
-            w.writerow(row)
-    _atomic_write(out / "per_scenario.csv", buf.getvalue())
-    arrays = {}
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+def write_outputs(sw, out, results: dict, *, figures: bool = True) -> dict:
+    """Write ``per_scenario.csv``/``.npz``, ``summary.csv``/``.json`` (and the figures)
+    from the concatenated chunk arrays of every case. `sw`: a `Sweep` or its
+    ``sweep_config.json`` (no JAX needed: a merge writes the same files).
+
+    **Returns:** ``per_scenario``, ``summary``, ``diverged`` and the written ``files``.
+    """
+    meta = _meta(sw)
+    out = Path(out)
+    per_scenario = per_scenario_columns(meta, results)
+    summary = summarize(meta, per_scenario)
+    units = column_units(meta)
+    keys = list(next(iter(per_scenario.values())).keys())
+    rows = [[_header(k, units.get(k)) for k in keys]]
+    for c in per_scenario.values():
+        rows += [[_cell(c[k][r]) for k in keys] for r in range(len(c["index"]))]
+    atomic_write(out / "per_scenario.csv", _csv(rows))
+    arrays, labels = {}, {}
+    factor_labels = _factor_labels(meta)
     for case, c in per_scenario.items():
         for k, v in c.items():
             arrays[f"case{case}/{k}"] = v.astype(str) if v.dtype == object else v
+            labels[f"case{case}/{k}"] = {"dims": ["member"], "coords": [None], "units": units.get(k)}
         for k, v in results[case].items():
-            if k.startswith("factor_"):
-                arrays[f"case{case}/{k}"] = v  # the full factor arrays (per term / component)
-    _atomic_savez(out / "per_scenario.npz", **arrays)
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["case", "metric", "unit", "n", "n_failed", "failure_rate", "median", "p5", "p95"])
-    for cs in summary["cases"].values():
-        for name, s in cs["metrics"].items():
-            fmt = lambda x: "" if x is None else repr(float(x))
-            w.writerow([cs["case"], name, s["unit"], cs["n"], cs["n_failed"], repr(cs["failure_rate"]), fmt(s["median"]), fmt(s["p5"]), fmt(s["p95"])])
-    _atomic_write(out / "summary.csv", buf.getvalue())
-    _atomic_write(out / "summary.json", json.dumps(_clean(summary), indent=1, allow_nan=False, default=_json_default))
-    files += [out / "per_scenario.csv", out / "per_scenario.npz", out / "summary.csv", out / "summary.json"]
-    return files
+            if k.startswith("factor_"):  # the full factor arrays (per term / component)
+                arrays[f"case{case}/{k}"] = v
+                labels[f"case{case}/{k}"] = factor_labels[k]
+    npz_meta = {"window": list(meta["window"]), "cases": meta["cases"], "config": meta}
+    save_npz(out / "per_scenario.npz", arrays, labels, npz_meta)
+    w0, w1 = meta["window"]
+    gnames = list(meta["grid_points"] or {})
+    head = ["case", *(["grid_point", *gnames] if gnames else []), "metric", "unit", "n", "n_failed", "failure_rate",
+            "median", "p5", "p95", "window_t0 [s]", "window_t1 [s]"]
+    rows = [head]
+    fmt = lambda x: "" if x is None else repr(float(x))
+    groups = [(cs, []) for cs in summary["cases"].values()] if not gnames else [
+        (p, [p["grid_point"], *(p["gains"][g] for g in gnames)]) for pts in summary["grid"].values() for p in pts]
+    for s, extra in groups:
+        for name, st in s["metrics"].items():
+            rows.append([s["case"], *extra, name, st["unit"], s["n"], s["n_failed"], repr(s["failure_rate"]),
+                         fmt(st["median"]), fmt(st["p5"]), fmt(st["p95"]), repr(float(w0)), repr(float(w1))])
+    atomic_write(out / "summary.csv", _csv(rows))
+    atomic_write(out / "summary.json", json.dumps(_clean(summary), indent=1, allow_nan=False, default=json_default))
+    files = [out / "per_scenario.csv", out / "per_scenario.npz", out / "summary.csv", out / "summary.json"]
+    if figures:
+        from .plots import plot_sweep
+
+        files += plot_sweep(per_scenario, out, window=meta["window"], grid=meta["grid_points"], summary=summary)
+    return {"per_scenario": per_scenario, "summary": summary, "diverged": diverged_members(per_scenario), "files": files}
+
+
+# ------------------------------------------------------------------------------ merging, loading
+def _read_config(folder: Path) -> dict:
+    path = Path(folder) / CONFIG_FILE
+    if not Path(folder).is_dir():
+        raise ValueError(f"--merge {folder}: not a folder")
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"--merge {folder}: no {CONFIG_FILE} (not a sweep folder)") from None
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: damaged ({e})") from None
+
+
+def merge_sweeps(folders, out, *, force: bool = False, figures: bool = True) -> dict:
+    """The union of the parts of one sweep computed into several folders (``--shard``).
+
+    Every folder must hold the same configuration (``sweep_config.json``); together they
+    must hold every chunk. The chunk files are copied into ``out/chunks`` (so `out` is a
+    complete, resumable sweep folder) and the outputs written from them. Needs no JAX.
+
+    **Raises:** ``ValueError`` naming the folder that differs or the chunks none holds;
+    `SweepConflict` when `out` holds another sweep (unless `force`).
+    """
+    folders = [Path(f) for f in folders]
+    if not folders:
+        raise ValueError("--merge: give at least one folder")
+    metas = [_read_config(f) for f in folders]
+    meta = metas[0]
+    for f, m in zip(folders[1:], metas[1:]):
+        if m.get("fingerprint") != meta.get("fingerprint"):
+            raise ValueError(f"--merge {f}: made with other options than {folders[0]} ({'; '.join(_differences(m, meta))})")
+    out = check_output_dir(out)
+    cfg_file = out / CONFIG_FILE
+    if cfg_file.exists() and not force and out.resolve() not in {f.resolve() for f in folders}:
+        old = json.loads(cfg_file.read_text())
+        if old.get("fingerprint") != meta["fingerprint"]:
+            raise SweepConflict(f"--out {out}: holds a sweep made with other options; use another --out, or --force")
+    (out / "chunks").mkdir(exist_ok=True)
+    results, missing = {}, []
+    for case in meta["cases"]:
+        key = meta["chunk_keys"][str(case)]
+        parts = []
+        for i in range(meta["n_chunks"]):
+            found = None
+            for f in folders:
+                status, data = _read_chunk(chunk_path(f, case, i), key)
+                if status == "damaged":
+                    raise SweepConflict(f"{chunk_path(f, case, i)}: damaged ({data}); delete it and run that part again")
+                if status == "ok":
+                    found = (f, data)
+                    break
+            if found is None:
+                missing.append(f"case {case} chunk {i}")
+                continue
+            src, dst = chunk_path(found[0], case, i), chunk_path(out, case, i)
+            if src.resolve() != dst.resolve():
+                tmp = dst.with_name(f"{dst.name}.tmp{os.getpid()}")
+                try:
+                    shutil.copyfile(src, tmp)
+                    os.replace(tmp, dst)
+                except OSError as e:
+                    tmp.unlink(missing_ok=True)
+                    raise ValueError(f"{dst}: not written ({e.strerror or e})") from None
+            parts.append(found[1])
+        if parts:
+            results[case] = _concat(parts)
+    if missing:
+        shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
+        raise ValueError(f"--merge: {shown} (of {meta['n_chunks']} chunks per case) in none of the folders; run the missing part(s) first")
+    atomic_write(cfg_file, json.dumps(meta, indent=1, default=json_default))
+    return {"complete": True, "out": out, **write_outputs(meta, out, results, figures=figures)}
+
+
+class SweepResults(NamedTuple):
+    """A sweep folder read back (`load_sweep`).
+
+    - `per_scenario`: case -> {column: `uvms_jax.files.Labelled`} (``.data``, ``.units``,
+      ``.dims``, ``.coords``): the columns of ``per_scenario.csv`` and the full factor arrays
+      (``factor_*``); ``{k: v.data for k, v in r.per_scenario[4].items() if v.data.ndim == 1}``
+      is what ``pandas.DataFrame`` takes.
+    - `summary`: the content of ``summary.json``.
+    - `config`: the content of ``sweep_config.json``.
+    - `window`: the metrics window (t0, t1], s.
+    """
+
+    per_scenario: dict
+    summary: dict
+    config: dict
+    window: tuple
+
+
+def load_sweep(folder) -> SweepResults:
+    """Read the outputs of a finished sweep (``uvms-sweep --out folder``) with their names,
+    units and configuration.
+
+    **Raises:** ``ValueError`` naming the folder when it holds no finished sweep.
+    """
+    folder = Path(folder)
+    if not (folder / "per_scenario.npz").exists():
+        raise ValueError(f"{folder}: no per_scenario.npz (not a finished sweep folder)")
+    arrays, meta = load_npz(folder / "per_scenario.npz")
+    per_case = {}
+    for name, lab in arrays.items():
+        case, _, col = name.partition("/")
+        per_case.setdefault(int(case.removeprefix("case")), {})[col] = lab
+    summary = json.loads((folder / "summary.json").read_text())
+    config = json.loads((folder / CONFIG_FILE).read_text()) if (folder / CONFIG_FILE).exists() else meta.get("config", {})
+    return SweepResults(per_case, summary, config, tuple(meta["window"]))

@@ -22,13 +22,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from uvms_jax._config import load_toml
+from uvms_jax import load_toml
 from uvms_jax.simulation import Scenario
 
 __all__ = [
     "SweepDistributions",
     "ScenarioFactors",
     "load_distributions",
+    "load_sweep_file",
     "validate_distributions",
     "distributions_from_dict",
     "sample_factors",
@@ -176,21 +177,44 @@ def distributions_from_dict(d: dict, base: SweepDistributions | None = None) -> 
 def load_distributions(path=None) -> SweepDistributions:
     """The defaults of ``sweeps/default.toml``, overridden by the file at `path` if given.
 
-    A file holds a ``[distributions]`` table (keys: the fields of `SweepDistributions`);
-    unknown tables or keys raise ``ValueError``.
+    A file holds a ``[distributions]`` table (keys: the fields of `SweepDistributions`)
+    and optionally a ``[grid]`` table (read by `load_sweep_file`); unknown tables or keys
+    raise ``ValueError``.
     """
+    return load_sweep_file(path)[0]
+
+
+def load_sweep_file(path=None) -> tuple[SweepDistributions, dict]:
+    """``(distributions, grid)`` of a sweep file: the ``[distributions]`` table over
+    ``sweeps/default.toml`` and the ``[grid]`` table (``{gain: values}``, `sweeps.grid`;
+    empty without one). A missing file or a folder raises a one-line ``ValueError``."""
+    from .grid import grid_from_dict
+
     text = resources.files("sweeps").joinpath("default.toml")
     with resources.as_file(text) as p:
         dist = distributions_from_dict(_table(load_toml(p), p))
+    grid = {}
     if path is not None:
-        dist = distributions_from_dict(_table(load_toml(path), path), base=dist)
-    return dist
+        path = Path(path)
+        if not path.exists():
+            raise ValueError(f"--config {path}: no such file")
+        if not path.is_file():
+            raise ValueError(f"--config {path}: is a folder, not a TOML file")
+        try:
+            d = load_toml(path)
+        except OSError as e:
+            raise ValueError(f"--config {path}: cannot be read ({e.strerror or e})") from None
+        dist = distributions_from_dict(_table(d, path), base=dist)
+        if not isinstance(d.get("grid", {}), dict):
+            raise ValueError(f"{path}: grid must be a table ([grid] with gain = \"start:stop:count\" lines)")
+        grid = grid_from_dict(d.get("grid", {}))
+    return dist, grid
 
 
 def _table(d: dict, path) -> dict:
-    unknown = set(d) - {"distributions"}
+    unknown = set(d) - {"distributions", "grid"}
     if unknown:
-        raise ValueError(f"{Path(path)}: unknown table(s) or key(s) {sorted(unknown)}; expected a [distributions] table")
+        raise ValueError(f"{Path(path)}: unknown table(s) or key(s) {sorted(unknown)}; expected [distributions] and [grid] tables")
     return d.get("distributions", {})
 
 
