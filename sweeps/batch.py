@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
@@ -19,7 +20,7 @@ from uvms_jax.simulation import SimConfig, compute_metrics, validate_config
 from uvms_jax.simulation.metrics import TABLE_WINDOW
 from uvms_jax.simulation.rollout import _method, _rollout
 
-__all__ = ["SCENARIO_AXES", "Health", "batch_mesh", "batch_size", "batched_rollout", "compiled_batched_rollout", "place_batch", "sweep_window"]
+__all__ = ["SCENARIO_AXES", "Health", "batch_mesh", "batch_size", "compile_batched_rollout", "batched_rollout", "compiled_batched_rollout", "place_batch", "sweep_window"]
 
 
 class Health(NamedTuple):
@@ -96,6 +97,22 @@ def compiled_batched_rollout(cfg: SimConfig, window: tuple | None = None, mesh: 
             shard = tuple(rep if a is None else batch for a in in_axes)
             _CACHE[key] = jax.jit(fn, in_shardings=shard, out_shardings=batch, compiler_options=opts)
     return _CACHE[key]
+
+
+_COMPILED = {}
+
+
+def compile_batched_rollout(cfg: SimConfig, args, *, in_axes=SCENARIO_AXES, mesh: Mesh | None = None, window=None,
+                            compiler_options=None):
+    """The compiled (ahead of time) program of `compiled_batched_rollout` for arguments like
+    `args` (``(scenarios, gains, clik)``, placed with `place_batch`), cached per shapes: call
+    it as ``exe(*args)``. The sweep runner compiles through this, so the compile can be timed."""
+    fn = compiled_batched_rollout(cfg, window, mesh, compiler_options, in_axes)
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    key = (fn, tree, tuple((np.shape(x), str(jnp.result_type(x))) for x in leaves))
+    if key not in _COMPILED:
+        _COMPILED[key] = fn.lower(*args).compile()
+    return _COMPILED[key]
 
 
 def batch_size(args, in_axes=SCENARIO_AXES) -> int:

@@ -45,7 +45,7 @@ from uvms_jax.simulation import EE_NAMES, SimConfig, state_names
 from uvms_jax.simulation.job import SimJob
 from uvms_jax.simulation.rollout import calls_lapack
 
-from .batch import batch_mesh, compiled_batched_rollout, place_batch, sweep_window
+from .batch import batch_mesh, compile_batched_rollout, place_batch, sweep_window
 from .grid import gain_grid
 from .sampling import ScenarioFactors, SweepDistributions, factor_columns, load_sweep_file, sample_with_factors, validate_distributions
 
@@ -562,10 +562,10 @@ def run_sweep(
                 args, in_axes, s_idx, g_idx, fac, valid = _chunk_inputs(sw, case, i, key)
                 args = place_batch(args, in_axes, sw.mesh)
                 if exe is None:
-                    fn = compiled_batched_rollout(cfg, sw.window, sw.mesh, sw.compiler_options, in_axes)
                     bar.clear()
                     with _progress.compiling(f"case {case} ({CASE_NAMES[case]}), chunks of {sw.chunk}", quiet=not progress):
-                        exe = fn.lower(*args).compile()
+                        exe = compile_batched_rollout(cfg, args, in_axes=in_axes, mesh=sw.mesh, window=sw.window,
+                                                      compiler_options=sw.compiler_options)
                     bar.refresh()
                 metrics, health = exe(*args)
                 data = chunk_data(s_idx, metrics, health, fac, valid, grid_index=g_idx if sw.grid is not None else None)

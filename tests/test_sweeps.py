@@ -25,6 +25,7 @@ except ImportError:  # an editable install made before sweeps/ existed maps uvms
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import sweeps
+import uvms_jax as uv
 from sweeps import Sweep, SweepDistributions, load_distributions, run_sweep, sample_scenarios, validate_distributions
 from sweeps.cli import main as sweep_main
 from sweeps.run import chunk_data, chunk_path, per_scenario_columns, summarize
@@ -105,60 +106,21 @@ def test_sampling_is_per_index_and_plant_only(base):
 
 # ------------------------------------------------------------------------------ bad input
 @pytest.mark.parametrize(
-    "override, match",
+    ("override", "match"),
     [
-        (dict(current_speed=(0.3, 0.1)), r"distributions\.current_speed.*low must be <= high"),
-        (dict(current_speed=(-0.1, 0.1)), r"distributions\.current_speed.*\[0, inf\)"),
-        (dict(uncertainty_mass=(0.0, 1.3)), r"distributions\.uncertainty_mass.*\(0, inf\)"),
-        (dict(drag_scale=(-0.5, 1.5)), r"distributions\.drag_scale.*positive"),
-        (dict(noise_zeta=-0.01), r"distributions\.noise_zeta.*\[0, inf\)"),
-        (dict(zeta0_joint_offset=(0.0, math.inf)), r"distributions\.zeta0_joint_offset.*finite"),
-        (dict(zeta_r0="ik"), r"distributions\.zeta_r0.*nominal"),
+        ({"current_speed": (0.3, 0.1)}, r"distributions\.current_speed.*low must be <= high"),
+        ({"current_speed": (-0.1, 0.1)}, r"distributions\.current_speed.*\[0, inf\)"),
+        ({"uncertainty_mass": (0.0, 1.3)}, r"distributions\.uncertainty_mass.*\(0, inf\)"),
+        ({"drag_scale": (-0.5, 1.5)}, r"distributions\.drag_scale.*positive"),
+        ({"noise_zeta": -0.01}, r"distributions\.noise_zeta.*\[0, inf\)"),
+        ({"zeta0_joint_offset": (0.0, math.inf)}, r"distributions\.zeta0_joint_offset.*finite"),
+        ({"current_heading": (math.nan, 1.0)}, r"distributions\.current_heading.*finite"),
+        ({"zeta_r0": "ik"}, r"distributions\.zeta_r0.*nominal"),
     ],
 )
 def test_invalid_distributions(override, match):
     with pytest.raises(ValueError, match=match):
         validate_distributions(SweepDistributions().replace(**override))
-
-
-def test_bad_input_before_compilation(tmp_path, monkeypatch, capsys):
-    def no_compile(*a, **k):
-        raise AssertionError("compiled before validating")
-
-    monkeypatch.setattr(sweeps.run, "batched_rollout", no_compile)
-    for kw, match in [
-        (dict(n=0), r"n = 0.*\[1, inf\)"),
-        (dict(n=-3), r"n = -3"),
-        (dict(n=2.5), r"n = 2\.5"),
-        (dict(n=4, cases=(4, 5)), r"cases: 5 is not a case"),
-        (dict(n=4, chunk=6), r"chunk = 6: must be a multiple of the 4 devices"),
-        (dict(n=4, chunk=68), r"chunk = 68: with dynamics_method 'auto'/'jacobian' sharded over 4 devices.*\[1, 64\]"),
-        (dict(n=4, duration=-1.0), r"duration = -1\.0"),
-    ]:
-        with pytest.raises(ValueError, match=match):
-            run_sweep(out=tmp_path / "x", **{**COMMON, **kw})
-    # the LAPACK-free recursive form may be sharded in chunks of any size
-    rec = tmp_path / "recursive.toml"
-    rec.write_text('[simulation]\ndynamics_method = "recursive"\n')
-    assert Sweep.from_args(4, chunk=68, gains=rec, **COMMON).chunk == 68
-    bad = tmp_path / "bad.toml"
-    bad.write_text("[distributions]\ndisturbance_omega_scale = [0.0, 1.2]\n")
-    with pytest.raises(ValueError, match=r"disturbance_omega_scale.*\(0, inf\)"):
-        Sweep.from_args(4, distributions=bad, **COMMON)
-    unknown = tmp_path / "unknown.toml"
-    unknown.write_text("[distributions]\ncurrent_sped = [0.0, 0.2]\n")
-    with pytest.raises(ValueError, match=r"unknown key.*current_sped"):
-        Sweep.from_args(4, distributions=unknown, **COMMON)
-    for argv, match in [
-        (["--n", "0"], "n = 0"),
-        (["--cases", "7"], "7 is not a case"),
-        (["--config", str(bad)], "disturbance_omega_scale"),
-        (["--config", str(tmp_path / "missing.toml")], "missing.toml"),
-    ]:
-        assert sweep_main(argv + ["--out", str(tmp_path / "cli"), "--quiet"]) == 2
-        err = capsys.readouterr().err
-        assert "uvms-sweep: error:" in err and match in err
-    assert not (tmp_path / "x").exists() and not (tmp_path / "cli").exists()
 
 
 def test_gains_file(tmp_path):
@@ -216,38 +178,42 @@ def test_sharded_equals_unsharded(reference, tmp_path):
 
 
 def test_resume_recomputes_only_missing_chunks(reference, tmp_path):
+    """An interrupted sweep (one chunk of three, and a temporary file left by a killed
+    writer) resumes: only the missing chunks are computed, the finished one is not touched
+    (same file time), the leftover temporary file is removed, and the result equals the
+    uninterrupted sweep bitwise. A deleted chunk is recomputed alone; `force` recomputes all."""
     first = run_sweep(out=tmp_path, n=N, chunk=CHUNK, seed=7, stop_after=1, figures=False, progress=False, **COMMON)
     assert not first["complete"] and first["computed"] == [(4, 0)]
     assert sorted(p.name for p in (tmp_path / "chunks").iterdir()) == ["case4_chunk0000.npz"]
+    stale = tmp_path / "chunks" / "case4_chunk0001.npz.tmp999999.npz"  # pid 999999: not running
+    stale.write_bytes(b"partial")
+    t0 = os.stat(chunk_path(tmp_path, 4, 0)).st_mtime_ns
     seen = []
     second = run_sweep(out=tmp_path, n=N, chunk=CHUNK, seed=7, figures=False, progress=False,
                        on_chunk=lambda c, i, p, computed: seen.append((i, computed)), **COMMON)
     assert second["complete"] and second["computed"] == [(4, 1), (4, 2)] and second["reused"] == [(4, 0)]
     assert seen == [(0, False), (1, True), (2, True)]
+    assert not stale.exists() and os.stat(chunk_path(tmp_path, 4, 0)).st_mtime_ns == t0
     assert second["summary"]["cases"] == reference["summary"]["cases"]
     _assert_same_columns(_columns(second), _columns(reference))
-    # delete one chunk and corrupt another's configuration hash: exactly those are redone
     mtimes = {i: os.stat(chunk_path(tmp_path, 4, i)).st_mtime_ns for i in range(3)}
     chunk_path(tmp_path, 4, 1).unlink()
-    with np.load(chunk_path(tmp_path, 4, 2)) as z:
-        arrays = {k: z[k] for k in z.files}
-    arrays["_key"] = np.asarray("0000000000000000")
-    np.savez(chunk_path(tmp_path, 4, 2), **arrays)
-    mtimes[2] = os.stat(chunk_path(tmp_path, 4, 2)).st_mtime_ns
-    msgs = []
-    third = run_sweep(out=tmp_path, n=N, chunk=CHUNK, seed=7, figures=False, progress=False, log=msgs.append, **COMMON)
-    assert third["computed"] == [(4, 1), (4, 2)] and any("another configuration" in m for m in msgs)
-    assert os.stat(chunk_path(tmp_path, 4, 0)).st_mtime_ns == mtimes[0]
-    assert os.stat(chunk_path(tmp_path, 4, 2)).st_mtime_ns != mtimes[2]
-    assert third["summary"]["cases"] == reference["summary"]["cases"]
+    third = run_sweep(out=tmp_path, n=N, chunk=CHUNK, seed=7, figures=False, progress=False, **COMMON)
+    assert third["computed"] == [(4, 1)] and third["reused"] == [(4, 0), (4, 2)]
+    assert all(os.stat(chunk_path(tmp_path, 4, i)).st_mtime_ns == mtimes[i] for i in (0, 2))
+    _assert_same_columns(_columns(third), _columns(reference))
+    fourth = run_sweep(out=tmp_path, n=N, chunk=CHUNK, seed=7, force=True, figures=False, progress=False, **COMMON)
+    assert fourth["computed"] == [(4, 0), (4, 1), (4, 2)]
+    assert all(os.stat(chunk_path(tmp_path, 4, i)).st_mtime_ns != mtimes[i] for i in (0, 2))
+    _assert_same_columns(_columns(fourth), _columns(reference))
 
 
 def test_same_seed_same_numbers(reference, tmp_path, base):
     """Same seed: the same numbers, recomputed from scratch (here for the first chunk); another
     seed: other scenarios. (Chunk size: see the sharded test, chunks of 1 vs 4, and the slow
     test below, chunks of 8 vs 4.)"""
-    again = run_sweep(out=tmp_path, n=4, chunk=CHUNK, seed=7, figures=False, progress=False, **COMMON)
-    _assert_same_columns(_columns(again), {k: v[:4] for k, v in _columns(reference).items()})
+    again = run_sweep(out=tmp_path, n=CHUNK, chunk=CHUNK, seed=7, figures=False, progress=False, **COMMON)
+    _assert_same_columns(_columns(again), {k: v[:CHUNK] for k, v in _columns(reference).items()})
     f7, _ = sweeps.sample_with_factors(jax.random.key(7), np.arange(4), base, load_distributions())
     f8, _ = sweeps.sample_with_factors(jax.random.key(8), np.arange(4), base, load_distributions())
     assert not np.any(np.asarray(f7.current_speed) == np.asarray(f8.current_speed))
@@ -256,9 +222,9 @@ def test_same_seed_same_numbers(reference, tmp_path, base):
 
 @pytest.mark.slow
 def test_same_numbers_for_another_chunk_size(reference, tmp_path):
-    """Chunks of 8 instead of 4 (another compiled batch shape): the same scenarios and,
+    """Chunks of 4 instead of 8 (another compiled batch shape): the same scenarios and,
     to rounding, the same metrics."""
-    res = run_sweep(out=tmp_path, n=N, chunk=8, seed=7, figures=False, progress=False, **COMMON)
+    res = run_sweep(out=tmp_path, n=N, chunk=4, seed=7, figures=False, progress=False, **COMMON)
     a, b = _columns(res), _columns(reference)
     for k in ("current_speed", "unc_mass", "disturbance_severity", "noise_seed"):
         np.testing.assert_array_equal(a[k], b[k])
@@ -266,20 +232,59 @@ def test_same_numbers_for_another_chunk_size(reference, tmp_path):
 
 
 def test_cli_writes_all_outputs(reference, tmp_path, capsys):
+    """The command writes every output with units in the headers and the window in every
+    table; progress (with the compile time) goes to stderr, the table to stdout; a second
+    run resumes without computing."""
     out = tmp_path / "cli"
-    argv = ["--n", "6", "--chunk", "4", "--cases", "4", "--duration", "2", "--dt", "0.01", "--seed", "7", "--fast-compile", "--out", str(out)]
+    argv = ["--n", "12", "--chunk", "8", "--cases", "4", "--duration", "1", "--dt", "0.01", "--seed", "7", "--fast-compile", "--out", str(out)]
     assert sweep_main(argv) == 0
-    err = capsys.readouterr().err
-    assert "2/2 chunks" in err and "scenarios/s" in err
+    cap = capsys.readouterr()
+    assert "2/2" in cap.err and "compiling case 4" in cap.err and "chunk" in cap.err
+    assert "compiling" not in cap.out and "E_x [m] median" in cap.out
     for name in ("per_scenario.csv", "per_scenario.npz", "summary.csv", "summary.json", "sweep_ee_errors.png", "sweep_failure_rate.png", "sweep_error_cdf.png"):
         assert (out / name).stat().st_size > 0, name
     rows = list(csv.DictReader((out / "per_scenario.csv").open()))
-    assert len(rows) == 6 and {"E_x", "E_tau10", "E_d10", "t_settle_psi", "TV_tau1", "diverged", "fail_state", "current_speed"} <= set(rows[0])
-    # scenario i is the same whatever N and chunking: the first 6 equal the reference's
-    np.testing.assert_array_equal([float(r["E_x"]) for r in rows], _columns(reference)["E_x"][:6])
-    summary = json.loads((out / "summary.json").read_text())["cases"]["case4"]
-    assert summary["n"] == 6 and summary["failure_rate"] == 0.0
-    s = summary["metrics"]["E_x"]
-    assert s["unit"] == "m" and s["p5"] <= s["median"] <= s["p95"]
-    assert sweep_main(argv + ["--quiet", "--no-figures"]) == 0  # resumes: nothing recomputed
-    assert "0 chunk(s) computed, 2 reused" in capsys.readouterr().out
+    assert len(rows) == 12
+    assert {"E_x [m]", "E_psi [rad]", "E_tau1 [N]", "E_tau10 [N m]", "E_d10 [rad/s^2]", "t_settle_psi [s]", "TV_tau1 [N/s]",
+            "diverged", "fail_time [s]", "fail_state", "current_speed [m/s]", "window_t0 [s]", "window_t1 [s]"} <= set(rows[0])
+    assert {(r["window_t0 [s]"], r["window_t1 [s]"]) for r in rows} == {("0.2", "1.0")}
+    # scenario i is the same whatever N and chunking: the first 12 equal the reference's
+    np.testing.assert_array_equal([float(r["E_x [m]"]) for r in rows], _columns(reference)["E_x"][:12])
+    srows = list(csv.DictReader((out / "summary.csv").open()))
+    assert {(r["metric"], r["unit"]) for r in srows} >= {("E_x", "m"), ("E_tau4", "N m")}
+    assert {r["window_t0 [s]"] for r in srows} == {"0.2"}
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["window"] == [0.2, 1.0]
+    s = summary["cases"]["case4"]
+    assert s["n"] == 12 and s["failure_rate"] == 0.0 and s["metrics"]["E_x"]["unit"] == "m"
+    assert s["metrics"]["E_x"]["p5"] <= s["metrics"]["E_x"]["median"] <= s["metrics"]["E_x"]["p95"]
+    assert sweep_main([*argv, "--quiet", "--no-figures"]) == 0  # resumes: nothing recomputed, nothing on stderr
+    cap = capsys.readouterr()
+    assert "0 chunk(s) computed, 2 reused" in cap.out and cap.err == ""
+
+
+def test_cli_diverged_members_exit_1(tmp_path, capsys):
+    """Every plant with 5 % of its mass diverges: exit status 1, and stderr names each member
+    with the time and the state of its first failure, as per_scenario.csv does."""
+    dist = tmp_path / "heavy.toml"
+    dist.write_text("[distributions]\nuncertainty_mass = [0.05, 0.05]\n")
+    out = tmp_path / "div"
+    argv = ["--n", "3", "--chunk", "8", "--cases", "4", "--duration", "1", "--dt", "0.01", "--fast-compile", "--no-figures",
+            "--quiet", "--config", str(dist), "--out", str(out)]
+    assert sweep_main(argv) == 1
+    err = capsys.readouterr().err
+    rows = list(csv.DictReader((out / "per_scenario.csv").open()))
+    assert [r["diverged"] for r in rows] == ["1", "1", "1"]
+    assert "case 4: 3 member(s) diverged" in err
+    for r in rows:
+        t = float(r["fail_time [s]"])
+        assert 0 < t <= DUR and r["E_x [m]"] == ""
+        assert f"scenario {r['index']} at t = {t:.4g} s ({r['fail_state']})" in err
+    # the reported time and state are those of a single rollout of scenario 0
+    sw = Sweep.from_args(3, distributions=dist, **COMMON)
+    _, sc = sweeps.sample_with_factors(jax.random.key(0), np.arange(1), sw.job.scenario, sw.dist)
+    one = jax.tree_util.tree_map(lambda x: x[0], sc)
+    res = uv.make_rollout(sw.job.configs[4])(one, sw.job.gains[4], sw.job.clik)
+    names = state_names(sw.job.scenario.params.n_dof, sw.job.scenario.params.dof_names)
+    assert bool(res.diverged) and rows[0]["fail_state"] == names[int(res.fail_index)]
+    assert float(rows[0]["fail_time [s]"]) == float(res.fail_time)

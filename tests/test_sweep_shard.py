@@ -1,0 +1,61 @@
+"""A sweep split over two processes (``--shard 0/2`` and ``1/2``, run side by side as
+subprocesses, each into its own folder) merges (``--merge``) into exactly the one-process
+sweep: every array bitwise; and both parts into one folder complete it without a merge."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sweeps import load_sweep, run_sweep
+from sweeps.cli import main as sweep_main
+
+ROOT = Path(__file__).resolve().parents[1]
+ARGS = ["--n", "24", "--chunk", "8", "--cases", "4", "--duration", "1", "--dt", "0.01", "--seed", "3", "--fast-compile",
+        "--no-figures", "--quiet"]
+
+pytestmark = pytest.mark.usefixtures("cpu_devices")
+
+
+def _spawn(*extra):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    # XLA_FLAGS (4 host devices, set by conftest.py) is inherited: the parts shard as this process does
+    return subprocess.Popen([sys.executable, "-m", "sweeps.cli", *ARGS, *extra], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _same(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k].units == b[k].units, k
+        np.testing.assert_array_equal(a[k].data, b[k].data, err_msg=k)  # NaN == NaN here; bitwise otherwise
+
+
+def test_two_processes_equal_one(tmp_path):
+    one = run_sweep(out=tmp_path / "one", n=24, chunk=8, seed=3, cases=(4,), duration=1.0, dt=0.01, fast_compile=True,
+                    figures=False, progress=False)
+    assert one["complete"] and len(one["computed"]) == 3
+    procs = [_spawn("--shard", f"{i}/2", "--out", str(tmp_path / f"part{i}")) for i in range(2)]
+    for p in procs:
+        out, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err
+        assert "of other parts are not in" in err
+    chunks = [sorted(q.name for q in (tmp_path / f"part{i}" / "chunks").iterdir()) for i in range(2)]
+    assert chunks == [["case4_chunk0000.npz"], ["case4_chunk0001.npz", "case4_chunk0002.npz"]]
+    assert not (tmp_path / "part0" / "per_scenario.npz").exists()
+    assert sweep_main(["--merge", str(tmp_path / "part0"), str(tmp_path / "part1"), "--out", str(tmp_path / "merged"), "--quiet", "--no-figures"]) == 0
+    a, b = load_sweep(tmp_path / "one"), load_sweep(tmp_path / "merged")
+    _same(a.per_scenario[4], b.per_scenario[4])
+    assert a.summary["cases"] == b.summary["cases"]
+    assert (tmp_path / "one" / "per_scenario.csv").read_text() == (tmp_path / "merged" / "per_scenario.csv").read_text()
+    # a merge with a part missing names the missing chunks
+    assert sweep_main(["--merge", str(tmp_path / "part1"), "--out", str(tmp_path / "m2"), "--quiet"]) == 2
+    # the parts into one folder: the second to finish writes the outputs (here run one after the other)
+    for i in range(2):
+        p = _spawn("--shard", f"{i}/2", "--out", str(tmp_path / "shared"))
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err
+    _same(a.per_scenario[4], load_sweep(tmp_path / "shared").per_scenario[4])
