@@ -77,7 +77,7 @@ BAD = [
     (["--grid", "rho1=2:10:0"], ["--grid rho1=2:10:0", "count = 0", "[1, inf)"]),
     (["--grid", "eps1=log:0:0.02:3"], ["--grid eps1=log:0:0.02:3", "(0, inf)"]),
     (["--grid", "rho1"], ["--grid 'rho1'", "NAME=start:stop:count"]),
-    (["--grid", "alpha2=0.5:1.5:3"], ["grid alpha2 = 1.5", "(0, 1)"]),
+    (["--grid", "alpha2=0.5:1.2:2"], ["grid alpha2 = 1.2", "(0, 1)"]),
     (["--out", "{file}"], ["--out", "is a file"]),
     (["--seed", "1"], ["holds a sweep made with other options", "seed: 0 there, 1 now", "--force"]),
     (["--duration", "0.8"], ["holds a sweep made with other options", "duration", "--force"]),
