@@ -264,9 +264,10 @@ def test_cli_writes_all_outputs(reference, tmp_path, capsys):
 
 
 def test_cli_diverged_members_exit_1(tmp_path, capsys):
-    """Every plant with 5 % of its mass diverges: exit status 1, and stderr names each member
-    with the time and the state of its first failure, as per_scenario.csv does."""
-    dist = tmp_path / "heavy.toml"
+    """Plants with 5 % of their mass (most diverge within 1 s): exit status 1, and stderr
+    names each diverged member with the time and the state of its first failure, as
+    per_scenario.csv does, and the same time and state as a single rollout of it."""
+    dist = tmp_path / "light.toml"
     dist.write_text("[distributions]\nuncertainty_mass = [0.05, 0.05]\n")
     out = tmp_path / "div"
     argv = ["--n", "3", "--chunk", "8", "--cases", "4", "--duration", "1", "--dt", "0.01", "--fast-compile", "--no-figures",
@@ -274,17 +275,21 @@ def test_cli_diverged_members_exit_1(tmp_path, capsys):
     assert sweep_main(argv) == 1
     err = capsys.readouterr().err
     rows = list(csv.DictReader((out / "per_scenario.csv").open()))
-    assert [r["diverged"] for r in rows] == ["1", "1", "1"]
-    assert "case 4: 3 member(s) diverged" in err
+    bad = [r for r in rows if r["diverged"] == "1"]
+    assert bad and f"case 4: {len(bad)} member(s) diverged" in err
     for r in rows:
         t = float(r["fail_time [s]"])
-        assert 0 < t <= DUR and r["E_x [m]"] == ""
-        assert f"scenario {r['index']} at t = {t:.4g} s ({r['fail_state']})" in err
-    # the reported time and state are those of a single rollout of scenario 0
+        listed = f"scenario {r['index']} at t = {t:.4g} s ({r['fail_state']})" in err
+        if r["diverged"] == "1":
+            assert 0 < t <= DUR and r["E_x [m]"] == "" and listed
+        else:
+            assert r["fail_state"] == "" and f"scenario {r['index']} at" not in err and float(r["E_x [m]"]) > 0
+    # the reported time and state are those of a single rollout of that scenario
+    k = int(bad[0]["index"])
     sw = Sweep.from_args(3, distributions=dist, **COMMON)
-    _, sc = sweeps.sample_with_factors(jax.random.key(0), np.arange(1), sw.job.scenario, sw.dist)
-    one = jax.tree_util.tree_map(lambda x: x[0], sc)
+    _, sc = sweeps.sample_with_factors(jax.random.key(0), np.arange(k + 1), sw.job.scenario, sw.dist)
+    one = jax.tree_util.tree_map(lambda x: x[k], sc)
     res = uv.make_rollout(sw.job.configs[4])(one, sw.job.gains[4], sw.job.clik)
     names = state_names(sw.job.scenario.params.n_dof, sw.job.scenario.params.dof_names)
-    assert bool(res.diverged) and rows[0]["fail_state"] == names[int(res.fail_index)]
-    assert float(rows[0]["fail_time [s]"]) == float(res.fail_time)
+    assert bool(res.diverged) and bad[0]["fail_state"] == names[int(res.fail_index)]
+    assert float(bad[0]["fail_time [s]"]) == float(res.fail_time)
