@@ -2,6 +2,7 @@
 subprocesses, each into its own folder) merges (``--merge``) into exactly the one-process
 sweep: every array bitwise; and both parts into one folder complete it without a merge."""
 
+import json
 import os
 import subprocess
 import sys
@@ -34,7 +35,7 @@ def _same(a, b):
         np.testing.assert_array_equal(a[k].data, b[k].data, err_msg=k)  # NaN == NaN here; bitwise otherwise
 
 
-def test_two_processes_equal_one(tmp_path):
+def test_two_processes_equal_one(tmp_path, capsys):
     one = run_sweep(out=tmp_path / "one", n=24, chunk=8, seed=3, cases=(4,), duration=1.0, dt=0.01, fast_compile=True,
                     figures=False, progress=False)
     assert one["complete"] and len(one["computed"]) == 3
@@ -51,11 +52,19 @@ def test_two_processes_equal_one(tmp_path):
     _same(a.per_scenario[4], b.per_scenario[4])
     assert a.summary["cases"] == b.summary["cases"]
     assert (tmp_path / "one" / "per_scenario.csv").read_text() == (tmp_path / "merged" / "per_scenario.csv").read_text()
-    # a merge with a part missing names the missing chunks
+    # a merge with a part missing names the missing chunks; a part of another sweep is refused
     assert sweep_main(["--merge", str(tmp_path / "part1"), "--out", str(tmp_path / "m2"), "--quiet"]) == 2
-    # the parts into one folder: the second to finish writes the outputs (here run one after the other)
-    for i in range(2):
-        p = _spawn("--shard", f"{i}/2", "--out", str(tmp_path / "shared"))
-        _, err = p.communicate(timeout=600)
-        assert p.returncode == 0, err
+    assert "case 4 chunk 0 (of 3 chunks per case) in none of the folders" in capsys.readouterr().err
+    cfg = tmp_path / "part1" / "sweep_config.json"
+    doc = json.loads(cfg.read_text())
+    cfg.write_text(json.dumps({**doc, "seed": 4, "fingerprint": "0" * 16}))
+    assert sweep_main(["--merge", str(tmp_path / "part0"), str(tmp_path / "part1"), "--out", str(tmp_path / "m3"), "--quiet"]) == 2
+    assert "made with other options" in capsys.readouterr().err and not (tmp_path / "m3").exists()
+    # the parts into one folder (here in this process, one after the other): the last completes it
+    common = {"n": 24, "chunk": 8, "seed": 3, "cases": (4,), "duration": 1.0, "dt": 0.01, "fast_compile": True,
+              "figures": False, "progress": False}
+    first = run_sweep(out=tmp_path / "shared", shard=(1, 2), **common)
+    assert not first["complete"] and first["missing"] == [(4, 0)] and first["computed"] == [(4, 1), (4, 2)]
+    last = run_sweep(out=tmp_path / "shared", shard=(0, 2), **common)
+    assert last["complete"] and last["computed"] == [(4, 0)]
     _same(a.per_scenario[4], load_sweep(tmp_path / "shared").per_scenario[4])
