@@ -14,7 +14,14 @@
   split over processes; `load_sweep(folder)` reads the results back with names and units.
 """
 
-from .batch import SCENARIO_AXES, Health, batch_mesh, batched_rollout, compiled_batched_rollout, sweep_window
+from .batch import (
+    SCENARIO_AXES,
+    Health,
+    batch_mesh,
+    batched_rollout,
+    compiled_batched_rollout,
+    sweep_window,
+)
 from .grid import GAIN_NAMES, gain_grid, parse_grid_spec, stack_gains
 from .run import (
     FAST_COMPILE_OPTIONS,

@@ -20,7 +20,7 @@ from uvms_jax.simulation import SimConfig, compute_metrics, validate_config
 from uvms_jax.simulation.metrics import TABLE_WINDOW
 from uvms_jax.simulation.rollout import _method, _rollout
 
-__all__ = ["SCENARIO_AXES", "Health", "batch_mesh", "batch_size", "compile_batched_rollout", "batched_rollout", "compiled_batched_rollout", "place_batch", "sweep_window"]
+__all__ = ["SCENARIO_AXES", "Health", "batch_mesh", "batch_size", "batched_rollout", "compile_batched_rollout", "compiled_batched_rollout", "place_batch", "sweep_window"]
 
 
 class Health(NamedTuple):

@@ -37,7 +37,7 @@ class _Usage(ValueError):
 
 
 def build_parser():
-    ap = argparse.ArgumentParser(prog="uvms-sweep", description=__doc__.split("\n\n")[0].strip("`"),
+    ap = argparse.ArgumentParser(prog="uvms-sweep", description=__doc__.split("\n\n")[0].replace("`", ""),
                                  epilog=__doc__.split("\n\n")[-1], formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=None,
                     help="number of random scenarios (default 16; with --grid and no --n, every grid point runs on the nominal scenario only)")

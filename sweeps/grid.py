@@ -26,7 +26,7 @@ import numpy as np
 
 from uvms_jax.control import Gains, validate_gains
 
-__all__ = ["GAIN_NAMES", "gain_grid", "grid_from_dict", "parse_grid_spec", "parse_grid_args", "stack_gains"]
+__all__ = ["GAIN_NAMES", "gain_grid", "grid_from_dict", "parse_grid_args", "parse_grid_spec", "stack_gains"]
 
 #: The names a grid may vary: the fields of `Gains`.
 GAIN_NAMES = tuple(f.name for f in dataclasses.fields(Gains))
@@ -56,7 +56,7 @@ def _check_name(name: str, where: str) -> None:
 
 def _number(text, name: str, where: str) -> float:
     if isinstance(text, bool):
-        raise ValueError(f"{where} {name} = {text!r}: expected a number")
+        raise ValueError(f"{where} {name} = {text!r}: expected a number")  # noqa: TRY004 - a bad input value: one-line usage error
     try:
         v = float(text)
     except (TypeError, ValueError):
@@ -109,7 +109,7 @@ def parse_grid_spec(name: str, spec, where: str = "--grid") -> np.ndarray:
         else:
             raise ValueError(f"{where} {name}={spec}: expected start:stop:count, log:start:stop:count or v1,v2,...")
     else:
-        raise ValueError(f"{where} {name} = {spec!r}: expected start:stop:count, log:start:stop:count, a number or a list")
+        raise ValueError(f"{where} {name} = {spec!r}: expected start:stop:count, log:start:stop:count, a number or a list")  # noqa: TRY004
     if not vals:
         raise ValueError(f"{where} {name}={spec}: empty range (no values)")
     return np.asarray(vals, np.float64)

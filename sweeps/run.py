@@ -40,14 +40,28 @@ from jax.sharding import Mesh
 
 from uvms_jax import progress as _progress
 from uvms_jax.control import CASE_NAMES, CASES
-from uvms_jax.files import atomic_savez, atomic_write, check_output_dir, json_default, load_npz, save_npz
+from uvms_jax.files import (
+    atomic_savez,
+    atomic_write,
+    check_output_dir,
+    json_default,
+    load_npz,
+    save_npz,
+)
 from uvms_jax.simulation import EE_NAMES, SimConfig, state_names
 from uvms_jax.simulation.job import SimJob
 from uvms_jax.simulation.rollout import calls_lapack
 
 from .batch import batch_mesh, compile_batched_rollout, place_batch, sweep_window
 from .grid import gain_grid
-from .sampling import ScenarioFactors, SweepDistributions, factor_columns, load_sweep_file, sample_with_factors, validate_distributions
+from .sampling import (
+    ScenarioFactors,
+    SweepDistributions,
+    factor_columns,
+    load_sweep_file,
+    sample_with_factors,
+    validate_distributions,
+)
 
 __all__ = [
     "CHUNK_FORMAT",

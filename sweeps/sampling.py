@@ -26,18 +26,18 @@ from uvms_jax import load_toml
 from uvms_jax.simulation import Scenario
 
 __all__ = [
-    "SweepDistributions",
+    "ZETA_R0_MODES",
     "ScenarioFactors",
+    "SweepDistributions",
+    "apply_factors",
+    "distributions_from_dict",
+    "factor_columns",
     "load_distributions",
     "load_sweep_file",
-    "validate_distributions",
-    "distributions_from_dict",
     "sample_factors",
-    "apply_factors",
     "sample_scenarios",
     "sample_with_factors",
-    "factor_columns",
-    "ZETA_R0_MODES",
+    "validate_distributions",
 ]
 
 ZETA_R0_MODES = ("nominal", "initial")
@@ -108,7 +108,7 @@ class SweepDistributions:
     noise_zeta: float = 0.0
     noise_zeta_dot: float = 0.0
 
-    def replace(self, **kw) -> "SweepDistributions":
+    def replace(self, **kw) -> SweepDistributions:
         return dataclasses.replace(self, **kw)
 
     def to_dict(self) -> dict:

@@ -41,7 +41,7 @@ def test_two_processes_equal_one(tmp_path, capsys):
     assert one["complete"] and len(one["computed"]) == 3
     procs = [_spawn("--shard", f"{i}/2", "--out", str(tmp_path / f"part{i}")) for i in range(2)]
     for p in procs:
-        out, err = p.communicate(timeout=600)
+        _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err
         assert "of other parts are not in" in err
     chunks = [sorted(q.name for q in (tmp_path / f"part{i}" / "chunks").iterdir()) for i in range(2)]

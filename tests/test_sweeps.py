@@ -20,19 +20,26 @@ import numpy as np
 import pytest
 
 try:
-    import sweeps  # noqa: F401
+    import sweeps
 except ImportError:  # an editable install made before sweeps/ existed maps uvms_jax only
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import sweeps
 import uvms_jax as uv
-from sweeps import Sweep, SweepDistributions, load_distributions, run_sweep, sample_scenarios, validate_distributions
+from sweeps import (
+    Sweep,
+    SweepDistributions,
+    load_distributions,
+    run_sweep,
+    sample_scenarios,
+    validate_distributions,
+)
 from sweeps.cli import main as sweep_main
 from sweeps.run import chunk_data, chunk_path, per_scenario_columns, summarize
 from uvms_jax.simulation import paper_scenario, state_names
 
 DUR, DT = 1.0, 0.01
-COMMON = dict(cases=(4,), duration=DUR, dt=DT, fast_compile=True)
+COMMON = {"cases": (4,), "duration": DUR, "dt": DT, "fast_compile": True}
 N, CHUNK = 20, 8  # 3 chunks, the last padded with 4 extra scenarios; 2 members per device
 
 pytestmark = pytest.mark.usefixtures("cpu_devices")
