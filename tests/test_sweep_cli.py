@@ -138,3 +138,30 @@ def test_failed_write_names_the_result(tmp_path):
         Sweep.from_args(8, seed=2**32, **COMMON)
     with pytest.raises(ValueError, match=r"n = 0"):
         Sweep.from_args(0, **COMMON)
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"n": 0}, r"n = 0.*\[1, inf\)"),
+        ({"n": -3}, r"n = -3"),
+        ({"n": 2.5}, r"n = 2\.5"),
+        ({"n": 4, "cases": (4, 5)}, r"cases: 5 is not a case"),
+        ({"n": 4, "chunk": 6}, r"chunk = 6: must be a multiple of the 4 devices"),
+        ({"n": 4, "chunk": 68}, r"chunk = 68: with dynamics_method 'auto'/'jacobian' sharded over 4 devices.*\[1, 64\]"),
+        ({"n": 4, "duration": -1.0}, r"duration = -1\.0"),
+        ({"n": 4, "seed": True}, r"seed = True"),
+        ({"n": 4, "grid": {"rho1": [1.0, -1.0]}}, r"grid rho1 = -1: allowed range is \(0, inf\)"),
+    ],
+)
+def test_api_bad_input(kw, match, tmp_path, no_compile):
+    with pytest.raises(ValueError, match=match):
+        run_sweep(out=tmp_path / "x", **{**COMMON, **kw})
+    assert not (tmp_path / "x").exists()
+
+
+def test_recursive_form_any_chunk(tmp_path):
+    """The LAPACK-free recursive form may be sharded in chunks of any size."""
+    rec = tmp_path / "recursive.toml"
+    rec.write_text('[simulation]\ndynamics_method = "recursive"\n')
+    assert Sweep.from_args(4, chunk=68, gains=rec, **COMMON).chunk == 68
