@@ -62,6 +62,9 @@ def build_parser():
     ap.add_argument("--shard", default=None, metavar="I/K",
                     help="compute only part I of K (0 <= I < K) of the chunks, e.g. one array job of a scheduler; "
                          "the outputs are written when every part is in --out (or join folders with --merge)")
+    ap.add_argument("--range", dest="member_range", default=None, metavar="START:STOP",
+                    help="compute only members START <= k < STOP (multiples of --chunk; the members of a case are "
+                         "grid point x scenario, k = g * N + i); like --shard, for schedulers that hand out index ranges")
     ap.add_argument("--merge", nargs="+", type=Path, default=None, metavar="DIR",
                     help="join the parts of one sweep computed into these folders and write the outputs into --out (no simulation)")
     ap.add_argument("--force", action="store_true", help="recompute and replace results already in the output folder, even of other options")
@@ -96,6 +99,19 @@ def _parse_shard(text):
     return i, k
 
 
+def _parse_range(text):
+    if text is None:
+        return None
+    a, sep, b = text.partition(":")
+    try:
+        a, b = int(a), int(b)
+    except ValueError:
+        raise _Usage(f"--range {text!r}: expected START:STOP with integers, e.g. 0:64") from None
+    if not sep or not 0 <= a < b:
+        raise _Usage(f"--range {text}: expected 0 <= START < STOP")
+    return a, b
+
+
 def _check_args(args) -> None:
     """Everything that needs no JAX, before JAX starts (its device count is set here)."""
     cores = usable_cores()
@@ -111,9 +127,12 @@ def _check_args(args) -> None:
         raise _Usage(f"--max-chunks = {args.max_chunks}: allowed range is [0, inf)")
     _check_file(args.config, "--config")
     _check_file(args.gains, "--gains")
-    if args.merge is not None and (args.shard is not None or args.grid is not None):
+    if args.merge is not None and (args.shard is not None or args.member_range is not None or args.grid is not None):
         raise _Usage("--merge: joins finished parts; give it only with --out, --force, --no-figures and --quiet")
     _parse_shard(args.shard)
+    _parse_range(args.member_range)
+    if args.shard is not None and args.member_range is not None:
+        raise _Usage("--shard and --range: give one of them")
 
 
 def _report_divergence(rows, stream) -> None:
@@ -156,7 +175,7 @@ def main(argv=None) -> int:
     runtime.enable_precision(args.precision)
     runtime.enable_compilation_cache(not args.no_cache)
     from .grid import parse_grid_args
-    from .run import Sweep, check_folder, merge_sweeps, run_sweep
+    from .run import Sweep, check_folder, member_range_chunks, merge_sweeps, run_sweep
 
     t0 = time.perf_counter()
     try:
@@ -180,6 +199,9 @@ def main(argv=None) -> int:
                 window=window,
                 fast_compile=args.fast_compile,
             )
+            part = _parse_shard(args.shard)
+            if args.member_range is not None:
+                part = member_range_chunks(sweep, *_parse_range(args.member_range))
             check_folder(sweep, args.out, force=args.force)  # before compiling: a folder it cannot use is refused
             d = sweep.describe()
             grid = "" if sweep.grid is None else f" x {sweep.n_grid} grid points"
@@ -187,7 +209,7 @@ def main(argv=None) -> int:
             if not args.quiet:
                 print(f"uvms-sweep: {what}{grid} x cases {list(sweep.cases)}, {d['duration']:g} s at dt = {d['dt']:g} s, "
                       f"chunks of {sweep.chunk} on {d['devices']} device(s), seed {sweep.seed} -> {args.out}/", file=sys.stderr)
-            res = run_sweep(sweep, args.out, force=args.force, stop_after=args.max_chunks, shard=_parse_shard(args.shard),
+            res = run_sweep(sweep, args.out, force=args.force, stop_after=args.max_chunks, shard=part,
                             figures=not args.no_figures, progress=not args.quiet)
     except (ValueError, OSError) as e:  # ResultWriteError is an OSError naming the result
         err(e)
@@ -195,7 +217,7 @@ def main(argv=None) -> int:
     wall = time.perf_counter() - t0
     if not res["complete"]:
         if res["missing"]:
-            print(f"uvms-sweep: part {args.shard} done ({len(res['computed'])} chunk(s) computed, {wall:.1f} s); "
+            print(f"uvms-sweep: part {args.shard or args.member_range} done ({len(res['computed'])} chunk(s) computed, {wall:.1f} s); "
                   f"{len(res['missing'])} chunk(s) of other parts are not in {args.out}/ yet: the outputs are written "
                   "when the last part finishes there, or with --merge", file=sys.stderr)
             return 0

@@ -75,6 +75,7 @@ __all__ = [
     "column_units",
     "diverged_members",
     "load_sweep",
+    "member_range_chunks",
     "merge_sweeps",
     "metric_columns",
     "per_scenario_columns",
@@ -470,11 +471,24 @@ def check_folder(sw: Sweep, out, *, force: bool = False) -> dict:
     return done
 
 
+def member_range_chunks(sw: Sweep, start: int, stop: int) -> range:
+    """The chunks of members ``start <= k < stop`` (``--range START:STOP``); both ends must
+    fall on chunk boundaries (multiples of the chunk size, or `stop` = the member count)."""
+    m, c = sw.members, sw.chunk
+    if not (_is_int(start) and _is_int(stop) and 0 <= start < stop <= m):
+        raise ValueError(f"--range {start}:{stop}: expected 0 <= START < STOP <= {m} (the members per case)")
+    if start % c or (stop % c and stop != m):
+        raise ValueError(f"--range {start}:{stop}: START and STOP must be multiples of the chunk size {c} (or STOP = {m})")
+    return range(start // c, -(-stop // c))
+
+
 def shard_chunks(n_chunks: int, shard) -> range:
     """The chunk indices of part I of K (``shard = (I, K)``, 0 <= I < K): a contiguous range,
-    the parts together cover every chunk once."""
+    the parts together cover every chunk once. A `range` is returned as it is (`member_range_chunks`)."""
     if shard is None:
         return range(n_chunks)
+    if isinstance(shard, range):
+        return shard
     i, k = shard
     if not (_is_int(i) and _is_int(k) and k >= 1 and 0 <= i < k):
         raise ValueError(f"shard = {i}/{k}: expected I/K with K >= 1 and 0 <= I < K")
@@ -533,8 +547,9 @@ def run_sweep(
       made with other options (without it such a folder is refused: `SweepConflict`).
     - `stop_after`: compute at most this many chunks in this call, then return
       (``complete=False`` if any are left); a later call resumes.
-    - `shard`: ``(I, K)``: compute only part I of K of the chunks (`shard_chunks`); the
-      outputs are written once every chunk of the sweep is in `out`.
+    - `shard`: ``(I, K)``: compute only part I of K of the chunks (`shard_chunks`), or a
+      `range` of chunk indices (`member_range_chunks`); the outputs are written once every
+      chunk of the sweep is in `out`.
     - `on_chunk`: called as ``on_chunk(case, index, path, computed)`` after each chunk.
     - `figures`: write the PNG figures; `progress`: progress bar and compile times on
       stderr; `log`: where other messages go (default: stderr).

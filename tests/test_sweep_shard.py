@@ -68,3 +68,8 @@ def test_two_processes_equal_one(tmp_path, capsys):
     last = run_sweep(out=tmp_path / "shared", shard=(0, 2), **common)
     assert last["complete"] and last["computed"] == [(4, 0)]
     _same(a.per_scenario[4], load_sweep(tmp_path / "shared").per_scenario[4])
+    # member ranges (--range START:STOP) are the same chunks
+    assert sweep_main([*ARGS, "--range", "0:16", "--out", str(tmp_path / "ranged")]) == 0
+    assert sorted(q.name for q in (tmp_path / "ranged" / "chunks").iterdir()) == ["case4_chunk0000.npz", "case4_chunk0001.npz"]
+    assert sweep_main([*ARGS, "--range", "16:24", "--out", str(tmp_path / "ranged")]) == 0
+    _same(a.per_scenario[4], load_sweep(tmp_path / "ranged").per_scenario[4])
