@@ -410,7 +410,9 @@ def _differences(old: dict, new: dict) -> list[str]:
     return out or ["the software version or the configuration hash"]
 
 
-_TMP = re.compile(r"\.tmp(\d+)")
+# Temporary files of this package's results (``NAME.tmpPID...``, `uvms_jax.files`); no other file is touched.
+_TMP = re.compile(r"^(?:case\d+_chunk\d+\.npz|per_scenario\.(?:csv|npz)|summary\.(?:csv|json)|sweep_config\.json"
+                  r"|sweep_[a-z0-9_]+\.png|\.write_check)\.tmp(\d+)")
 
 
 def _remove_stale_temporaries(folder: Path) -> None:
