@@ -17,8 +17,8 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from uvms_jax.simulation import SimConfig, compute_metrics, validate_config
-from uvms_jax.simulation.metrics import TABLE_WINDOW
-from uvms_jax.simulation.rollout import _method, _rollout
+from uvms_jax.dynamics import resolve_method
+from uvms_jax.simulation import compiled_rollout, metrics_window, paper_loop
 
 __all__ = ["SCENARIO_AXES", "Health", "batch_mesh", "batch_size", "batched_rollout", "compile_batched_rollout", "compiled_batched_rollout", "place_batch", "sweep_window"]
 
@@ -38,14 +38,10 @@ class Health(NamedTuple):
 
 
 def sweep_window(duration: float, start: float | None = None) -> tuple:
-    """The metrics window (t0, duration]: Eq. (54)'s t0 = 10 s by default; for rollouts of
-    10 s or less (short test sweeps) t0 = duration / 5, so the window is never empty."""
-    t0 = TABLE_WINDOW[0] if start is None else float(start)
-    if start is None and duration <= t0:
-        t0 = duration / 5.0
-    if not (0 <= t0 < duration):
-        raise ValueError(f"window start = {t0!r}: allowed range is [0, duration = {duration!r})")
-    return (float(t0), float(duration))
+    """The metrics window of a sweep of rollouts of `duration` s: the one rule of
+    `uvms_jax.simulation.metrics_window` (Eq. 54's (10, 50] clipped to the record, or
+    (duration / 5, duration] for rollouts of 10 s or less)."""
+    return metrics_window(float(duration), start)
 
 
 def batch_mesh(devices=None) -> Mesh | None:
@@ -73,19 +69,22 @@ def _check_axes(in_axes) -> tuple:
 
 
 def compiled_batched_rollout(cfg: SimConfig, window: tuple | None = None, mesh: Mesh | None = None, compiler_options=None,
-                             in_axes=SCENARIO_AXES):
+                             in_axes=SCENARIO_AXES, batch: int = 1):
     """The jitted ``f(scenarios, gains, clik) -> (Metrics, Health)`` (cached per arguments;
     `compiler_options` are passed to XLA, e.g. ``{"xla_backend_optimization_level": 0}``;
-    `in_axes` as in `batched_rollout`)."""
+    `in_axes` as in `batched_rollout`; `batch`: the members per call, which resolves
+    ``dynamics_method = "auto"``, `uvms_jax.dynamics.resolve_method`)."""
     validate_config(cfg)
     in_axes = _check_axes(in_axes)
     window = sweep_window(cfg.duration) if window is None else tuple(float(w) for w in window)
     opts = dict(compiler_options) if compiler_options else None
-    key = (cfg, window, mesh, None if opts is None else tuple(sorted(opts.items())), in_axes)
+    method = resolve_method(cfg.dynamics_method, batch)
+    key = (cfg, window, mesh, None if opts is None else tuple(sorted(opts.items())), in_axes, method)
     if key not in _CACHE:
+        rollout = compiled_rollout(cfg, paper_loop(cfg), method)
 
         def one(sc, gains, clik):
-            res = _rollout(cfg, sc, gains, clik, _method(cfg))
+            res = rollout(sc, gains, clik)
             return compute_metrics(res.record, window=window), Health(res.diverged, res.fail_time, res.fail_index)
 
         fn = jax.vmap(one, in_axes=in_axes)
@@ -107,7 +106,7 @@ def compile_batched_rollout(cfg: SimConfig, args, *, in_axes=SCENARIO_AXES, mesh
     """The compiled (ahead of time) program of `compiled_batched_rollout` for arguments like
     `args` (``(scenarios, gains, clik)``, placed with `place_batch`), cached per shapes: call
     it as ``exe(*args)``. The sweep runner compiles through this, so the compile can be timed."""
-    fn = compiled_batched_rollout(cfg, window, mesh, compiler_options, in_axes)
+    fn = compiled_batched_rollout(cfg, window, mesh, compiler_options, in_axes, batch_size(args, in_axes))
     leaves, tree = jax.tree_util.tree_flatten(args)
     key = (fn, tree, tuple((np.shape(x), str(jnp.result_type(x))) for x in leaves))
     if key not in _COMPILED:
@@ -165,5 +164,5 @@ def batched_rollout(cfg: SimConfig, scenarios, gains, clik, *, in_axes=SCENARIO_
     b = batch_size(args, in_axes)
     if mesh is not None and b % mesh.size:
         raise ValueError(f"batch size {b}: must be a multiple of the mesh's {mesh.size} devices")
-    fn = compiled_batched_rollout(cfg, window, mesh, compiler_options, in_axes)
+    fn = compiled_batched_rollout(cfg, window, mesh, compiler_options, in_axes, b)
     return fn(*place_batch(args, in_axes, mesh))

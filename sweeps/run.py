@@ -48,9 +48,9 @@ from uvms_jax.files import (
     load_npz,
     save_npz,
 )
-from uvms_jax.simulation import EE_NAMES, SimConfig, state_names
+from uvms_jax.simulation import EE_NAMES, SimConfig, loop_state_names
 from uvms_jax.simulation.job import SimJob
-from uvms_jax.simulation.rollout import calls_lapack
+from uvms_jax.dynamics import calls_lapack
 
 from .batch import batch_mesh, compile_batched_rollout, place_batch, sweep_window
 from .grid import gain_grid
@@ -219,7 +219,7 @@ class Sweep:
             raise ValueError(f"chunk = {chunk!r}: must be an integer in [1, inf)")
         if chunk % n_dev:
             raise ValueError(f"chunk = {chunk}: must be a multiple of the {n_dev} devices the batch is sharded over")
-        lapack = any(calls_lapack(cfg.dynamics_method) for cfg in job.configs.values())
+        lapack = any(calls_lapack(cfg.dynamics_method, chunk) for cfg in job.configs.values())
         if n_dev > 1 and lapack and chunk // n_dev > MAX_LAPACK_SHARD:
             raise ValueError(
                 f"chunk = {chunk}: with dynamics_method 'auto'/'jacobian' sharded over {n_dev} devices the allowed "
@@ -283,7 +283,7 @@ class Sweep:
             "distributions": self.dist.to_dict(),
             "job": self.job.raw,
             "dof_names": list(p.dof_names),
-            "state_names": state_names(p.n_dof, p.dof_names),
+            "state_names": loop_state_names(cfg, self.job.scenario, self.job.gains[cfg.case]),
         }
 
     def meta(self) -> dict:

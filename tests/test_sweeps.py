@@ -36,7 +36,7 @@ from sweeps import (
 )
 from sweeps.cli import main as sweep_main
 from sweeps.run import chunk_data, chunk_path, per_scenario_columns, summarize
-from uvms_jax.simulation import paper_scenario, state_names
+from uvms_jax.simulation import loop_state_names, paper_scenario
 
 DUR, DT = 1.0, 0.01
 COMMON = {"cases": (4,), "duration": DUR, "dt": DT, "fast_compile": True}
@@ -164,7 +164,7 @@ def test_diverging_member_does_not_poison_the_others(reference):
     # reporting: exactly that member fails, its metrics are NaN, the statistics skip it
     results = {4: chunk_data(np.arange(CHUNK), m1, h1, fac)}
     cols = per_scenario_columns(sw, results)[4]
-    names = state_names(sw.job.scenario.params.n_dof, sw.job.scenario.params.dof_names)
+    names = loop_state_names(sw.job.configs[4], sw.job.scenario, sw.job.gains[4])
     assert cols["fail_state"].tolist() == [names[int(h1.fail_index[2])] if k == 2 else "" for k in range(CHUNK)]
     assert np.isnan(cols["E_x"][2]) and np.all(np.isfinite(cols["E_x"][keep]))
     s = summarize(sw, {4: cols})["cases"]["case4"]
@@ -297,6 +297,6 @@ def test_cli_diverged_members_exit_1(tmp_path, capsys):
     _, sc = sweeps.sample_with_factors(jax.random.key(0), np.arange(k + 1), sw.job.scenario, sw.dist)
     one = jax.tree_util.tree_map(lambda x: x[k], sc)
     res = uv.make_rollout(sw.job.configs[4])(one, sw.job.gains[4], sw.job.clik)
-    names = state_names(sw.job.scenario.params.n_dof, sw.job.scenario.params.dof_names)
+    names = loop_state_names(sw.job.configs[4], sw.job.scenario, sw.job.gains[4])
     assert bool(res.diverged) and bad[0]["fail_state"] == names[int(res.fail_index)]
     assert float(bad[0]["fail_time [s]"]) == float(res.fail_time)

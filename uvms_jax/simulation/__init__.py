@@ -12,6 +12,7 @@ from .closed_loop import (
     ee_error,
     identity_actuator,
     init_state,
+    loop_state_names,
     make_rollout,
     paper_loop,
     rollout,
@@ -32,4 +33,15 @@ from .scenario import (
     validate_config,
     validate_scenario,
 )
-from .metrics import EE_NAMES, TABLE_WINDOW, Metrics, chattering_index, compute_metrics, rms_window, settling_time
+from .metrics import (
+    EE_NAMES,
+    TABLE_WINDOW,
+    Metrics,
+    chattering_index,
+    check_window,
+    compute_metrics,
+    metrics_window,
+    record_field,
+    rms_window,
+    settling_time,
+)

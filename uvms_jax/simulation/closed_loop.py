@@ -67,6 +67,7 @@ __all__ = [
     "compiled_rollout",
     "rollout",
     "state_names",
+    "loop_state_names",
     "body_input",
     "sigma_min",
     "ee_error",
@@ -215,6 +216,13 @@ def state_names(state, dof_names=None) -> list[str]:
             labels = [dof_names[i] if n is not None and size == n else str(i) for i, size in zip(idx, shape)]
             names.append(f"{base}[{','.join(labels)}]")
     return names
+
+
+def loop_state_names(cfg: SimConfig, scenario: Scenario, gains, actuator_params=None, *, loop: ClosedLoop | None = None) -> list[str]:
+    """`state_names` of the loop's `SimState` for this scenario: the names that
+    ``RolloutResult.fail_index`` indexes (nothing is computed, only shapes)."""
+    shapes = jax.eval_shape(lambda: init_state(cfg, scenario, gains, actuator_params, loop=loop))
+    return state_names(shapes, scenario.params.dof_names)
 
 
 def body_input(params, zeta, tau_zeta, *, method: str = "jacobian"):

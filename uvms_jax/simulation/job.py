@@ -71,7 +71,7 @@ from ..kinematics._clik import (
 from ..runtime import PRECISIONS
 from .labels import flatten_record, record_labels
 from .metrics import EE_NAMES, compute_metrics, metrics_window
-from .closed_loop import init_state, make_rollout, state_names
+from .closed_loop import loop_state_names, make_rollout
 from .scenario import (
     SimConfig,
     paper_disturbance,
@@ -444,10 +444,10 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
             bar.update(1)
             records[case] = rec
             if health["diverged"]:
-                shapes = jax.eval_shape(lambda: init_state(job.configs[case], job.scenario, job.gains[case]))
+                names = loop_state_names(job.configs[case], job.scenario, job.gains[case])
                 diverged[f"case{case}"] = {
                     "time": health["fail_time"],
-                    "state": state_names(shapes, params.dof_names)[health["fail_index"]],
+                    "state": names[health["fail_index"]],
                     "threshold": job.configs[case].divergence_threshold,
                 }
                 for table in tables.values():
