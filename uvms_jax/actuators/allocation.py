@@ -1,0 +1,169 @@
+"""Thrust allocation: body wrench -> thrusts, with limits (Fossen 2011, Sec. 11.2).
+
+The configuration matrix T (k x m, k the free body axes, m thrusters) maps thrusts u to the
+body wrench ``w = T u``. Every allocator here has fixed iteration counts, so it is jit-able,
+vmappable and differentiable; the limits are per thruster and may be asymmetric
+(``u_min < 0 < u_max`` typically, the reverse thrust smaller).
+
+``sharpness=None`` uses the hard clip (``jnp.clip``) and 0/1 saturation sets; a number
+``b`` (1/N) replaces them by the C-infinity soft clip below and logistic weights, so the
+allocated thrusts are smooth functions of the wrench, the limits and the geometry
+(gradients agree with finite differences; the values approach the hard ones as b grows,
+the soft clip staying strictly inside the limits).
+
+The linear solves use the unrolled Cholesky factorisation of `uvms_jax._scalar` (no LAPACK
+call), so the allocators batch and shard like the rest of the closed loop.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .. import _scalar as S
+
+__all__ = [
+    "ALLOCATIONS",
+    "allocate",
+    "allocate_box_lsq",
+    "allocate_clipped",
+    "allocate_pinv",
+    "allocate_redistributed",
+    "outside_limits",
+    "saturate",
+]
+
+#: Names of the allocation methods understood by `allocate`.
+ALLOCATIONS = ("clip", "redistributed", "box_lsq")
+
+# Relative Tikhonov damping of the reduced solves of the redistributed pseudo-inverse (the
+# columns of the saturated thrusters are removed, which may leave a rank-deficient T):
+# lambda = _DAMPING * mean(diag(T T^T)).
+_DAMPING = 1e-10
+
+
+def saturate(u, u_min, u_max, sharpness=None):
+    """Limit u to [u_min, u_max], hard or soft.
+
+    Soft (``sharpness = b``):
+    ``u_min + (softplus(b (u - u_min)) - softplus(b (u - u_max))) / b``, monotone, C-infinity,
+    inside (u_min, u_max), within ``log(2)/b`` of the clip everywhere.
+
+    **Arguments:** `u`, `u_min`, `u_max`: broadcastable arrays; `sharpness`: None or b > 0.
+
+    **Returns:** the limited u.
+    """
+    if sharpness is None:
+        return jnp.clip(u, u_min, u_max)
+    b = sharpness
+    return u_min + (jax.nn.softplus(b * (u - u_min)) - jax.nn.softplus(b * (u - u_max))) / b
+
+
+def outside_limits(u, u_min, u_max, sharpness=None):
+    """1 where u lies beyond a limit, else 0 (soft: ``sigmoid(b(u - u_max)) + sigmoid(b(u_min - u))``).
+
+    **Returns:** floats of u's shape.
+    """
+    if sharpness is None:
+        return ((u > u_max) | (u < u_min)).astype(jnp.result_type(u, float))
+    b = sharpness
+    return jax.nn.sigmoid(b * (u - u_max)) + jax.nn.sigmoid(b * (u_min - u))
+
+
+def _min_norm(T, w, damping=0.0):
+    """T^T (T T^T + damping I)^-1 w: the minimum-norm solution of T u = w (damping 0)."""
+    k = T.shape[-2]
+    A = T @ T.T + damping * jnp.eye(k, dtype=T.dtype)
+    return T.T @ S.spd_solve(A, w)
+
+
+def allocate_pinv(T, w):
+    """The unconstrained pseudo-inverse allocation u = T^+ w = T^T (T T^T)^-1 w
+    (Fossen 2011, Eq. 11.18 with W = I); exact for T of full row rank.
+
+    **Arguments:** `T`: configuration matrix, shape (k, m); `w`: wrench, shape (k,).
+
+    **Returns:** thrusts, shape (m,).
+    """
+    return _min_norm(T, w)
+
+
+def allocate_clipped(T, w, u_min, u_max, sharpness=None):
+    """The pseudo-inverse allocation with each thrust limited (the baseline).
+
+    **Returns:** thrusts, shape (m,), within the limits.
+    """
+    return saturate(allocate_pinv(T, w), u_min, u_max, sharpness)
+
+
+def allocate_redistributed(T, w, u_min, u_max, n_iter=8, sharpness=None):
+    """Redistributed pseudo-inverse (Bordignon and Durham 1995; Fossen 2011, Sec. 11.2.2).
+
+    Start from u = T^+ w. Each of the ``n_iter`` iterations marks the thrusters beyond a
+    limit as saturated (once saturated, always saturated), holds them at their limits and
+    re-solves the remaining wrench ``w - T_s u_s`` by the minimum-norm solution over the
+    free thrusters; the result is limited at the end, so no limit is ever exceeded. When no
+    thruster is beyond a limit the result is T^+ w itself (exact). ``n_iter = m`` lets every
+    thruster saturate in turn.
+
+    Soft mode: the saturation set becomes weights s in (0, 1); the free columns are scaled
+    by 1 - s, the held thrusters enter with weight s.
+
+    **Arguments:** `T` (k, m), `w` (k,), `u_min`, `u_max` (m,); `n_iter`: static iteration
+    count; `sharpness`: None (hard) or b > 0 (1/N).
+
+    **Returns:** thrusts, shape (m,), within the limits.
+    """
+    u = allocate_pinv(T, w)
+    fixed = jnp.zeros_like(u)
+    lam = _DAMPING * jnp.trace(T @ T.T) / T.shape[-2]
+    for _ in range(n_iter):
+        s = outside_limits(u, u_min, u_max, sharpness)
+        fixed = 1.0 - (1.0 - fixed) * (1.0 - jnp.clip(s, 0.0, 1.0))
+        held = saturate(u, u_min, u_max, sharpness)
+        free = 1.0 - fixed
+        v = _min_norm(T * free, w - T @ (fixed * held), lam)
+        u_new = fixed * held + free * v
+        if sharpness is None:
+            # Nothing saturated: keep T^+ w exactly (the damped solve would perturb it).
+            u_new = jnp.where(jnp.any(fixed > 0), u_new, u)
+        u = u_new
+    return saturate(u, u_min, u_max, sharpness)
+
+
+def allocate_box_lsq(T, w, u_min, u_max, n_iter=200, sharpness=None):
+    """Box-constrained least squares ``min ||T u - w||^2, u_min <= u <= u_max`` by
+    accelerated projected gradient (FISTA, Beck and Teboulle 2009) with ``n_iter`` steps
+    of size 1/L, L = ||T||_F^2 >= lambda_max(T^T T), started from the clipped pseudo-inverse.
+
+    When T^+ w is within the limits it is a fixed point (the gradient vanishes), so the
+    result is exact. Soft mode replaces the projection by the soft clip.
+
+    **Returns:** thrusts, shape (m,), within the limits.
+    """
+    step = 1.0 / jnp.sum(T * T)
+    x0 = allocate_clipped(T, w, u_min, u_max, sharpness)
+
+    def body(_, c):
+        x, y, t = c
+        x_new = saturate(y - step * (T.T @ (T @ y - w)), u_min, u_max, sharpness)
+        t_new = 0.5 * (1.0 + jnp.sqrt(1.0 + 4.0 * t * t))
+        return x_new, x_new + ((t - 1.0) / t_new) * (x_new - x), t_new
+
+    # A fixed trip count: lowered to a scan, so reverse-mode differentiable.
+    x, _, _ = jax.lax.fori_loop(0, n_iter, body, (x0, x0, jnp.ones((), x0.dtype)))
+    return x
+
+
+def allocate(method: str, T, w, u_min, u_max, n_iter: int, sharpness=None):
+    """Dispatch on the static method name (one of `ALLOCATIONS`).
+
+    **Returns:** thrusts, shape (m,), within the limits.
+    """
+    if method == "clip":
+        return allocate_clipped(T, w, u_min, u_max, sharpness)
+    if method == "redistributed":
+        return allocate_redistributed(T, w, u_min, u_max, n_iter, sharpness)
+    if method == "box_lsq":
+        return allocate_box_lsq(T, w, u_min, u_max, n_iter, sharpness)
+    raise ValueError(f"allocation = {method!r}: must be one of {ALLOCATIONS}")
