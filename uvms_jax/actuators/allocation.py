@@ -9,7 +9,7 @@ vmappable and differentiable; the limits are per thruster and may be asymmetric
 ``b`` (1/N) replaces them by the C-infinity soft clip below and logistic weights, so the
 allocated thrusts are smooth functions of the wrench, the limits and the geometry
 (gradients agree with finite differences; the values approach the hard ones as b grows,
-the soft clip staying strictly inside the limits).
+the soft clip staying inside the limits).
 
 The linear solves use the unrolled Cholesky factorisation of `uvms_jax._scalar` (no LAPACK
 call), so the allocators batch and shard like the rest of the closed loop.
@@ -38,8 +38,11 @@ ALLOCATIONS = ("clip", "redistributed", "box_lsq")
 
 # Relative Tikhonov damping of the reduced solves of the redistributed pseudo-inverse (the
 # columns of the saturated thrusters are removed, which may leave a rank-deficient T):
-# lambda = _DAMPING * mean(diag(T T^T)).
+# lambda = damping * mean(diag(T T^T)). Soft mode uses a larger one: with soft weights the
+# columns of nearly saturated thrusters are tiny but not zero, and the reduced solve would be
+# so ill-conditioned that its derivatives lose all accuracy.
 _DAMPING = 1e-10
+_DAMPING_SMOOTH = 1e-4
 
 
 def saturate(u, u_min, u_max, sharpness=None):
@@ -47,7 +50,7 @@ def saturate(u, u_min, u_max, sharpness=None):
 
     Soft (``sharpness = b``):
     ``u_min + (softplus(b (u - u_min)) - softplus(b (u - u_max))) / b``, monotone, C-infinity,
-    inside (u_min, u_max), within ``log(2)/b`` of the clip everywhere.
+    inside (u_min, u_max) up to rounding, within ``log(2)/b`` of the clip everywhere.
 
     **Arguments:** `u`, `u_min`, `u_max`: broadcastable arrays; `sharpness`: None or b > 0.
 
@@ -56,7 +59,12 @@ def saturate(u, u_min, u_max, sharpness=None):
     if sharpness is None:
         return jnp.clip(u, u_min, u_max)
     b = sharpness
-    return u_min + (jax.nn.softplus(b * (u - u_min)) - jax.nn.softplus(b * (u - u_max))) / b
+    sp = jax.nn.softplus
+    # Two equal forms (softplus(x) = x + softplus(-x)); each side uses the one whose terms
+    # are small there, so neither rounds past a limit nor loses monotonicity.
+    low = u_min + (sp(b * (u - u_min)) - sp(b * (u - u_max))) / b
+    high = u_max + (sp(b * (u_min - u)) - sp(b * (u_max - u))) / b
+    return jnp.where(u < 0.5 * (u_min + u_max), low, high)
 
 
 def outside_limits(u, u_min, u_max, sharpness=None):
@@ -107,7 +115,8 @@ def allocate_redistributed(T, w, u_min, u_max, n_iter=8, sharpness=None):
     thruster saturate in turn.
 
     Soft mode: the saturation set becomes weights s in (0, 1); the free columns are scaled
-    by 1 - s, the held thrusters enter with weight s.
+    by 1 - s, the held thrusters enter with weight s, and the reduced solve is damped
+    (Tikhonov, 1e-4 of the mean of diag(T T^T)) so that its derivatives stay accurate.
 
     **Arguments:** `T` (k, m), `w` (k,), `u_min`, `u_max` (m,); `n_iter`: static iteration
     count; `sharpness`: None (hard) or b > 0 (1/N).
@@ -115,9 +124,10 @@ def allocate_redistributed(T, w, u_min, u_max, n_iter=8, sharpness=None):
     **Returns:** thrusts, shape (m,), within the limits.
     """
     u = allocate_pinv(T, w)
-    fixed = jnp.zeros_like(u)
-    lam = _DAMPING * jnp.trace(T @ T.T) / T.shape[-2]
-    for _ in range(n_iter):
+    lam = (_DAMPING if sharpness is None else _DAMPING_SMOOTH) * jnp.trace(T @ T.T) / T.shape[-2]
+
+    def body(_, c):
+        u, fixed = c
         s = outside_limits(u, u_min, u_max, sharpness)
         fixed = 1.0 - (1.0 - fixed) * (1.0 - jnp.clip(s, 0.0, 1.0))
         held = saturate(u, u_min, u_max, sharpness)
@@ -127,7 +137,10 @@ def allocate_redistributed(T, w, u_min, u_max, n_iter=8, sharpness=None):
         if sharpness is None:
             # Nothing saturated: keep T^+ w exactly (the damped solve would perturb it).
             u_new = jnp.where(jnp.any(fixed > 0), u_new, u)
-        u = u_new
+        return u_new, fixed
+
+    # A fixed trip count: lowered to a scan, so reverse-mode differentiable.
+    u, _ = jax.lax.fori_loop(0, n_iter, body, (u, jnp.zeros_like(u)))
     return saturate(u, u_min, u_max, sharpness)
 
 
