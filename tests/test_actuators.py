@@ -445,3 +445,21 @@ def test_bad_combined_input_names_the_part(model6):
     bad = ap.replace(thrusters=ap.thrusters.replace(directions=ap.thrusters.directions.at[5].set(0.0)))
     with pytest.raises(ValueError, match=r"^actuators\.thrusters\.directions\[5\]: zero length"):
         validate_actuators(bad, model6)
+
+
+def test_actuator_vmaps_over_its_parameters(model6):
+    """A batch of thruster limits (one leading axis on the parameter leaves) through the
+    jitted actuator equals the members one by one; the wrench error grows as limits shrink."""
+    p = preset_thrusters(lag=False)
+    zeta = jnp.asarray(np.r_[0, 0, 0, 0.1, -0.1, 0.4, np.zeros(6)])
+    req = ActuatorRequest(0.0, zeta, zeta * 0, jnp.asarray(np.r_[60.0, 40.0, 80.0, 5.0, -3.0, 6.0, np.zeros(6)]))
+    scales = jnp.asarray([0.25, 0.5, 1.0, 2.0])
+    batch = p.replace(thrust_max=scales[:, None] * p.thrust_max, thrust_min=scales[:, None] * p.thrust_min)
+    act = thrusters()
+    axes = p.replace(**{f: None for f in ("positions", "directions", "time_constant", "sharpness")}, thrust_max=0, thrust_min=0)
+    out, _, aux = jax.jit(jax.vmap(act.dynamics, in_axes=(axes, None, None, None)))(batch, (), req, model6)
+    for k in range(4):
+        one = act.dynamics(p.replace(thrust_max=batch.thrust_max[k], thrust_min=batch.thrust_min[k]), (), req, model6)[0]
+        np.testing.assert_allclose(np.asarray(out[k]), np.asarray(one), rtol=1e-12, atol=1e-12)
+    err = np.linalg.norm(np.asarray(aux.wrench_requested - aux.wrench_delivered), axis=1)
+    assert np.all(np.diff(err) <= 1e-9) and err[0] > 1.0 and err[-1] < 1e-9
