@@ -239,16 +239,12 @@ def test_thrust_lag_step_response_and_gradient(model6):
     u_cmd = np.asarray(act.dynamics(p, act.init(p, model6, jnp.float64), req, model6)[2].thrust_command)
     np.testing.assert_allclose(np.asarray(s.thrust), u_cmd * (1 - np.exp(-n * dt / tc)), rtol=1e-7, atol=1e-12)  # RK4 error ~1e-8
 
-    def f_tc(t):
-        return jnp.sum(jnp.linspace(1, 2, 8) * _rk4_lag(act, p.replace(time_constant=t), model6, req, dt, n).thrust)
+    def f(x):  # x = [time constants (8), vehicle request (6)]: one compilation for both
+        r = req._replace(tau_zeta=jnp.concatenate([x[8:], jnp.zeros(6)]))
+        return jnp.sum(jnp.linspace(1, 2, 8) * _rk4_lag(act, p.replace(time_constant=x[:8]), model6, r, dt, n).thrust)
 
-    _fd_check(f_tc, tc, eps=1e-7)
-
-    def f_req(tz):
-        r = req._replace(tau_zeta=tz)
-        return jnp.sum(jnp.linspace(1, 2, 8) * _rk4_lag(act, p, model6, r, dt, n).thrust)
-
-    _fd_check(f_req, tau0)
+    g = _fd_check(f, np.r_[tc, tau0[:6]], eps=1e-7)
+    assert np.all(np.abs(g[:8]) > 0)
 
 
 @pytest.mark.parametrize("dofs", [ALL_DOFS, ("x", "y", "z", "psi")])

@@ -1,4 +1,5 @@
-"""Thrust allocation: body wrench -> thrusts, with limits (Fossen 2011, Sec. 11.2).
+"""Thrust allocation: body wrench -> thrusts, with limits (Fossen 2011, Handbook of Marine
+Craft Hydrodynamics and Motion Control, on control allocation).
 
 The configuration matrix T (k x m, k the free body axes, m thrusters) maps thrusts u to the
 body wrench ``w = T u``. Every allocator here has fixed iteration counts, so it is jit-able,
@@ -87,7 +88,7 @@ def _min_norm(T, w, damping=0.0):
 
 def allocate_pinv(T, w):
     """The unconstrained pseudo-inverse allocation u = T^+ w = T^T (T T^T)^-1 w
-    (Fossen 2011, Eq. 11.18 with W = I); exact for T of full row rank.
+    (unweighted); exact for T of full row rank.
 
     **Arguments:** `T`: configuration matrix, shape (k, m); `w`: wrench, shape (k,).
 
@@ -105,7 +106,7 @@ def allocate_clipped(T, w, u_min, u_max, sharpness=None):
 
 
 def allocate_redistributed(T, w, u_min, u_max, n_iter=8, sharpness=None):
-    """Redistributed pseudo-inverse (Bordignon and Durham 1995; Fossen 2011, Sec. 11.2.2).
+    """Redistributed pseudo-inverse (Bordignon and Durham 1995).
 
     Start from u = T^+ w. Each of the ``n_iter`` iterations marks the thrusters beyond a
     limit as saturated (once saturated, always saturated), holds them at their limits and
@@ -149,8 +150,9 @@ def allocate_box_lsq(T, w, u_min, u_max, n_iter=200, sharpness=None):
     accelerated projected gradient (FISTA, Beck and Teboulle 2009) with ``n_iter`` steps
     of size 1/L, L = ||T||_F^2 >= lambda_max(T^T T), started from the clipped pseudo-inverse.
 
-    When T^+ w is within the limits it is a fixed point (the gradient vanishes), so the
-    result is exact. Soft mode replaces the projection by the soft clip.
+    The norm is the plain Euclidean one over the wrench components (N and N m alike). When
+    T^+ w is within the limits it is a fixed point (the gradient vanishes), so the result is
+    exact. Soft mode replaces the projection by the soft clip.
 
     **Returns:** thrusts, shape (m,), within the limits.
     """

@@ -92,8 +92,8 @@ class ThrusterAux(NamedTuple):
 
 
 def thruster_configuration(positions, directions):
-    """Configuration matrix T (6, m) with columns ``[d_i; r_i x d_i]`` (Fossen 2011,
-    Eq. 11.5), the directions normalised: the body wrench is ``tau = T u``.
+    """Configuration matrix T (6, m) with columns ``[d_i; r_i x d_i]`` (Fossen 2011), the
+    directions normalised: the body wrench is ``tau = T u``.
 
     **Arguments:**
     - `positions`: r_i, shape (m, 3), m.
