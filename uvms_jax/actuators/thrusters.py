@@ -6,6 +6,10 @@ the free vehicle coordinates; the body wrench of the free body axes is
 commands ``u_cmd`` within the limits (`uvms_jax.actuators.allocation`); the thrusts follow
 with a first-order lag ``u_dot = (u_cmd - u) / tau_lag`` and the vehicle receives
 ``J^T T u`` (rows of T: the free body axes), not the request.
+
+On a model with fixed vehicle dofs (the paper's x, y, z, psi) only the rows of T of the free
+body axes are allocated: the forces and moments on the fixed axes are taken by the
+constraint, so the allocation neither asks for them nor cancels them.
 """
 
 from __future__ import annotations
