@@ -34,7 +34,6 @@ no divergence guard.
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np

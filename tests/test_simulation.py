@@ -11,9 +11,7 @@ import pytest
 from uvms_jax.control import paper_gains
 from uvms_jax.kinematics import paper_clik_gains
 from uvms_jax.simulation import (
-    Record,
     SimConfig,
-    compute_metrics,
     make_rollout,
     paper_scenario,
     init_state,

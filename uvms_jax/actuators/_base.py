@@ -10,6 +10,7 @@ controllers it is a pair of pure functions, its parameters passed as an argument
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -52,19 +53,22 @@ class Actuator(NamedTuple):
     dynamics: Callable
 
 
+def _identity_init(act_params, model_params, dtype):
+    return ()
+
+
+def _identity_dynamics(act_params, state, request, model_params):
+    return request.tau_zeta, (), ()
+
+
+@functools.lru_cache(maxsize=None)
 def identity_actuator() -> Actuator:
     """The paper's ideal actuator: the plant receives exactly the requested force.
 
-    **Returns:** an `Actuator` with state ``()`` and aux ``()``.
+    **Returns:** an `Actuator` with state ``()`` and aux ``()`` (always the same object, so
+    a closed loop built with it compiles once).
     """
-
-    def init(act_params, model_params, dtype):
-        return ()
-
-    def dynamics(act_params, state, request, model_params):
-        return jnp.asarray(request.tau_zeta), (), ()
-
-    return Actuator(init, dynamics)
+    return Actuator(_identity_init, _identity_dynamics)
 
 
 def vehicle_jacobian(model_params, zeta):

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Callable, NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -39,6 +39,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from .. import _scalar as S
+from ..actuators._base import Actuator, ActuatorRequest, identity_actuator
 from .._evaluation import calls_lapack, resolve_method
 from .._linalg import eigvalsh_jacobi, mm, mv
 from ..control import ControlInputs, Controller, make_controller, validate_gains
@@ -72,45 +73,6 @@ __all__ = [
     "sigma_min",
     "ee_error",
 ]
-
-
-class ActuatorRequest(NamedTuple):
-    """What the actuator stage receives at time t.
-
-    - `t`: time, s; `zeta`, `zeta_dot`: the true generalised state, (N,);
-    - `tau_zeta`: the generalised force the controller asks for, (N,).
-    """
-
-    t: Any
-    zeta: Any
-    zeta_dot: Any
-    tau_zeta: Any
-
-
-class Actuator(NamedTuple):
-    """The stage between the controller and the plant, as a pure pair.
-
-    - `init(act_params, model_params, dtype) -> state` (any pytree, ``()`` if stateless);
-    - `dynamics(act_params, state, request, model_params) -> (tau_zeta, state_dot, aux)`:
-      the generalised force the plant receives, the state's derivative and diagnostics.
-    """
-
-    init: Callable
-    dynamics: Callable
-
-
-def _identity_init(act_params, model_params, dtype):
-    return ()
-
-
-def _identity_dynamics(act_params, state, request, model_params):
-    return request.tau_zeta, (), ()
-
-
-@functools.lru_cache(maxsize=None)
-def identity_actuator() -> Actuator:
-    """The paper's plant input: the plant receives what the controller asks for."""
-    return Actuator(_identity_init, _identity_dynamics)
 
 
 @dataclasses.dataclass(frozen=True)
