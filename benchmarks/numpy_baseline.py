@@ -154,7 +154,7 @@ class NumpyUVMS:
 
     def __init__(self, params):
         f = lambda x: np.array(x, dtype=np.float64)
-        veh, arm, fl, unc = params.vehicle, params.arm, params.fluid_params, params.uncertainty
+        arm, fl, unc = params.arm, params.fluid_params, params.uncertainty
         self.fluid = bool(params.fluid)
         self.nv, self.n = params.n_vehicle, params.n_joints
         self.N = self.nv + self.n

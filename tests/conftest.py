@@ -21,9 +21,9 @@ _flags = re.sub(rf"{_FLAG}=\S*", "", os.environ.get("XLA_FLAGS", "")).split()
 os.environ["XLA_FLAGS"] = " ".join(_flags + [f"{_FLAG}={N_DEVICES}"])
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
-import jax
+import jax  # noqa: E402  (after the environment is set)
 
-from uvms_jax.runtime import enable_compilation_cache, enable_precision
+from uvms_jax.runtime import enable_compilation_cache, enable_precision  # noqa: E402
 
 enable_precision("float64")
 enable_compilation_cache()  # no-op when UVMS_JAX_NO_CACHE is set

@@ -101,8 +101,8 @@ def _segments(p):
     L = np.stack([np.abs(d), np.abs(a_next)], 1).reshape(-1)
     m = float(arm.density) * math.pi * r**2 * L
     eeT = e[:, :, None] * e[:, None, :]
-    I = (m * (3 * r**2 + L**2) / 12)[:, None, None] * (np.eye(3) - eeT) + (m * r**2 / 2)[:, None, None] * eeT
-    return link, c, e, L, r, m, I
+    inertia = (m * (3 * r**2 + L**2) / 12)[:, None, None] * (np.eye(3) - eeT) + (m * r**2 / 2)[:, None, None] * eeT
+    return link, c, e, L, r, m, inertia
 
 
 def _vee(W):
@@ -132,7 +132,7 @@ def _lagrangian_energies(p):
     vehicle's buoyancy at r_b and each segment's rho V g at its centroid.
     """
     veh, fl = p.vehicle, p.fluid_params
-    link, c, e, L, r, m, I = _segments(p)
+    link, c, e, L, r, m, inertia = _segments(p)
     rho = float(fl.density) if p.fluid else 0.0
     m_a = rho * float(fl.added_mass_coefficient) * math.pi * r**2
     Pn = np.eye(3) - e[:, :, None] * e[:, None, :]
@@ -144,7 +144,7 @@ def _lagrangian_energies(p):
         E = 0.5 * veh.mass * vg @ vg + 0.5 * w @ (jnp.asarray(veh.inertia) * w)
         vc = oid[link] + jnp.einsum("sab,sb->sa", Rid[link], c)  # centroid velocities, earth
         wi = _vee(jnp.einsum("sba,sbc->sac", Ri[link], Rid[link]))  # body angular velocities
-        E = E + jnp.sum(0.5 * m * jnp.sum(vc**2, -1) + 0.5 * jnp.einsum("sa,sab,sb->s", wi, I, wi))
+        E = E + jnp.sum(0.5 * m * jnp.sum(vc**2, -1) + 0.5 * jnp.einsum("sa,sab,sb->s", wi, inertia, wi))
         if p.fluid:
             nu = jnp.concatenate([Rv.T @ ovd, w])
             E = E - 0.5 * nu @ (jnp.asarray(veh.added_mass) * nu)
