@@ -55,7 +55,7 @@ def make_jax_plant(n_steps: int, dt: float = DT, *, unrolled: bool = False, meth
 
     **Arguments:**
     - `n_steps`: steps per call; `dt`: step, s.
-    - `unrolled`: use `uvms_jax._integrators.rk4_step` (four traced stages) instead of the
+    - `unrolled`: use `uvms_jax.integrators.rk4_step` (four traced stages) instead of the
       stage scan.
     - `method`: `forward_dynamics`'s evaluation, "jacobian" or "recursive".
     """
@@ -63,7 +63,7 @@ def make_jax_plant(n_steps: int, dt: float = DT, *, unrolled: bool = False, meth
     import jax.numpy as jnp
 
     from uvms_jax import forward_dynamics
-    from uvms_jax._integrators import rk4_step
+    from uvms_jax.integrators import rk4_step
 
     step_fn = rk4_step if unrolled else _rk4_scan
 

@@ -51,7 +51,8 @@ def main(argv=None) -> int:
 
     import sweeps
     from uvms_jax.simulation import SimConfig, compute_metrics, paper_scenario
-    from uvms_jax.simulation.rollout import _rollout
+    from uvms_jax.dynamics import resolve_method
+    from uvms_jax.simulation import compiled_rollout, paper_loop
     from uvms_jax.control import paper_gains
     from uvms_jax.kinematics import paper_clik_gains
 
@@ -71,7 +72,8 @@ def main(argv=None) -> int:
           f"{platform.processor() or platform.machine()}, fast_compile={args.fast_compile}")
 
     # ---- baseline: Python loop over single jitted rollouts (metrics inside, as the batch does)
-    single = jax.jit(lambda sc: compute_metrics(_rollout(cfg, sc, gains, clik).record, window=window), compiler_options=opts)
+    rollout = compiled_rollout(cfg, paper_loop(cfg), resolve_method(cfg.dynamics_method))
+    single = jax.jit(lambda sc: compute_metrics(rollout(sc, gains, clik).record, window=window), compiler_options=opts)
     scs = sweeps.sample_scenarios(key, max(args.loop, 1), base, dist)
     one = lambda i: jax.tree_util.tree_map(lambda x: x[i], scs)
     t0 = time.perf_counter()

@@ -12,7 +12,7 @@ the unrolled plant step (`uvms_jax._integrators.rk4_step`) reports all four.
 Then it times each part of the closed-loop vector field jitted alone, on one scenario and
 vmapped over a batch: the CLIKA with its derivative (`clik_acceleration`), the nominal and
 true-plant dynamics (`plant_terms`), the two linear solves, the case-4 controller with the
-ESO, the kinematics pieces, and the whole `closed_loop_rhs`. Each timing is the body of a
+ESO, the kinematics pieces, and the whole `vector_field`. Each timing is the body of a
 ``lax.scan`` of many iterations whose input depends on the iteration counter (so nothing is
 hoisted and no per-call dispatch is counted); parameters and gains are arguments, not
 constants (nothing is constant-folded that a parameter sweep could not batch).
@@ -99,13 +99,13 @@ def _context(dtype):
     import jax.numpy as jnp
 
     import uvms_jax as U
-    from uvms_jax.simulation.rollout import _initial_state
+    from uvms_jax.simulation import init_state
 
     from .bench_closed_loop import DT, _setup
 
     sc, gains, clik = _setup(dtype)
     cfg = U.SimConfig(case=4, dt=DT)
-    y = _initial_state(cfg, sc, gains)
+    y = init_state(cfg, sc, gains)
     rng = np.random.default_rng(1)
     # a generic state: nonzero velocities, errors and observer/adaptive states
     y = jax.tree_util.tree_map(lambda x: x + jnp.asarray(0.02 * rng.standard_normal(x.shape), x.dtype), y)
@@ -117,14 +117,14 @@ def _steps(cfg):
     import jax.numpy as jnp
 
     from uvms_jax import forward_dynamics
-    from uvms_jax._integrators import rk4_step
-    from uvms_jax.simulation.rollout import closed_loop_rhs
+    from uvms_jax.integrators import rk4_step
+    from uvms_jax.simulation import vector_field
 
     from .bench_plant import _rk4_scan
 
     def cl_rhs(ctx, t, y):
         sc, gains, clik = ctx
-        return closed_loop_rhs(cfg, sc, gains, clik, t, y)[0]
+        return vector_field(cfg, sc, gains, clik)(t, y)
 
     def cl_step(ctx, t, y):
         h = jnp.asarray(cfg.dt, t.dtype)
@@ -155,7 +155,7 @@ def cost_report(dtype: str = "float64", *, quick: bool = False, log=print) -> di
         out = {}
         items = [
             ("closed-loop RK4 step (stage scan: counts ~1 stage)", cl_step, (ctx, t, y)),
-            ("closed_loop_rhs (one evaluation)", cl_rhs, (ctx, t, y)),
+            ("vector_field (one evaluation)", cl_rhs, (ctx, t, y)),
             ("plant-only RK4 step (stage scan: counts ~1 stage)", plant_step, (p, y.zeta, y.zeta_dot, tau)),
             ("plant-only RK4 step (unrolled rk4_step: 4 stages)",
              lambda *a: plant_step(*a, unrolled=True), (p, y.zeta, y.zeta_dot, tau)),
@@ -215,18 +215,15 @@ def _loop_time(fn, dyn, ctx, *, batch: int | None, n_iter: int, min_time: float,
 def _model_and_plant(model, plant, zeta, zeta_dot):
     """Nominal and true-plant terms as the closed loop computes them (one shared kinematics
     pass where uvms_jax has `model_and_plant_terms`, else two `plant_terms` calls)."""
-    from uvms_jax.dynamics import _multibody
+    from uvms_jax.dynamics import model_and_plant_terms
 
-    if hasattr(_multibody, "model_and_plant_terms"):
-        return _multibody.model_and_plant_terms(model, plant, zeta, zeta_dot)
-    return (_multibody.plant_terms(model, zeta, zeta_dot, true_plant=False),
-            _multibody.plant_terms(plant, zeta, zeta_dot, true_plant=True))
+    return model_and_plant_terms(model, plant, zeta, zeta_dot)
 
 
 def _model_and_plant_precomputed(model, plant, bm_model, bm_plant, zeta, zeta_dot):
     """What-if: `model_and_plant_terms` with the constant body mass matrices computed once,
     outside the vector field (uvms_jax recomputes them from the parameters at every call)."""
-    from uvms_jax.dynamics import _multibody as mbd
+    from uvms_jax import dynamics as mbd
 
     kt = mbd.kinematic_terms(model, zeta, zeta_dot)
     nom = mbd.terms_from_kinematics(model, kt, zeta_dot, bm_model)
@@ -255,9 +252,9 @@ def component_timings(dtype: str = "float64", *, batch: int = 256, n_iter: int =
 
     import uvms_jax as U
     from uvms_jax.control import ControlInputs, make_controller
-    from uvms_jax.dynamics._multibody import model_and_plant_terms, plant_terms
-    from uvms_jax.kinematics._forward import body_jacobians
-    from uvms_jax.simulation.rollout import closed_loop_rhs
+    from uvms_jax.dynamics import model_and_plant_terms, plant_terms
+    from uvms_jax.kinematics import body_jacobians
+    from uvms_jax.simulation import vector_field
 
     with precision(dtype) as dt:
         cfg, sc, gains, clik, y = _context(dt)
@@ -266,13 +263,13 @@ def component_timings(dtype: str = "float64", *, batch: int = 256, n_iter: int =
         M0 = U.mass_matrix(sc.params, y.zeta)
         inputs = ControlInputs(e1=y.zeta - y.zeta_r, z1=y.zeta_dot, zeta_r_ddot=0.1 * y.zeta, F=0.1 * y.zeta_dot)
         parts = {
-            "closed_loop_rhs (whole vector field)": (
-                lambda t, y, c: closed_loop_rhs(cfg, c[0], c[1], c[2], t, y)[0], (t, y), (sc, gains, clik)),
-            "closed_loop_rhs, dynamics_method='recursive'": (
-                lambda t, y, c: closed_loop_rhs(cfg, c[0], c[1], c[2], t, y, method="recursive")[0], (t, y),
+            "vector_field (whole vector field)": (
+                lambda t, y, c: vector_field(cfg, c[0], c[1], c[2])(t, y), (t, y), (sc, gains, clik)),
+            "vector_field, dynamics_method='recursive'": (
+                lambda t, y, c: vector_field(cfg, c[0], c[1], c[2], method="recursive")(t, y), (t, y),
                 (sc, gains, clik)),
-            "clik_acceleration entrywise=True": (
-                lambda zr, t, c: U.clik_acceleration(c[0].params, c[1], c[0].trajectory, zr, t, entrywise=True),
+            "clik_acceleration evaluation='recursive'": (
+                lambda zr, t, c: U.clik_acceleration(c[0].params, c[1], c[0].trajectory, zr, t, evaluation="recursive"),
                 (y.zeta_r, t), (sc, clik)),
             "model_and_plant_terms method='recursive'": (
                 lambda z, zd, c: model_and_plant_terms(c[0], c[1], z, zd, method="recursive"), (y.zeta, y.zeta_dot),
@@ -299,8 +296,8 @@ def component_timings(dtype: str = "float64", *, batch: int = 256, n_iter: int =
                 lambda z, zd, p: U.forward_dynamics(p, z, zd, jnp.zeros_like(z)), (y.zeta, y.zeta_dot),
                 sc.plant_params),
         }
-        from uvms_jax.dynamics import _multibody as mbd
-        from uvms_jax.dynamics._bodies import body_mass_matrices
+        from uvms_jax import dynamics as mbd
+        from uvms_jax.dynamics import body_mass_matrices
 
         parts["body_mass_matrices x 2 (model, plant)"] = (
             lambda z, c: (body_mass_matrices(_depends(c[0], z[0])), body_mass_matrices(_depends(c[1], z[0]))),
@@ -311,10 +308,10 @@ def component_timings(dtype: str = "float64", *, batch: int = 256, n_iter: int =
                 lambda z, zd, c: _model_and_plant_precomputed(*c, z, zd), (y.zeta, y.zeta_dot),
                 (sc.params, sc.plant_params) + bms)
         if quick:  # the whole field and its three main parts
-            keep = ("closed_loop_rhs", "clik_acceleration", "model_and_plant_terms", "controller")  # both forms
+            keep = ("vector_field", "clik_acceleration", "model_and_plant_terms", "controller")  # both forms
             parts = {k: v for k, v in parts.items() if k.startswith(keep)}
         # lax.map over the batch (the single-member program in a loop) against vmap
-        with_map = () if quick else ("closed_loop_rhs (whole", "forward_dynamics")
+        with_map = () if quick else ("vector_field (whole", "forward_dynamics")
         out = {}
         log(f"  {'component':52s} {'single [us]':>12s} {f'vmap {batch} [us/member]':>22s} {'lax.map [us/member]':>20s}")
         for name, (fn, dyn, ctx) in parts.items():
