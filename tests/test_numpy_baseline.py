@@ -26,7 +26,6 @@ import pytest
 from jax.flatten_util import ravel_pytree
 
 import uvms_jax as U
-from uvms_jax.simulation.rollout import _initial_state
 
 # `benchmarks/` is not an installed package: make the repository root importable (plain
 # `pytest` puts only tests/ on sys.path).
@@ -49,7 +48,7 @@ def _rel(a, b):
 def test_initial_state_layout(setup):
     sc, gains, clik, nb = setup
     cfg = U.SimConfig(case=4, duration=1.0, dt=0.005)
-    flat, _ = ravel_pytree(_initial_state(cfg, sc, gains))
+    flat, _ = ravel_pytree(U.init_state(cfg, sc, gains))
     assert flat.shape == (nb.size,)
     np.testing.assert_array_equal(np.asarray(flat), nb.y0)
 
@@ -69,14 +68,14 @@ def test_vector_field_matches(rollouts):
     np.testing.assert_allclose(out["t"], np.asarray(rec.t), rtol=0, atol=1e-12)
     # at t = 0 both start from the same state: the vector fields agree to rounding.
     for name in ("zeta_r_dot", "zeta_r_ddot", "tau_zeta", "d", "s", "z2"):
-        assert _rel(out[name][0], getattr(rec, name)[0]) < 1e-10, name
+        assert _rel(out[name][0], U.record_field(rec, name)[0]) < 1e-10, name
 
 
 def test_short_rollout_matches(rollouts):
     rec, out = rollouts
     names = ("zeta", "zeta_dot", "zeta_r", "zeta_r_dot", "zeta_r_ddot", "tau_zeta", "d", "d_hat", "s", "z2")
     for name in names:
-        assert _rel(out[name], getattr(rec, name)) < 1e-9, name
+        assert _rel(out[name], U.record_field(rec, name)) < 1e-9, name
     # the comparison is not vacuous: the loop moved and the observer is active.
-    assert np.max(np.abs(np.asarray(rec.d_hat[-1]))) > 1e-3
+    assert np.max(np.abs(np.asarray(rec.aux.d_hat[-1]))) > 1e-3
     assert np.max(np.abs(out["zeta"][-1] - out["zeta"][0])) > 1e-3

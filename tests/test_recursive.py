@@ -1,5 +1,5 @@
 """The entry-wise recursion (method="recursive") against the Jacobian form of the dynamics,
-and the entry-wise CLIKA (entrywise=True) against its array form.
+and the entry-wise CLIKA (evaluation="recursive") against its array form.
 
 Everything here runs eagerly (op by op): the recursion is thousands of scalar operations,
 cheaper to execute a few times than to compile (its jitted gradient compiles for ~40 s).
@@ -18,7 +18,8 @@ from uvms_jax.control import paper_gains
 from uvms_jax.kinematics import clik_acceleration, clik_velocity, ee_jacobian, forward_kinematics, paper_clik_gains, paper_trajectory
 from uvms_jax.kinematics._entries import ee_entries
 from uvms_jax.simulation import SimConfig, paper_scenario, validate_config
-from uvms_jax.simulation.rollout import _initial_state, closed_loop_rhs
+from uvms_jax.simulation import init_state, paper_loop
+from uvms_jax.simulation.closed_loop import _field
 
 
 def _rel(a, b):
@@ -86,19 +87,20 @@ def test_vmap_and_derivatives_match():
     assert _rel(d_rec, d_ref) < 1e-9
 
 
-def test_closed_loop_rhs_matches():
+def test_closed_loop_field_matches():
     sc, g, c = paper_scenario(), paper_gains(10), paper_clik_gains()
     sc = sc.replace(plant_params=_perturbed_plant(sc.params))
     cfg = SimConfig(case=4, duration=1.0, dt=0.01)
-    y = _initial_state(cfg, sc, g)
+    y = init_state(cfg, sc, g)
+    loop = paper_loop(cfg)
     rng = np.random.default_rng(3)
     y = y._replace(zeta_dot=jnp.asarray(rng.normal(size=10) * 0.3), zeta_r=y.zeta + 0.01)
     # noise=None: one kinematics pass for both models; with noise the model sees other states
     noise = (jnp.asarray(rng.normal(size=10) * 1e-3), jnp.asarray(rng.normal(size=10) * 1e-2))
     refs = {}
     for key, nz in (("exact", None), ("noisy", noise)):
-        refs[key] = closed_loop_rhs(cfg, sc, g, c, 0.7, y, nz, method="jacobian")
-        rec = closed_loop_rhs(cfg, sc, g, c, 0.7, y, nz, method="recursive")
+        refs[key] = _field(loop, cfg, "jacobian", sc, g, c, None, 0.7, y, nz)
+        rec = _field(loop, cfg, "recursive", sc, g, c, None, 0.7, y, nz)
         for a, b in zip(jax.tree_util.tree_leaves(rec), jax.tree_util.tree_leaves(refs[key])):
             assert _rel(a, b) < 1e-9
     # the noise reaches the controller
@@ -119,11 +121,11 @@ def test_entrywise_kinematics_and_clik_match(name):
         for damping in (0.0, 0.2):
             g = paper_clik_gains().replace(k_o=jnp.asarray([0.5, 1.0, 2.0]), damping=jnp.asarray(damping))
             ref = clik_acceleration(p, g, traj, z, 3.1, method=method)
-            ent = clik_acceleration(p, g, traj, z, 3.1, method=method, entrywise=True)
+            ent = clik_acceleration(p, g, traj, z, 3.1, method=method, evaluation="recursive")
             for a, b in zip(ent, ref):
                 assert _rel(a, b) < 1e-10, (method, damping)
     with pytest.raises(ValueError, match="method = 'rpy'"):
-        clik_velocity(p, paper_clik_gains(), z, jnp.zeros(6), jnp.zeros(6), method="rpy", entrywise=True)
+        clik_velocity(p, paper_clik_gains(), z, jnp.zeros(6), jnp.zeros(6), method="rpy", evaluation="recursive")
 
 
 def test_spd_solve_matches_numpy():
@@ -172,14 +174,14 @@ def test_eigvalsh_jacobi_matches_numpy():
 
 
 def test_lapack_free_record_terms_match():
-    from uvms_jax.simulation.rollout import body_input, sigma_min
+    from uvms_jax.simulation import body_input, sigma_min
 
     p = paper_params()
     rng = np.random.default_rng(6)
     z = jnp.asarray(rng.normal(size=10) * 0.4)
     tau_zeta = jnp.asarray(rng.normal(size=10) * 50.0)
-    assert _rel(body_input(p, z, tau_zeta, lapack=False), body_input(p, z, tau_zeta)) < 1e-12
-    assert _rel(sigma_min(p, z, lapack=False), sigma_min(p, z)) < 1e-10
+    assert _rel(body_input(p, z, tau_zeta, method="recursive"), body_input(p, z, tau_zeta)) < 1e-12
+    assert _rel(sigma_min(p, z, method="recursive"), sigma_min(p, z)) < 1e-10
 
 
 def test_recursive_rollout_calls_no_lapack():

@@ -30,7 +30,8 @@ import jax.numpy as jnp
 
 from uvms_jax.simulation import SimConfig
 from uvms_jax.simulation.metrics import chattering_index
-from uvms_jax.simulation.rollout import _method, _rollout
+from uvms_jax.dynamics import resolve_method
+from uvms_jax.simulation import compiled_rollout, paper_loop
 
 from .parameterisation import Parameterisation
 
@@ -112,7 +113,7 @@ def rollout_terms(cfg: SimConfig, scenario, gains, clik, window) -> Terms:
 
     **Returns:** `Terms`.
     """
-    res = _rollout(cfg, scenario, gains, clik, _method(cfg))
+    res = compiled_rollout(cfg, paper_loop(cfg), resolve_method(cfg.dynamics_method))(scenario, gains, clik)
     r = res.record
     m = _window_mask(r.t, window)
     n1 = jnp.maximum(jnp.sum(m), 1.0)

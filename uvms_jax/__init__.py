@@ -93,7 +93,7 @@ from .simulation import (
     rollout,
 )
 from .simulation.labels import flatten_record, record_columns, record_labels
-from .simulation.metrics import metrics_window
+from .simulation.metrics import metrics_window, record_field
 
 __version__ = "0.1.0"
 
@@ -163,6 +163,7 @@ __all__ = [
     "quaternion_error",
     "Record",
     "record_columns",
+    "record_field",
     "record_labels",
     "RK4",
     "rollout",

@@ -43,7 +43,7 @@ import jax.numpy as jnp
 
 from .. import _scalar as S
 from .._linalg import einsum, mv
-from .._params import UVMSParams
+from .._params import UVMSParams, check_state
 from ..kinematics._forward import body_jacobians, forward_kinematics
 from . import _wrenches as wr
 from .._vec import ARRAY
@@ -125,6 +125,7 @@ def mass_matrix(params: UVMSParams, zeta):
     **Arguments:** `params`: `UVMSParams`; `zeta`: (N,). **Returns:** (N, N), symmetric
     positive definite.
     """
+    check_state(params, "zeta", zeta)
     kin = forward_kinematics(params, zeta)
     _, J_b = body_jacobians(params, kin)
     Mb = _masses(params, body_mass_matrices(params))
@@ -216,6 +217,8 @@ def dynamics_terms(params: UVMSParams, zeta, zeta_dot, *, current: bool = False,
 
     **Returns:** `DynamicsTerms` of the nominal model (no uncertainty scaling).
     """
+    check_state(params, "zeta", zeta)
+    check_state(params, "zeta_dot", zeta_dot)
     check_method(method)
     if method == "recursive":
         zeta_dot = jnp.asarray(zeta_dot)
@@ -239,6 +242,8 @@ def model_and_plant_terms(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot, 
 
     **Returns:** ``(nominal, true)`` `DynamicsTerms`.
     """
+    check_state(model, "zeta", zeta)
+    check_state(model, "zeta_dot", zeta_dot)
     check_method(method)
     if method == "recursive":
         zeta_dot = jnp.asarray(zeta_dot)
@@ -284,6 +289,9 @@ def forward_dynamics(
 
     **Returns:** zeta_ddot, (N,).
     """
+    for name, x in (("zeta", zeta), ("zeta_dot", zeta_dot), ("tau_zeta", tau_zeta), ("tau_disturbance", tau_disturbance)):
+        if x is not None:
+            check_state(params, name, x)
     check_method(method)
     if method == "recursive":
         zeta_dot = jnp.asarray(zeta_dot)
@@ -303,11 +311,14 @@ def forward_dynamics(
 
 def kinetic_energy(params: UVMSParams, zeta, zeta_dot):
     """Kinetic energy 0.5 zeta_dot^T M_zeta zeta_dot (rigid body plus added mass), J."""
+    check_state(params, "zeta", zeta)
+    check_state(params, "zeta_dot", zeta_dot)
     return 0.5 * zeta_dot @ mass_matrix(params, zeta) @ zeta_dot
 
 
 def potential_energy(params: UVMSParams, zeta):
     """Potential energy of gravity and buoyancy (G_zeta = dU/dzeta), J. NED: z down."""
+    check_state(params, "zeta", zeta)
     kin = forward_kinematics(params, zeta)
     bm = body_mass_matrices(params)
     veh, fl = params.vehicle, params.fluid_params

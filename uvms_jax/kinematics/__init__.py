@@ -40,4 +40,6 @@ from ._clik import (
     paper_clik_gains,
     paper_trajectory,
     solve_ik,
+    validate_clik_gains,
+    validate_trajectory,
 )

@@ -12,7 +12,7 @@ import numpy as np
 from .. import _scalar as S
 from .._evaluation import check_method
 from .._linalg import mm, mv
-from .._params import UVMSParams, _pytree
+from .._params import UVMSParams, _is_concrete, _pytree, check_state
 from .._vec import ARRAY, ENTRIES
 from ._entries import (
     CLIK_METHODS,
@@ -33,6 +33,8 @@ __all__ = [
     "desired_rates",
     "ClikGains",
     "paper_clik_gains",
+    "validate_clik_gains",
+    "validate_trajectory",
     "CLIK_METHODS",
     "damped_pinv",
     "clik_law",
@@ -105,6 +107,38 @@ class ClikGains:
     k_p: Any
     k_o: Any
     damping: Any
+
+
+def _check_leaves(obj, where: str, shapes: dict, positive=(), nonnegative=()):
+    """Shapes, finiteness and signs of the concrete leaves of a small gain pytree."""
+    for name, shape in shapes.items():
+        x = getattr(obj, name)
+        if not _is_concrete(x):
+            continue
+        a = np.asarray(x)
+        if a.shape[-len(shape):] != shape if shape else False:
+            raise ValueError(f"{where}.{name}: expected shape {shape}, got {a.shape}")
+        if not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.bool_):
+            raise ValueError(f"{where}.{name}: expected real numbers, got dtype {a.dtype}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{where}.{name}: must be finite")
+        if name in positive and np.any(a <= 0):
+            raise ValueError(f"{where}.{name} = {a.tolist()}: allowed range is (0, inf)")
+        if name in nonnegative and np.any(a < 0):
+            raise ValueError(f"{where}.{name} = {a.tolist()}: allowed range is [0, inf)")
+
+
+def validate_clik_gains(g: ClikGains) -> ClikGains:
+    """Raise ``ValueError`` naming the field: k_p, k_o (3,) positive; damping >= 0 (any
+    leading batch axes allowed); tracers are skipped."""
+    _check_leaves(g, "clik", {"k_p": (3,), "k_o": (3,), "damping": ()}, positive=("k_p", "k_o"), nonnegative=("damping",))
+    return g
+
+
+def validate_trajectory(tr: TrajectoryParams) -> TrajectoryParams:
+    """Raise ``ValueError`` naming the field: every leaf finite with shape (6,)."""
+    _check_leaves(tr, "trajectory", {k: (6,) for k in ("offset", "cos_amp", "sin_amp", "omega", "rate")})
+    return tr
 
 
 def paper_clik_gains(dtype=None) -> ClikGains:
@@ -225,6 +259,10 @@ def clik_velocity(params: UVMSParams, gains: ClikGains, zeta_r, x_d, x_d_dot, *,
     "recursive" (entry by entry, unrolled Cholesky solve); same values to rounding.
     **Returns:** ``(zeta_r_dot, e)``: (N,) and the reconstruction error used, (6,).
     """
+    check_state(params, "zeta_r", zeta_r)
+    for name, x in (("x_d", x_d), ("x_d_dot", x_d_dot)):
+        if np.shape(x) != (6,):
+            raise ValueError(f"{name}: expected shape (6,), got {np.shape(x)}")
     if method not in CLIK_METHODS:
         raise ValueError(f"method = {method!r}: allowed values are {CLIK_METHODS}")
     ev = _CLIK_EVALUATIONS[check_method(evaluation, "evaluation")]

@@ -5,7 +5,7 @@ scalar arrays (`uvms_jax._scalar`): the known zeros of the DH rotations, of the 
 and of the fixed vehicle coordinates are dropped at trace time, the 6x6 solve of the
 pseudo-inverse is an unrolled Cholesky factorisation, and under ``vmap`` every entry is one
 contiguous (batch,) array. Used by the closed loop with ``dynamics_method="recursive"``
-(`uvms_jax.simulation.SimConfig`); `clik_velocity(..., entrywise=True)` is the public entry.
+(`uvms_jax.simulation.SimConfig`); `clik_velocity(..., evaluation="recursive")` is the public entry.
 """
 
 from __future__ import annotations

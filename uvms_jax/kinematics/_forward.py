@@ -16,7 +16,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from .._params import VEHICLE_DOF_NAMES, ArmParams, UVMSParams
+from .._params import VEHICLE_DOF_NAMES, ArmParams, UVMSParams, check_state
 from .._linalg import einsum, mm, mv
 from .. import _scalar as S
 from ._entries import dh_rows
@@ -140,6 +140,7 @@ def forward_kinematics(params: UVMSParams, zeta) -> UVMSKinematics:
     **Arguments:** `params`: `UVMSParams`; `zeta`: generalised coordinates, shape (N,).
     **Returns:** `UVMSKinematics` (all frames in the earth-fixed NED frame).
     """
+    check_state(params, "zeta", zeta)
     eta, q = eta_from_zeta(params, zeta)
     I_R_v = rzyx(eta[3:])
     ak = arm_forward_kinematics(params.arm, q)
@@ -207,6 +208,7 @@ def ee_jacobian(params: UVMSParams, zeta, kin: UVMSKinematics | None = None):
     **Arguments:** `params`; `zeta` (N,); optional precomputed `kin`.
     **Returns:** shape (6, N).
     """
+    check_state(params, "zeta", zeta)
     kin = forward_kinematics(params, zeta) if kin is None else kin
     n = params.n_joints
     J_v, J_w = _full_jacobians(kin, kin.arm.p_ee[None, :], [n - 1])

@@ -46,7 +46,7 @@ from ..control import ControlInputs, Controller, make_controller, validate_gains
 from ..dynamics import model_and_plant_ops
 from ..integrators import RK4, Integrator
 from ..kinematics import ClikGains, clik_acceleration, desired_pose, ee_jacobian, euler_from_rotation, forward_kinematics, j1, j2
-from ..kinematics import selection_matrix
+from ..kinematics import selection_matrix, validate_clik_gains, validate_trajectory
 from .labels import path_name
 from .scenario import Scenario, SimConfig, external_disturbance, validate_config, validate_scenario
 
@@ -388,6 +388,8 @@ def _validate(cfg, loop, scenario, gains, clik):
     if not _is_concrete((scenario, gains, clik)):
         return
     validate_scenario(scenario, cfg)
+    validate_trajectory(scenario.trajectory)
+    validate_clik_gains(clik)
     if loop.controller is make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth):
         validate_gains(gains, scenario.params.n_dof)
 

@@ -100,7 +100,7 @@ CASE_FILE_FORMAT = 2
 # [simulation] key -> (kind, default)
 _SIM = {
     "cases": ("cases", None),
-    "duration": ("positive", 50.0),
+    "duration": ("positive", SimConfig.duration),
     "dt": ("positive", SimConfig.dt),
     "record_dt": ("positive", SimConfig.record_dt),
     "clik_method": ("str", SimConfig.clik_method),

@@ -178,12 +178,11 @@ class SimConfig:
       sees. Off (default), the controller measures the true state and the model and the
       plant share one kinematics pass (the plant must then have the model's DH table and
       base pose; `validate_scenario` checks it).
-    - `dynamics_method`: how the model and plant terms are evaluated
-      (`uvms_jax.dynamics.DYNAMICS_METHODS`): "jacobian" (array form) or "recursive"
-      (entry-wise recursion, and the CLIKA entry by entry too,
-      ``clik_acceleration(..., entrywise=True)``: faster per member in large vmapped
-      batches, but its closed loop compiles for about a minute; see the README's
-      benchmarks); "auto" (default) is "jacobian". Both give the same numbers to
+    - `dynamics_method`: how the model, the plant and the CLIKA are evaluated
+      (`uvms_jax.dynamics.DYNAMICS_METHODS`): "jacobian" (arrays: the faster form for one
+      member) or "recursive" (entry by entry: faster per member in large vmapped batches,
+      longer to compile); "auto" (default) picks by the number of members simulated
+      together (`uvms_jax.dynamics.resolve_method`). Both give the same numbers to
       rounding.
     """
 
@@ -210,8 +209,12 @@ class SimConfig:
 
 
 def validate_config(cfg: SimConfig) -> SimConfig:
-    """Raise ``ValueError`` naming the bad field and its allowed range."""
+    """Raise ``ValueError`` naming the bad field and its allowed range (first the Python
+    types of the fields, `uvms_jax._params.check_field_types`)."""
     from .._math import SAT_MODES
+    from .._params import check_field_types
+
+    check_field_types(cfg, "config")
     from ..control import CASES
 
     if isinstance(cfg.case, bool) or cfg.case not in CASES:
