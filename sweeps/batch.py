@@ -9,6 +9,7 @@ member is simulated independently, so the numbers do not depend on the sharding.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -51,8 +52,6 @@ def batch_mesh(devices=None) -> Mesh | None:
     return Mesh(np.asarray(devices), ("batch",)) if len(devices) > 1 else None
 
 
-_CACHE = {}
-
 #: Default batch axes of (scenarios, gains, clik): scenarios batched, gains and CLIKA gains shared.
 SCENARIO_AXES = (0, None, None)
 
@@ -70,32 +69,33 @@ def _check_axes(in_axes) -> tuple:
 
 def compiled_batched_rollout(cfg: SimConfig, window: tuple | None = None, mesh: Mesh | None = None, compiler_options=None,
                              in_axes=SCENARIO_AXES, batch: int = 1):
-    """The jitted ``f(scenarios, gains, clik) -> (Metrics, Health)`` (cached per arguments;
+    """The jitted ``f(scenarios, gains, clik) -> (Metrics, Health)`` (one per arguments;
     `compiler_options` are passed to XLA, e.g. ``{"xla_backend_optimization_level": 0}``;
     `in_axes` as in `batched_rollout`; `batch`: the members per call, which resolves
     ``dynamics_method = "auto"``, `uvms_jax.dynamics.resolve_method`)."""
     validate_config(cfg)
     in_axes = _check_axes(in_axes)
     window = sweep_window(cfg.duration) if window is None else tuple(float(w) for w in window)
-    opts = dict(compiler_options) if compiler_options else None
-    method = resolve_method(cfg.dynamics_method, batch)
-    key = (cfg, window, mesh, None if opts is None else tuple(sorted(opts.items())), in_axes, method)
-    if key not in _CACHE:
-        rollout = compiled_rollout(cfg, paper_loop(cfg), method)
+    opts = None if not compiler_options else tuple(sorted(dict(compiler_options).items()))
+    return _jitted(cfg, window, mesh, opts, in_axes, resolve_method(cfg.dynamics_method, batch))
 
-        def one(sc, gains, clik):
-            res = rollout(sc, gains, clik)
-            return compute_metrics(res.record, window=window), Health(res.diverged, res.fail_time, res.fail_index)
 
-        fn = jax.vmap(one, in_axes=in_axes)
-        if mesh is None:
-            _CACHE[key] = jax.jit(fn, compiler_options=opts)
-        else:
-            batch = NamedSharding(mesh, PartitionSpec("batch"))
-            rep = NamedSharding(mesh, PartitionSpec())
-            shard = tuple(rep if a is None else batch for a in in_axes)
-            _CACHE[key] = jax.jit(fn, in_shardings=shard, out_shardings=batch, compiler_options=opts)
-    return _CACHE[key]
+@functools.lru_cache(maxsize=None)
+def _jitted(cfg, window, mesh, opts, in_axes, method):
+    rollout = compiled_rollout(cfg, paper_loop(cfg), method)
+
+    def one(sc, gains, clik):
+        res = rollout(sc, gains, clik)
+        return compute_metrics(res.record, window=window), Health(res.diverged, res.fail_time, res.fail_index)
+
+    fn = jax.vmap(one, in_axes=in_axes)
+    options = None if opts is None else dict(opts)
+    if mesh is None:
+        return jax.jit(fn, compiler_options=options)
+    batch = NamedSharding(mesh, PartitionSpec("batch"))
+    rep = NamedSharding(mesh, PartitionSpec())
+    shard = tuple(rep if a is None else batch for a in in_axes)
+    return jax.jit(fn, in_shardings=shard, out_shardings=batch, compiler_options=options)
 
 
 _COMPILED = {}

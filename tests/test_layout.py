@@ -36,3 +36,14 @@ def test_the_checker_sees_a_private_import(tmp_path):
     p.write_text("from uvms_jax.simulation._hidden import f\nfrom uvms_jax import _scalar\n")
     found = [(m, n) for _, m, n in _imports(p)]
     assert ("uvms_jax.simulation._hidden", ["f"]) in found and ("uvms_jax", ["_scalar"]) in found
+
+
+def test_ruff_is_clean():
+    """The lint configured in pyproject.toml ([tool.ruff]) passes on the whole tree."""
+    import shutil
+    import subprocess
+    import sys
+
+    exe = shutil.which("ruff") or str(Path(sys.executable).with_name("ruff"))
+    out = subprocess.run([exe, "check", "--no-cache", str(ROOT)], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stdout + out.stderr

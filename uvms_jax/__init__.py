@@ -9,7 +9,7 @@ Importing the package changes no JAX setting (float64 is enabled by entry points
 tests, see `uvms_jax.enable_precision`) and does not import matplotlib.
 """
 
-from ._config import load_toml, params_from_dict, params_to_dict, write_toml
+from ._config import load_toml, params_from_dict, params_to_dict, pytree_from_dict, pytree_to_dict, write_toml
 from ._params import (
     ArmParams,
     FluidParams,
@@ -158,6 +158,8 @@ __all__ = [
     "paper_trajectory",
     "params_from_dict",
     "params_to_dict",
+    "pytree_from_dict",
+    "pytree_to_dict",
     "plant_terms",
     "potential_energy",
     "quaternion_error",
