@@ -1,4 +1,4 @@
-"""Gradient-based tuning of the UVMS controller gains through the rollout (issue 5).
+"""Gradient-based tuning of the UVMS controller gains through the rollout.
 
     from tuning import Parameterisation, LossConfig, TuneConfig, tune_case
 
@@ -10,34 +10,50 @@
 
 from .checkpoint import load_checkpoint, save_checkpoint
 from .evaluate import compare, eval_config, evaluate_terms, format_table
-from .loss import LossConfig, Terms, batch_loss, make_batch_terms, make_value_and_grad, rollout_terms, scenario_loss, unit_reference
-from .parameterisation import GROUPS, TUNABLE, Parameterisation, default_tuned, resolve_tuned, theta_like
+from .loss import (
+    LossConfig,
+    Terms,
+    batch_loss,
+    make_batch_terms,
+    make_value_and_grad,
+    rollout_terms,
+    scenario_loss,
+    unit_reference,
+)
+from .parameterisation import (
+    GROUPS,
+    TUNABLE,
+    Parameterisation,
+    default_tuned,
+    resolve_tuned,
+    theta_like,
+)
 from .train import TuneConfig, eval_window, make_optimizer, train_sim_config, tune_case
 
 __all__ = [
-    "Parameterisation",
-    "TUNABLE",
     "GROUPS",
-    "default_tuned",
-    "resolve_tuned",
-    "theta_like",
+    "TUNABLE",
     "LossConfig",
+    "Parameterisation",
     "Terms",
-    "rollout_terms",
-    "scenario_loss",
-    "batch_loss",
-    "make_value_and_grad",
-    "make_batch_terms",
-    "unit_reference",
     "TuneConfig",
-    "tune_case",
-    "make_optimizer",
-    "train_sim_config",
-    "eval_window",
-    "eval_config",
-    "evaluate_terms",
+    "batch_loss",
     "compare",
+    "default_tuned",
+    "eval_config",
+    "eval_window",
+    "evaluate_terms",
     "format_table",
-    "save_checkpoint",
     "load_checkpoint",
+    "make_batch_terms",
+    "make_optimizer",
+    "make_value_and_grad",
+    "resolve_tuned",
+    "rollout_terms",
+    "save_checkpoint",
+    "scenario_loss",
+    "theta_like",
+    "train_sim_config",
+    "tune_case",
+    "unit_reference",
 ]

@@ -1,4 +1,4 @@
-"""``uvms-tune``: gradient-based tuning of the controller gains through the rollout (issue 5).
+"""``uvms-tune``: gradient-based tuning of the controller gains through the rollout.
 
     uvms-tune                          # case 4, defaults of tuning/default.toml, results in ./tune_out/
     uvms-tune --case 2 4 --steps 60 --out run1
@@ -10,11 +10,19 @@ Evaluation: the Table 4 gains and the tuned gains on a separate held-out batch (
 key), with the paper's non-smooth functions, 50 s and 5 ms step.
 
 Outputs in OUT: ``tuned_gains.toml`` (``[gains_caseK]`` tables, accepted by
-``uvms-sim --config`` and ``uvms-sweep --gains``), ``loss_curve_caseK.png``,
-``before_after.json`` / ``.csv`` (and the table printed), ``caseK/history.json`` and
-``caseK/checkpoint.npz``. A checkpoint is written every ``--checkpoint-every`` steps; rerun
-the same command (any ``--steps``, evaluation options or output-only options may change) to
-resume an interrupted run; ``--fresh`` starts over.
+``uvms-sim --config`` and ``uvms-sweep --gains``; cases tuned earlier into the same folder are
+kept), ``loss_curve_caseK.png``, ``before_after.json`` / ``.csv`` (units in the CSV headers,
+the metrics window in every row; the tables are also printed on standard output),
+``caseK/history.json`` and ``caseK/checkpoint.npz``. A checkpoint is written every
+``--checkpoint-every`` steps; rerun the same command (``--steps``, the evaluation options and
+output-only options may change) to resume an interrupted run. A checkpoint made with other
+training options is refused unless ``--fresh`` (or ``--force``) starts over. Progress goes
+to standard error (``--quiet`` silences it); standard output carries only the final tables.
+
+Every usage error (an option out of range, an unreadable file, an output folder that cannot
+be written, a checkpoint that cannot be resumed) is one line ``uvms-tune: error: ...`` on
+standard error and exit status 2, before anything is compiled. A result file that cannot be
+written later is named, with exit status 1.
 """
 
 from __future__ import annotations
@@ -26,31 +34,45 @@ import sys
 import time
 from pathlib import Path
 
-from uvms_jax import runtime
+from uvms_jax import progress, runtime
 
+from .errors import CheckpointError, OptionError, option_flag
 from .train import TuneConfig
 
 _D = TuneConfig()
 
+#: Keys of a [tune] table (TuneConfig fields; "case" may be a number, a list or "all").
+CONFIG_KEYS = tuple(f.name for f in dataclasses.fields(TuneConfig))
 
-def _cases(values):
-    if values == ["all"]:
+
+class UsageError(ValueError):
+    """A usage error of ``uvms-tune`` (printed as one line, exit status 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        # One line (no usage block): the message names the option and what it accepts.
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def parse_cases(values, where: str = "--case") -> list:
+    """Case numbers from ``--case`` values (numbers 1-4 or "all"); `UsageError` otherwise."""
+    values = [values] if isinstance(values, (str, int)) else list(values)
+    if [str(v) for v in values] == ["all"]:
         return [1, 2, 3, 4]
     out = []
     for v in values:
-        try:
-            c = int(v)
-        except ValueError:
-            raise SystemExit(f"uvms-tune: error: --case {v!r}: give case numbers 1-4 or 'all'") from None
+        ok = isinstance(v, int) and not isinstance(v, bool) or isinstance(v, str) and v.strip().isdigit()
+        c = int(v) if ok else None
         if c not in (1, 2, 3, 4):
-            raise SystemExit(f"uvms-tune: error: --case {c}: allowed values are 1, 2, 3, 4 or 'all'")
+            raise UsageError(f"{where} {v!r}: allowed values are 1, 2, 3, 4 or 'all'")
         if c not in out:
             out.append(c)
     return out
 
 
 def build_parser():
-    ap = argparse.ArgumentParser(prog="uvms-tune", description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap = _Parser(prog="uvms-tune", description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--config", type=Path, default=None, help="TOML file with a [tune] table of these options (see tuning/default.toml)")
     ap.add_argument("--case", nargs="+", default=[str(_D.case)], help="controller case(s) 1-4, or 'all'")
     ap.add_argument("--steps", type=int, default=_D.steps, help="optimiser steps per case")
@@ -64,55 +86,74 @@ def build_parser():
     ap.add_argument("--train-mode", choices=("smooth", "paper", "paper-sat"), default=_D.train_mode,
                     help="training functions: smooth surrogates, the paper's (continuous sat) or all as printed")
     ap.add_argument("--eval-duration", type=float, default=_D.eval_duration, help="evaluation horizon, s (the paper's 50)")
-    ap.add_argument("--eval-dt", type=float, default=_D.eval_dt, help="evaluation RK4 step, s (the default 0.005)")
-    ap.add_argument("--seed", type=int, default=_D.seed, help="seed of the training and held-out batches")
+    ap.add_argument("--eval-dt", type=float, default=_D.eval_dt, help="evaluation RK4 step, s")
+    ap.add_argument("--seed", type=int, default=_D.seed, help="seed of the training and held-out batches (0 .. 2^32 - 1)")
     ap.add_argument(
         "--tune", nargs="+", default=list(_D.tune),
-        help="gains to tune: names (c1 ... alpha4, clik_k_p, clik_k_o) or groups: default (the case's law gains and "
-        "the ESO rates), exponents, eso, clik",
+        help="gains to tune: names (c1 ... alpha4, clik_k_p, clik_k_o) that the case uses, or groups: default (the case's "
+        "law gains and the ESO rates), exponents, eso, clik (a group gives the members the case uses)",
     )
     ap.add_argument("--per-coordinate", action=argparse.BooleanOptionalAction, default=_D.per_coordinate,
-                    help="tune per-coordinate gains coordinate by coordinate (default: one value per gain for all coordinates)")
+                    help="tune per-coordinate gains coordinate by coordinate, or one value per gain for all coordinates")
     ap.add_argument("--alpha2-low", type=float, default=_D.alpha2_low, help="alpha2 is tuned in (alpha2-low, 1) (Lemma 1)")
     ap.add_argument("--w-orientation", type=float, default=_D.w_orientation, help="weight of the orientation error vs position")
     ap.add_argument("--w-effort", type=float, default=_D.w_effort, help="w_u, weight of the normalised RMS control effort")
     ap.add_argument("--w-chatter", type=float, default=_D.w_chatter, help="w_c, weight of the normalised chattering")
     ap.add_argument("--checkpoint-every", type=int, default=_D.checkpoint_every, help="steps between checkpoints")
-    ap.add_argument("--distributions", type=Path, default=None, help="TOML [distributions] table (default sweeps/default.toml)")
+    ap.add_argument("--distributions", type=Path, default=None, help="TOML [distributions] table (default: sweeps/default.toml)")
     ap.add_argument("--out", type=Path, default=Path("tune_out"), help="output folder")
-    ap.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint and start over")
+    ap.add_argument("--fresh", "--force", dest="fresh", action="store_true",
+                    help="discard the checkpoints of the cases run (also those made with other options) and start over")
     ap.add_argument("--no-plot", action="store_true", help="skip the loss-curve PNG")
-    ap.add_argument(
-        "--compile-cache", type=Path, default=None,
-        help="JAX persistent compilation cache folder (default OUT/.jax_cache; 'none' disables)",
-    )
+    ap.add_argument("--quiet", action="store_true", help="no progress on standard error (errors and warnings still)")
+    ap.add_argument("--no-cache", action="store_true",
+                    help="do not use JAX's persistent compilation cache (also: environment UVMS_JAX_NO_CACHE=1)")
     return ap
 
 
-def _write_json(path, doc):
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1, allow_nan=True))
-    tmp.replace(path)
-
-
-#: Keys of a [tune] table (TuneConfig fields; "case" may be a number, a list or "all").
-CONFIG_KEYS = tuple(f.name for f in dataclasses.fields(TuneConfig))
+def _tune_kwargs(d: dict) -> dict:
+    """TuneConfig keyword arguments from parsed options or a [tune] table (without case)."""
+    kw = {k: d[k] for k in CONFIG_KEYS if k in d and k != "case"}
+    if "tune" in kw:
+        kw["tune"] = (kw["tune"],) if isinstance(kw["tune"], str) else tuple(kw["tune"])
+    if kw.get("distributions") is not None:
+        kw["distributions"] = str(kw["distributions"])
+    return kw
 
 
 def config_defaults(path) -> dict:
-    """Parser defaults from the [tune] table of a TOML file (``ValueError`` on unknown keys)."""
-    from uvms_jax._config import load_toml
+    """Parser defaults from the [tune] table of a TOML file, validated (``ValueError``
+    naming the file, the key and its allowed range)."""
+    from uvms_jax import load_toml
 
-    d = load_toml(path)
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"--config {path}: {'is a folder' if path.is_dir() else 'no such file'}")
+    try:
+        d = load_toml(path)
+    except OSError as e:
+        raise ValueError(f"--config {path}: cannot be read ({e.strerror or e})") from None
     if set(d) - {"tune"}:
         raise ValueError(f"{path}: unknown table(s) {sorted(set(d) - {'tune'})}; expected a [tune] table")
     t = dict(d.get("tune", {}))
     bad = set(t) - set(CONFIG_KEYS)
     if bad:
         raise ValueError(f"{path}: [tune] unknown key(s) {sorted(bad)}; allowed: {sorted(CONFIG_KEYS)}")
+    cases = [_D.case]
     if "case" in t:
         c = t["case"]
+        try:
+            cases = parse_cases(c, where=f"{path}: [tune] case =")
+        except UsageError as e:
+            raise ValueError(str(e)) from None
         t["case"] = [str(x) for x in c] if isinstance(c, list) else [str(c)]
+    for c in cases:
+        try:
+            TuneConfig(case=c, **_tune_kwargs(t))
+        except OptionError as e:
+            raise ValueError(f"{path}: [tune] {e}") from None
+        except TypeError as e:
+            raise ValueError(f"{path}: [tune] {e}") from None
     if "tune" in t and isinstance(t["tune"], str):
         t["tune"] = [t["tune"]]
     if t.get("distributions") is not None:
@@ -129,76 +170,162 @@ def parse_args(argv=None):
     if known.config is not None:
         try:
             ap.set_defaults(**config_defaults(known.config))
-        except (ValueError, OSError) as e:
+        except ValueError as e:
             ap.error(str(e))
     return ap.parse_args(argv)
 
 
+@dataclasses.dataclass
+class Plan:
+    """What a run will do, checked before anything is compiled."""
+
+    configs: list
+    out: Path
+    toml: dict  # tuned_gains.toml as it is (merged into)
+    table: dict  # before_after.json's cases as they are (merged into)
+
+
+def _read_previous(path: Path, read, fresh: bool) -> dict:
+    if not path.exists():
+        return {}
+    try:
+        return read(path)
+    except (OSError, ValueError) as e:
+        if fresh:
+            return {}
+        raise UsageError(f"{path}: an earlier result that cannot be read ({e}); move it away or rerun with --force to replace it") from None
+
+
+def prepare(args) -> Plan:
+    """Check every option, the output folder, the checkpoints and the earlier results of the
+    output folder; `UsageError` (one line) on the first problem. Compiles nothing."""
+    from uvms_jax import load_toml
+    from uvms_jax.files import check_output_dir
+
+    cases = parse_cases(args.case)
+    configs = []
+    for c in cases:
+        try:
+            configs.append(TuneConfig(case=c, **_tune_kwargs(vars(args))))
+        except OptionError as e:
+            raise UsageError(f"{option_flag(e.field)} {e.detail}") from None
+    try:
+        out = check_output_dir(args.out, "--out")
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    from .checkpoint import check_checkpoint
+
+    if not args.fresh:
+        for tc in configs:
+            try:
+                check_checkpoint(out / f"case{tc.case}" / "checkpoint.npz", key=tc.training_key(), options=tc.training_options())
+            except CheckpointError as e:
+                raise UsageError(str(e)) from None
+    toml = _read_previous(out / "tuned_gains.toml", load_toml, args.fresh)
+    table = _read_previous(out / "before_after.json", lambda p: dict(json.loads(p.read_text()).get("cases", {})), args.fresh)
+    return Plan(configs=configs, out=out, toml=toml, table=table)
+
+
 def main(argv=None, *, callback=None) -> int:
-    """Entry point of ``uvms-tune``; returns the exit status.
+    """Entry point of ``uvms-tune``; returns the exit status (0, 1: a result file could not
+    be written, 2: a usage error, reported before anything is compiled).
 
     **Arguments:** `argv`: arguments (default ``sys.argv[1:]``); `callback`: passed to
     `tuning.train.tune_case` (tests use it to interrupt a run).
     """
-    args = parse_args(argv)
-    runtime.enable_precision("float64")
-    import jax
-
-    from uvms_jax._config import write_toml
-    from uvms_jax.control import gains_to_dict
-    from uvms_jax._config import pytree_to_dict
-
-    from .evaluate import write_table
-    from .train import tune_case
-
-    cases = _cases(args.case)
-    out = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    cache = args.compile_cache if args.compile_cache is not None else out / ".jax_cache"
-    if str(cache).lower() != "none" and jax.config.jax_compilation_cache_dir is None:
-        jax.config.update("jax_compilation_cache_dir", str(cache))
     try:
-        configs = [
-            TuneConfig(
-                case=c, steps=args.steps, lr=args.lr, clip_norm=args.clip_norm, batch=args.batch, eval_batch=args.eval_batch,
-                train_duration=args.train_duration, train_dt=args.train_dt, train_window_start=args.train_window_start, train_mode=args.train_mode, per_coordinate=args.per_coordinate,
-                eval_duration=args.eval_duration, eval_dt=args.eval_dt, seed=args.seed, tune=tuple(args.tune),
-                alpha2_low=args.alpha2_low, w_orientation=args.w_orientation, w_effort=args.w_effort, w_chatter=args.w_chatter,
-                checkpoint_every=args.checkpoint_every, distributions=None if args.distributions is None else str(args.distributions),
-            )
-            for c in cases
-        ]
-    except ValueError as e:
+        args = parse_args(argv)
+    except SystemExit as e:  # argparse: --help (0) or a usage error (2, already printed)
+        return e.code if isinstance(e.code, int) else 2
+    runtime.enable_precision("float64")
+    try:
+        plan = prepare(args)
+    except UsageError as e:
         print(f"uvms-tune: error: {e}", file=sys.stderr)
         return 2
+    from uvms_jax.files import ResultWriteError
+
+    try:
+        return _run(args, plan, callback)
+    except ResultWriteError as e:
+        print(f"uvms-tune: error: {e}", file=sys.stderr)
+        return 1
+
+
+def _run(args, plan: Plan, callback) -> int:
+    from uvms_jax import gains_to_dict
+    from uvms_jax.files import atomic_write, json_default
+
+    from .evaluate import format_table, write_table
+    from .train import tune_case
+
+    runtime.enable_compilation_cache(not args.no_cache)
+    out, toml, table = plan.out, dict(plan.toml), dict(plan.table)
+    log = lambda msg: progress.log(msg, quiet=args.quiet)
     t0 = time.perf_counter()
-    toml, summaries, timing, clik_cases = {}, {}, {}, []
-    for tc in configs:
+    done, clik_cases = [], []
+    for tc in plan.configs:
         case_dir = out / f"case{tc.case}"
-        if args.fresh and (case_dir / "checkpoint.npz").exists():
-            (case_dir / "checkpoint.npz").unlink()
-        res = tune_case(tc, case_dir, log=lambda *a, **k: print(*a, **k, flush=True), callback=callback)
+        ck = case_dir / "checkpoint.npz"
+        if args.fresh and ck.exists():
+            ck.unlink()
+        res = tune_case(tc, case_dir, log=log, callback=callback, quiet=args.quiet)
         toml[f"gains_case{tc.case}"] = gains_to_dict(res["gains"])
         if any(t.startswith("clik_") for t in res["tuned"]):
             clik_cases.append(tc.case)
-            toml["clik"] = pytree_to_dict(res["clik"])
-        _write_json(case_dir / "history.json", dict(history=res["history"], best_step=res["best_step"], best_loss=res["best_loss"], tuned=list(res["tuned"]), timing=res["timing"]))
+            toml["clik"] = {f.name: _plain(getattr(res["clik"], f.name)) for f in dataclasses.fields(res["clik"])}
+        history = {
+            "units": {"loss": "-", "track": "-", "pos": "- (of the initial)", "ori": "- (of the initial)", "effort": "- (of the initial)",
+                      "chatter": "- (of the initial)", "grad_norm": "-", "diverged": "fraction", "time_s": "s"},
+            "window": list(tc.loss_config().window),
+            "history": res["history"], "best_step": res["best_step"], "best_loss": res["best_loss"], "tuned": list(res["tuned"]),
+            "options": tc.training_options(), "timing": res["timing"],
+        }
+        atomic_write(case_dir / "history.json", json.dumps(history, indent=1, allow_nan=True, default=json_default))
         if not args.no_plot and res["history"]:
             from .plots import plot_loss_curve
 
             plot_loss_curve(res["history"], out / f"loss_curve_case{tc.case}.png", f"uvms-tune case {tc.case}: training loss")
         if res["summary"] is not None:
-            summaries[f"case{tc.case}"] = res["summary"]
-        timing[f"case{tc.case}"] = res["timing"]
+            table[f"case{tc.case}"] = {
+                **res["summary"], "window": list(res["window"]), "best_step": res["best_step"],
+                "options": {**dataclasses.asdict(tc), "tune": list(tc.tune)}, "timing": res["timing"],
+            }
+            done.append((tc.case, res))
         # Written after every case, so finished cases survive an interruption of a later one.
-        write_toml(out / "tuned_gains.toml", toml)
+        _write_toml(out / "tuned_gains.toml", toml)
+        if table:
+            files = write_table(out / "before_after", table)
     if len(clik_cases) > 1:
-        print(f"uvms-tune: note: the CLIKA gains are shared by all cases in uvms-sim; [clik] holds case {clik_cases[-1]}'s", flush=True)
-    if summaries:
-        files = write_table(out / "before_after", summaries, extra=dict(options={k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}, timing=timing))
-        print(f"wrote {', '.join(str(f) for f in files)}", flush=True)
-    print(f"wrote {out / 'tuned_gains.toml'}; total {time.perf_counter() - t0:.0f} s", flush=True)
+        log(f"uvms-tune: note: the CLIKA gains are shared by all cases in uvms-sim; [clik] holds case {clik_cases[-1]}'s")
+    log(f"wrote {out / 'tuned_gains.toml'}" + (f", {', '.join(str(f) for f in files)}" if table else "") + f"; total {time.perf_counter() - t0:.0f} s")
+    for case, res in done:
+        w = res["window"]
+        print(format_table(res["summary"], f"case {case}: held-out batch, before (Table 4 gains) / after (tuned, step {res['best_step']})", w))
+        print()
+    print(f"tuned gains: {out / 'tuned_gains.toml'}")
     return 0
+
+
+def _write_toml(path: Path, d: dict) -> None:
+    """`uvms_jax.write_toml` (atomic); a failed write removes its temporary file and names
+    the result (`uvms_jax.files.ResultWriteError`)."""
+    from uvms_jax import write_toml
+    from uvms_jax.files import ResultWriteError
+
+    try:
+        write_toml(path, d)
+    except OSError as e:
+        for tmp in path.parent.glob(f"{path.name}.tmp*"):
+            tmp.unlink(missing_ok=True)
+        raise ResultWriteError(f"{path}: not written ({e.strerror or e})") from e
+
+
+def _plain(x):
+    import numpy as np
+
+    a = np.asarray(x)
+    return a.item() if a.ndim == 0 else a.tolist()
 
 
 if __name__ == "__main__":  # pragma: no cover

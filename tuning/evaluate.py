@@ -15,11 +15,23 @@ import math
 
 import numpy as np
 
+from uvms_jax.files import atomic_write, json_default
 from uvms_jax.simulation import SimConfig
 
 from .loss import Terms, make_batch_terms
 
-__all__ = ["eval_config", "evaluate_terms", "compare", "format_table", "write_table", "METRICS"]
+__all__ = [
+    "METRICS",
+    "PER_SCENARIO_UNITS",
+    "UNITS",
+    "compare",
+    "compile_batch_terms",
+    "eval_config",
+    "evaluate_terms",
+    "format_table",
+    "table_rows",
+    "write_table",
+]
 
 #: Rows of the before/after table: (key, label, unit).
 METRICS = (
@@ -31,11 +43,24 @@ METRICS = (
     ("chatter_abs", "chattering, sum_j TV(tau_j) per s", "N/s, N m/s"),
     ("failures", "diverged scenarios", "count"),
 )
+#: Unit of each metric of `METRICS`, and of the window.
+UNITS = {**{key: unit for key, _, unit in METRICS}, "window": "s"}
+#: Units of the per-scenario lists of `compare`.
+PER_SCENARIO_UNITS = {
+    "pos_before": "m", "pos_after": "m", "ori_before": "rad", "ori_after": "rad",
+    "effort_ratio": "-", "chatter_ratio": "-", "diverged_before": "bool", "diverged_after": "bool",
+}
 
 
 def eval_config(case: int, duration: float = 50.0, dt: float = 0.005) -> SimConfig:
     """The `SimConfig` of the held-out evaluation: the paper's non-smooth functions."""
     return SimConfig(case=int(case), duration=float(duration), dt=float(dt), smooth=False, sat_mode="paper")
+
+
+def compile_batch_terms(cfg: SimConfig, scenarios, gains, clik, window):
+    """Compile the batched evaluation of `evaluate_terms` for these argument types (so that
+    its compilation can be timed apart from its run)."""
+    return make_batch_terms(cfg, window).compile(scenarios, gains, clik)
 
 
 def evaluate_terms(cfg: SimConfig, scenarios, gains, clik, window) -> Terms:
@@ -48,11 +73,13 @@ def evaluate_terms(cfg: SimConfig, scenarios, gains, clik, window) -> Terms:
 
 
 def compare(before: Terms, after: Terms) -> dict:
-    """Before/after summary: ``{metric: {"before", "after", "change"}}`` (change relative).
+    """Before/after summary: ``{metric: {"before", "after", "change", "unit"}}`` (change
+    relative; for ``failures`` the difference of the counts).
 
     Means are over the scenarios on which neither gain set diverged; ``effort`` and
     ``chatter`` are per-scenario ratios to `before` (so "before" is 1), averaged over
-    components and scenarios. ``per_scenario`` lists the values of every scenario.
+    components and scenarios. ``per_scenario`` lists the values of every scenario (units in
+    `PER_SCENARIO_UNITS`).
     """
     ok = ~(np.asarray(before.diverged) | np.asarray(after.diverged))
     out = {"n_scenarios": int(ok.size), "n_compared": int(ok.sum())}
@@ -65,11 +92,12 @@ def compare(before: Terms, after: Terms) -> dict:
         "chatter": (np.ones(ok.size), np.mean(after.chatter / before.chatter, -1)),
         "chatter_abs": (np.sum(before.chatter, -1), np.sum(after.chatter, -1)),
     }
+    units = UNITS
     for k, (b, a) in rows.items():
         vb, va = mean(np.asarray(b)), mean(np.asarray(a))
-        out[k] = {"before": vb, "after": va, "change": (va / vb - 1.0) if vb else math.nan}
+        out[k] = {"before": vb, "after": va, "change": (va / vb - 1.0) if vb else math.nan, "unit": units[k]}
     fb, fa = int(np.sum(before.diverged)), int(np.sum(after.diverged))
-    out["failures"] = {"before": fb, "after": fa, "change": fa - fb}
+    out["failures"] = {"before": fb, "after": fa, "change": fa - fb, "unit": units["failures"]}
     out["per_scenario"] = {
         "pos_before": np.asarray(before.pos).tolist(),
         "pos_after": np.asarray(after.pos).tolist(),
@@ -83,8 +111,8 @@ def compare(before: Terms, after: Terms) -> dict:
     return out
 
 
-def format_table(summary: dict, title: str = "") -> str:
-    """The before/after summary as aligned text."""
+def format_table(summary: dict, title: str = "", window=None) -> str:
+    """The before/after summary as aligned text (with the metrics `window` (t0, t1] in s)."""
     lines = [title] if title else []
     lines.append(f"{'metric':<50} {'before':>12} {'after':>12} {'change':>9}")
     for key, label, unit in METRICS:
@@ -93,31 +121,56 @@ def format_table(summary: dict, title: str = "") -> str:
             lines.append(f"{label + ' (' + unit + ')':<50} {r['before']:>12d} {r['after']:>12d} {r['change']:>+9d}")
         else:
             lines.append(f"{label + ' (' + unit + ')':<50} {r['before']:>12.4g} {r['after']:>12.4g} {r['change']:>+9.1%}")
-    lines.append(f"(means over the {summary['n_compared']} of {summary['n_scenarios']} held-out scenarios on which neither diverged)")
+    where = f"window ({window[0]:g}, {window[1]:g}] s; " if window is not None else ""
+    lines.append(f"({where}means over the {summary['n_compared']} of {summary['n_scenarios']} held-out scenarios on which neither diverged)")
     return "\n".join(lines)
 
 
-def write_table(path_stem, summaries: dict, extra: dict | None = None) -> list:
-    """Write ``STEM.json`` and ``STEM.csv`` (rows: case, metric, before, after, change)."""
+def csv_header(key: str, unit: str) -> str:
+    """A CSV column name with its unit, ``name [unit]``."""
+    return f"{key} [{unit}]"
+
+
+def table_rows(cases: dict) -> tuple[list, list]:
+    """The before/after CSV of several cases: one row per case (header, rows).
+
+    Columns: ``case``, ``n_scenarios``, ``n_compared``, ``window_start [s]``,
+    ``window_end [s]``, then for every metric of `METRICS` ``KEY_before [UNIT]``,
+    ``KEY_after [UNIT]`` and ``KEY_change [relative]`` (``failures_change [count]``).
+    """
+    header = ["case", "n_scenarios", "n_compared", csv_header("window_start", "s"), csv_header("window_end", "s")]
+    for key, _, unit in METRICS:
+        change_unit = "count" if key == "failures" else "relative"
+        header += [csv_header(f"{key}_before", unit), csv_header(f"{key}_after", unit), csv_header(f"{key}_change", change_unit)]
+    rows = []
+    for case, s in cases.items():
+        w = s.get("window") or (math.nan, math.nan)
+        row = [case, s["n_scenarios"], s["n_compared"], w[0], w[1]]
+        for key, _, _ in METRICS:
+            row += [s[key]["before"], s[key]["after"], s[key]["change"]]
+        rows.append(row)
+    return header, rows
+
+
+def write_table(path_stem, cases: dict, extra: dict | None = None) -> list:
+    """Write ``STEM.json`` (`UNITS`, `PER_SCENARIO_UNITS` and the ``cases``) and ``STEM.csv``
+    (`table_rows`) atomically (`uvms_jax.files.atomic_write`).
+
+    **Arguments:** `path_stem`: the path without suffix; `cases`: ``{"caseK": summary}``
+    (`compare`'s, with its ``window``); `extra`: more top-level JSON entries.
+
+    **Returns:** the two paths.
+    """
     from pathlib import Path
 
     stem = Path(path_stem)
-    doc = dict(summaries)
-    if extra:
-        doc = {**extra, "cases": summaries}
-    js = stem.with_suffix(".json")
-    tmp = js.with_name(js.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1, allow_nan=True))
-    tmp.replace(js)
+    doc = {"units": dict(UNITS), "per_scenario_units": dict(PER_SCENARIO_UNITS), **(extra or {}), "cases": cases}
+    js, cs = stem.with_suffix(".json"), stem.with_suffix(".csv")
+    atomic_write(js, json.dumps(doc, indent=1, allow_nan=True, default=json_default))
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["case", "metric", "unit", "before", "after", "change"])
-    for case, s in summaries.items():
-        for key, label, unit in METRICS:
-            r = s[key]
-            w.writerow([case, key, unit, r["before"], r["after"], r["change"]])
-    cs = stem.with_suffix(".csv")
-    tmp = cs.with_name(cs.name + ".tmp")
-    tmp.write_text(buf.getvalue())
-    tmp.replace(cs)
+    header, rows = table_rows(cases)
+    w.writerow(header)
+    w.writerows(rows)
+    atomic_write(cs, buf.getvalue())
     return [js, cs]

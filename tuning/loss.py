@@ -23,6 +23,7 @@ finite even when every error in the window is exactly zero.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, NamedTuple
 
 import jax
@@ -32,16 +33,17 @@ from uvms_jax.simulation import SimConfig
 from uvms_jax.simulation.metrics import chattering_index
 from uvms_jax.simulation.rollout import _method, _rollout
 
+from .errors import OptionError
 from .parameterisation import Parameterisation
 
 __all__ = [
     "LossConfig",
     "Terms",
+    "batch_loss",
+    "make_batch_terms",
+    "make_value_and_grad",
     "rollout_terms",
     "scenario_loss",
-    "batch_loss",
-    "make_value_and_grad",
-    "make_batch_terms",
     "unit_reference",
 ]
 
@@ -68,11 +70,11 @@ class LossConfig:
         object.__setattr__(self, "window", tuple(float(w) for w in self.window))
         t0, t1 = self.window
         if not 0.0 <= t0 < t1:
-            raise ValueError(f"LossConfig.window = {self.window}: expected 0 <= t0 < t1")
+            raise OptionError("window", f"{self.window}: expected 0 <= t0 < t1")
         for name in ("w_orientation", "w_effort", "w_chatter", "w_diverged"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and v >= 0 and v == v and v != float("inf")):
-                raise ValueError(f"LossConfig.{name} = {v!r}: allowed range is [0, inf)")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+                raise OptionError(name, f"{v!r}: allowed range is [0, inf) (a finite weight)")
 
 
 class Terms(NamedTuple):
@@ -146,7 +148,7 @@ def scenario_loss(terms: Terms, ref: Terms, lc: LossConfig):
     chatter = jnp.mean(rel(terms.chatter, ref.chatter))
     div = terms.diverged.astype(pos.dtype)
     loss = track + lc.w_effort * effort + lc.w_chatter * chatter + lc.w_diverged * jax.lax.stop_gradient(div)
-    return loss, dict(track=track, pos=pos, ori=ori, effort=effort, chatter=chatter, diverged=div)
+    return loss, {"track": track, "pos": pos, "ori": ori, "effort": effort, "chatter": chatter, "diverged": div}
 
 
 def batch_loss(theta, base_gains, base_clik, scenarios, ref: Terms, *, cfg: SimConfig, param: Parameterisation, lc: LossConfig):
@@ -187,13 +189,19 @@ def _canonical(fn):
     def call(*args):
         return fn(*_strong(args))
 
+    def compile(*args):
+        # Ahead-of-time compile for these argument types; later calls reuse the executable.
+        return fn.lower(*_strong(args)).compile()
+
     call.jitted = fn
+    call.compile = compile
     return call
 
 
 def make_value_and_grad(cfg: SimConfig, param: Parameterisation, lc: LossConfig):
     """The jit-compiled ``f(theta, base_gains, base_clik, scenarios, ref) -> ((loss, aux),
-    grad_theta)`` of `batch_loss` (cached per static configuration)."""
+    grad_theta)`` of `batch_loss` (cached per static configuration); ``f.compile(*args)``
+    compiles it ahead of the first call (to time the compilation apart from the run)."""
     key = ("vg", cfg, param, lc)
     if key not in _CACHE:
         f = lambda th, g, c, sc, r: batch_loss(th, g, c, sc, r, cfg=cfg, param=param, lc=lc)
@@ -203,7 +211,8 @@ def make_value_and_grad(cfg: SimConfig, param: Parameterisation, lc: LossConfig)
 
 def make_batch_terms(cfg: SimConfig, window):
     """The jit-compiled ``f(scenarios, gains, clik) -> Terms`` (batched over scenarios, gains
-    shared), e.g. for the held-out evaluation with the paper's functions (cached)."""
+    shared), e.g. for the held-out evaluation with the paper's functions (cached;
+    ``f.compile(*args)`` as for `make_value_and_grad`)."""
     window = tuple(float(w) for w in window)
     key = ("terms", cfg, window)
     if key not in _CACHE:

@@ -34,19 +34,28 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from uvms_jax.control import PER_COORDINATE_FIELDS, SCALAR_FIELDS, Gains, paper_gains
+from uvms_jax.control import (
+    CASE_NAMES,
+    PER_COORDINATE_FIELDS,
+    SCALAR_FIELDS,
+    Gains,
+    paper_gains,
+)
 from uvms_jax.kinematics import ClikGains, paper_clik_gains
 
+from .errors import OptionError
+
 __all__ = [
-    "Parameterisation",
-    "TUNABLE",
+    "ALPHA2_LOW",
     "CLIK_NAMES",
     "GROUPS",
+    "LOGIT_BOUNDS",
+    "LOG_BOUNDS",
+    "TUNABLE",
+    "USED_GAINS",
+    "Parameterisation",
     "default_tuned",
     "resolve_tuned",
-    "LOG_BOUNDS",
-    "LOGIT_BOUNDS",
-    "ALPHA2_LOW",
     "theta_like",
 ]
 
@@ -75,6 +84,24 @@ GROUPS = {
 }
 
 
+_ESO_GAINS = ("rho1", "rho2", "rho3", "gamma1", "eps1")
+
+#: The gains that act in each case's closed loop (`uvms_jax.control.make_controller`): the
+#: control law's, the adaptive rates that enter it, the ESO's (Eqs. 26-27 / 45-46: rho1..rho3,
+#: gamma1, eps1) and the CLIKA's (Eq. 10), in `TUNABLE` order. alpha2 stands for alpha1 too
+#: (alpha1 = alpha2 / (2 - alpha2)). rho4 acts only in cases 1-2 (delta_hat enters their law,
+#: not that of cases 3-4); rho5 only in cases 3-4 (chi_hat).
+USED_GAINS = {
+    case: tuple(n for n in PER_COORDINATE_FIELDS + SCALAR_FIELDS + CLIK_NAMES if n in used + _ESO_GAINS + CLIK_NAMES)
+    for case, used in {
+        1: ("kd1", "kp1", "rho4"),  # Eqs. 43-44
+        2: ("c1", "c2", "alpha2", "k1", "rho4"),  # Eqs. 47-48 with z2 of Eq. 20
+        3: ("c1", "c2", "alpha2", "k1", "alpha4", "rho5"),  # Eqs. 49-51
+        4: ("c1", "c2", "c3", "c4", "alpha2", "alpha3", "beta1", "k1", "alpha4", "rho5"),  # Theorem 2
+    }.items()
+}
+
+
 def default_tuned(case: int) -> tuple[str, ...]:
     """The gains tuned by default for a case: the gains of the case's control law, plus the
     ESO's rho1..rho3 and the adaptive rates its law uses.
@@ -100,24 +127,38 @@ def default_tuned(case: int) -> tuple[str, ...]:
 def resolve_tuned(names, case: int) -> tuple[str, ...]:
     """Expand group names ("default", "exponents", "eso", "clik") and check the names.
 
+    A gain named explicitly that the case does not use (`USED_GAINS`, e.g. rho5 in case 1)
+    is refused: its gradient is exactly zero and tuning it would only rewrite its value. A
+    group contributes the members that the case uses.
+
     **Arguments:** `names`: iterable of gain names and/or group names; `case`: 1-4.
 
     **Returns:** the tuned names, in `TUNABLE` order, without duplicates.
+
+    **Raises:** `tuning.errors.OptionError` (field ``tune``) naming the bad name and the
+    allowed ones.
     """
+    used = USED_GAINS[int(case)]
+    if isinstance(names, str):
+        names = (names,)
     out = set()
     for name in names:
         if name == "default":
             out.update(default_tuned(case))
         elif name in GROUPS:
-            out.update(GROUPS[name])
+            out.update(n for n in GROUPS[name] if n in used)
+        elif name == "alpha1":
+            raise OptionError("tune", "alpha1: cannot be tuned, it is derived, alpha1 = alpha2 / (2 - alpha2) (Lemma 1); tune alpha2")
+        elif name in TUNABLE and name not in used:
+            raise OptionError("tune", f"{name}: not used by case {case} ({CASE_NAMES[int(case)]}); case {case} uses {', '.join(used)}")
         elif name in TUNABLE:
             out.add(name)
-        elif name == "alpha1":
-            raise ValueError("alpha1 cannot be tuned: it is derived, alpha1 = alpha2 / (2 - alpha2) (Lemma 1); tune alpha2")
         else:
-            raise ValueError(f"unknown gain {name!r}: allowed names are {TUNABLE} and groups {('default',) + tuple(GROUPS)}")
+            raise OptionError(
+                "tune", f"{name!r}: unknown gain; allowed for case {case}: {', '.join(used)} and the groups {', '.join(('default',) + tuple(GROUPS))}"
+            )
     if not out:
-        raise ValueError("no gains to tune")
+        raise OptionError("tune", f"{list(names)}: no gain of case {case} to tune; case {case} uses {', '.join(used)}")
     return tuple(n for n in TUNABLE if n in out)
 
 
@@ -153,8 +194,9 @@ class Parameterisation:
             raise ValueError(f"Parameterisation.tuned: unknown name(s) {bad}; allowed: {TUNABLE}")
         if len(set(self.tuned)) != len(self.tuned):
             raise ValueError(f"Parameterisation.tuned = {self.tuned}: duplicate names")
-        if not 0.0 <= self.alpha2_low < 1.0:
-            raise ValueError(f"Parameterisation.alpha2_low = {self.alpha2_low}: allowed range is [0, 1)")
+        a = self.alpha2_low
+        if isinstance(a, bool) or not isinstance(a, (int, float)) or not 0.0 <= a < 1.0:
+            raise OptionError("alpha2_low", f"{a!r}: allowed range is [0, 1)")
 
     # -- shapes -------------------------------------------------------------------------
     def shape(self, name: str) -> tuple:

@@ -7,11 +7,14 @@ from pathlib import Path
 
 import numpy as np
 
+from uvms_jax.files import ResultWriteError
+
 __all__ = ["plot_loss_curve"]
 
 
 def plot_loss_curve(history: list, path, title: str = "") -> Path:
-    """Plot loss and its normalised parts against the optimiser step; write a PNG atomically.
+    """Plot loss and its normalised parts against the optimiser step; write a PNG atomically (a failed
+    write removes its temporary file and raises `uvms_jax.files.ResultWriteError`).
 
     **Arguments:**
     - `history`: list of dicts with ``step``, ``loss``, ``pos``, ``ori``, ``effort``,
@@ -43,7 +46,12 @@ def plot_loss_curve(history: list, path, title: str = "") -> Path:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     tmp = path.with_name(f"{path.stem}.tmp{os.getpid()}{path.suffix}")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        fig.savefig(tmp, dpi=110)
+        os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise ResultWriteError(f"{path}: not written ({e.strerror or e})") from e
+    finally:
+        plt.close(fig)
     return path

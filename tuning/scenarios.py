@@ -1,4 +1,4 @@
-"""Training and held-out scenarios: the Monte Carlo sampler of `sweeps` (issue 4).
+"""Training and held-out scenarios: the Monte Carlo sampler of `sweeps`.
 
 `sample_scenarios(key, n, base_scenario, dist)` and `load_distributions(path=None)` are
 those of `sweeps.sampling` (defaults ``sweeps/default.toml``: the true plant, the current,

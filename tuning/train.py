@@ -1,4 +1,4 @@
-"""Gradient-based gain tuning through the closed-loop rollout (GitHub issue 5).
+"""Gradient-based gain tuning through the closed-loop rollout.
 
 `tune_case` runs one case: it draws a training batch and a held-out batch of scenarios
 (`sweeps.sample_scenarios`, two independent keys from one seed), minimises the mean
@@ -28,20 +28,23 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
+from sweeps import sweep_window
+from uvms_jax import progress
 from uvms_jax.control import CASES, gains_to_dict, paper_gains, validate_gains
 from uvms_jax.kinematics import paper_clik_gains
 from uvms_jax.simulation import SimConfig, paper_scenario, validate_config
 
 from .checkpoint import config_key, load_checkpoint, save_checkpoint
-from .evaluate import compare, eval_config, evaluate_terms, format_table
+from .errors import CheckpointError, OptionError
+from .evaluate import compare, compile_batch_terms, eval_config, evaluate_terms
 from .loss import LossConfig, Terms, make_value_and_grad, unit_reference
 from .parameterisation import Parameterisation, resolve_tuned
 from .scenarios import load_distributions, sample_scenarios
@@ -51,10 +54,16 @@ from .scenarios import load_distributions, sample_scenarios
 #: the continuous sat), "paper-sat" (everything as printed, sat of Eq. 27 included).
 TRAIN_MODES = ("smooth", "paper", "paper-sat")
 
-__all__ = ["TRAIN_MODES", "TuneConfig", "tune_case", "make_optimizer", "train_sim_config", "eval_window", "CHECKPOINT_FORMAT"]
+__all__ = ["CHECKPOINT_FORMAT", "TRAIN_MODES", "TuneConfig", "eval_window", "make_optimizer", "train_sim_config", "tune_case"]
 
 #: Bumped when the meaning of a checkpoint changes (part of the configuration hash).
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2
+#: Options that may change when a run is resumed from its checkpoint.
+RESUMABLE_CHANGES = ("steps", "eval_batch", "eval_duration", "eval_dt", "checkpoint_every")
+#: Generalised coordinates of the paper's UVMS (4 vehicle DOFs + 6 joints, Section 4).
+N_DOF = 10
+#: alpha2 of Table 4 (the initial value of a tuning run).
+TABLE4_ALPHA2 = 0.95
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,37 +115,75 @@ class TuneConfig:
     distributions: str | None = None
 
     def __post_init__(self):
-        object.__setattr__(self, "tune", tuple(self.tune))
+        object.__setattr__(self, "tune", (self.tune,) if isinstance(self.tune, str) else tuple(self.tune))
         if isinstance(self.case, bool) or self.case not in CASES:
-            raise ValueError(f"case = {self.case!r}: allowed values are {CASES}")
-        for name in ("steps", "batch", "eval_batch", "checkpoint_every"):
+            raise OptionError("case", f"{self.case!r}: allowed values are {', '.join(map(str, CASES))}")
+        for name in ("steps", "batch", "eval_batch", "checkpoint_every", "seed"):
             v = getattr(self, name)
             lo = 1 if name in ("batch", "checkpoint_every") else 0
-            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-                raise ValueError(f"{name} = {v!r}: must be an integer >= {lo}")
+            hi = 2**32 - 1 if name == "seed" else None
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo or (hi is not None and v > hi):
+                raise OptionError(name, f"{v!r}: allowed range is integers {lo}..{hi if hi is not None else 'inf'}")
         for name in ("lr", "clip_norm", "train_duration", "train_dt", "eval_duration", "eval_dt"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} = {v!r}: allowed range is (0, inf)")
-        if not (0 <= self.train_window_start < self.train_duration):
-            raise ValueError(
-                f"train_window_start = {self.train_window_start!r}: allowed range is [0, train_duration = {self.train_duration})"
-            )
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise OptionError(name, f"{v!r}: allowed range is (0, inf)")
+        w = self.train_window_start
+        if isinstance(w, bool) or not (isinstance(w, (int, float)) and 0 <= w < self.train_duration):
+            raise OptionError("train_window_start", f"{w!r}: allowed range is [0, train_duration = {self.train_duration!r})")
         if self.train_mode not in TRAIN_MODES:
-            raise ValueError(f"train_mode = {self.train_mode!r}: allowed values are {TRAIN_MODES}")
-        resolve_tuned(self.tune, self.case)
-        train_sim_config(self)
-        validate_config(eval_config(self.case, self.eval_duration, self.eval_dt))
+            raise OptionError("train_mode", f"{self.train_mode!r}: allowed values are {', '.join(TRAIN_MODES)}")
+        if not isinstance(self.per_coordinate, bool):
+            raise OptionError("per_coordinate", f"{self.per_coordinate!r}: expected true or false")
+        tuned = resolve_tuned(self.tune, self.case)
+        self.parameterisation(N_DOF)  # alpha2_low in [0, 1)
+        a2 = TABLE4_ALPHA2
+        if "alpha2" in tuned and not self.alpha2_low < a2:
+            raise OptionError("alpha2_low", f"{self.alpha2_low!r}: allowed range is [0, {a2}) when alpha2 is tuned (below the initial alpha2 = {a2} of Table 4)")
+        self.loss_config()  # the weights
+        for field, build in (("train", lambda: train_sim_config(self)), ("eval", lambda: eval_config(self.case, self.eval_duration, self.eval_dt))):
+            try:
+                validate_config(build())
+            except ValueError as e:
+                which = "dt" if "config.dt" in str(e) else "duration"
+                name = f"{field}_{which}"
+                raise OptionError(name, f"{getattr(self, name)!r}: {e}") from None
+        if self.distributions is not None:
+            try:
+                load_distributions(self.distributions)
+            except OSError as e:
+                raise OptionError("distributions", f"{self.distributions}: cannot be read ({e.strerror or e})") from None
+            except (ValueError, TypeError) as e:
+                raise OptionError("distributions", f"{self.distributions}: {e}") from None
 
-    def replace(self, **kw) -> "TuneConfig":
+    def parameterisation(self, n: int | None = None) -> Parameterisation:
+        """The `Parameterisation` of this run for `n` coordinates (default that of Section 4)."""
+        n = N_DOF if n is None else n
+        return Parameterisation(resolve_tuned(self.tune, self.case), n, self.alpha2_low, shared=not self.per_coordinate)
+
+    def loss_config(self) -> LossConfig:
+        """The training `LossConfig`: window (train_window_start, train_duration] and weights."""
+        return LossConfig(
+            window=(self.train_window_start, self.train_duration), w_orientation=self.w_orientation, w_effort=self.w_effort, w_chatter=self.w_chatter
+        )
+
+    def training_options(self) -> dict:
+        """The options that determine the optimisation path (what a checkpoint must match):
+        every field but `steps`, the evaluation's and the checkpoint period, so a run may be
+        extended or re-evaluated from its checkpoint."""
+        d = dataclasses.asdict(self)
+        for k in RESUMABLE_CHANGES:
+            d.pop(k)
+        d["tune"] = list(d["tune"])
+        return d
+
+    def replace(self, **kw) -> TuneConfig:
         return dataclasses.replace(self, **kw)
 
     def training_key(self) -> str:
-        """Hash of what determines the optimisation path (not `steps`, the evaluation or
-        the checkpoint period: a run may be extended or re-evaluated from its checkpoint)."""
-        d = dataclasses.asdict(self)
-        for k in ("steps", "eval_batch", "eval_duration", "eval_dt", "checkpoint_every"):
-            d.pop(k)
+        """Hash of `training_options`, the checkpoint format, the JAX version, the precision
+        and the text of the distributions file."""
+        d = self.training_options()
         d["format"] = CHECKPOINT_FORMAT
         d["jax"] = jax.__version__
         d["x64"] = bool(jax.config.jax_enable_x64)
@@ -156,9 +203,9 @@ def train_sim_config(tc: TuneConfig) -> SimConfig:
 
 
 def eval_window(duration: float) -> tuple:
-    """(10, duration] for rollouts longer than 10 s (Eq. 54: (10, 50]), else (duration/5, duration]."""
-    t0 = 10.0 if duration > 10.0 else duration / 5.0
-    return (t0, float(duration))
+    """The held-out metrics window: the rule of `sweeps.sweep_window` ((10, duration] as in
+    Eq. 54 for rollouts longer than 10 s, else (duration / 5, duration])."""
+    return sweep_window(float(duration))
 
 
 def make_optimizer(lr: float, clip_norm: float):
@@ -170,23 +217,47 @@ def _np_dict(d):
     return {k: np.asarray(v) for k, v in d.items()}
 
 
-def tune_case(tc: TuneConfig, out_dir, *, log: Callable = print, callback: Callable | None = None) -> dict:
+#: The warning of a training run through the paper's non-smooth functions.
+NON_SMOOTH_WARNING = (
+    "warning: --train-mode {mode} trains through the paper's non-smooth functions (sign, sig and sat): "
+    "their gradients are finite but are not those of the smoothed loss, and need not point downhill"
+)
+_WARNED: set = set()
+
+
+def _stderr_log(quiet: bool) -> Callable:
+    return lambda msg: progress.log(msg, quiet=quiet)
+
+
+def tune_case(tc: TuneConfig, out_dir, *, log: Callable | None = None, callback: Callable | None = None, quiet: bool = False) -> dict:
     """Tune one case (see the module docstring); resumable.
 
     **Arguments:**
     - `tc`: `TuneConfig`.
-    - `out_dir`: folder for the checkpoint ``checkpoint.npz`` and ``history.json``.
-    - `log`: ``print``-like progress sink.
+    - `out_dir`: folder for the checkpoint ``checkpoint.npz`` (a labelled archive,
+      `tuning.checkpoint`).
+    - `log`: ``print``-like sink of the progress lines (default: standard error, nothing
+      when `quiet`).
     - `callback`: optional ``callback(step, info)`` after every optimiser step (tests use it
       to interrupt a run).
+    - `quiet`: no compile timer, progress bar or progress lines (warnings still go to `log`
+      unless `quiet`).
 
     **Returns:** dict with ``gains``, ``clik`` (tuned, validated), ``init_gains``,
     ``init_clik``, ``history`` (list of per-step dicts), ``summary`` (before/after on the
-    held-out batch, or None), ``terms_before``/``terms_after``, ``best_step``, ``timing``.
+    held-out batch, or None), ``window`` (its metrics window), ``terms_before``/
+    ``terms_after``, ``best_step``, ``timing``.
+
+    **Raises:** `tuning.errors.CheckpointError` for a damaged checkpoint or one made with
+    other training options (`TuneConfig.training_options`); delete it to start over.
     """
+    log = _stderr_log(quiet) if log is None else log
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
+    if tc.train_mode != "smooth" and tc.train_mode not in _WARNED:
+        _WARNED.add(tc.train_mode)
+        progress.log("uvms-tune: " + NON_SMOOTH_WARNING.format(mode=tc.train_mode))
     dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
     base_sc = paper_scenario(dtype=dtype)
     n = base_sc.params.n_dof
@@ -194,8 +265,8 @@ def tune_case(tc: TuneConfig, out_dir, *, log: Callable = print, callback: Calla
     root = jax.random.PRNGKey(tc.seed)
     k_train, k_eval = jax.random.split(root)
     sim_cfg = train_sim_config(tc)
-    param = Parameterisation(resolve_tuned(tc.tune, tc.case), n, tc.alpha2_low, shared=not tc.per_coordinate)
-    lc = LossConfig(window=(tc.train_window_start, tc.train_duration), w_orientation=tc.w_orientation, w_effort=tc.w_effort, w_chatter=tc.w_chatter)
+    param = tc.parameterisation(n)
+    lc = tc.loss_config()
     init_gains = paper_gains(n, dtype)
     init_clik = paper_clik_gains(dtype)
     theta0 = param.init(init_gains, init_clik, dtype)
@@ -208,108 +279,124 @@ def tune_case(tc: TuneConfig, out_dir, *, log: Callable = print, callback: Calla
         f"[case {tc.case}] tuning {param.size} parameters ({', '.join(param.tuned)}) on {tc.batch} scenarios, "
         f"{tc.train_duration:g} s at dt = {tc.train_dt:g} s ({tc.train_mode} functions), loss window ({lc.window[0]:g}, {lc.window[1]:g}] s"
     )
-    ck = load_checkpoint(ck_path, key=key, opt_state_template=opt.init(theta0), ref_type=Terms)
+    ck = load_checkpoint(ck_path, key=key, opt_state_template=opt.init(theta0), ref_type=Terms, options=tc.training_options())
     timing = {}
+    args_of = lambda th, r: (th, init_gains, init_clik, train_sc, r)
     if ck is not None:
         step = ck["step"]
         theta = {k: jnp.asarray(v, dtype) for k, v in ck["theta"].items()}
         best = {k: jnp.asarray(v, dtype) for k, v in ck["best"].items()}
         opt_state, ref, meta = ck["opt_state"], ck["ref"], ck["meta"]
-        if not np.array_equal(np.asarray(ck["rng"]), np.asarray(root)):
-            raise ValueError(f"{ck_path}: RNG state does not match the seed of this configuration")
+        if not np.array_equal(np.asarray(ck["rng"]), np.asarray(jax.random.key_data(root) if jnp.issubdtype(root.dtype, jax.dtypes.prng_key) else root)):
+            raise CheckpointError(f"{ck_path}: its RNG state does not match --seed {tc.seed}; delete it or rerun with --fresh to start over")
         history, best_loss, best_step = meta["history"], meta["best_loss"], meta["best_step"]
         log(f"[case {tc.case}] resuming from {ck_path} at step {step}")
+        if step <= tc.steps:
+            with progress.compiling(f"case {tc.case} training gradient", quiet=quiet) as info:
+                vg.compile(*args_of(theta, ref))
+            timing["compile_s"] = info["seconds"]
     else:
         step, theta, best, history, best_loss, best_step = 0, theta0, theta0, [], math.inf, -1
         opt_state = opt.init(theta0)
-        log(f"[case {tc.case}] compiling the training gradient and evaluating the initial gains ...")
+        unit = unit_reference(tc.batch, n, dtype)
+        with progress.compiling(f"case {tc.case} training gradient", quiet=quiet) as info:
+            vg.compile(*args_of(theta0, unit))
+        timing["compile_s"] = info["seconds"]
         t0 = time.perf_counter()
-        (_, aux), _ = vg(theta0, init_gains, init_clik, train_sc, unit_reference(tc.batch, n, dtype))
+        (_, aux), _ = vg(*args_of(theta0, unit))
         ref = jax.block_until_ready(jax.tree_util.tree_map(jnp.asarray, aux["terms"]))
-        timing["first_gradient_s"] = time.perf_counter() - t0
+        timing["reference_s"] = time.perf_counter() - t0
         nd = int(np.sum(np.asarray(ref.diverged)))
         log(
             f"[case {tc.case}] initial gains: RMS pos {float(np.mean(ref.pos)):.4g} m, ori {float(np.mean(ref.ori)):.4g} rad "
-            f"(training batch mean), {nd} diverged; compile + first gradient {timing['first_gradient_s']:.1f} s"
+            f"(training batch mean), {nd} diverged ({timing['reference_s']:.1f} s)"
         )
         if nd:
             log(f"[case {tc.case}] warning: {nd} training scenarios diverge with the initial gains; their normalisers are unreliable")
     t_loop = time.perf_counter()
-    steps_done_here = 0
-    while step <= tc.steps:
-        t0 = time.perf_counter()
-        (loss, aux), grads = vg(theta, init_gains, init_clik, train_sc, ref)
-        loss = float(loss)
-        gnorm = float(optax.tree.norm(grads))
-        rec = {
-            "step": step,
-            "loss": loss,
-            "grad_norm": gnorm,
-            **{k: float(aux[k]) for k in ("track", "pos", "ori", "effort", "chatter", "diverged")},
-        }
-        if math.isfinite(loss) and loss < best_loss:
-            best_loss, best_step, best = loss, step, theta
-        if step == tc.steps:  # the final parameters are evaluated, not updated
+    pbar = progress.bar(total=tc.steps, initial=min(step, tc.steps), desc=f"case {tc.case} tuning", unit="step", quiet=quiet)
+    try:
+        while step <= tc.steps:
+            t0 = time.perf_counter()
+            (loss, aux), grads = vg(*args_of(theta, ref))
+            loss = float(loss)
+            gnorm = float(optax.tree.norm(grads))
+            rec = {
+                "step": step,
+                "loss": loss,
+                "grad_norm": gnorm,
+                **{k: float(aux[k]) for k in ("track", "pos", "ori", "effort", "chatter", "diverged")},
+            }
+            if math.isfinite(loss) and loss < best_loss:
+                best_loss, best_step, best = loss, step, theta
+            pbar.set_postfix(loss=f"{loss:.5f}", grad=f"{gnorm:.2e}", refresh=False)
+            if step == tc.steps:  # the final parameters are evaluated, not updated
+                rec["time_s"] = time.perf_counter() - t0
+                if not history or history[-1]["step"] != step:
+                    history.append(rec)
+                pbar.refresh()
+                break
+            updates, opt_state = opt.update(grads, opt_state, theta)
+            theta = optax.apply_updates(theta, updates)
+            step += 1
             rec["time_s"] = time.perf_counter() - t0
-            if not history or history[-1]["step"] != step:
-                history.append(rec)
-            log(_progress(tc, rec, time.perf_counter() - t_start))
-            break
-        updates, opt_state = opt.update(grads, opt_state, theta)
-        theta = optax.apply_updates(theta, updates)
-        step += 1
-        steps_done_here += 1
-        rec["time_s"] = time.perf_counter() - t0
-        history.append(rec)
-        log(_progress(tc, rec, time.perf_counter() - t_start))
-        if step % tc.checkpoint_every == 0 or step == tc.steps:
-            meta = dict(history=history, best_loss=best_loss, best_step=best_step)
-            save_checkpoint(ck_path, key=key, step=step, theta=_np_dict(theta), best=_np_dict(best), opt_state=opt_state, rng=root, ref=ref, meta=meta)
-        if callback is not None:
-            callback(step, rec)
+            history.append(rec)
+            pbar.update(1)
+            if step % tc.checkpoint_every == 0 or step == tc.steps:
+                meta = {"history": history, "best_loss": best_loss, "best_step": best_step}
+                save_checkpoint(
+                    ck_path, key=key, step=step, theta=_np_dict(theta), best=_np_dict(best), opt_state=opt_state, rng=root, ref=ref, meta=meta,
+                    options=tc.training_options(),
+                )
+            if callback is not None:
+                callback(step, rec)
+    finally:
+        pbar.close()
     timing["train_loop_s"] = time.perf_counter() - t_loop
+    if history:
+        h = history[-1]
+        log(
+            f"[case {tc.case}] step {h['step']}/{tc.steps}: loss {h['loss']:.5f} (best {best_loss:.5f} at step {best_step}), "
+            f"pos {h['pos']:.3f} ori {h['ori']:.3f} effort {h['effort']:.4f} chatter {h['chatter']:.3f} of the initial"
+        )
     gains, clik = param.to_gains(best, init_gains, init_clik)
     gains = validate_gains(jax.tree_util.tree_map(jnp.asarray, gains), n)
-    result = dict(
-        case=tc.case,
-        gains=gains,
-        clik=clik,
-        init_gains=init_gains,
-        init_clik=init_clik,
-        tuned=param.tuned,
-        history=history,
-        best_step=best_step,
-        best_loss=best_loss,
-        summary=None,
-        timing=timing,
-    )
+    result = {
+        "case": tc.case,
+        "gains": gains,
+        "clik": clik,
+        "init_gains": init_gains,
+        "init_clik": init_clik,
+        "tuned": param.tuned,
+        "history": history,
+        "best_step": best_step,
+        "best_loss": best_loss,
+        "summary": None,
+        "window": None,
+        "timing": timing,
+    }
     if tc.eval_batch > 0:
         ecfg = eval_config(tc.case, tc.eval_duration, tc.eval_dt)
         window = eval_window(tc.eval_duration)
         eval_sc = sample_scenarios(k_eval, tc.eval_batch, base_sc, dist)
         log(
             f"[case {tc.case}] held-out evaluation: {tc.eval_batch} scenarios, {tc.eval_duration:g} s at dt = {tc.eval_dt:g} s, "
-            f"paper functions, window ({window[0]:g}, {window[1]:g}] s ..."
+            f"paper functions, window ({window[0]:g}, {window[1]:g}] s"
         )
-        t0 = time.perf_counter()
-        before = evaluate_terms(ecfg, eval_sc, init_gains, init_clik, window)
-        t1 = time.perf_counter()
-        after = evaluate_terms(ecfg, eval_sc, gains, clik, window)
-        t2 = time.perf_counter()
-        timing["eval_before_s"], timing["eval_after_s"] = t1 - t0, t2 - t1
-        summary = compare(before, after)
-        result.update(summary=summary, terms_before=before, terms_after=after)
-        log(format_table(summary, f"[case {tc.case}] held-out batch, before (Table 4 gains) / after (tuned, step {best_step})"))
+        with progress.compiling(f"case {tc.case} held-out evaluation", quiet=quiet) as info:
+            compile_batch_terms(ecfg, eval_sc, init_gains, init_clik, window)
+        timing["eval_compile_s"] = info["seconds"]
+        runs = {}
+        with progress.bar(total=2, desc=f"case {tc.case} held-out evaluation", unit="gain set", quiet=quiet) as eb:
+            for name, (g, c) in (("before", (init_gains, init_clik)), ("after", (gains, clik))):
+                t0 = time.perf_counter()
+                runs[name] = evaluate_terms(ecfg, eval_sc, g, c, window)
+                timing[f"eval_{name}_s"] = time.perf_counter() - t0
+                eb.update(1)
+        summary = compare(runs["before"], runs["after"])
+        result.update(summary=summary, window=window, terms_before=runs["before"], terms_after=runs["after"])
     timing["total_s"] = time.perf_counter() - t_start
     return result
-
-
-def _progress(tc, rec, elapsed):
-    return (
-        f"[case {tc.case}] step {rec['step']:>4d}/{tc.steps}  loss {rec['loss']:.5f}  |grad| {rec['grad_norm']:.3e}  "
-        f"pos {rec['pos']:.3f} ori {rec['ori']:.3f} effort {rec['effort']:.4f} chatter {rec['chatter']:.3f}  "
-        f"div {rec['diverged']:.2f}  {rec['time_s']:.1f} s/step  t {elapsed:.0f} s"
-    )
 
 
 def gains_table(result) -> dict:
