@@ -94,6 +94,12 @@ def _refused(argv, capsys, folder: Path, *needles):
     return lines[0]
 
 
+def test_table4_alpha2_is_that_of_the_gains():
+    from uvms_jax.control import paper_gains
+
+    assert np.all(np.asarray(paper_gains(10).alpha2) == TABLE4_ALPHA2)
+
+
 def test_the_compile_counter_sees_a_compilation():
     n0 = _COMPILES[0]
     jax.jit(lambda x: jnp.sin(x) * 3.0 + 1.0)(jnp.arange(7.0)).block_until_ready()

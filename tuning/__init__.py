@@ -4,11 +4,14 @@
 
 - `Parameterisation`: unconstrained pytree <-> valid `Gains` (log space, sigmoid, softplus).
 - `LossConfig`, `batch_loss`, `make_value_and_grad`: the batched, differentiable loss.
-- `TuneConfig`, `tune_case`: the resumable optax training loop with held-out evaluation.
+- `TuneConfig`, `tune_case`: the resumable optax training loop with held-out evaluation;
+  `OptionError` names a bad option, `CheckpointError` a checkpoint that cannot be resumed.
+- `USED_GAINS`: the gains that act in each case (only those can be tuned).
 - `uvms-tune` (`tuning.cli.main`): the command line.
 """
 
-from .checkpoint import load_checkpoint, save_checkpoint
+from .checkpoint import check_checkpoint, load_checkpoint, save_checkpoint
+from .errors import CheckpointError, OptionError
 from .evaluate import compare, eval_config, evaluate_terms, format_table
 from .loss import (
     LossConfig,
@@ -23,6 +26,7 @@ from .loss import (
 from .parameterisation import (
     GROUPS,
     TUNABLE,
+    USED_GAINS,
     Parameterisation,
     default_tuned,
     resolve_tuned,
@@ -33,11 +37,15 @@ from .train import TuneConfig, eval_window, make_optimizer, train_sim_config, tu
 __all__ = [
     "GROUPS",
     "TUNABLE",
+    "USED_GAINS",
+    "CheckpointError",
     "LossConfig",
+    "OptionError",
     "Parameterisation",
     "Terms",
     "TuneConfig",
     "batch_loss",
+    "check_checkpoint",
     "compare",
     "default_tuned",
     "eval_config",

@@ -143,11 +143,12 @@ def table_rows(cases: dict) -> tuple[list, list]:
         change_unit = "count" if key == "failures" else "relative"
         header += [csv_header(f"{key}_before", unit), csv_header(f"{key}_after", unit), csv_header(f"{key}_change", change_unit)]
     rows = []
-    for case, s in cases.items():
-        w = s.get("window") or (math.nan, math.nan)
-        row = [case, s["n_scenarios"], s["n_compared"], w[0], w[1]]
+    for case, s in cases.items():  # an entry lacking a value (an older file's) gets an empty cell
+        w = s.get("window") or ("", "")
+        row = [case, s.get("n_scenarios", ""), s.get("n_compared", ""), w[0], w[1]]
         for key, _, _ in METRICS:
-            row += [s[key]["before"], s[key]["after"], s[key]["change"]]
+            r = s.get(key) or {}
+            row += [r.get("before", ""), r.get("after", ""), r.get("change", "")]
         rows.append(row)
     return header, rows
 

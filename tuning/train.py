@@ -4,7 +4,8 @@
 (`sweeps.sample_scenarios`, two independent keys from one seed), minimises the mean
 `tuning.loss.batch_loss` over the training batch with optax (Adam after clipping the
 gradient by its global norm; a step with a non-finite gradient is skipped), checkpoints
-every few steps (resuming automatically from a checkpoint of the same configuration), and
+every few steps (resuming automatically from a checkpoint of the same training options;
+one of other options is refused, `tuning.errors.CheckpointError`), and
 evaluates the initial and the tuned gains on the held-out batch with the paper's non-smooth
 functions, 50 s and 5 ms step.
 
@@ -90,6 +91,10 @@ class TuneConfig:
     - `w_orientation`, `w_effort`, `w_chatter`: loss weights (`tuning.loss.LossConfig`).
     - `checkpoint_every`: steps between checkpoints (5).
     - `distributions`: TOML file of scenario distributions (None: ``sweeps/default.toml``).
+
+    Every field is checked on construction (nothing is compiled): a bad value raises
+    `tuning.errors.OptionError` naming the field and its allowed range or values; `tune`
+    may name only gains the case uses (`tuning.parameterisation.USED_GAINS`).
     """
 
     case: int = 4
