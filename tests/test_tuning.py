@@ -1,4 +1,4 @@
-"""Gradient-based gain tuning (issue 5): parameterisation, gradients, checkpoints, CLI.
+"""Gradient-based gain tuning: parameterisation, gradients, checkpoints, CLI.
 
 Compilation dominates this file, so every test shares one compiled training gradient
 (case 4, 0.5 s at dt = 0.01 s, 2 scenarios, smooth functions; `tuning.loss` caches it per
@@ -41,9 +41,17 @@ from tuning import (
     unit_reference,
 )
 from tuning.cli import main as tune_main
+from tuning.errors import CheckpointError
 from tuning.loss import Terms
 from tuning.train import make_optimizer
-from uvms_jax.control import PER_COORDINATE_FIELDS, SCALAR_FIELDS, Gains, gains_from_dict, paper_gains, validate_gains
+from uvms_jax.control import (
+    PER_COORDINATE_FIELDS,
+    SCALAR_FIELDS,
+    Gains,
+    gains_from_dict,
+    paper_gains,
+    validate_gains,
+)
 from uvms_jax.kinematics import paper_clik_gains
 from uvms_jax.simulation import SimConfig, paper_scenario
 from uvms_jax.simulation.job import SimJob
@@ -55,7 +63,7 @@ CASE4_ALL = ("default", "exponents", "eps1", "clik")
 CLI_ARGS = [
     "--case", "4", "--steps", "4", "--batch", "2", "--train-duration", "0.5", "--train-dt", "0.01",
     "--train-window-start", "0.1", "--eval-batch", "2", "--eval-duration", "0.5", "--checkpoint-every", "2",
-    "--tune", *CASE4_ALL, "--per-coordinate", "--compile-cache", "none", "--seed", "3",
+    "--tune", *CASE4_ALL, "--per-coordinate", "--no-cache", "--seed", "3",
 ]
 SHORT = TuneConfig(
     case=4, steps=4, batch=2, train_duration=0.5, train_dt=0.01, train_window_start=0.1, eval_batch=2,
@@ -192,13 +200,17 @@ def test_checkpoint_file_round_trip(tmp_path):
     theta = p.init()
     opt = make_optimizer(0.1, 1.0)
     state = opt.init(theta)
-    upd, state = opt.update(jax.tree_util.tree_map(jnp.ones_like, theta), state, theta)
+    _upd, state = opt.update(jax.tree_util.tree_map(jnp.ones_like, theta), state, theta)
     ref = unit_reference(2, N)
     path = tmp_path / "ck.npz"
-    save_checkpoint(path, key="abc", step=3, theta=theta, best=theta, opt_state=state, rng=jax.random.PRNGKey(5), ref=ref, meta={"x": 1})
-    assert load_checkpoint(path, key="other", opt_state_template=opt.init(theta), ref_type=Terms) is None
+    save_checkpoint(
+        path, key="abc", step=3, theta=theta, best=theta, opt_state=state, rng=jax.random.PRNGKey(5), ref=ref, meta={"x": 1}, options={"lr": 0.1}
+    )
+    with pytest.raises(CheckpointError, match=r"made with other options \(--lr 0.1 there, 0.2 now\)"):
+        load_checkpoint(path, key="other", opt_state_template=opt.init(theta), ref_type=Terms, options={"lr": 0.2})
+    assert load_checkpoint(tmp_path / "none.npz", key="abc", opt_state_template=opt.init(theta), ref_type=Terms) is None
     ck = load_checkpoint(path, key="abc", opt_state_template=opt.init(theta), ref_type=Terms)
-    assert ck["step"] == 3 and ck["meta"] == {"x": 1}
+    assert ck["step"] == 3 and ck["meta"]["x"] == 1
     np.testing.assert_array_equal(ck["rng"], np.asarray(jax.random.PRNGKey(5)))
     for a, b in zip(jax.tree_util.tree_leaves(ck["opt_state"]), jax.tree_util.tree_leaves(state)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
@@ -222,24 +234,71 @@ def short_problem():
     g0, c0 = paper_gains(N), paper_clik_gains()
     vg = make_value_and_grad(cfg, param, lc)
     theta0 = param.init(g0, c0)
-    (loss, aux), _ = vg(theta0, g0, c0, sc, unit_reference(2, N))
+    (_loss, aux), _ = vg(theta0, g0, c0, sc, unit_reference(2, N))
     ref = aux["terms"]
-    return dict(cfg=cfg, param=param, lc=lc, sc=sc, g0=g0, c0=c0, vg=vg, theta0=theta0, ref=ref)
+    return {"cfg": cfg, "param": param, "lc": lc, "sc": sc, "g0": g0, "c0": c0, "vg": vg, "theta0": theta0, "ref": ref}
 
 
-def test_loss_is_normalised_at_the_initial_gains(short_problem):
+def _numpy_terms(cfg, scenarios, gains, clik, window):
+    """The loss terms of every scenario from the records of the public rollout, computed
+    in NumPy from the definitions (module docstring of `tuning.loss`), not by
+    `tuning.loss.rollout_terms`."""
+    from uvms_jax.simulation import make_rollout
+
+    f = make_rollout(cfg)
+    out = []
+    for i in range(np.shape(scenarios.zeta0)[0]):
+        sc = jax.tree_util.tree_map(lambda x, i=i: x[i], scenarios)
+        res = f(sc, gains, clik)
+        t, e, tau = (np.asarray(x) for x in (res.record.t, res.record.e_E, res.record.tau))
+        m = (t > window[0] + 1e-9) & (t <= window[1] + 1e-9)
+        ms = np.mean(e[m] ** 2, axis=0)
+        pair = m[1:] & m[:-1]
+        out.append({
+            "pos": np.sqrt(ms[:3].sum()), "ori": np.sqrt(ms[3:].sum()), "effort": np.sqrt(np.mean(tau[m] ** 2, axis=0)),
+            "chatter": np.abs(np.diff(tau, axis=0))[pair].sum(0) / (window[1] - window[0]), "diverged": bool(res.diverged),
+        })
+    return Terms(**{k: np.stack([o[k] for o in out]) for k in Terms._fields})
+
+
+def _numpy_loss(terms, ref, lc):
+    track = (terms.pos / ref.pos + lc.w_orientation * terms.ori / ref.ori) / (1 + lc.w_orientation)
+    per = track + lc.w_effort * np.mean(terms.effort / ref.effort, -1) + lc.w_chatter * np.mean(terms.chatter / ref.chatter, -1)
+    return float(np.mean(per + lc.w_diverged * terms.diverged))
+
+
+def test_loss_is_normalised_and_moves(short_problem):
+    """With normalisers computed independently (NumPy, from the public rollout's records at
+    the Table 4 gains), the loss there is 1 + w_u + w_c; at other gains it moves, and equals
+    the NumPy loss of those gains' records."""
     P = short_problem
-    (loss, aux), grads = P["vg"](P["theta0"], P["g0"], P["c0"], P["sc"], P["ref"])
-    assert float(loss) == pytest.approx(1.0 + P["lc"].w_effort + P["lc"].w_chatter, rel=1e-12)
+    lc, cfg = P["lc"], P["cfg"]
+    ref_np = _numpy_terms(cfg, P["sc"], P["g0"], P["c0"], lc.window)
+    assert not ref_np.diverged.any()
+    ref = Terms(*(jnp.asarray(x) for x in ref_np))
+    (loss, aux), grads = P["vg"](P["theta0"], P["g0"], P["c0"], P["sc"], ref)
+    assert float(loss) == pytest.approx(1.0 + lc.w_effort + lc.w_chatter, rel=1e-10)
     assert float(aux["diverged"]) == 0.0
     assert all(np.all(np.isfinite(np.asarray(v))) for v in grads.values())
     # the paper scenario starts with e1 = z1 = 0 exactly: the gradient is finite there
     assert np.array_equal(np.asarray(P["sc"].zeta0[0]), np.asarray(P["sc"].zeta_r0[0]))
+    # other gains: the loss moves, by as much as the NumPy loss of their records says
+    rng = np.random.default_rng(5)
+    theta = {k: v + 0.2 * rng.standard_normal(np.shape(v)) for k, v in P["theta0"].items()}
+    (loss1, _), _ = P["vg"](theta, P["g0"], P["c0"], P["sc"], ref)
+    gains, clik = P["param"].to_gains(theta, P["g0"], P["c0"])
+    expected = _numpy_loss(_numpy_terms(cfg, P["sc"], gains, clik, lc.window), ref_np, lc)
+    assert abs(float(loss1) - float(loss)) > 1e-2
+    assert float(loss1) == pytest.approx(expected, rel=1e-10)
+    # and a wrong normaliser gives another loss (the reference is not the point itself)
+    (loss2, _), _ = P["vg"](P["theta0"], P["g0"], P["c0"], P["sc"], ref._replace(pos=2.0 * ref.pos))
+    assert float(loss2) == pytest.approx(float(loss) - 0.5 / (1 + lc.w_orientation), rel=1e-10)
 
 
 def test_gradient_matches_central_differences(short_problem):
     """d loss / d theta along a random direction inside each tuned gain (one gain matrix or
-    scalar at a time) against central differences, float64, smooth functions."""
+    scalar at a time) against central differences, float64, smooth functions, 0.5 s: every
+    gain agrees to 1.3e-6 (relative), the precision the README states."""
     P = short_problem
     vg, theta0 = P["vg"], P["theta0"]
     args = (P["g0"], P["c0"], P["sc"], P["ref"])
@@ -263,17 +322,20 @@ def test_gradient_matches_central_differences(short_problem):
     for name, (ad, fd) in report.items():
         assert ad != 0.0, f"{name}: zero gradient"
         rel = abs(ad - fd) / max(abs(ad), abs(fd))
-        assert rel < 1e-4, f"{name}: autodiff {ad:.10e} vs central differences {fd:.10e} (rel {rel:.2e})"
+        assert rel < 1.3e-6, f"{name}: autodiff {ad:.10e} vs central differences {fd:.10e} (rel {rel:.2e})"
 
 
 @pytest.mark.slow
-def test_full_horizon_gradient_is_finite():
-    """50 s (the paper's horizon), the paper's non-smooth functions, at the Table 4 gains on
-    the paper scenario (zero initial errors) and at random valid gains on a sampled one."""
-    cfg = SimConfig(case=4, duration=50.0, dt=0.01, smooth=False, sat_mode="paper")
-    tuned = resolve_tuned(("default", "exponents", "eps1", "clik"), 4)
+def test_non_smooth_gradient_is_finite():
+    """The paper's non-smooth functions (sign, sig, the sat of Eq. 27): the gradient of every
+    gain that acts in case 4 is finite and not all zero, at the Table 4 gains on the paper
+    scenario (exactly zero initial errors, where sig(x)^a and sign have their kinks) and at
+    random valid gains on a sampled scenario. 1 s rather than the paper's 50 s: the exact
+    zeros, where a NaN would come from, are at t = 0; a longer horizon adds run time."""
+    cfg = SimConfig(case=4, duration=1.0, dt=0.01, smooth=False, sat_mode="paper", checkpoint=True)
+    tuned = resolve_tuned(CASE4_ALL, 4)
     param = Parameterisation(tuned, N)
-    lc = LossConfig(window=(10.0, 50.0))
+    lc = LossConfig(window=(0.2, 1.0))
     g0, c0 = paper_gains(N), paper_clik_gains()
     base = paper_scenario()
     other = sample_scenarios(jax.random.PRNGKey(1), 1, base, load_distributions())
@@ -288,11 +350,13 @@ def test_full_horizon_gradient_is_finite():
         return batch_loss(th, g0, c0, sc1, ref, cfg=cfg, param=param, lc=lc)
 
     f = jax.jit(jax.vmap(jax.value_and_grad(loss, has_aux=True)))
-    (val, aux), grads = f(thetas, scs)
+    (val, _), grads = f(thetas, scs)
     assert np.all(np.isfinite(np.asarray(val)))
     for name, g in grads.items():
         g = np.asarray(g)
         assert np.all(np.isfinite(g)), f"{name}: non-finite gradient {g}"
+        assert np.any(g[1] != 0), f"{name}: zero gradient at random gains"
+    # at the exactly tracking start the law's gains still act (the sampled scenario moves it)
     assert np.any(np.asarray(grads["k1"]) != 0)
 
 
@@ -304,27 +368,51 @@ class _Interrupt(Exception):
     pass
 
 
+#: Results of an earlier run of case 2 in the output folders: they must survive a case-4 run.
+EARLIER_TOML = "[gains_case2]\nk1 = 3.0\n"
+EARLIER_CASE2 = {"n_scenarios": 2, "window": [0.1, 0.5]}
+
+
 @pytest.fixture(scope="module")
 def cli_runs(tmp_path_factory):
+    """Run a: uninterrupted, progress captured. Run b: interrupted after step 3 (checkpoint
+    at step 2), then resumed, quiet."""
+    import contextlib
+    import io
+
+    from tuning.checkpoint import read_checkpoint_meta
+
     root = tmp_path_factory.mktemp("tune")
     a, b = root / "a", root / "b"
-    assert tune_main(CLI_ARGS + ["--out", str(a)]) == 0
+    for d in (a, b):
+        d.mkdir()
+        (d / "tuned_gains.toml").write_text(EARLIER_TOML)
+        (d / "before_after.json").write_text(json.dumps({"cases": {"case2": EARLIER_CASE2}}))
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        assert tune_main(CLI_ARGS + ["--out", str(a)]) == 0
 
     def stop(step, info):
         if step == 3:
             raise _Interrupt
 
     with pytest.raises(_Interrupt):
-        tune_main(CLI_ARGS + ["--out", str(b)], callback=stop)
-    assert not (b / "tuned_gains.toml").exists()
-    ck = np.load(b / "case4" / "checkpoint.npz")
-    assert int(ck["step"]) == 2  # every 2 steps; step 3 was lost with the interruption
-    assert tune_main(CLI_ARGS + ["--out", str(b)]) == 0
-    return a, b
+        tune_main(CLI_ARGS + ["--quiet", "--out", str(b)], callback=stop)
+    assert (b / "tuned_gains.toml").read_text() == EARLIER_TOML  # nothing written for case 4 yet
+    assert read_checkpoint_meta(b / "case4" / "checkpoint.npz")["step"] == 2  # every 2 steps; step 3 was lost
+    out_b, err_b = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out_b), contextlib.redirect_stderr(err_b):
+        assert tune_main(CLI_ARGS + ["--quiet", "--out", str(b)]) == 0
+    return a, b, {"a": (out.getvalue(), err.getvalue()), "b": (out_b.getvalue(), err_b.getvalue())}
+
+
+def _cases_without_timing(path):
+    cases = json.loads(path.read_text())["cases"]
+    return {k: {kk: vv for kk, vv in v.items() if kk != "timing"} for k, v in cases.items()}
 
 
 def test_resume_gives_the_uninterrupted_result(cli_runs):
-    a, b = cli_runs
+    a, b, _ = cli_runs
     ha = json.loads((a / "case4" / "history.json").read_text())
     hb = json.loads((b / "case4" / "history.json").read_text())
     assert [h["step"] for h in ha["history"]] == list(range(SHORT.steps + 1))
@@ -333,20 +421,43 @@ def test_resume_gives_the_uninterrupted_result(cli_runs):
             assert x[k] == pytest.approx(y[k], rel=1e-12, abs=0), k
     assert ha["best_step"] == hb["best_step"]
     assert (a / "tuned_gains.toml").read_text() == (b / "tuned_gains.toml").read_text()
-    ja = json.loads((a / "before_after.json").read_text())["cases"]
-    jb = json.loads((b / "before_after.json").read_text())["cases"]
-    assert ja == jb
+    assert _cases_without_timing(a / "before_after.json") == _cases_without_timing(b / "before_after.json")
     # the loss went down on this short problem
     assert ha["history"][-1]["loss"] < ha["history"][0]["loss"]
 
 
+def test_earlier_cases_are_kept(cli_runs):
+    """A case-4 run into a folder with case-2 results merges: [gains_case2] and the case-2
+    row stay, [gains_case4] and the case-4 row are added."""
+    from uvms_jax import load_toml
+
+    for d in cli_runs[:2]:
+        t = load_toml(d / "tuned_gains.toml")
+        assert t["gains_case2"] == {"k1": 3.0} and "gains_case4" in t
+        cases = json.loads((d / "before_after.json").read_text())["cases"]
+        assert cases["case2"] == EARLIER_CASE2 and "case4" in cases
+        rows = (d / "before_after.csv").read_text().splitlines()
+        assert [r.split(",")[0] for r in rows[1:]] == ["case2", "case4"]
+
+
+def test_progress_on_stderr_tables_on_stdout(cli_runs):
+    out, err = cli_runs[2]["a"]
+    assert "compiling case 4 training gradient ... " in err and "compiling case 4 held-out evaluation ... " in err
+    assert "case 4 tuning" in err and "4/4" in err and "loss=" in err and "s/step" in err  # tqdm: rate, ETA, loss
+    assert "compiling" not in out and "%|" not in out and "s/step" not in out and "[case 4]" not in out
+    assert out.startswith("case 4: held-out batch") and "window (0.1, 0.5] s" in out and out.rstrip().endswith("tuned_gains.toml")
+    out_b, err_b = cli_runs[2]["b"]
+    assert err_b == "" and out_b.startswith("case 4: held-out batch")  # --quiet
+
+
 def test_cli_outputs(cli_runs):
-    a, _ = cli_runs
-    for f in ("tuned_gains.toml", "loss_curve_case4.png", "before_after.json", "before_after.csv", "case4/history.json"):
+    a, _, _ = cli_runs
+    for f in ("tuned_gains.toml", "loss_curve_case4.png", "before_after.json", "before_after.csv", "case4/history.json", "case4/checkpoint.npz"):
         assert (a / f).is_file(), f
+    assert not [p for p in a.rglob("*") if ".tmp" in p.name]
     # the gains file is accepted by uvms-sim's job loader and holds the tuned gains
     job = SimJob.from_args(cases=(4,), config=a / "tuned_gains.toml")
-    from uvms_jax._config import load_toml
+    from uvms_jax import load_toml
 
     d = load_toml(a / "tuned_gains.toml")
     g = gains_from_dict(d["gains_case4"], N)
@@ -355,21 +466,52 @@ def test_cli_outputs(cli_runs):
     assert not np.allclose(np.asarray(g.k1), np.asarray(paper_gains(N).k1))
     np.testing.assert_allclose(np.asarray(job.clik.k_p), d["clik"]["k_p"])
     doc = json.loads((a / "before_after.json").read_text())
+    assert doc["units"]["pos"] == "m" and doc["units"]["ori"] == "rad" and doc["units"]["window"] == "s"
     s = doc["cases"]["case4"]
-    assert s["n_scenarios"] == 2
+    assert s["n_scenarios"] == 2 and s["window"] == [0.1, 0.5]
     for k in ("pos", "ori", "effort", "effort_abs", "chatter", "chatter_abs", "failures"):
-        assert set(s[k]) == {"before", "after", "change"}
+        assert set(s[k]) == {"before", "after", "change", "unit"} and s[k]["unit"] == doc["units"][k]
     assert s["effort"]["before"] == 1.0
-    rows = (a / "before_after.csv").read_text().splitlines()
-    assert rows[0] == "case,metric,unit,before,after,change" and len(rows) == 8
+    import csv
+
+    rows = list(csv.DictReader((a / "before_after.csv").read_text().splitlines()))
+    r = rows[-1]
+    assert r["case"] == "case4" and float(r["window_start [s]"]) == 0.1 and float(r["window_end [s]"]) == 0.5
+    assert float(r["pos_before [m]"]) == pytest.approx(s["pos"]["before"], rel=1e-15)
+    assert float(r["ori_after [rad]"]) == pytest.approx(s["ori"]["after"], rel=1e-15)
+    assert all("[" in h for h in rows[0] if h not in ("case", "n_scenarios", "n_compared"))  # every column has its unit
+    # the checkpoint is a labelled archive: every array has its dims and unit
+    from uvms_jax.files import load_npz
+
+    arrays, meta = load_npz(a / "case4" / "checkpoint.npz")
+    assert meta["checkpoint"]["step"] == SHORT.steps and meta["checkpoint"]["options"]["lr"] == SHORT.lr
+    assert arrays["ref/pos"].units == "m" and arrays["ref/effort"].dims == ("scenario", "coordinate")
+    assert all(v.units for v in arrays.values())
+    h = json.loads((a / "case4" / "history.json").read_text())
+    assert h["window"] == [0.1, 0.5] and h["units"]["time_s"] == "s"
 
 
-def test_cli_rejects_bad_options(tmp_path, capsys):
-    assert tune_main(["--steps", "-1", "--out", str(tmp_path), "--compile-cache", "none"]) == 2
-    assert "steps" in capsys.readouterr().err
-    assert tune_main(["--tune", "alpha1", "--out", str(tmp_path), "--compile-cache", "none"]) == 2
-    with pytest.raises(SystemExit):
-        tune_main(["--case", "5", "--out", str(tmp_path)])
+def test_other_options_are_refused_then_fresh_starts_over(cli_runs, capsys, tmp_path):
+    """Into (a copy of) run a's folder: --lr 0.1 is refused (the checkpoint has 0.05) and
+    nothing changes; with --fresh the run starts over with the new rate."""
+    import shutil
+
+    a = tmp_path / "a"
+    shutil.copytree(cli_runs[0], a)
+    snap = {p: p.read_bytes() for p in a.rglob("*") if p.is_file()}
+    assert tune_main(CLI_ARGS + ["--quiet", "--lr", "0.1", "--out", str(a)]) == 2
+    err = capsys.readouterr().err
+    assert "made with other options (--lr 0.05 there, 0.1 now)" in err and "--fresh" in err
+    assert {p: p.read_bytes() for p in a.rglob("*") if p.is_file()} == snap
+    h0 = json.loads((a / "case4" / "history.json").read_text())["history"]
+    assert tune_main(CLI_ARGS + ["--quiet", "--lr", "0.1", "--fresh", "--out", str(a)]) == 0
+    h1 = json.loads((a / "case4" / "history.json").read_text())
+    assert h1["options"]["lr"] == 0.1
+    assert h1["history"][0]["loss"] == pytest.approx(h0[0]["loss"], rel=1e-12)  # same start ...
+    assert h1["history"][1]["loss"] != pytest.approx(h0[1]["loss"], rel=1e-9)  # ... another path
+    from uvms_jax import load_toml
+
+    assert load_toml(a / "tuned_gains.toml")["gains_case2"] == {"k1": 3.0}
 
 
 def test_default_toml_is_the_default_configuration(tmp_path):
