@@ -334,12 +334,12 @@ def tune_case(tc: TuneConfig, out_dir, *, log: Callable | None = None, callback:
             }
             if math.isfinite(loss) and loss < best_loss:
                 best_loss, best_step, best = loss, step, theta
-            pbar.set_postfix(loss=f"{loss:.5f}", grad=f"{gnorm:.2e}", refresh=False)
-            if step == tc.steps:  # the final parameters are evaluated, not updated
+            final = step == tc.steps
+            pbar.set_postfix(loss=f"{loss:.5f}", grad=f"{gnorm:.2e}", refresh=final)
+            if final:  # the final parameters are evaluated, not updated
                 rec["time_s"] = time.perf_counter() - t0
                 if not history or history[-1]["step"] != step:
                     history.append(rec)
-                pbar.refresh()
                 break
             updates, opt_state = opt.update(grads, opt_state, theta)
             theta = optax.apply_updates(theta, updates)
