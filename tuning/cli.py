@@ -85,7 +85,7 @@ def build_parser():
     ap.add_argument("--train-window-start", type=float, default=_D.train_window_start, help="loss window (t0, train-duration], s")
     ap.add_argument("--train-mode", choices=("smooth", "paper", "paper-sat"), default=_D.train_mode,
                     help="training functions: smooth surrogates, the paper's (continuous sat) or all as printed")
-    ap.add_argument("--eval-duration", type=float, default=_D.eval_duration, help="evaluation horizon, s (the paper's 50)")
+    ap.add_argument("--eval-duration", type=float, default=_D.eval_duration, help="evaluation horizon, s (the paper's)")
     ap.add_argument("--eval-dt", type=float, default=_D.eval_dt, help="evaluation RK4 step, s")
     ap.add_argument("--seed", type=int, default=_D.seed, help="seed of the training and held-out batches (0 .. 2^32 - 1)")
     ap.add_argument(
@@ -100,7 +100,7 @@ def build_parser():
     ap.add_argument("--w-effort", type=float, default=_D.w_effort, help="w_u, weight of the normalised RMS control effort")
     ap.add_argument("--w-chatter", type=float, default=_D.w_chatter, help="w_c, weight of the normalised chattering")
     ap.add_argument("--checkpoint-every", type=int, default=_D.checkpoint_every, help="steps between checkpoints")
-    ap.add_argument("--distributions", type=Path, default=None, help="TOML [distributions] table (default: sweeps/default.toml)")
+    ap.add_argument("--distributions", type=Path, default=None, help="TOML file whose [distributions] table overrides those of sweeps/default.toml")
     ap.add_argument("--out", type=Path, default=Path("tune_out"), help="output folder")
     ap.add_argument("--fresh", "--force", dest="fresh", action="store_true",
                     help="discard the checkpoints of the cases run (also those made with other options) and start over")
