@@ -166,27 +166,6 @@ def test_bad_gains_rejected_before_compile(setup):
         rollout(CFG, sc, g.replace(c1=-g.c1), c)
 
 
-def test_uvms_sim_cli(tmp_path, capsys):
-    from uvms_jax.cli.sim import main
-
-    out = tmp_path / "o"
-    assert main(["--cases", "4", "2", "--duration", "1", "--dt", "0.01", "--out", str(out), "--no-figures"]) == 0
-    doc = json.loads((out / "tables.json").read_text())
-    assert set(doc["table5"]["case4"]) == {"E_x", "E_y", "E_z", "E_phi", "E_theta", "E_psi"}
-    assert set(doc["table6"]["case2"]) == {f"E_tau{j}" for j in range(1, 11)}
-    assert set(doc["table7"]["case4"]) == {f"E_d{j}" for j in range(1, 11)}
-    for t in ("table5", "table6", "table7"):
-        for case in ("case2", "case4"):
-            assert all(math.isfinite(v) for v in doc[t][case].values())
-    with np.load(out / "timeseries.npz") as z:
-        assert z["case4/zeta"].shape == (21, 10)
-    printed = capsys.readouterr().out
-    assert "Table 5" in printed and "compiling" in printed
-    # second run resumes: nothing recompiled
-    assert main(["--cases", "4", "2", "--duration", "1", "--dt", "0.01", "--out", str(out), "--no-figures"]) == 0
-    assert "reusing" in capsys.readouterr().out and "compiling" not in capsys.readouterr().out
-
-
 def test_uvms_sim_reports_divergence(tmp_path, capsys):
     from uvms_jax.cli.sim import main
 

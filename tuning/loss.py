@@ -32,7 +32,8 @@ import jax.numpy as jnp
 from uvms_jax.simulation import SimConfig
 from uvms_jax.simulation.metrics import chattering_index
 from uvms_jax.dynamics import resolve_method
-from uvms_jax.simulation import compiled_rollout, paper_loop
+from uvms_jax import safe_sqrt
+from uvms_jax.simulation import compiled_rollout, paper_loop, window_mask
 
 from .errors import OptionError
 from .parameterisation import Parameterisation
@@ -94,17 +95,6 @@ class Terms(NamedTuple):
     diverged: Any
 
 
-def _safe_sqrt(x):
-    # Double where: sqrt'(0) is infinite; evaluate sqrt at 1 where x == 0 and return 0 there,
-    # so the value is exact and the gradient is 0 (not NaN) at x == 0.
-    pos = x > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
-
-
-def _window_mask(t, window):
-    return ((t > window[0] + 1e-9) & (t <= window[1] + 1e-9)).astype(t.dtype)
-
-
 def rollout_terms(cfg: SimConfig, scenario, gains, clik, window) -> Terms:
     """Simulate one scenario and return its `Terms` (differentiable in every argument).
 
@@ -117,13 +107,13 @@ def rollout_terms(cfg: SimConfig, scenario, gains, clik, window) -> Terms:
     """
     res = compiled_rollout(cfg, paper_loop(cfg), resolve_method(cfg.dynamics_method))(scenario, gains, clik)
     r = res.record
-    m = _window_mask(r.t, window)
+    m = window_mask(r.t, window).astype(r.t.dtype)
     n1 = jnp.maximum(jnp.sum(m), 1.0)
     ms = lambda x: jnp.sum(m[:, None] * x**2, 0) / n1  # mean square per component
     e2 = ms(r.e_E)
-    pos = _safe_sqrt(jnp.sum(e2[:3]))
-    ori = _safe_sqrt(jnp.sum(e2[3:]))
-    effort = _safe_sqrt(ms(r.tau))
+    pos = safe_sqrt(jnp.sum(e2[:3]))
+    ori = safe_sqrt(jnp.sum(e2[3:]))
+    effort = safe_sqrt(ms(r.tau))
     chatter = chattering_index(r.t, r.tau, window)
     return Terms(pos=pos, ori=ori, effort=effort, chatter=chatter, diverged=res.diverged)
 

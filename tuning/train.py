@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from sweeps import sweep_window
+from uvms_jax.simulation import metrics_window
 from uvms_jax import progress
 from uvms_jax.control import CASES, gains_to_dict, paper_gains, validate_gains
 from uvms_jax.kinematics import paper_clik_gains
@@ -208,9 +208,9 @@ def train_sim_config(tc: TuneConfig) -> SimConfig:
 
 
 def eval_window(duration: float) -> tuple:
-    """The held-out metrics window: the rule of `sweeps.sweep_window` ((10, duration] as in
-    Eq. 54 for rollouts longer than 10 s, else (duration / 5, duration])."""
-    return sweep_window(float(duration))
+    """The held-out metrics window: the one rule of `uvms_jax.simulation.metrics_window`
+    (Eq. 54's (10, 50] clipped to the rollout, else (duration / 5, duration])."""
+    return metrics_window(float(duration))
 
 
 def make_optimizer(lr: float, clip_norm: float):

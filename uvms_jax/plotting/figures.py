@@ -293,9 +293,13 @@ def _band_handle(band: float) -> Line2D:
 
 
 def _window_mask(t: np.ndarray, window: tuple[float, float]) -> np.ndarray:
-    mask = (t >= window[0]) & (t <= window[1])
-    if not mask.any():  # a run shorter than the window: use its last 80 %
-        mask = t >= t[0] + 0.2 * (t[-1] - t[0])
+    """Eq. (54)'s window (`uvms_jax.simulation.metrics.window_mask`); a run shorter than
+    the window shows its last 80 % (the short-run rule of `metrics_window`)."""
+    from ..simulation.metrics import window_mask
+
+    mask = np.asarray(window_mask(t, window))
+    if not mask.any():
+        mask = t > t[0] + 0.2 * (t[-1] - t[0])
     return mask
 
 

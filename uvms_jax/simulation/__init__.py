@@ -44,4 +44,5 @@ from .metrics import (
     record_field,
     rms_window,
     settling_time,
+    window_mask,
 )

@@ -33,6 +33,7 @@ __all__ = [
     "compute_metrics",
     "metrics_window",
     "record_field",
+    "window_mask",
     "rms_window",
     "settling_time",
 ]
@@ -155,7 +156,8 @@ def record_field(record, name: str):
     raise KeyError(f"record has no field {name!r}")
 
 
-def _mask(t, window):
+def window_mask(t, window):
+    """The samples of Eq. (54)'s window: t in (t0, t1] (bool, the shape of `t`)."""
     return (t > window[0] + _EPS) & (t <= window[1] + _EPS)
 
 
@@ -165,7 +167,7 @@ def rms_window(t, x, window=TABLE_WINDOW):
     Gradient-safe at x = 0 (`safe_sqrt`). The window is not checked here
     (`compute_metrics` does).
     """
-    m = _mask(t, window).astype(x.dtype)
+    m = window_mask(t, window).astype(x.dtype)
     n1 = jnp.maximum(jnp.sum(m, -1), 1.0)
     return safe_sqrt(jnp.sum(m[..., None] * x**2, -2) / n1[..., None])
 
@@ -186,7 +188,7 @@ def settling_time(t, e, band=0.01):
 
 def chattering_index(t, x, window=TABLE_WINDOW):
     """Total variation per second of x over the window; x: (..., T, k)."""
-    m = _mask(t, window)
+    m = window_mask(t, window)
     pair = (m[..., 1:] & m[..., :-1]).astype(x.dtype)
     tv = jnp.sum(pair[..., None] * jnp.abs(jnp.diff(x, axis=-2)), -2)
     return tv / (window[1] - window[0])
