@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from uvms_jax import load_toml
+from uvms_jax import load_toml, tree_replace
 from uvms_jax.simulation import Scenario
 
 __all__ = [
@@ -312,32 +312,30 @@ def apply_factors(base_scenario: Scenario, factors: ScenarioFactors, dist: Sweep
         pp = sc.plant_params
         dtype = jnp.asarray(sc.zeta0).dtype
         cur = f.current_speed * jnp.stack([jnp.cos(f.current_heading), jnp.sin(f.current_heading), jnp.zeros((), dtype)])
-        veh = pp.vehicle.replace(
-            added_mass=pp.vehicle.added_mass * f.added_mass_scale[:6],
-            linear_damping=pp.vehicle.linear_damping * f.drag_scale[:6],
-            quadratic_damping=pp.vehicle.quadratic_damping * f.drag_scale[6:12],
-        )
-        fl = pp.fluid_params.replace(
-            current=cur.astype(jnp.asarray(pp.fluid_params.current).dtype),
-            added_mass_coefficient=pp.fluid_params.added_mass_coefficient * f.added_mass_scale[6],
-            drag_coefficient=pp.fluid_params.drag_coefficient * f.drag_scale[12],
-        )
-        unc = pp.uncertainty.replace(
-            mass=f.uncertainty[0], coriolis=f.uncertainty[1], damping=f.uncertainty[2], restoring=f.uncertainty[3]
-        )
+        v, fp = pp.vehicle, pp.fluid_params
         d = sc.disturbance
-        dis = d.replace(amplitude=d.amplitude * f.amplitude_scale, omega=d.omega * f.omega_scale, phase=d.phase + f.phase_offset)
         zeta0 = sc.zeta0 + f.zeta0_offset
         ones = jnp.ones_like(sc.zeta0)
-        return sc.replace(
-            plant_params=pp.replace(vehicle=veh, fluid_params=fl, uncertainty=unc),
-            disturbance=dis,
-            zeta0=zeta0,
-            zeta_r0=zeta0 if dist.zeta_r0 == "initial" else sc.zeta_r0,
-            noise_zeta=dist.noise_zeta * ones,
-            noise_zeta_dot=dist.noise_zeta_dot * ones,
-            noise_seed=f.noise_seed,
-        )
+        return tree_replace(sc, {
+            "plant_params.vehicle.added_mass": v.added_mass * f.added_mass_scale[:6],
+            "plant_params.vehicle.linear_damping": v.linear_damping * f.drag_scale[:6],
+            "plant_params.vehicle.quadratic_damping": v.quadratic_damping * f.drag_scale[6:12],
+            "plant_params.fluid_params.current": cur.astype(jnp.asarray(fp.current).dtype),
+            "plant_params.fluid_params.added_mass_coefficient": fp.added_mass_coefficient * f.added_mass_scale[6],
+            "plant_params.fluid_params.drag_coefficient": fp.drag_coefficient * f.drag_scale[12],
+            "plant_params.uncertainty.mass": f.uncertainty[0],
+            "plant_params.uncertainty.coriolis": f.uncertainty[1],
+            "plant_params.uncertainty.damping": f.uncertainty[2],
+            "plant_params.uncertainty.restoring": f.uncertainty[3],
+            "disturbance.amplitude": d.amplitude * f.amplitude_scale,
+            "disturbance.omega": d.omega * f.omega_scale,
+            "disturbance.phase": d.phase + f.phase_offset,
+            "zeta0": zeta0,
+            "zeta_r0": zeta0 if dist.zeta_r0 == "initial" else sc.zeta_r0,
+            "noise_zeta": dist.noise_zeta * ones,
+            "noise_zeta_dot": dist.noise_zeta_dot * ones,
+            "noise_seed": f.noise_seed,
+        })
 
     return jax.vmap(one)(factors)
 

@@ -47,7 +47,7 @@ def np_sat(z, eps, mode):
 def reference(case, g, st, inp, sat_mode="paper"):
     """Eqs. (20)-(21), (24), (26)-(27), (29), (31), (36)-(37), (43)-(51), written out in NumPy."""
     g = {k: np.asarray(v) for k, v in vars(g).items()}
-    e1, z1, zr, F = (np.asarray(v) for v in inp)
+    e1, z1, zr, F = (np.asarray(v) for v in (inp.e1, inp.z1, inp.zeta_r_ddot, inp.F))
     a1 = g["alpha2"] / (2 - g["alpha2"])
     I1, I2, I3, I4 = (np.asarray(v) for v in (st.int_sig_e1, st.int_sig_z1, st.int_sig_z2_a3, st.int_sig_z2_b1))
     Iphi, chi, delta = np.asarray(st.int_sig_phi), np.asarray(st.chi_hat), float(st.delta_hat)
