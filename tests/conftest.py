@@ -8,6 +8,7 @@ the `cpu_devices` fixture, which FAILS (never skips) when ``jax.devices()`` is n
 devices. ``UVMS_JAX_NO_CACHE=1`` turns the compilation cache off.
 """
 
+import math
 import os
 import re
 
@@ -40,3 +41,56 @@ def cpu_devices():
             "was jax imported before tests/conftest.py ran?"
         )
     return devs
+
+
+# --- shared helpers -------------------------------------------------------------------
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from uvms_jax._params import ArmParams, paper_params  # noqa: E402
+
+#: The six vehicle coordinates (roll and pitch free).
+SIX = ("x", "y", "z", "phi", "theta", "psi")
+
+
+def three_joint_arm(p):
+    """A 3-joint arm built from the same parameter types (the model is not hard-wired)."""
+    arm = ArmParams(
+        alpha=jnp.asarray([0.0, math.pi / 2, 0.0]),
+        a=jnp.asarray([0.0, 0.1, 0.8]),
+        d=jnp.asarray([0.3, 0.05, 0.25]),
+        theta_offset=jnp.zeros(3),
+        base_position=jnp.asarray([0.4, 0.1, 0.2]),
+        base_rpy=jnp.asarray([0.1, -0.2, 0.3]),
+        tool_offset=jnp.asarray([0.2, 0.0, 0.0]),
+        link_radius=jnp.asarray([0.05, 0.04, 0.03]),
+        density=jnp.asarray(2700.0),
+        n_joints=3,
+    )
+    return p.replace(arm=arm)
+
+
+CONFIGS = {
+    "paper4dof": paper_params(),
+    "six_dof_vehicle": paper_params(vehicle_dofs=SIX),
+    "three_joints_six_dof": three_joint_arm(paper_params(vehicle_dofs=SIX)),
+    "vacuum": paper_params(vehicle_dofs=SIX, fluid=False),
+}
+
+
+def random_state(p, seed):
+    """A reproducible (zeta, zeta_dot) for the model `p` (roll and pitch kept moderate)."""
+    rng = np.random.default_rng(seed)
+    z = rng.uniform(-1.0, 1.0, p.n_dof)
+    for k, name in enumerate(p.vehicle_dofs):
+        if name in ("phi", "theta"):
+            z[k] *= 0.5
+    return jnp.asarray(z), jnp.asarray(rng.normal(size=p.n_dof))
+
+
+@pytest.fixture(scope="session")
+def paper():
+    """Section 4's scenario, Table 4's gains and the CLIKA gains (float64)."""
+    import uvms_jax as uv
+
+    return uv.paper_scenario(), uv.paper_gains(10), uv.paper_clik_gains()

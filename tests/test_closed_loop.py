@@ -13,11 +13,6 @@ import uvms_jax as uv
 CFG = uv.SimConfig(case=4, duration=1.0, dt=0.01)
 
 
-@pytest.fixture(scope="module")
-def paper():
-    return uv.paper_scenario(), uv.paper_gains(10), uv.paper_clik_gains()
-
-
 # --- the README's worked example: a PD computed-torque law on the paper's plant --------
 class PDGains(NamedTuple):
     kp: jax.Array  # (N,), 1/s^2
@@ -167,3 +162,11 @@ def test_measurement_noise_in_a_rollout(paper):
     d0 = float(jnp.abs(noisy[0].tau_zeta - clean.tau_zeta).max())
     assert d0 > 1.0  # the controller acts on the noise
     assert float(jnp.abs(noisy[0].tau_zeta - noisy[1].tau_zeta).max()) > 1.0  # another seed, other noise
+
+
+def test_mixed_precision_is_refused_by_name(paper):
+    sc, g, c = paper
+    with pytest.raises(ValueError, match=r"^clik\.k_p: dtype float32 while JAX computes in float64"):
+        uv.simulate(CFG, sc, g, uv.paper_clik_gains(jnp.float32))
+    with pytest.raises(ValueError, match=r"scenario\.zeta0: dtype float32"):
+        uv.simulate(CFG, sc.replace(zeta0=sc.zeta0.astype(jnp.float32)), g, c)

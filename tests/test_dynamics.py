@@ -9,44 +9,10 @@ import pytest
 
 from uvms_jax import dynamics as D
 from uvms_jax import kinematics as K
-from uvms_jax._params import ArmParams, paper_params
+from uvms_jax._params import paper_params
 
-SIX = ("x", "y", "z", "phi", "theta", "psi")
-
-
-def _three_joint(p):
-    """A 3-joint arm built from the same parameter types (the model is not hard-wired)."""
-    arm = ArmParams(
-        alpha=jnp.asarray([0.0, math.pi / 2, 0.0]),
-        a=jnp.asarray([0.0, 0.1, 0.8]),
-        d=jnp.asarray([0.3, 0.05, 0.25]),
-        theta_offset=jnp.zeros(3),
-        base_position=jnp.asarray([0.4, 0.1, 0.2]),
-        base_rpy=jnp.asarray([0.1, -0.2, 0.3]),
-        tool_offset=jnp.asarray([0.2, 0.0, 0.0]),
-        link_radius=jnp.asarray([0.05, 0.04, 0.03]),
-        density=jnp.asarray(2700.0),
-        n_joints=3,
-    )
-    return p.replace(arm=arm)
-
-
-CONFIGS = {
-    "paper4dof": paper_params(),
-    "six_dof_vehicle": paper_params(vehicle_dofs=SIX),
-    "three_joints_six_dof": _three_joint(paper_params(vehicle_dofs=SIX)),
-    "vacuum": paper_params(vehicle_dofs=SIX, fluid=False),
-}
-
-
-def _state(p, seed):
-    rng = np.random.default_rng(seed)
-    z = rng.uniform(-1.0, 1.0, p.n_dof)
-    for k, name in enumerate(p.vehicle_dofs):
-        if name in ("phi", "theta"):
-            z[k] *= 0.5
-    return jnp.asarray(z), jnp.asarray(rng.normal(size=p.n_dof))
-
+from conftest import CONFIGS, SIX, three_joint_arm
+from conftest import random_state as _state
 
 @pytest.mark.parametrize("name", CONFIGS)
 def test_mass_matrix_is_kinetic_energy_hessian(name):
@@ -195,7 +161,7 @@ def _rayleigh(p):
 
 @pytest.mark.parametrize("name", ["vacuum", "three_joints_six_dof_vacuum"])
 def test_matches_euler_lagrange(name):
-    p = CONFIGS["vacuum"] if name == "vacuum" else _three_joint(paper_params(vehicle_dofs=SIX, fluid=False))
+    p = CONFIGS["vacuum"] if name == "vacuum" else three_joint_arm(paper_params(vehicle_dofs=SIX, fluid=False))
     T, U = _lagrangian_energies(p)
 
     @jax.jit

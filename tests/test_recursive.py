@@ -10,7 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from test_dynamics import CONFIGS, _state
+from conftest import CONFIGS
+from conftest import random_state as _state
 from uvms_jax import _scalar as S
 from uvms_jax import dynamics as D
 from uvms_jax._params import paper_params

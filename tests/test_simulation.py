@@ -8,12 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from uvms_jax.control import paper_gains
-from uvms_jax.kinematics import paper_clik_gains
 from uvms_jax.simulation import (
     SimConfig,
     make_rollout,
-    paper_scenario,
     init_state,
     rollout,
     state_names,
@@ -27,8 +24,8 @@ CFG = SimConfig(case=4, duration=1.0, dt=0.01)
 
 
 @pytest.fixture(scope="module")
-def setup():
-    return paper_scenario(), paper_gains(10), paper_clik_gains()
+def setup(paper):
+    return paper
 
 
 @pytest.fixture(scope="module")

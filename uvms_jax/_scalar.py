@@ -197,8 +197,8 @@ def cholesky(A):
 
 def cho_solve(factor, b):
     """x with L L^T x = b from `cholesky`'s ``(L, inv_diag)``; both substitutions are
-    materialised (`barrier`), so that consumers of x do not each recompute them (the
-    entry-wise CLIKA with its jvp at batch 1024: 4.8 against 5.8 us per member)."""
+    materialised (`barrier`), so that consumers of x do not each recompute them (measured
+    in `benchmarks/profile_step.py`)."""
     L, inv_diag = factor
     n = len(L)
     y = [0.0] * n
@@ -246,7 +246,7 @@ def barrier(tree):
     return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
-#: Entries per identity product in `barrier`. Pairs: its cost grows with the group size
-#: (forward dynamics at batch 1024: 2.4 us per state with pairs, 5.5 with 8, 13 with one
-#: product per call), and XLA rewrites a 1x1 product into a fusible multiply.
+#: Entries per identity product in `barrier`. Pairs: the cost grows with the group size
+#: (`benchmarks/bench_model.py` times the alternatives), and XLA rewrites a 1x1 product
+#: into a fusible multiply.
 BARRIER_GROUP = 2

@@ -29,9 +29,8 @@ Two evaluations of the same model, selected by ``method``:
   for one state.
 - ``"recursive"``: the outward recursion of `_recursive`, entry by entry with the
   structural zeros dropped; about a thousand tiny kernels (slow for one state on CPU) that
-  ``vmap`` turns into contiguous loops over the batch, the faster form for batches
-  (plant-only RK4 at 1024 states: 10x; see the README's benchmarks). Both agree to
-  rounding.
+  ``vmap`` turns into contiguous loops over the batch, the faster form for batches (see
+  the README's benchmarks). Both agree to rounding.
 """
 
 from __future__ import annotations

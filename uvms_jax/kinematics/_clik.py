@@ -291,7 +291,8 @@ def clik_acceleration(params: UVMSParams, gains: ClikGains, traj: TrajectoryPara
         return clik_velocity(params, gains, z, x_d, x_d_dot, method=method, evaluation=evaluation)
 
     zr_dot, e = f(zeta_r, t)
-    _, zr_ddot = jax.jvp(lambda z, s: f(z, s)[0], (zeta_r, t), (zr_dot, jnp.ones_like(t)))
+    # the tangent in the reference's dtype (a float32 model runs in float32 with x64 enabled too)
+    _, zr_ddot = jax.jvp(lambda z, s: f(z, s)[0], (zeta_r, t), (jnp.asarray(zr_dot, zeta_r.dtype), jnp.ones_like(t)))
     return zr_dot, zr_ddot, e
 
 

@@ -183,7 +183,7 @@ def _full_jacobians(kin: UVMSKinematics, points_v, upto):
     z_v = kin.arm.R[:, :, 2]  # joint axes in the vehicle frame, (n, 3)
     o_v = kin.arm.p  # joint origins, (n, 3)
     upto = np.asarray(upto)
-    mask = (np.arange(n)[None, :] <= upto[:, None]).astype(float)  # (B, n) joint j moves point b
+    mask = (np.arange(n)[None, :] <= upto[:, None]).astype(np.dtype(J3.dtype))  # (B, n) joint j moves point b
     # Arm columns (A1): linear z_j x (p_b - o_j), angular z_j, in the vehicle frame.
     lin_v = jnp.cross(z_v[None, :, :], points_v[:, None, :] - o_v[None, :, :])  # (B, n, 3)
     lin_v = lin_v * mask[:, :, None]

@@ -383,10 +383,23 @@ def _is_concrete(tree) -> bool:
     return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
 
 
+def _check_precision(tree):
+    """One floating dtype for every input: float32 leaves with float64 enabled (or a mix)
+    are refused by name (use `uvms_jax.enable_precision` to run in float32)."""
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    floats = [(path_name(p), jnp.result_type(x)) for p, x in leaves if jnp.issubdtype(jnp.result_type(x), jnp.floating)]
+    want = jnp.result_type(float)
+    for name, dt in floats:
+        if dt != want:
+            raise ValueError(f"{name}: dtype {dt} while JAX computes in {want} (jax_enable_x64 = {bool(jax.config.jax_enable_x64)}); "
+                             f"give every input in {want}, or call uvms_jax.enable_precision('{dt}') before building them")
+
+
 def _validate(cfg, loop, scenario, gains, clik):
     validate_config(cfg)
     if not _is_concrete((scenario, gains, clik)):
         return
+    _check_precision({"scenario": scenario, "gains": gains, "clik": clik})
     validate_scenario(scenario, cfg)
     validate_trajectory(scenario.trajectory)
     validate_clik_gains(clik)
