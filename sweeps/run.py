@@ -50,7 +50,7 @@ from uvms_jax.files import (
 )
 from uvms_jax.simulation import EE_NAMES, SimConfig, loop_state_names
 from uvms_jax.simulation.job import SimJob
-from uvms_jax.dynamics import calls_lapack
+from uvms_jax.dynamics import AUTO_BATCH, calls_lapack
 
 from .batch import batch_mesh, compile_batched_rollout, place_batch, sweep_window
 from .grid import gain_grid
@@ -222,7 +222,8 @@ class Sweep:
         lapack = any(calls_lapack(cfg.dynamics_method, chunk) for cfg in job.configs.values())
         if n_dev > 1 and lapack and chunk // n_dev > MAX_LAPACK_SHARD:
             raise ValueError(
-                f"chunk = {chunk}: with dynamics_method 'auto'/'jacobian' sharded over {n_dev} devices the allowed "
+                f"chunk = {chunk}: with the Jacobian form (dynamics_method 'jacobian', or 'auto' below "
+                f"{AUTO_BATCH} members) sharded over {n_dev} devices the allowed "
                 f"range is [1, {MAX_LAPACK_SHARD * n_dev}] ({MAX_LAPACK_SHARD} per device): larger batched LAPACK "
                 "calls split over XLA's thread pool and can wait on each other for ever (jaxlib 0.10.2). Set "
                 "dynamics_method = 'recursive' in the [simulation] table (no LAPACK call) or use one device")

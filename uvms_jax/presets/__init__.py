@@ -30,7 +30,7 @@ from importlib import resources
 import jax.numpy as jnp
 
 from .._config import load_toml, pytree_from_dict
-from .._params import VehicleParams
+from .._params import VehicleParams, paper_params
 from ..actuators import MotorParams, ThrusterParams, motor_params, thruster_params
 from ..kinematics import rzyx
 from .urdf import (
@@ -77,12 +77,11 @@ def load_preset(name: str) -> dict:
 def preset_vehicle(name: str = "bluerov2-alpha5", dtype=None) -> VehicleParams:
     """The preset's ``[vehicle]`` table as `VehicleParams` (every field given by the file)."""
     d = load_preset(name)["vehicle"]
-    f = lambda x: jnp.asarray(x, dtype=dtype if dtype is not None else jnp.result_type(float))
-    blank = VehicleParams(**{k: f(0.0) for k in VehicleParams.__dataclass_fields__})
+    shapes = paper_params(dtype=dtype).vehicle  # the fields' shapes (every value is replaced)
     missing = sorted(set(VehicleParams.__dataclass_fields__) - set(d))
     if missing:
         raise ValueError(f"preset {name!r} [vehicle]: missing key(s) {missing}")
-    return pytree_from_dict(blank, d, "vehicle")
+    return pytree_from_dict(shapes, d, "vehicle")
 
 
 def preset_thrusters(
