@@ -1,6 +1,8 @@
 """The public closed loop: a user's own controller, integrators as values, the vector field,
-every case executed, both evaluations executed, 12 DOF and measurement noise."""
+every case executed, 12 DOF and measurement noise (both evaluations executed against each
+other: `test_recursive.py`)."""
 
+import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -110,8 +112,9 @@ def test_loop_with_heun_and_vector_field(paper):
     # the public vector field, stepped by hand with RK4, reproduces the scanned rollout
     f = uv.vector_field(cfg, sc, g, c)
     y = uv.init_state(cfg, sc, g)
+    rk4 = jax.jit(lambda t, y: uv.RK4.step(f, t, y, cfg.dt))
     for i in range(5):
-        y = uv.RK4.step(f, i * cfg.dt, y, cfg.dt)
+        y = rk4(i * cfg.dt, y)
     rec = uv.simulate(cfg, sc, g, c).record
     np.testing.assert_allclose(np.asarray(y.zeta), np.asarray(rec.zeta[1]), rtol=1e-12, atol=1e-12)
     # another integrator is a value of the loop: Heun at the same step stays close to RK4
@@ -124,26 +127,17 @@ def test_loop_with_heun_and_vector_field(paper):
 @pytest.mark.parametrize("case", [1, 2, 3, 4])
 def test_every_case_runs(paper, case):
     sc, g, c = paper
-    res = uv.simulate(uv.SimConfig(case=case, duration=1.0, dt=0.01), sc, g, c)
+    res = uv.simulate(dataclasses.replace(CFG, case=case), sc, g, c)
     assert not bool(res.diverged)
     m = uv.compute_metrics(res.record, window=(0.2, 1.0))
     for v in (m.E_ee, m.E_tau, m.E_d):
         assert np.all(np.isfinite(np.asarray(v))) and np.all(np.asarray(v) > 0)
 
 
-def test_recursive_rollout_equals_jacobian(paper):
-    sc, g, c = paper
-    kw = dict(case=4, duration=0.2, dt=0.01)
-    a = uv.simulate(uv.SimConfig(dynamics_method="jacobian", **kw), sc, g, c).record
-    b = uv.simulate(uv.SimConfig(dynamics_method="recursive", **kw), sc, g, c).record
-    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
-        np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-9, atol=1e-9)
-
-
 def test_twelve_dof_closed_loop():
     p = uv.paper_params(vehicle_dofs=("x", "y", "z", "phi", "theta", "psi"))
     sc = uv.paper_scenario(p)
-    res = uv.simulate(uv.SimConfig(case=4, duration=1.0, dt=0.01), sc, uv.paper_gains(12), uv.paper_clik_gains())
+    res = uv.simulate(CFG, sc, uv.paper_gains(12), uv.paper_clik_gains())
     assert not bool(res.diverged) and res.record.zeta.shape == (21, 12)
     # the CLIKA uses roll and pitch too (redundancy), and the loop tracks them
     rec = res.record
@@ -153,8 +147,8 @@ def test_twelve_dof_closed_loop():
 
 def test_measurement_noise_in_a_rollout(paper):
     sc, g, c = paper
-    cfg = uv.SimConfig(case=4, duration=0.5, dt=0.01, measurement_noise=True)
-    clean = uv.simulate(uv.SimConfig(case=4, duration=0.5, dt=0.01), sc, g, c).record
+    cfg = dataclasses.replace(CFG, measurement_noise=True)
+    clean = uv.simulate(CFG, sc, g, c).record
     zero = uv.simulate(cfg, sc, g, c).record  # noise switched on with zero deviations
     np.testing.assert_allclose(np.asarray(zero.zeta), np.asarray(clean.zeta), rtol=1e-12, atol=1e-12)
     sig = 1e-3 * jnp.ones(10)

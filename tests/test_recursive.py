@@ -185,13 +185,18 @@ def test_lapack_free_record_terms_match():
     assert _rel(sigma_min(p, z, method="recursive"), sigma_min(p, z)) < 1e-10
 
 
-def test_recursive_rollout_calls_no_lapack():
+def test_recursive_rollout_calls_no_lapack_and_equals_jacobian():
     # Batched LAPACK custom calls can deadlock when the CPU is split into several XLA
     # devices; the recursive rollout must contain none (the Jacobian form has LU and SVD).
+    # Executed, both evaluations give the same record.
     from uvms_jax.simulation import make_rollout
 
     sc, g, c = paper_scenario(), paper_gains(10), paper_clik_gains()
-    texts = {m: make_rollout(SimConfig(case=4, duration=0.1, dt=0.01, dynamics_method=m)).lower(sc, g, c).as_text()
-             for m in ("jacobian", "recursive")}
-    assert "lapack" in texts["jacobian"]
-    assert "custom_call" not in texts["recursive"]
+    lowered = {m: make_rollout(SimConfig(case=4, duration=0.2, dt=0.01, dynamics_method=m)).lower(sc, g, c)
+               for m in ("jacobian", "recursive")}
+    assert "lapack" in lowered["jacobian"].as_text()
+    assert "custom_call" not in lowered["recursive"].as_text()
+    a, b = (lowered[m].compile()(sc, g, c).record for m in ("jacobian", "recursive"))
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-9, atol=1e-9)
+    assert float(jnp.abs(a.zeta[-1] - a.zeta[0]).max()) > 1e-3  # the loop moved
