@@ -14,12 +14,10 @@ backend is left alone), as ``uvms_jax.plotting`` does.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
-from uvms_jax.files import ResultWriteError
 
 __all__ = ["fig_ee_errors", "fig_error_cdf", "fig_failure_rate", "fig_grid_heatmap", "fig_grid_lines", "plot_sweep"]
 
@@ -214,15 +212,15 @@ def fig_grid_lines(per_scenario: dict, grid: dict, window=None):
 
 
 def _save(fig, path: Path) -> Path:
-    """Write a figure atomically; a failed write removes its temporary file and says so."""
-    tmp = path.with_name(f"{path.name}.tmp{os.getpid()}.png")
+    """Write a figure atomically (`uvms_jax.plotting.save_figure`) and close it."""
+    import matplotlib.pyplot as plt
+
+    from uvms_jax.plotting import save_figure
+
     try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
-    except OSError as e:
-        tmp.unlink(missing_ok=True)
-        raise ResultWriteError(f"{path}: not written ({e.strerror or e})") from e
-    return path
+        return save_figure(fig, path, dpi=110)
+    finally:
+        plt.close(fig)
 
 
 def plot_sweep(per_scenario: dict, out, window=None, grid=None, summary=None) -> list:

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
-from uvms_jax.files import ResultWriteError
 
 __all__ = ["plot_loss_curve"]
 
@@ -45,13 +43,9 @@ def plot_loss_curve(history: list, path, title: str = "") -> Path:
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    tmp = path.with_name(f"{path.stem}.tmp{os.getpid()}{path.suffix}")
+    from uvms_jax.plotting import save_figure
+
     try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
-    except OSError as e:
-        tmp.unlink(missing_ok=True)
-        raise ResultWriteError(f"{path}: not written ({e.strerror or e})") from e
+        return save_figure(fig, path, dpi=110)  # atomic: a failed write leaves no file
     finally:
         plt.close(fig)
-    return path
