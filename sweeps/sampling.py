@@ -174,17 +174,17 @@ def distributions_from_dict(d: dict, base: SweepDistributions | None = None) -> 
     return validate_distributions(base.replace(**kw))
 
 
-def load_distributions(path=None) -> SweepDistributions:
+def load_distributions(path=None, option: str | None = "--config") -> SweepDistributions:
     """The defaults of ``sweeps/default.toml``, overridden by the file at `path` if given.
 
     A file holds a ``[distributions]`` table (keys: the fields of `SweepDistributions`)
     and optionally a ``[grid]`` table (read by `load_sweep_file`); unknown tables or keys
-    raise ``ValueError``.
+    raise ``ValueError`` (naming `option`, the command-line option that gave the file).
     """
-    return load_sweep_file(path)[0]
+    return load_sweep_file(path, option)[0]
 
 
-def load_sweep_file(path=None) -> tuple[SweepDistributions, dict]:
+def load_sweep_file(path=None, option: str | None = "--config") -> tuple[SweepDistributions, dict]:
     """``(distributions, grid)`` of a sweep file: the ``[distributions]`` table over
     ``sweeps/default.toml`` and the ``[grid]`` table (``{gain: values}``, `sweeps.grid`;
     empty without one). A missing file or a folder raises a one-line ``ValueError``."""
@@ -196,14 +196,7 @@ def load_sweep_file(path=None) -> tuple[SweepDistributions, dict]:
     grid = {}
     if path is not None:
         path = Path(path)
-        if not path.exists():
-            raise ValueError(f"--config {path}: no such file")
-        if not path.is_file():
-            raise ValueError(f"--config {path}: is a folder, not a TOML file")
-        try:
-            d = load_toml(path)
-        except OSError as e:
-            raise ValueError(f"--config {path}: cannot be read ({e.strerror or e})") from None
+        d = load_toml(path, option)
         dist = distributions_from_dict(_table(d, path), base=dist)
         if not isinstance(d.get("grid", {}), dict):
             raise ValueError(f"{path}: grid must be a table ([grid] with gain = \"start:stop:count\" lines)")

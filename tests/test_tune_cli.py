@@ -116,7 +116,7 @@ BAD = [
     (["--w-effort", "-1"], "--w-effort -1.0", "allowed range is [0, inf)"),
     (["--w-orientation", "nan"], "--w-orientation nan", "allowed range is [0, inf)"),
     (["--w-chatter", "inf"], "--w-chatter inf", "allowed range is [0, inf)"),
-    (["--distributions", "missing.toml"], "--distributions missing.toml", "cannot be read"),
+    (["--distributions", "missing.toml"], "--distributions missing.toml", "no such file"),
     (["--case", "1", "--tune", "rho5"], "--tune rho5", "not used by case 1"),
     (["--case", "3", "--tune", "kd1"], "--tune kd1", "not used by case 3"),
     (["--case", "4", "--tune", "rho4"], "--tune rho4", "case 4 uses c1"),

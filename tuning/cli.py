@@ -127,12 +127,7 @@ def config_defaults(path) -> dict:
     from uvms_jax import load_toml
 
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"--config {path}: {'is a folder' if path.is_dir() else 'no such file'}")
-    try:
-        d = load_toml(path)
-    except OSError as e:
-        raise ValueError(f"--config {path}: cannot be read ({e.strerror or e})") from None
+    d = load_toml(path, "--config")
     if set(d) - {"tune"}:
         raise ValueError(f"{path}: unknown table(s) {sorted(set(d) - {'tune'})}; expected a [tune] table")
     t = dict(d.get("tune", {}))

@@ -155,11 +155,9 @@ class TuneConfig:
                 raise OptionError(name, f"{getattr(self, name)!r}: {e}") from None
         if self.distributions is not None:
             try:
-                load_distributions(self.distributions)
-            except OSError as e:
-                raise OptionError("distributions", f"{self.distributions}: cannot be read ({e.strerror or e})") from None
+                load_distributions(self.distributions, None)  # messages start with the file's name
             except (ValueError, TypeError) as e:
-                raise OptionError("distributions", f"{self.distributions}: {e}") from None
+                raise OptionError("distributions", str(e)) from None
 
     def parameterisation(self, n: int | None = None) -> Parameterisation:
         """The `Parameterisation` of this run for `n` coordinates (default that of Section 4)."""

@@ -49,13 +49,24 @@ _GROUPS = {"vehicle": "vehicle", "arm": "arm", "fluid": "fluid_params", "uncerta
 _STATIC_ARM = ("n_joints",)
 
 
-def load_toml(path) -> dict:
-    """Parse a TOML file into a dict (``ValueError`` naming the file on a syntax error)."""
+def load_toml(path, option: str | None = None) -> dict:
+    """Parse a TOML file into a dict.
+
+    A missing file, a folder, an unreadable file or a syntax error raises a one-line
+    ``ValueError`` naming the file (and `option`, the command-line option that gave it).
+    """
+    name = f"{option} {os.fspath(path)}" if option else os.fspath(path)
+    if not os.path.exists(path):
+        raise ValueError(f"{name}: no such file")
+    if os.path.isdir(path):
+        raise ValueError(f"{name}: is a folder, not a TOML file")
     try:
         with open(path, "rb") as f:
             return tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{os.fspath(path)}: not valid TOML ({e})") from None
+        raise ValueError(f"{name}: not valid TOML ({e})") from None
+    except OSError as e:
+        raise ValueError(f"{name}: cannot be read ({e.strerror or e})") from None
 
 
 def _fmt(v) -> str:

@@ -117,15 +117,7 @@ def load_job_config(path, option: str = "--config") -> dict:
     """Read a job's TOML file; unknown tables and tables that are not tables are errors.
 
     `option` names the file in messages (the command-line option that gave it)."""
-    p = Path(path)
-    if not p.exists():
-        raise ValueError(f"{option} {p}: no such file")
-    if p.is_dir():
-        raise ValueError(f"{option} {p}: is a folder, not a TOML file")
-    try:
-        d = load_toml(p)
-    except OSError as e:
-        raise ValueError(f"{option} {p}: cannot be read ({e.strerror or e})") from None
+    d = load_toml(path, option)
     unknown = set(d) - _KNOWN
     if unknown:
         raise ValueError(f"{path}: unknown table(s) {sorted(unknown)}; allowed: {sorted(_KNOWN)}")
