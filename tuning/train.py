@@ -155,9 +155,11 @@ class TuneConfig:
                 raise OptionError(name, f"{getattr(self, name)!r}: {e}") from None
         if self.distributions is not None:
             try:
-                load_distributions(self.distributions, None)  # messages start with the file's name
+                load_distributions(self.distributions, None)
             except (ValueError, TypeError) as e:
-                raise OptionError("distributions", str(e)) from None
+                where = str(self.distributions)
+                msg = str(e) if str(e).startswith(where) else f"{where}: {e}"  # file errors name it already
+                raise OptionError("distributions", msg) from None
 
     def parameterisation(self, n: int | None = None) -> Parameterisation:
         """The `Parameterisation` of this run for `n` coordinates (default that of Section 4)."""
