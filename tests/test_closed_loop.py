@@ -164,3 +164,12 @@ def test_mixed_precision_is_refused_by_name(paper):
         uv.simulate(CFG, sc, g, uv.paper_clik_gains(jnp.float32))
     with pytest.raises(ValueError, match=r"scenario\.zeta0: dtype float32"):
         uv.simulate(CFG, sc.replace(zeta0=sc.zeta0.astype(jnp.float32)), g, c)
+
+
+def test_bad_disturbance_named(paper):
+    sc, g, c = paper
+    bad = sc.replace(disturbance=sc.disturbance.replace(amplitude=sc.disturbance.amplitude.at[3].set(jnp.nan)))
+    with pytest.raises(ValueError, match=r"^scenario\.disturbance\.amplitude: must be finite"):
+        uv.simulate(CFG, bad, g, c)
+    with pytest.raises(ValueError, match=r"^scenario\.disturbance\.omega: expected shape \(\.\.\., 10\), got \(9,\)"):
+        uv.simulate(CFG, sc.replace(disturbance=sc.disturbance.replace(omega=sc.disturbance.omega[:9])), g, c)

@@ -100,6 +100,16 @@ def test_load_sweep_names_units_shapes(grid_sweep):
     assert r.summary["grid"]["case4"][5]["gains"] == {"rho1": 6.0, "c1": 1.5}
     header = (grid_sweep / "per_scenario.csv").read_text().splitlines()[0].split(",")
     assert [h.split(" [")[0] for h in header] == list(cols)  # the CSV has the NPZ's columns
+    # the library's one loader reads the sweep folder with the same names, units and shapes
+    import uvms_jax as uv
+
+    res = uv.load_results(grid_sweep)
+    loaded = res.arrays["per_scenario"]
+    for name, lab in cols.items():
+        assert loaded[f"case4/{name}"].units == lab.units and loaded[f"case4/{name}"].data.shape == (6,), name
+    t = res.tables["per_scenario"]
+    assert {t.names[h]: t.units[h] for h in t.columns} == {k: v.units for k, v in cols.items()}
+    assert all(len(v) == 6 for v in t.columns.values())
 
 
 def test_load_sweep_sampled_factors(tmp_path):

@@ -489,6 +489,15 @@ def test_cli_outputs(cli_runs):
     assert all(v.units for v in arrays.values())
     h = json.loads((a / "case4" / "history.json").read_text())
     assert h["window"] == [0.1, 0.5] and h["units"]["time_s"] == "s"
+    # the library's one loader reads the tuning folder: every column named, with its unit
+    import uvms_jax as uv
+
+    res = uv.load_results(a)
+    t = res.tables["before_after"]
+    assert t.names["pos_before [m]"] == "pos_before" and t.units["pos_before [m]"] == "m"
+    assert t.units["ori_after [rad]"] == "rad" and t.units["window_start [s]"] == "s"
+    assert all(len(v) == len(rows) for v in t.columns.values())
+    assert res.documents["before_after"]["units"] == doc["units"]
 
 
 def test_other_options_are_refused_then_fresh_starts_over(cli_runs, capsys, tmp_path):

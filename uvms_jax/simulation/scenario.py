@@ -272,6 +272,8 @@ def validate_scenario(sc: Scenario, cfg: SimConfig | None = None) -> Scenario:
             raise ValueError(f"scenario.{name}: allowed range is [0, inf)")
     for name in ("amplitude", "omega", "phase"):
         x = np.asarray(getattr(sc.disturbance, name))
-        if x.shape[-1:] != (n,) or not np.all(np.isfinite(x)):
-            raise ValueError(f"scenario.disturbance.{name}: expected finite values of shape (..., {n}), got {x.shape}")
+        if x.shape[-1:] != (n,):
+            raise ValueError(f"scenario.disturbance.{name}: expected shape (..., {n}), got {x.shape}")
+        if not np.issubdtype(x.dtype, np.number) or not np.all(np.isfinite(x)):
+            raise ValueError(f"scenario.disturbance.{name}: must be finite real numbers, got {x.tolist()}")
     return sc
