@@ -1,4 +1,4 @@
-"""Benchmarks of uvms_jax against MuJoCo and a plain NumPy closed loop (GitHub issue 6).
+"""Benchmarks of uvms_jax against MuJoCo and a plain NumPy closed loop.
 
 One command runs everything on one machine and writes `results.json` and `results.md`
 beside this file:
