@@ -83,7 +83,7 @@ def run_throughput(batch: int, dtype: str, duration: float, *, min_time: float, 
 
     import uvms_jax as U
 
-    from uvms_jax.simulation.rollout import calls_lapack
+    from uvms_jax.dynamics import calls_lapack
 
     from ._common import batch_sharding
 

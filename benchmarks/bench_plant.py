@@ -118,7 +118,7 @@ def run_jax(
     import jax
     import jax.numpy as jnp
 
-    from uvms_jax.simulation.rollout import calls_lapack
+    from uvms_jax.dynamics import calls_lapack
 
     from ._common import batch_sharding
 

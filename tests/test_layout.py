@@ -31,6 +31,21 @@ def test_no_private_names_across_packages():
     assert not bad, "imports of another package's private names:\n" + "\n".join(bad)
 
 
+def test_every_imported_module_of_the_project_exists():
+    """Imports inside functions run late: a module that was renamed must not linger there."""
+    import importlib.util
+    import sys
+
+    sys.path.insert(0, str(ROOT))  # benchmarks/ is not installed
+    missing = []
+    for pkg in PACKAGES:
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            for line, module, _ in _imports(path):
+                if module.split(".")[0] in PACKAGES and importlib.util.find_spec(module) is None:
+                    missing.append(f"{path.relative_to(ROOT)}:{line}: {module}")
+    assert not missing, "imports of modules that do not exist:\n" + "\n".join(missing)
+
+
 def test_the_checker_sees_a_private_import(tmp_path):
     p = tmp_path / "x.py"
     p.write_text("from uvms_jax.simulation._hidden import f\nfrom uvms_jax import _scalar\n")
