@@ -38,7 +38,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh
 
-from uvms_jax import progress as _progress
+import uvms_jax.progress as progress_report
 from uvms_jax.control import CASE_NAMES, CASES
 from uvms_jax.files import (
     atomic_savez,
@@ -566,7 +566,7 @@ def run_sweep(
         raise ValueError(f"run_sweep: give either a Sweep or its arguments, not both (got {sorted(kwargs)})")
     sw = Sweep.from_args(**kwargs) if sweep is None else sweep
     if log is None:
-        log = lambda msg: _progress.log(msg, quiet=not progress)
+        log = lambda msg: progress_report.log(msg, quiet=not progress)
     out = Path("sweep_out" if out is None else out)
     mine = shard_chunks(sw.n_chunks, shard)
     done = check_folder(sw, out, force=force)
@@ -580,7 +580,7 @@ def run_sweep(
         ckey = sw.chunk_key(case)
         todo = [i for i in mine if (case, i) not in done]
         exe = None
-        with _progress.bar(total=len(mine), desc=f"case {case}", unit="chunk", quiet=not progress,
+        with progress_report.bar(total=len(mine), desc=f"case {case}", unit="chunk", quiet=not progress,
                            initial=len(mine) - len(todo)) as bar:
             for i in mine:
                 path = chunk_path(out, case, i)
@@ -595,7 +595,7 @@ def run_sweep(
                 args = place_batch(args, in_axes, sw.mesh)
                 if exe is None:
                     bar.clear()
-                    with _progress.compiling(f"case {case} ({CASE_NAMES[case]}), chunks of {sw.chunk}", quiet=not progress):
+                    with progress_report.compiling(f"case {case} ({CASE_NAMES[case]}), chunks of {sw.chunk}", quiet=not progress):
                         exe = compile_batched_rollout(cfg, args, in_axes=in_axes, mesh=sw.mesh, window=sw.window,
                                                       compiler_options=sw.compiler_options)
                     bar.refresh()
