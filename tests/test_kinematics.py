@@ -7,20 +7,12 @@ import pytest
 
 from uvms_jax import kinematics as K
 from uvms_jax._params import paper_params
+from conftest import random_state
 
 
 @pytest.fixture(scope="module", params=[("x", "y", "z", "psi"), ("x", "y", "z", "phi", "theta", "psi")])
 def params(request):
     return paper_params(vehicle_dofs=request.param)
-
-
-def _random_zeta(p, seed):
-    rng = np.random.default_rng(seed)
-    z = rng.uniform(-1.0, 1.0, p.n_dof)
-    for k, name in enumerate(p.vehicle_dofs):
-        if name in ("phi", "theta"):
-            z[k] *= 0.5
-    return jnp.asarray(z)
 
 
 def test_rotation_helpers_agree():
@@ -72,7 +64,7 @@ def test_ee_jacobian_matches_autodiff(params):
     f_pos = lambda z: K.forward_kinematics(p, z).p_E
     f_rot = lambda z: K.forward_kinematics(p, z).I_R_E
     for seed in range(4):
-        z = _random_zeta(p, seed)
+        z = random_state(p, seed)[0]
         zd = jnp.asarray(np.random.default_rng(100 + seed).normal(size=p.n_dof))
         J = K.ee_jacobian(p, z)
         v_ad = jax.jvp(f_pos, (z,), (zd,))[1]
@@ -86,7 +78,7 @@ def test_ee_jacobian_matches_autodiff(params):
 
 def test_body_jacobians_match_autodiff(params):
     p = params
-    z = _random_zeta(p, 7)
+    z = random_state(p, 7)[0]
     zd = jnp.asarray(np.random.default_rng(8).normal(size=p.n_dof))
     kin = K.forward_kinematics(p, z)
     _, J_b = K.body_jacobians(p, kin)

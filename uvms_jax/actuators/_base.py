@@ -100,3 +100,18 @@ def free_axes(model_params) -> np.ndarray:
 def validation_error(message: str) -> ValueError:
     """A one-line ``ValueError`` (newlines folded)."""
     return ValueError(" ".join(str(message).split()))
+
+
+def check_limits_and_lags(where: str, lo, hi, lo_name: str, hi_name: str, unit: str, tc, lag: bool) -> None:
+    """The checks thrusters and joint motors share: every lower limit below its upper
+    limit, every time constant positive (non-negative without a lag); ``ValueError``
+    naming the first bad entry."""
+    for i in range(len(lo)):
+        if not lo[i] < hi[i]:
+            raise validation_error(
+                f"{where}.{lo_name}[{i}] = {lo[i]} >= {where}.{hi_name}[{i}] = {hi[i]}: min must be below max ({unit})"
+            )
+    for i in range(len(tc)):
+        if tc[i] < 0 or (lag and tc[i] <= 0):
+            rng = "(0, inf) s" if lag else "[0, inf) s"
+            raise validation_error(f"{where}.time_constant[{i}] = {tc[i]}: allowed range is {rng}")

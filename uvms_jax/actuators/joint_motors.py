@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._params import _pytree
-from ._base import Actuator, validation_error
+from ._base import Actuator, check_limits_and_lags, validation_error
 from .allocation import saturate
 
 __all__ = ["MotorAux", "MotorParams", "MotorState", "joint_motors", "motor_params", "motor_stage", "validate_motors"]
@@ -126,17 +126,8 @@ def validate_motors(p: MotorParams, model_params=None, where: str = "motors") ->
     for name, x in vals.items():
         if not np.all(np.isfinite(x)):
             raise validation_error(f"{where}.{name} = {x.tolist()}: must be finite")
-    lo, hi = vals["torque_min"], vals["torque_max"]
-    for i in range(n):
-        if not lo[i] < hi[i]:
-            raise validation_error(
-                f"{where}.torque_min[{i}] = {lo[i]} >= {where}.torque_max[{i}] = {hi[i]}: min must be below max (N m)"
-            )
-    tc = vals["time_constant"]
-    for i in range(n):
-        if tc[i] < 0 or (p.lag and tc[i] <= 0):
-            rng = "(0, inf) s" if p.lag else "[0, inf) s"
-            raise validation_error(f"{where}.time_constant[{i}] = {tc[i]}: allowed range is {rng}")
+    check_limits_and_lags(where, vals["torque_min"], vals["torque_max"], "torque_min", "torque_max", "N m",
+                          vals["time_constant"], p.lag)
     if vals["sharpness"].shape != () or not vals["sharpness"] > 0:
         raise validation_error(f"{where}.sharpness = {vals['sharpness'].tolist()}: allowed range is (0, inf) 1/(N m), a scalar")
     return p

@@ -22,7 +22,7 @@ import numpy as np
 
 from .. import _scalar as S
 from .._params import VEHICLE_DOF_NAMES, _pytree
-from ._base import Actuator, free_axes, validation_error, vehicle_jacobian
+from ._base import Actuator, check_limits_and_lags, free_axes, validation_error, vehicle_jacobian
 from .allocation import ALLOCATIONS, allocate
 
 __all__ = [
@@ -203,17 +203,8 @@ def validate_thrusters(p: ThrusterParams, model_params=None, where: str = "thrus
     for i in range(m):
         if length[i] <= 1e-12:
             raise validation_error(f"{where}.directions[{i}]: zero length (a thrust direction must be a non-zero vector)")
-    lo, hi = vals["thrust_min"], vals["thrust_max"]
-    for i in range(m):
-        if not lo[i] < hi[i]:
-            raise validation_error(
-                f"{where}.thrust_min[{i}] = {lo[i]} >= {where}.thrust_max[{i}] = {hi[i]}: min must be below max (N)"
-            )
-    tc = vals["time_constant"]
-    for i in range(m):
-        if tc[i] < 0 or (p.lag and tc[i] <= 0):
-            rng = "(0, inf) s" if p.lag else "[0, inf) s"
-            raise validation_error(f"{where}.time_constant[{i}] = {tc[i]}: allowed range is {rng}")
+    check_limits_and_lags(where, vals["thrust_min"], vals["thrust_max"], "thrust_min", "thrust_max", "N",
+                          vals["time_constant"], p.lag)
     if not vals["sharpness"] > 0:
         raise validation_error(f"{where}.sharpness = {float(vals['sharpness'])}: allowed range is (0, inf) 1/N")
     if model_params is not None:
