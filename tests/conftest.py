@@ -48,6 +48,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from uvms_jax._params import ArmParams, paper_params  # noqa: E402
+from uvms_jax.presets import preset_params  # noqa: E402
 
 #: The six vehicle coordinates (roll and pitch free).
 SIX = ("x", "y", "z", "phi", "theta", "psi")
@@ -76,6 +77,8 @@ CONFIGS = {
     "three_joints_six_dof": three_joint_arm(paper_params(vehicle_dofs=SIX)),
     "vacuum": paper_params(vehicle_dofs=SIX, fluid=False),
 }
+#: The configurations and a real vehicle (its URDF arm as a DH table, one density per link).
+MODELS = {**CONFIGS, "bluerov2_alpha5": preset_params("bluerov2-alpha5")}
 
 
 def random_state(p, seed):

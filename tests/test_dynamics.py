@@ -11,15 +11,15 @@ from uvms_jax import dynamics as D
 from uvms_jax import kinematics as K
 from uvms_jax._params import paper_params
 
-from conftest import CONFIGS, SIX, three_joint_arm
+from conftest import CONFIGS, MODELS, SIX, three_joint_arm
 from conftest import random_state as _state
 
-@pytest.mark.parametrize("name", CONFIGS)
+@pytest.mark.parametrize("name", MODELS)
 def test_mass_matrix_is_kinetic_energy_hessian(name):
     """M_zeta is the zeta_dot-Hessian of the kinetic energy computed from the frame motion
     (rigid bodies and Morison added mass, `_lagrangian_energies`), hence SPD; and
     `kinetic_energy` is that energy."""
-    p = CONFIGS[name]
+    p = MODELS[name]
     T, _ = _lagrangian_energies(p)
 
     @jax.jit
@@ -34,10 +34,10 @@ def test_mass_matrix_is_kinetic_energy_hessian(name):
         assert np.linalg.eigvalsh(M).min() > 0
 
 
-@pytest.mark.parametrize("name", CONFIGS)
+@pytest.mark.parametrize("name", MODELS)
 def test_power_balance(name):
     """zeta_dot^T (M_dot - 2 C) zeta_dot = 0 for rigid body plus added mass (Eq. 13)."""
-    p = CONFIGS[name]
+    p = MODELS[name]
     @jax.jit
     def f(z, zd):
         c = D.bias_forces(p, z, zd).coriolis
@@ -65,7 +65,7 @@ def _segments(p):
     c[0::2, 2], c[1::2, 0] = -d / 2, a_next / 2
     e = np.tile(np.array([[0, 0, 1.0], [1.0, 0, 0]]), (n, 1))
     L = np.stack([np.abs(d), np.abs(a_next)], 1).reshape(-1)
-    m = float(arm.density) * math.pi * r**2 * L
+    m = np.repeat(np.broadcast_to(np.asarray(arm.density), (n,)), 2) * math.pi * r**2 * L
     eeT = e[:, :, None] * e[:, None, :]
     inertia = (m * (3 * r**2 + L**2) / 12)[:, None, None] * (np.eye(3) - eeT) + (m * r**2 / 2)[:, None, None] * eeT
     return link, c, e, L, r, m, inertia

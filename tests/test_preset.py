@@ -180,3 +180,137 @@ def test_bad_urdf_joints(kw, match):
     with pytest.raises(ValueError, match=match) as e:
         urdf_joints(args["xyz"], args["rpy"], args["axis"], args["tool_xyz"])
     assert "\n" not in str(e.value)
+
+
+# ------------------------------------------------- the URDF arm as the model's DH table
+
+
+def _dh_arm(dh):
+    """`ArmParams` of a `DHArm` (unit radii and density: kinematics only)."""
+    from uvms_jax._params import ArmParams
+
+    n = len(dh.d)
+    f = jnp.asarray
+    return ArmParams(alpha=f(dh.alpha), a=f(dh.a), d=f(dh.d), theta_offset=f(dh.theta_offset),
+                     base_position=f(dh.base_position), base_rpy=f(dh.base_rpy), tool_offset=f(dh.tool_offset),
+                     link_radius=f(np.full(n, 0.02)), density=f(1000.0), n_joints=n)
+
+
+def _chains():
+    """The preset's arm and random chains with skew, parallel, intersecting and coincident
+    axes: ``(xyz, rpy, axis, tool_xyz, tool_rpy, base 4x4)``."""
+    j, (R0, p0) = preset_arm_joints(NAME)
+    base = _H(np.asarray(R0), np.asarray(p0))
+    out = [tuple(np.asarray(x) for x in (j.xyz, j.rpy, j.axis, j.tool_xyz, j.tool_rpy)) + (base,)]
+    rng = np.random.default_rng(3)
+    for kind in ("skew", "parallel", "intersecting", "coincident"):
+        n = 5
+        xyz, rpy = rng.normal(size=(n, 3)) * 0.2, rng.uniform(-math.pi, math.pi, (n, 3))
+        axis = rng.normal(size=(n, 3))
+        if kind == "parallel":  # joints 2-4 about parallel axes (zero rotations between them)
+            rpy[2:4] = 0.0
+            axis[1:4] = axis[1]
+        if kind == "intersecting":  # joint 3's origin on joint 2's axis line: the axes meet
+            rpy[2] = 0.0
+            xyz[2] = 0.13 * axis[1] / np.linalg.norm(axis[1])
+        if kind == "coincident":  # joints 2 and 3 on one line
+            rpy[2] = 0.0
+            axis[2] = axis[1]
+            xyz[2] = -0.2 * axis[1] / np.linalg.norm(axis[1])
+        out.append((xyz, rpy, axis, rng.normal(size=3) * 0.1, rng.uniform(-1, 1, 3),
+                    _H(_rpy_np(*rng.uniform(-1, 1, 3)), rng.normal(size=3) * 0.1)))
+    return out
+
+
+@pytest.mark.parametrize("k", range(5))
+def test_dh_from_urdf_equals_numpy_chain(k):
+    """The DH table of a URDF chain gives, at random joint angles, the same joint axes
+    (lines and directions), the same tool point and the same tool frame (up to the constant
+    `tool_rotation`) as an independent chain of NumPy 4x4 transforms, to 1e-12."""
+    from uvms_jax.kinematics import arm_forward_kinematics
+    from uvms_jax.presets import dh_from_urdf
+
+    xyz, rpy, axis, tx, tr, base = _chains()[k]
+    dh = dh_from_urdf(urdf_joints(xyz, rpy, axis, tx, tr), (base[:3, :3], base[:3, 3]))
+    arm = _dh_arm(dh)
+    fk = jax.jit(lambda q: arm_forward_kinematics(arm, q))
+    rng = np.random.default_rng(10 + k)
+    for _ in range(4):
+        q = rng.uniform(-3, 3, len(xyz))
+        H = _np_chain(xyz, rpy, axis, tx, tr, q, base=base)
+        ak = fk(jnp.asarray(q))
+        for i in range(len(xyz)):
+            z_urdf = H[i][:3, :3] @ (axis[i] / np.linalg.norm(axis[i]))
+            z_dh = np.asarray(ak.R[i])[:, 2]
+            np.testing.assert_allclose(z_dh, z_urdf, atol=1e-12)
+            np.testing.assert_allclose(np.cross(H[i][:3, 3] - np.asarray(ak.p[i]), z_urdf), 0.0, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(ak.p_ee), H[-1][:3, 3], atol=1e-12)
+        np.testing.assert_allclose(np.asarray(ak.R_ee) @ dh.tool_rotation, H[-1][:3, :3], atol=1e-12)
+
+
+def test_preset_model_links_and_vehicle():
+    """The preset model: the arm's links have the datasheet's masses and displaced volumes
+    (links 1-4 as cylinders), link 0 adds to the vehicle, the arm mounts where the file says."""
+    from uvms_jax.dynamics import body_mass_matrices
+    from uvms_jax.presets import preset_params
+
+    p = preset_params(NAME)
+    d = load_preset(NAME)
+    bm = body_mass_matrices(p)
+    np.testing.assert_allclose(np.asarray(bm.mass[1:]), d["arm_links"]["mass"][1:], rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(bm.volume[1:]), d["arm_links"]["volume"][1:], rtol=1e-12)
+    m_v = d["vehicle"]["mass"] + d["arm_links"]["mass"][0]
+    np.testing.assert_allclose(float(p.vehicle.mass), m_v, rtol=1e-15)
+    buoyant = d["vehicle"]["buoyancy_ratio"] * d["vehicle"]["mass"] + d["fluid"]["density"] * d["arm_links"]["volume"][0]
+    np.testing.assert_allclose(float(p.vehicle.buoyancy_ratio) * m_v, buoyant, rtol=1e-12)
+    assert p.vehicle_dofs == ("x", "y", "z", "phi", "theta", "psi") and p.n_joints == 4
+    np.testing.assert_allclose(np.asarray(p.arm.base_position), d["arm_mount"]["position"], atol=1e-15)
+
+
+def test_per_link_density_is_validated():
+    from uvms_jax.presets import preset_params
+
+    p = preset_params(NAME)
+    with pytest.raises(ValueError, match=r"^params\.arm\.density = .*: allowed range is \(0, inf\) kg/m\^3$"):
+        U.validate_params(p.replace(arm=p.arm.replace(density=p.arm.density.at[2].set(-1.0))))
+    with pytest.raises(ValueError, match=r"params\.arm\.density has shape \(3,\)"):
+        U.validate_params(p.replace(arm=p.arm.replace(density=p.arm.density[:3])))
+
+
+# ------------------------------------------------- uvms-sim --preset: thrusters in the loop
+
+
+def test_sim_preset_runs_thrusters_in_the_loop(tmp_path, capsys):
+    """``uvms-sim --preset``: case 4 by default through the preset's thrusters and motors.
+    The delivered thrusts stay within their limits and start at zero (lag); the delivered
+    body wrench is T u, T built here from the file's positions and directions; the joint
+    torques stay within their limits; every actuator array is labelled with its unit; the
+    thrust and motor figures are written; no paper value stands beside a preset's."""
+    import json
+
+    from uvms_jax.cli.sim import main
+    from uvms_jax.files import load_npz
+
+    out = tmp_path / "run"
+    rc = main(["--preset", NAME, "--duration", "0.5", "--out", str(out), "--quiet"])
+    assert rc == 0
+    doc = json.loads((out / "tables.json").read_text())
+    assert doc["preset"] == NAME and doc["paper"] is None and list(doc["table5"]) == ["case4"]
+    arr, _ = load_npz(out / "timeseries_case4.npz")
+    d = load_preset(NAME)["thrusters"]
+    u = arr["actuator.thrusters.thrust"]
+    assert u.units == "N" and u.coords[-1] == [f"T{i}" for i in range(1, 9)]
+    assert np.all(u.data <= np.asarray(d["thrust_max"]) + 1e-9) and np.all(u.data >= np.asarray(d["thrust_min"]) - 1e-9)
+    np.testing.assert_array_equal(u.data[0], 0.0)
+    assert np.abs(u.data).max() > 5.0  # the thrusters do work
+    pos, dirs = np.asarray(d["positions"]), np.asarray(d["directions"])
+    dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    T = np.vstack([dirs.T, np.cross(pos, dirs).T])
+    w = arr["actuator.thrusters.wrench_delivered"]
+    assert w.units == ["N", "N", "N", "N m", "N m", "N m"]
+    np.testing.assert_allclose(w.data, u.data @ T.T, atol=1e-9)
+    tq = arr["actuator.motors.torque"]
+    assert tq.units == "N m" and tq.coords[-1] == ["q1", "q2", "q3", "q4"]
+    assert np.all(np.abs(tq.data) <= np.asarray(load_preset(NAME)["arm_joints"]["torque_max"]) + 1e-9)
+    assert (out / "figA_thrust.png").stat().st_size > 10_000
+    assert (out / "figA_joint_motor_torque.png").stat().st_size > 10_000

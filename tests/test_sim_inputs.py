@@ -438,6 +438,11 @@ def _assert_usage_error(res, *needles):
         ("[trajectory]\nomega = 0.1\n", ["[trajectory] omega has shape ()", "6 numbers"]),
         ("[simulation]\nsmooth = true\n", ["[simulation] unknown key(s) ['smooth']"]),
         ("[vehicle\nmass = 1", ["not valid TOML"]),
+        ('[model]\npreset = "bluerov3"\n', ["preset = 'bluerov3'", "allowed values are ['bluerov2-alpha5']"]),
+        ('[model]\npreset = "bluerov2-alpha5"\n[actuators]\nallocation = "qp"\n', ["allocation = 'qp'", "'box_lsq'"]),
+        ('[actuators]\nallocation = "clip"\n', ["[actuators] allocation", "only with a preset"]),
+        ('[model]\npreset = "bluerov2-alpha5"\n[actuators]\nlag = false\n', ["[actuators] unknown key(s) ['lag']"]),
+        ('[model]\npreset = "bluerov2-alpha5"\n[initial]\nzeta0 = [0.0, 0.0]\n', ["[initial] zeta0", "10 numbers"]),
     ],
 )
 def test_bad_config_file(sim, tmp_path, toml, needles):

@@ -98,7 +98,7 @@ class ArmParams:
     - `base_rpy`: orientation of frame 0 in the vehicle frame (roll, pitch, yaw), rad.
     - `tool_offset`: end-effector point in frame n, m (NOTES.md: none by default).
     - `link_radius`: radius of every link cylinder, m (NOTES.md default 0.047), shape (n,).
-    - `density`: link material density, kg/m^3 (2700).
+    - `density`: link material density, kg/m^3 (2700): one value, or one per link, shape (n,).
     - `n_joints`: static joint count n.
 
     Link i (moved by joint i) is the cylinder along the d_i offset on joint axis i, ending
@@ -524,6 +524,10 @@ def validate_params(p: UVMSParams) -> UVMSParams:
     shapes = dict(_SHAPES)
     for name in ("alpha", "a", "d", "theta_offset", "link_radius"):
         shapes[("arm", name)] = (n,)
+    # The link density is one value or one per link: told apart by the vehicle mass's batch.
+    rho, mass = p.arm.density, p.vehicle.mass
+    if _is_concrete(rho) and _is_concrete(mass) and np.ndim(rho) == np.ndim(mass) + 1:
+        shapes[("arm", "density")] = (n,)
     batches = {}
     for (group, field), shape in shapes.items():
         x = getattr(getattr(p, group), field)

@@ -8,6 +8,8 @@ follows ``tau_dot = (tau_cmd - tau) / tau_lag``.
 
 from __future__ import annotations
 
+import functools
+
 from typing import Any, NamedTuple
 
 import jax
@@ -157,6 +159,7 @@ def motor_stage(p: MotorParams, state, request, model_params):
     return tau, state_dot, MotorAux(tau_q, cmd, tau, sat)
 
 
+@functools.lru_cache(maxsize=None)
 def joint_motors() -> Actuator:
     """Joint motors on the joint coordinates; the vehicle force passes unchanged.
 

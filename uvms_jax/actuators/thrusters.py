@@ -14,6 +14,8 @@ constraint, so the allocation neither asks for them nor cancels them.
 
 from __future__ import annotations
 
+import functools
+
 from typing import Any, NamedTuple
 
 import jax
@@ -253,6 +255,7 @@ def thruster_stage(p: ThrusterParams, state, request, model_params):
     return J.T @ w_del, state_dot, aux
 
 
+@functools.lru_cache(maxsize=None)
 def thrusters() -> Actuator:
     """Thrusters on the vehicle coordinates; the joint torques pass unchanged.
 

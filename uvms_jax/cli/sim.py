@@ -19,6 +19,7 @@ from pathlib import Path
 
 from .. import runtime
 from ..files import ResultWriteError, check_output_dir
+from ..presets import PRESETS
 
 PRECISIONS = runtime.PRECISIONS
 
@@ -54,6 +55,13 @@ def build_parser():
                     help="CLIKA law: quaternion (Eq. 10) or euler (Eq. 9) (default quaternion)")
     ap.add_argument("--sat", choices=("paper", "continuous"), default=None,
                     help="the ESO's sat: as printed in Eq. (27), or continuous (default paper)")
+    ap.add_argument("--preset", choices=sorted(PRESETS), default=None,
+                    help="simulate a real vehicle instead of the paper's model: its parameters, thrusters, "
+                         "joint motors and a task scaled to it (default: [model] preset of --config, else "
+                         "the paper's model); runs case 4 unless --cases is given")
+    ap.add_argument("--allocation", choices=("clip", "redistributed", "box_lsq"), default=None,
+                    help="thrust allocation of a --preset: clipped pseudo-inverse, redistributed "
+                         "pseudo-inverse or box-constrained least squares (default box_lsq)")
     ap.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
     ap.add_argument("--force", action="store_true",
                     help="recompute finished cases, and replace results in --out (or the --write-config "
@@ -130,6 +138,8 @@ def main(argv=None) -> int:
             config=args.config,
             clik=args.clik,
             sat=args.sat,
+            preset=args.preset,
+            allocation=args.allocation,
         )
         if args.write_config is None:
             check_output_dir(args.out, "--out")
@@ -149,9 +159,7 @@ def main(argv=None) -> int:
         result = run_job(job, args.out, force=args.force, figures=not args.no_figures, quiet=args.quiet)
     except (ResultWriteError, ValueError) as e:
         return _error(e)
-    from ..simulation.paper_values import PAPER_TABLES
-
-    print_tables(result["tables"], PAPER_TABLES, job.cases, result["window"])
+    print_tables(result["tables"], result["paper"], job.cases, result["window"])
     for c, info in result["diverged"].items():
         print(f"\n{c} DIVERGED at t = {info['time']:.3f} s: {info['state']} left the finite range "
               f"(|x| <= {info['threshold']:g}); its table entries are omitted.")

@@ -124,7 +124,8 @@ def body_mass_matrices(params: UVMSParams) -> BodyMasses:
     dtype = geom.length.dtype
     r = geom.radius[:, None]
     area = jnp.pi * r**2  # (n, 1)
-    m_seg = arm.density * area * geom.length  # (n, 2)
+    rho = arm.density if jnp.ndim(arm.density) == 0 else jnp.asarray(arm.density)[:, None]  # one or (n, 1)
+    m_seg = rho * area * geom.length  # (n, 2)
     e = geom.axis
     eeT = e[..., :, None] * e[..., None, :]
     eye = jnp.eye(3, dtype=dtype)

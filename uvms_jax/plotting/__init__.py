@@ -5,6 +5,10 @@ matplotlib, which ``import uvms_jax`` never does.
 """
 
 from .figures import (
+    ACTUATOR_FIGURE_FILES,
+    fig_motor_torque,
+    fig_thrust,
+    plot_actuators,
     CASE_COLORS,
     CASE_LABELS,
     FIGURE_FILES,
@@ -25,6 +29,10 @@ from .figures import (
 )
 
 __all__ = [
+    "ACTUATOR_FIGURE_FILES",
+    "fig_motor_torque",
+    "fig_thrust",
+    "plot_actuators",
     "CASE_COLORS",
     "CASE_LABELS",
     "FIGURE_FILES",

@@ -765,3 +765,63 @@ def plot_all(
         if name not in skip:
             written.append(save_figure(builders[name](), out / name, dpi=dpi))
     return written
+
+
+#: Files of `plot_actuators`.
+ACTUATOR_FIGURE_FILES = ("figA_thrust.png", "figA_joint_motor_torque.png")
+
+
+def fig_thrust(records: Mapping[int, Any], thrust_min, thrust_max) -> Figure:
+    """Thrust of each thruster over time with its forward and reverse limits (N)."""
+    recs = _normalise(records)
+    cases = sorted(recs)
+    u = _get(recs, cases[0], "actuator.thrusters.thrust")
+    m = u.shape[1]
+    fig, axes = _grid(m, "Thrust of each thruster, with its limits")
+    lo, hi = np.broadcast_to(np.asarray(thrust_min, float), (m,)), np.broadcast_to(np.asarray(thrust_max, float), (m,))
+    for i, ax in enumerate(axes):
+        for c in cases:
+            ax.plot(_get(recs, c, "t"), _get(recs, c, "actuator.thrusters.thrust")[:, i], color=_color(c), lw=0.9)
+        for lim in (lo[i], hi[i]):
+            ax.axhline(lim, color="k", ls="--", lw=0.8)
+        ax.set_ylabel(f"$u_{{{i + 1}}}$ [N]", fontsize=9)
+    _legend(fig, _case_handles(cases) + [Line2D([], [], color="k", ls="--", lw=0.8, label="thrust limits")])
+    return fig
+
+
+def fig_motor_torque(records: Mapping[int, Any], torque_min, torque_max, *, dof_names: Sequence[str]) -> Figure:
+    """Delivered joint torque of each motor over time with its limits (N m)."""
+    recs = _normalise(records)
+    cases = sorted(recs)
+    _, joints = _split(tuple(dof_names))
+    n = len(joints)
+    fig, axes = _grid(n, "Joint motor torques, with their limits")
+    lo, hi = np.broadcast_to(np.asarray(torque_min, float), (n,)), np.broadcast_to(np.asarray(torque_max, float), (n,))
+    for i, ax in enumerate(axes):
+        for c in cases:
+            ax.plot(_get(recs, c, "t"), _get(recs, c, "actuator.motors.torque")[:, i], color=_color(c), lw=0.9)
+        for lim in (lo[i], hi[i]):
+            ax.axhline(lim, color="k", ls="--", lw=0.8)
+        ax.set_ylabel(f"{_tex(dof_names[joints[i]])} torque [N m]", fontsize=9)
+    _legend(fig, _case_handles(cases) + [Line2D([], [], color="k", ls="--", lw=0.8, label="torque limits")])
+    return fig
+
+
+def plot_actuators(records: Mapping[int, Any], actuator_params, out_dir, *, dof_names: Sequence[str],
+                   dpi: int = 120) -> list[pathlib.Path]:
+    """Write the actuator figures (`ACTUATOR_FIGURE_FILES`): thrusts and joint-motor
+    torques over time with their limits, for records of `uvms_jax.actuators.thrusters_and_motors`.
+
+    **Arguments:** `records`: ``{case: record}`` holding ``actuator.thrusters.thrust`` and
+    ``actuator.motors.torque``; `actuator_params`: the `UVMSActuatorParams` (the limits).
+
+    **Returns:** the paths written.
+    """
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    th, mo = actuator_params.thrusters, actuator_params.motors
+    return [
+        save_figure(fig_thrust(records, th.thrust_min, th.thrust_max), out / ACTUATOR_FIGURE_FILES[0], dpi=dpi),
+        save_figure(fig_motor_torque(records, mo.torque_min, mo.torque_max, dof_names=dof_names),
+                    out / ACTUATOR_FIGURE_FILES[1], dpi=dpi),
+    ]

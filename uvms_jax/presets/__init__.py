@@ -27,15 +27,22 @@ from __future__ import annotations
 import os
 from importlib import resources
 
+import jax
 import jax.numpy as jnp
 
+import math
+
+import numpy as np
+
 from .._config import load_toml, pytree_from_dict
-from .._params import VehicleParams, paper_params
-from ..actuators import MotorParams, ThrusterParams, motor_params, thruster_params
+from .._params import ArmParams, FluidParams, UncertaintyParams, UVMSParams, VehicleParams, paper_params, validate_params
+from ..actuators import MotorParams, ThrusterParams, UVMSActuatorParams, motor_params, thruster_params
 from ..kinematics import rzyx
 from .urdf import (
+    DHArm,
     URDFJoints,
     axis_rotation,
+    dh_from_urdf,
     urdf_chain,
     urdf_joints,
     urdf_joints_from_xml,
@@ -44,11 +51,16 @@ from .urdf import (
 
 __all__ = [
     "PRESETS",
+    "DHArm",
     "URDFJoints",
     "axis_rotation",
+    "dh_from_urdf",
     "load_preset",
     "preset_arm_joints",
+    "preset_actuators",
     "preset_motors",
+    "preset_params",
+    "preset_scenario",
     "preset_path",
     "preset_thrusters",
     "preset_vehicle",
@@ -134,3 +146,77 @@ def preset_arm_joints(name: str = "bluerov2-alpha5", dtype=None):
     joints = urdf_joints(a["xyz"], a["rpy"], a["axis"], a["tool_xyz"], a["tool_rpy"], dtype=dtype)
     f = lambda x: jnp.asarray(x, dtype=dtype if dtype is not None else jnp.result_type(float))
     return joints, (rzyx(f(m["rpy"])), f(m["position"]))
+
+
+def preset_params(name: str = "bluerov2-alpha5", dtype=None) -> UVMSParams:
+    """The preset as a validated `UVMSParams`: the vehicle, the arm and the water.
+
+    The arm's URDF-style joints (``[arm_joints]``, mounted by ``[arm_mount]``) become a
+    modified DH table (`dh_from_urdf`: the same joint axes, joint angles and tool point).
+    Link i is the model's cylinder along its DH offsets with the radius giving the
+    datasheet's displaced volume and one density per link giving its mass (``[arm_links]``;
+    their centres of mass are not used). Link 0, fixed to the vehicle, is added to the
+    vehicle's mass and buoyancy. The end effector's frame is DH frame n; the URDF tool
+    frame is ``R_n @ dh_from_urdf(...).tool_rotation``.
+
+    **Returns:** `UVMSParams` with ``vehicle_dofs`` and ``fluid`` from ``[model]``.
+    """
+    d = load_preset(name)
+    f = lambda x: jnp.asarray(x, dtype=dtype if dtype is not None else jnp.result_type(float))
+    joints, (R0, p0) = preset_arm_joints(name, dtype=np.float64)
+    dh = dh_from_urdf(joints, (np.asarray(R0), np.asarray(p0)))
+    links = d["arm_links"]
+    m, V = np.asarray(links["mass"], float), np.asarray(links["volume"], float)
+    n = len(dh.d)
+    if m.shape != (n + 1,) or V.shape != (n + 1,):
+        raise ValueError(f"preset {name!r} [arm_links]: mass and volume need {n + 1} entries (link 0, then one per joint)")
+    a_next = np.concatenate([dh.a[1:], [0.0]])
+    length = np.abs(dh.d) + np.abs(a_next)
+    radius = np.sqrt(V[1:] / (math.pi * length))
+    fl = d["fluid"]
+    veh = preset_vehicle(name, dtype=np.float64)
+    m_v = float(veh.mass)
+    buoyancy = float(veh.buoyancy_ratio) * m_v + fl["density"] * V[0]  # kg of water displaced
+    vehicle = jax.tree_util.tree_map(f, veh.replace(mass=m_v + m[0], buoyancy_ratio=buoyancy / (m_v + m[0])))
+    arm = ArmParams(
+        alpha=f(dh.alpha), a=f(dh.a), d=f(dh.d), theta_offset=f(dh.theta_offset),
+        base_position=f(dh.base_position), base_rpy=f(dh.base_rpy), tool_offset=f(dh.tool_offset),
+        link_radius=f(radius), density=f(m[1:] / V[1:]), n_joints=n,
+    )
+    fluid = FluidParams(**{k: f(fl[k]) for k in ("density", "drag_coefficient", "added_mass_coefficient", "current", "gravity")})
+    unc = UncertaintyParams(**{k: f(v) for k, v in d["uncertainty"].items()})
+    model = d["model"]
+    p = UVMSParams(vehicle=vehicle, arm=arm, fluid_params=fluid, uncertainty=unc,
+                   vehicle_dofs=tuple(model["vehicle_dofs"]), fluid=bool(model["fluid"]), n_quad=int(model.get("n_quad", 6)))
+    return validate_params(p)
+
+
+def preset_scenario(name: str = "bluerov2-alpha5", params: UVMSParams | None = None, dtype=None):
+    """The preset's task: `uvms_jax.simulation.paper_scenario` of its model with the
+    preset's ``[initial] zeta0`` and ``[trajectory]`` (Eq. 42's shape scaled to the vehicle)
+    and Section 4's disturbances by coordinate name.
+
+    **Arguments:** `params`: the model (default `preset_params(name)`).
+    **Returns:** a `uvms_jax.simulation.Scenario`.
+    """
+    from ..kinematics import paper_trajectory
+    from ..simulation import paper_scenario
+
+    d = load_preset(name)
+    p = preset_params(name, dtype) if params is None else params
+    sc = paper_scenario(p, dtype, zeta0=d["initial"]["zeta0"])
+    return sc.replace(trajectory=pytree_from_dict(paper_trajectory(dtype), d["trajectory"], "trajectory"))
+
+
+def preset_actuators(name: str = "bluerov2-alpha5", *, allocation: str = "box_lsq", smooth: bool = False,
+                     model_params: UVMSParams | None = None, dtype=None) -> UVMSActuatorParams:
+    """The preset's thrusters (`preset_thrusters`, with lag) and joint motors
+    (`preset_motors`) for `uvms_jax.actuators.thrusters_and_motors`.
+
+    **Arguments:** `allocation`: "clip", "redistributed" or "box_lsq"; `smooth`: the
+    differentiable soft limits; `model_params`: checks T's rank on the model's free dofs.
+    """
+    return UVMSActuatorParams(
+        preset_thrusters(name, allocation=allocation, smooth=smooth, model_params=model_params, dtype=dtype),
+        preset_motors(name, smooth=smooth, dtype=dtype),
+    )

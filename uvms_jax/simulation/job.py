@@ -71,7 +71,7 @@ from ..kinematics._clik import (
 from ..runtime import PRECISIONS
 from .labels import flatten_record, record_labels
 from .metrics import EE_NAMES, compute_metrics, metrics_window
-from .closed_loop import loop_state_names, make_rollout
+from .closed_loop import ClosedLoop, loop_state_names, make_rollout, paper_loop
 from .scenario import (
     SimConfig,
     paper_disturbance,
@@ -94,6 +94,8 @@ __all__ = [
 #: Largest record one case may hold in memory, bytes (2 GiB: about 20 000 s of simulated
 #: time at the default 0.05 s sampling of the paper's 10-DOF system).
 MAX_RECORD_BYTES = 2 * 1024**3
+#: Thrust allocations a preset's thrusters may use (`uvms_jax.actuators.allocate`).
+ALLOCATIONS = ("clip", "redistributed", "box_lsq")
 #: Version of the case files' layout (labelled archives; older unlabelled ones are read too).
 CASE_FILE_FORMAT = 2
 
@@ -108,7 +110,7 @@ _SIM = {
     "divergence_threshold": ("positive", SimConfig.divergence_threshold),
     "dynamics_method": ("str", SimConfig.dynamics_method),
 }
-_KNOWN = {*PARAM_TABLES, "gains", "clik", "trajectory", "disturbance", "initial", "simulation"} | {
+_KNOWN = {*PARAM_TABLES, "gains", "clik", "trajectory", "disturbance", "initial", "simulation", "actuators"} | {
     f"gains_case{c}" for c in CASES
 }
 
@@ -203,16 +205,32 @@ class SimJob:
     clik: Any
     precision: str
     raw: dict  # the effective configuration, TOML-ready
+    preset: str | None = None  # the vehicle preset (uvms_jax.presets), None for the paper's model
+    actuator_params: Any = None  # thrusters and joint motors of a preset, None: the paper's ideal inputs
+
+    def loop(self, case):
+        """The `ClosedLoop` of `case`: the paper's, or with the preset's thrusters and motors."""
+        cfg = self.configs[case]
+        if self.actuator_params is None:
+            return paper_loop(cfg)
+        from ..actuators import thrusters_and_motors
+        from ..control import make_controller
+
+        return ClosedLoop(make_controller(case, sat_mode=cfg.sat_mode, smooth=cfg.smooth), actuator=thrusters_and_motors())
 
     @classmethod
     def from_args(cls, cases=None, duration=None, dt=None, precision="float64", config=None, clik=None, sat=None,
-                  config_option="--config"):
+                  config_option="--config", preset=None, allocation=None):
         """Build and validate a job (nothing is compiled).
 
-        **Arguments:** `cases` (default: ``[simulation] cases`` of the file, else 1-4),
-        `duration`, `dt`, `clik` (clik_method), `sat` (sat_mode): override the file's
-        ``[simulation]`` values; `precision`: "float64" or "float32"; `config`: a TOML path
-        (`config_option` names it in messages).
+        **Arguments:** `cases` (default: ``[simulation] cases`` of the file, else 1-4; 4
+        with a preset), `duration`, `dt`, `clik` (clik_method), `sat` (sat_mode): override
+        the file's ``[simulation]`` values; `precision`: "float64" or "float32"; `config`: a
+        TOML path (`config_option` names it in messages); `preset`: a vehicle of
+        `uvms_jax.presets.PRESETS` (overrides ``[model] preset``): its model, task, thrusters
+        and joint motors replace the paper's, the file's tables still override them;
+        `allocation`: the thrust allocation of a preset (overrides ``[actuators]
+        allocation``; "clip", "redistributed" or "box_lsq", default "box_lsq").
 
         **Raises:** ``ValueError`` naming the bad value and its allowed range or shape.
         """
@@ -224,14 +242,39 @@ class SimJob:
         if bad:
             raise ValueError(f"[simulation] unknown key(s) {sorted(bad)}; allowed: {sorted(_SIM)}")
         file_cases = _sim_value(sim, "cases")
-        if cases is None:
-            cases = file_cases if file_cases is not None else CASES
-        cases = _cases(list(cases), "cases")
         dtype = jnp.float64 if precision == "float64" else jnp.float32
         if precision == "float64" and not jax.config.jax_enable_x64:
             raise ValueError("precision float64 needs jax_enable_x64 (uvms_jax.runtime.enable_precision)")
-        params = params_from_dict({k: d[k] for k in PARAM_TABLES if k in d}, base=None)
+        model = dict(d.get("model", {}))
+        file_preset = model.pop("preset", None)
+        preset = file_preset if preset is None else preset
+        act = dict(d.get("actuators", {}))
+        bad = set(act) - {"allocation"}
+        if bad:
+            raise ValueError(f"[actuators] unknown key(s) {sorted(bad)}; allowed: ['allocation']")
+        allocation = act.get("allocation", "box_lsq") if allocation is None else allocation
+        if preset is not None:
+            from ..presets import PRESETS, load_preset, preset_params
+
+            if not isinstance(preset, str) or preset not in PRESETS:
+                raise ValueError(f"preset = {preset!r}: allowed values are {sorted(PRESETS)}")
+            if allocation not in ALLOCATIONS:
+                raise ValueError(f"allocation = {allocation!r}: allowed values are {list(ALLOCATIONS)}")
+            base_params, preset_doc = preset_params(preset, dtype), load_preset(preset)
+            if cases is None and file_cases is None:
+                cases = (4,)
+        elif act or allocation != "box_lsq":
+            raise ValueError("[actuators] allocation: thrusters exist only with a preset ([model] preset or --preset)")
+        else:
+            base_params, preset_doc = None, {}
+        tables = {k: d[k] for k in PARAM_TABLES if k in d}
+        if "model" in tables:
+            tables["model"] = model
+        params = params_from_dict(tables, base=base_params)
         params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
+        if cases is None:
+            cases = file_cases if file_cases is not None else CASES
+        cases = _cases(list(cases), "cases")
         base = {k: _sim_value(sim, k) for k in _SIM if k != "cases"}
         for k, v in (("duration", duration), ("dt", dt), ("clik_method", clik), ("sat_mode", sat)):
             if v is not None:
@@ -256,9 +299,10 @@ class SimJob:
                 raise ValueError(f"[clik] {name} = {v.tolist()}: allowed range is (0, inf)")
         if not clik_g.damping >= 0:
             raise ValueError(f"[clik] damping = {float(clik_g.damping)}: allowed range is [0, inf)")
-        traj = pytree_from_dict(paper_trajectory(dtype), d.get("trajectory", {}), "trajectory")
+        traj = pytree_from_dict(paper_trajectory(dtype), preset_doc.get("trajectory", {}), "trajectory")
+        traj = pytree_from_dict(traj, d.get("trajectory", {}), "trajectory")
         dist = pytree_from_dict(paper_disturbance(params, dtype), d.get("disturbance", {}), "disturbance")
-        init = dict(d.get("initial", {}))
+        init = dict(d.get("initial", preset_doc.get("initial", {})))
         bad = set(init) - {"x_E0", "q_guess", "zeta0"}
         if bad:
             raise ValueError(f"[initial] unknown key(s) {sorted(bad)}; allowed: ['q_guess', 'x_E0', 'zeta0']")
@@ -268,7 +312,7 @@ class SimJob:
         x_e0 = _vector(init, "x_E0", 6) if "x_E0" in init else None
         q_g = _vector(init, "q_guess", params.n_joints) if "q_guess" in init else None
         # Everything above is checked; the inverse kinematics below is the first heavy step.
-        sc = paper_scenario(params, dtype=dtype)
+        sc = paper_scenario(params, dtype=dtype, zeta0=z0)
         if z0 is None and (x_e0 is not None or q_g is not None):
             z0 = solve_ik(params, PAPER_X_E0 if x_e0 is None else x_e0, PAPER_Q0_GUESS if q_g is None else q_g)
         elif z0 is None:
@@ -276,7 +320,15 @@ class SimJob:
         z0 = jnp.asarray(z0, dtype)
         sc = sc.replace(trajectory=traj, disturbance=dist, zeta0=z0, zeta_r0=z0)
         validate_scenario(sc)
+        actuator_params = None
+        if preset is not None:
+            from ..presets import preset_actuators
+
+            actuator_params = preset_actuators(preset, allocation=allocation, model_params=params, dtype=dtype)
         raw = params_to_dict(params)
+        if preset is not None:
+            raw["model"]["preset"] = preset
+            raw["actuators"] = {"allocation": allocation}
         raw["gains"] = gains_to_dict(g_all)
         for c in cases:
             if f"gains_case{c}" in d:
@@ -286,7 +338,7 @@ class SimJob:
         raw["disturbance"] = pytree_to_dict(dist)
         raw["initial"] = {"zeta0": np.asarray(z0).tolist()}
         raw["simulation"] = {"cases": list(cases), **base}
-        return cls(cases, configs, sc, gains, clik_g, precision, raw)
+        return cls(cases, configs, sc, gains, clik_g, precision, raw, preset, actuator_params)
 
     @property
     def window(self) -> tuple:
@@ -383,13 +435,14 @@ def tables_from_metrics(metrics, n_dof) -> dict:
 
 def _run_case(job: SimJob, case, quiet, bar):
     cfg = job.configs[case]
-    fn = make_rollout(cfg)
+    args = (job.scenario, job.gains[case], job.clik) + (() if job.actuator_params is None else (job.actuator_params,))
+    fn = make_rollout(cfg, loop=job.loop(case))
     bar.clear()  # the compile counter gets its own line
     with progress.compiling(f"case {case}", quiet=quiet) as info:
-        compiled = fn.lower(job.scenario, job.gains[case], job.clik).compile()
+        compiled = fn.lower(*args).compile()
     bar.refresh()
     t1 = time.perf_counter()
-    res = jax.block_until_ready(compiled(job.scenario, job.gains[case], job.clik))
+    res = jax.block_until_ready(compiled(*args))
     t2 = time.perf_counter()
     rec = flatten_record(res.record)
     health = {"diverged": bool(res.diverged), "fail_time": float(res.fail_time), "fail_index": int(res.fail_index)}
@@ -436,7 +489,8 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
             bar.update(1)
             records[case] = rec
             if health["diverged"]:
-                names = loop_state_names(job.configs[case], job.scenario, job.gains[case])
+                names = loop_state_names(job.configs[case], job.scenario, job.gains[case], job.actuator_params,
+                                         loop=job.loop(case))
                 diverged[f"case{case}"] = {
                     "time": health["fail_time"],
                     "state": names[health["fail_index"]],
@@ -457,6 +511,8 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
         bar.close()
     from .paper_values import PAPER_TABLES
 
+    # The paper's values belong to its model: none beside a preset's.
+    paper = PAPER_TABLES if job.preset is None else no_paper_values(params.n_dof, job.cases)
     record_dt = job.configs[job.cases[0]].record_dt
     doc = dict(
         tables,
@@ -467,7 +523,8 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
         settling_time=extra["settling_time"],
         chattering=extra["chattering"],
         diverged=diverged,
-        paper=PAPER_TABLES,
+        paper=PAPER_TABLES if job.preset is None else None,
+        preset=job.preset,
         timing=timing,
         config=job.raw,
         precision=job.precision,
@@ -478,14 +535,17 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
     flat = {f"case{c}/{k}": v for c, r in records.items() for k, v in r.items()}
     save_npz(out / "timeseries.npz", flat, record_labels(flat, params),
              meta={"cases": list(records), "window": list(window), "config": job.raw, "job_key": job.job_key()})
-    atomic_write(out / "tables.md", tables_markdown(tables, PAPER_TABLES, job.cases, window))
+    atomic_write(out / "tables.md", tables_markdown(tables, paper, job.cases, window))
     figs = []
     if figures:
-        from ..plotting import plot_all
+        from ..plotting import plot_actuators, plot_all
 
         progress.log("writing figures ...", quiet=quiet)
         figs = plot_all(records, out, dof_names=params.dof_names, window=window)
-    return {"tables": tables, "diverged": diverged, "figures": figs, "records": records, "doc": doc, "window": window}
+        if job.actuator_params is not None:
+            figs += plot_actuators(records, job.actuator_params, out, dof_names=params.dof_names)
+    return {"tables": tables, "diverged": diverged, "figures": figs, "records": records, "doc": doc, "window": window,
+            "paper": paper}
 
 
 def conflict_message(out: Path, clash: list) -> str:
@@ -495,6 +555,14 @@ def conflict_message(out: Path, clash: list) -> str:
         f"--out {out} holds results this run would replace: {files}; "
         "pass --force to replace them or choose another --out"
     )
+
+
+def no_paper_values(n_dof: int, cases) -> dict:
+    """Tables of the paper's layout with every value None: what ours stand beside for a
+    model that is not the paper's (a preset), printed as "-"."""
+    names = {"table5": [f"E_{k}" for k in EE_NAMES], "table6": [f"E_tau{j + 1}" for j in range(n_dof)],
+             "table7": [f"E_d{j + 1}" for j in range(n_dof)]}
+    return {k: {f"case{c}": dict.fromkeys(v) for c in (1, *cases)} for k, v in names.items()}
 
 
 def tables_markdown(tables, paper, cases, window) -> str:

@@ -26,6 +26,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from .._params import VEHICLE_DOF_NAMES
 from ..results import column_name
 from .metrics import EE_NAMES
 
@@ -72,6 +73,17 @@ FIELD_KINDS = {
     "int_sig_z2_a3": (("dof",), "mixed", "integral of sig(z2)^alpha3 (Eq. 21)"),
     "int_sig_z2_b1": (("dof",), "mixed", "integral of sig(z2)^beta1 (Eq. 21)"),
     "int_sig_phi": (("dof",), "mixed", "integral of sig(.)^alpha4 (Eqs. 35-36, 50)"),
+    # The actuator stage (uvms_jax.actuators): axes "body" (the body axes of the free
+    # vehicle coordinates), "thruster" (T1..Tm), "joint" (the joint coordinates).
+    "wrench_requested": (("body",), "force", "body wrench asked of the thrusters"),
+    "wrench_delivered": (("body",), "force", "body wrench T u the thrusters deliver"),
+    "thrust_command": (("thruster",), "N", "allocated thrust per thruster"),
+    "thrust": (("thruster",), "N", "delivered thrust per thruster (after the lag)"),
+    "thrusters.saturated": (("thruster",), "1", "1 where the thrust command is at a limit"),
+    "torque_requested": (("joint",), "N m", "joint torque asked of the motors"),
+    "torque_command": (("joint",), "N m", "joint torque command after the limits"),
+    "torque": (("joint",), "N m", "delivered joint torque (after the lag)"),
+    "motors.saturated": (("joint",), "1", "1 where the joint torque command is at a limit"),
 }
 
 
@@ -107,7 +119,11 @@ def flatten_record(record) -> dict:
 
 
 def _field(name: str) -> str:
-    return name.rsplit("/", 1)[-1].rsplit(".", 1)[-1]
+    """The `FIELD_KINDS` key of a name: its last two parts where they are a key
+    (``thrusters.saturated``), else its last part."""
+    parts = name.rsplit("/", 1)[-1].split(".")
+    two = ".".join(parts[-2:])
+    return two if two in FIELD_KINDS else parts[-1]
 
 
 def _label(name: str, shape: tuple, dof_names: tuple) -> dict:
@@ -116,6 +132,7 @@ def _label(name: str, shape: tuple, dof_names: tuple) -> dict:
     if kind is None:  # not a known field: label its axes by position, unit unknown
         return {"dims": ["t"] + [f"axis{i}" for i in range(1, len(shape))], "coords": [None] * len(shape), "units": None}
     axes, unit, desc = kind
+    nv = sum(1 for d in dof_names if d in VEHICLE_DOF_NAMES)
     lead = len(shape) - 1 - len(axes)
     if lead < 0:
         raise ValueError(f"{name}: shape {shape} has fewer axes than (t, {', '.join(axes)})")
@@ -126,10 +143,16 @@ def _label(name: str, shape: tuple, dof_names: tuple) -> dict:
             coords.append(list(dof_names))
         elif ax == "ee":
             coords.append(list(EE_NAMES))
+        elif ax == "body":
+            coords.append(list(dof_names[:nv]))
+        elif ax == "joint":
+            coords.append(list(dof_names[nv:]))
+        elif ax == "thruster":
+            coords.append([f"T{i + 1}" for i in range(shape[-1])])
         else:  # the rows of phi = [s; int sig(s)^alpha4] (Eqs. 35-36)
             coords.append([*dof_names, *(f"int_{d}" for d in dof_names)])
     if unit in UNITS:
-        names = dof_names if axes == ("dof",) else EE_NAMES
+        names = {("dof",): dof_names, ("body",): dof_names[:nv]}.get(axes, EE_NAMES)
         units = coordinate_units(unit, names)
     else:
         units = unit
@@ -157,7 +180,9 @@ def record_labels(flat, params) -> dict:
             shape = tuple(np.shape(flat[name]))
         else:
             axes = FIELD_KINDS.get(_field(name), ((),))[0]
-            shape = (0,) + tuple(6 if a == "ee" else 2 * n if a == "dof2" else n for a in axes)
+            nv = sum(1 for d in dof_names if d in VEHICLE_DOF_NAMES)
+            sizes = {"ee": 6, "dof2": 2 * n, "body": nv, "joint": n - nv, "thruster": 0}
+            shape = (0,) + tuple(sizes.get(a, n) for a in axes)
         out[name] = _label(name, shape, dof_names)
     return out
 
