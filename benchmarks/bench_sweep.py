@@ -104,10 +104,10 @@ def main(argv=None) -> int:
             g, c = jax.device_put((gains, clik), NamedSharding(mesh, PartitionSpec()))
         fn = sweeps.compiled_batched_rollout(cfg, window, mesh, opts)
         t0 = time.perf_counter()
-        compiled = fn.lower(sc, g, c).compile()
+        compiled = fn.lower(sc, g, c, None).compile()
         t_compile = time.perf_counter() - t0
         t0 = time.perf_counter()
-        jax.block_until_ready(compiled(sc, g, c))
+        jax.block_until_ready(compiled(sc, g, c, None))
         t_run = time.perf_counter() - t0
         rate = b_eff / t_run
         rows.append((b_eff, rate))

@@ -6,8 +6,9 @@
   the initial state and the measurement noise vary (defaults: ``sweeps/default.toml``).
 - `sample_scenarios(key, n, base_scenario, dist)`: a batched `Scenario`, pure JAX.
 - `batched_rollout(cfg, scenarios, gains, clik, *, in_axes=(0, None, None), mesh=None)`:
-  one compiled vmapped (optionally sharded) rollout returning per-member `Metrics` and
-  `Health`; scenarios, gains or both batched.
+  one compiled vmapped (optionally sharded) rollout returning per-member `Metrics`,
+  `Health` and the actuator metrics (with a preset's thrusters); scenarios, gains or both
+  batched.
 - `stack_gains(list_of_Gains)`, `gain_grid(base, {"rho1": values, ...})`: batched gains.
 - `run_sweep(...)`: N scenarios (x a gain grid) x cases in resumable chunks, with tables
   and figures (the ``uvms-sweep`` command); `merge_sweeps` joins the parts of a sweep

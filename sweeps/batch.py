@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from uvms_jax.actuators import actuator_metric_columns, actuator_metrics
 from uvms_jax.simulation import SimConfig, compute_metrics, validate_config
 from uvms_jax.dynamics import resolve_method
 from uvms_jax.simulation import compiled_rollout, metrics_window, paper_loop
@@ -68,33 +69,40 @@ def _check_axes(in_axes) -> tuple:
 
 
 def compiled_batched_rollout(cfg: SimConfig, window: tuple | None = None, mesh: Mesh | None = None, compiler_options=None,
-                             in_axes=SCENARIO_AXES, batch: int = 1):
-    """The jitted ``f(scenarios, gains, clik) -> (Metrics, Health)`` (one per arguments;
-    `compiler_options` are passed to XLA, e.g. ``{"xla_backend_optimization_level": 0}``;
-    `in_axes` as in `batched_rollout`; `batch`: the members per call, which resolves
-    ``dynamics_method = "auto"``, `uvms_jax.dynamics.resolve_method`)."""
+                             in_axes=SCENARIO_AXES, batch: int = 1, loop=None):
+    """The jitted ``f(scenarios, gains, clik, actuator_params) -> (Metrics, Health,
+    actuator metrics)`` (one
+    per arguments; `compiler_options` are passed to XLA, e.g.
+    ``{"xla_backend_optimization_level": 0}``; `in_axes` as in `batched_rollout`, the
+    actuator parameters are shared (None for the paper's ideal inputs); `batch`: the
+    members per call, which resolves ``dynamics_method = "auto"``,
+    `uvms_jax.dynamics.resolve_method`; `loop`: a `uvms_jax.simulation.ClosedLoop`,
+    default ``paper_loop(cfg)``)."""
     validate_config(cfg)
     in_axes = _check_axes(in_axes)
     window = sweep_window(cfg.duration) if window is None else tuple(float(w) for w in window)
     opts = None if not compiler_options else tuple(sorted(dict(compiler_options).items()))
-    return _jitted(cfg, window, mesh, opts, in_axes, resolve_method(cfg.dynamics_method, batch))
+    loop = paper_loop(cfg) if loop is None else loop
+    return _jitted(cfg, window, mesh, opts, in_axes, resolve_method(cfg.dynamics_method, batch), loop)
 
 
 @functools.lru_cache(maxsize=None)
-def _jitted(cfg, window, mesh, opts, in_axes, method):
-    rollout = compiled_rollout(cfg, paper_loop(cfg), method)
+def _jitted(cfg, window, mesh, opts, in_axes, method, loop):
+    rollout = compiled_rollout(cfg, loop, method)
 
-    def one(sc, gains, clik):
-        res = rollout(sc, gains, clik)
-        return compute_metrics(res.record, window=window), Health(res.diverged, res.fail_time, res.fail_index)
+    def one(sc, gains, clik, actuator_params):
+        res = rollout(sc, gains, clik, actuator_params)
+        act = actuator_metric_columns(actuator_metrics(res.record.actuator, res.record.t))
+        act = {k: v for k, (v, _) in act.items()}  # over the whole run; empty for ideal inputs
+        return compute_metrics(res.record, window=window), Health(res.diverged, res.fail_time, res.fail_index), act
 
-    fn = jax.vmap(one, in_axes=in_axes)
+    fn = jax.vmap(one, in_axes=(*in_axes, None))
     options = None if opts is None else dict(opts)
     if mesh is None:
         return jax.jit(fn, compiler_options=options)
     batch = NamedSharding(mesh, PartitionSpec("batch"))
     rep = NamedSharding(mesh, PartitionSpec())
-    shard = tuple(rep if a is None else batch for a in in_axes)
+    shard = tuple(rep if a is None else batch for a in in_axes) + (rep,)
     return jax.jit(fn, in_shardings=shard, out_shardings=batch, compiler_options=options)
 
 
@@ -102,15 +110,17 @@ _COMPILED = {}
 
 
 def compile_batched_rollout(cfg: SimConfig, args, *, in_axes=SCENARIO_AXES, mesh: Mesh | None = None, window=None,
-                            compiler_options=None):
+                            compiler_options=None, loop=None, actuator_params=None):
     """The compiled (ahead of time) program of `compiled_batched_rollout` for arguments like
-    `args` (``(scenarios, gains, clik)``, placed with `place_batch`), cached per shapes: call
-    it as ``exe(*args)``. The sweep runner compiles through this, so the compile can be timed."""
-    fn = compiled_batched_rollout(cfg, window, mesh, compiler_options, in_axes, batch_size(args, in_axes))
-    leaves, tree = jax.tree_util.tree_flatten(args)
+    `args` (``(scenarios, gains, clik)``, placed with `place_batch`) and `actuator_params`,
+    cached per shapes: call it as ``exe(*args, actuator_params)``. The sweep runner compiles
+    through this, so the compile can be timed."""
+    fn = compiled_batched_rollout(cfg, window, mesh, compiler_options, in_axes, batch_size(args, in_axes), loop)
+    full = (*args, actuator_params)
+    leaves, tree = jax.tree_util.tree_flatten(full)
     key = (fn, tree, tuple((np.shape(x), str(jnp.result_type(x))) for x in leaves))
     if key not in _COMPILED:
-        _COMPILED[key] = fn.lower(*args).compile()
+        _COMPILED[key] = fn.lower(*full).compile()
     return _COMPILED[key]
 
 
@@ -139,7 +149,7 @@ def place_batch(args, in_axes=SCENARIO_AXES, mesh: Mesh | None = None):
 
 
 def batched_rollout(cfg: SimConfig, scenarios, gains, clik, *, in_axes=SCENARIO_AXES, mesh: Mesh | None = None, window=None,
-                    compiler_options=None):
+                    compiler_options=None, loop=None, actuator_params=None):
     """Simulate a batch of closed loops; return their metrics and health.
 
     **Arguments:**
@@ -156,13 +166,17 @@ def batched_rollout(cfg: SimConfig, scenarios, gains, clik, *, in_axes=SCENARIO_
       multiple of its size. Results equal the unsharded ones with B / (mesh size) members.
     - `window`: metrics window (t0, t1], default `sweep_window(cfg.duration)`.
     - `compiler_options`: XLA options (e.g. `sweeps.FAST_COMPILE_OPTIONS`).
+    - `loop`: the `uvms_jax.simulation.ClosedLoop` (default ``paper_loop(cfg)``);
+      `actuator_params`: its actuator stage's parameters, shared by every member.
 
-    **Returns:** ``(metrics, health)``: `Metrics` and `Health` with leading axis B. A
-    member that diverges is reported in `health` and does not affect the others.
+    **Returns:** ``(metrics, health, actuators)``: `Metrics` and `Health` with leading axis
+    B, and the actuator metrics over the whole run (`uvms_jax.actuators.actuator_metric_columns`
+    without units; empty for the paper's ideal inputs). A member that diverges is
+    reported in `health` and does not affect the others.
     """
     args = (scenarios, gains, clik)
     b = batch_size(args, in_axes)
     if mesh is not None and b % mesh.size:
         raise ValueError(f"batch size {b}: must be a multiple of the mesh's {mesh.size} devices")
-    fn = compiled_batched_rollout(cfg, window, mesh, compiler_options, in_axes, b)
-    return fn(*place_batch(args, in_axes, mesh))
+    fn = compiled_batched_rollout(cfg, window, mesh, compiler_options, in_axes, b, loop)
+    return fn(*place_batch(args, in_axes, mesh), actuator_params)

@@ -27,7 +27,9 @@ import sys
 import time
 from pathlib import Path
 
+from uvms_jax.presets import PRESETS
 from uvms_jax.runtime import PRECISIONS, force_cpu_devices, usable_cores
+from uvms_jax.actuators import ALLOCATIONS
 
 EXIT_DIVERGED, EXIT_USAGE, EXIT_STOPPED = 1, 2, 3
 
@@ -41,7 +43,7 @@ def build_parser():
                                  epilog=__doc__.split("\n\n")[-1], formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=None,
                     help="number of random scenarios (default 16; with --grid and no --n, every grid point runs on the nominal scenario only)")
-    ap.add_argument("--cases", type=int, nargs="+", default=[1, 2, 3, 4], help="controller cases (default 1 2 3 4)")
+    ap.add_argument("--cases", type=int, nargs="+", default=None, help="controller cases (default 1 2 3 4; 4 with --preset)")
     ap.add_argument("--seed", type=int, default=0, help="PRNG seed of the scenarios, in [0, 2^32 - 1] (default 0)")
     ap.add_argument("--chunk", type=int, default=None,
                     help="members per compiled batch (default min(16, members), a multiple of the device count)")
@@ -53,6 +55,12 @@ def build_parser():
     ap.add_argument("--grid", nargs="+", default=None, metavar="GAIN=SPEC",
                     help="vary gains over every combination: GAIN=start:stop:count (lin-spaced), GAIN=log:start:stop:count "
                          "or GAIN=v1,v2,...; GAIN a field of uvms_jax.control.Gains (rho1, c1, eps1, ...)")
+    ap.add_argument("--preset", choices=sorted(PRESETS), default=None,
+                    help="sweep a real vehicle instead of the paper's model: its parameters, thrusters, joint motors "
+                         "and task (as uvms-sim --preset; the random factors scale its plant)")
+    ap.add_argument("--allocation", choices=ALLOCATIONS, default=None,
+                    help="thrust allocation of a --preset (default box_lsq): clipped pseudo-inverse, "
+                         "redistributed pseudo-inverse or box-constrained least squares")
     ap.add_argument("--out", type=Path, default=Path("sweep_out"), help="output folder (default ./sweep_out)")
     ap.add_argument("--precision", choices=PRECISIONS, default="float64", help="floating-point precision (default float64)")
     ap.add_argument("--window-start", type=float, default=None,
@@ -185,9 +193,10 @@ def main(argv=None) -> int:
             from uvms_jax.simulation import SimConfig
 
             window = None if args.window_start is None else (args.window_start, args.duration)
+            cases = args.cases if args.cases is not None else ((4,) if args.preset else (1, 2, 3, 4))
             sweep = Sweep.from_args(
                 args.n,
-                cases=args.cases,
+                cases=cases,
                 seed=args.seed,
                 chunk=args.chunk,
                 duration=args.duration,
@@ -198,6 +207,8 @@ def main(argv=None) -> int:
                 precision=args.precision,
                 window=window,
                 fast_compile=args.fast_compile,
+                preset=args.preset,
+                allocation=args.allocation,
             )
             part = _parse_shard(args.shard)
             if args.member_range is not None:

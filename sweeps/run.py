@@ -153,6 +153,8 @@ class Sweep:
         mesh="auto",
         window=None,
         fast_compile: bool = False,
+        preset: str | None = None,
+        allocation: str | None = None,
     ) -> Sweep:
         """Validate the arguments (``ValueError`` naming the bad one) and build the job.
 
@@ -176,6 +178,9 @@ class Sweep:
           None (one device) or a one-axis `Mesh` named "batch".
         - `window`: metrics window (t0, t1], default `sweep_window(duration)`.
         - `fast_compile`: compile with `FAST_COMPILE_OPTIONS`.
+        - `preset`, `allocation`: a vehicle of `uvms_jax.presets` and its thrust allocation
+          (as `uvms_jax.simulation.SimJob.from_args`; the file of `gains` may also name
+          them): its model, task, thrusters and motors replace the paper's.
         """
         if n is not None and (not _is_int(n) or n <= 0):
             raise ValueError(f"n = {n!r}: the number of scenarios must be an integer in [1, inf)")
@@ -207,7 +212,8 @@ class Sweep:
         win = sweep_window(float(duration)) if window is None else tuple(float(w) for w in window)
         if len(win) != 2 or not (0 <= win[0] < win[1] <= duration):
             raise ValueError(f"window = {window!r}: expected (t0, t1) with 0 <= t0 < t1 <= duration")
-        job = SimJob.from_args(cases=cases, duration=float(duration), dt=float(dt), precision=precision, config=gains)
+        job = SimJob.from_args(cases=cases, duration=float(duration), dt=float(dt), precision=precision, config=gains,
+                               config_option="--gains", preset=preset, allocation=allocation)
         table = None
         if axes:
             for case in job.cases:  # every case's grid must be valid (the base gains may differ per case)
@@ -284,8 +290,23 @@ class Sweep:
             "distributions": self.dist.to_dict(),
             "job": self.job.raw,
             "dof_names": list(p.dof_names),
-            "state_names": loop_state_names(cfg, self.job.scenario, self.job.gains[cfg.case]),
+            "state_names": loop_state_names(cfg, self.job.scenario, self.job.gains[cfg.case], self.job.actuator_params,
+                                            loop=self.job.loop(cfg.case)),
+            "actuator_units": self.actuator_units(),
         }
+
+    def actuator_units(self) -> dict | None:
+        """Column -> unit of the actuator metrics (None without a preset's actuators)."""
+        if self.job.actuator_params is None:
+            return None
+        from uvms_jax.actuators import MotorMetrics, ThrusterMetrics, actuator_metric_columns
+
+        p, ap = self.job.scenario.params, self.job.actuator_params
+        m, k, nj = np.shape(ap.thrusters.thrust_max)[0], p.n_vehicle, p.n_joints
+        zeros = {"thrusters": ThrusterMetrics(np.zeros(m), np.zeros(m), np.zeros(k), 0.0),
+                 "motors": MotorMetrics(np.zeros(nj), np.zeros(nj), np.zeros(nj))}
+        cols = actuator_metric_columns(zeros, p.vehicle_dofs, p.dof_names[p.n_vehicle:])
+        return {name: unit for name, (_, unit) in cols.items()}
 
     def meta(self) -> dict:
         """`describe` with the grid table and the fingerprint: what ``sweep_config.json`` holds."""
@@ -344,6 +365,7 @@ def column_units(meta) -> dict:
         units[name] = None  # a gain of Table 4 (units as the gain's, see uvms_jax.control.Gains)
     units["index"] = None
     units.update({col: unit for col, _, unit, _ in metric_columns(meta["dof_names"])})
+    units.update(meta.get("actuator_units") or {})
     units.update({"diverged": None, "fail_time": "s", "fail_state": None})
     if meta["sampled"]:
         units.update(FACTOR_UNITS)
@@ -597,10 +619,12 @@ def run_sweep(
                     bar.clear()
                     with progress_report.compiling(f"case {case} ({CASE_NAMES[case]}), chunks of {sw.chunk}", quiet=not progress):
                         exe = compile_batched_rollout(cfg, args, in_axes=in_axes, mesh=sw.mesh, window=sw.window,
-                                                      compiler_options=sw.compiler_options)
+                                                      compiler_options=sw.compiler_options, loop=sw.job.loop(case),
+                                                      actuator_params=sw.job.actuator_params)
                     bar.refresh()
-                metrics, health = exe(*args)
-                data = chunk_data(s_idx, metrics, health, fac, valid, grid_index=g_idx if sw.grid is not None else None)
+                metrics, health, act = exe(*args, sw.job.actuator_params)
+                data = chunk_data(s_idx, metrics, health, fac, valid, grid_index=g_idx if sw.grid is not None else None,
+                                  actuators=act)
                 atomic_savez(path, _key=np.asarray(ckey), **data)
                 done[(case, i)] = data
                 computed.append((case, i))
@@ -632,12 +656,14 @@ def _concat(parts) -> dict:
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-def chunk_data(indices, metrics, health, factors, valid=None, *, grid_index=None) -> dict:
+def chunk_data(indices, metrics, health, factors, valid=None, *, grid_index=None, actuators=None) -> dict:
     """The NumPy arrays of one chunk file (the first `valid` members; padding dropped):
     the metrics, ``health_*``, ``factor_*`` (when sampled), ``index`` (scenario index,
-    -1 for the nominal scenario) and ``grid_index`` (with a grid)."""
+    -1 for the nominal scenario), ``grid_index`` (with a grid) and ``actuator_*`` (the
+    actuator metrics of a preset's thrusters and motors)."""
     valid = len(indices) if valid is None else valid
     data = {f: np.asarray(getattr(metrics, f))[:valid] for f in _METRIC_FIELDS}
+    data.update({f"actuator_{k}": np.asarray(v)[:valid] for k, v in (actuators or {}).items()})
     data.update({f"health_{f}": np.asarray(v)[:valid] for f, v in health._asdict().items()})
     if factors is not None:
         data.update({f"factor_{f}": np.asarray(v)[:valid] for f, v in factors._asdict().items()})
@@ -669,6 +695,9 @@ def per_scenario_columns(sw, results: dict) -> dict:
         for col, field, _, j in metric_columns(meta["dof_names"]):
             v = r[field][:, j].astype(float)
             cols[col] = np.where(div, np.nan, v)  # a diverged member's metrics are meaningless
+        for k in sorted(r):
+            if k.startswith("actuator_"):
+                cols[k[len("actuator_"):]] = np.where(div, np.nan, r[k].astype(float))
         cols["diverged"] = div
         cols["fail_time"] = r["health_fail_time"].astype(float)
         cols["fail_state"] = np.asarray([names[k] if d else "" for k, d in zip(r["health_fail_index"], div)], dtype=object)

@@ -73,9 +73,9 @@ def test_in_axes_scenarios_and_gains(grid_sweep):
     _, sc = sweeps.sample_with_factors(jax.random.key(0), np.arange(2), sw.job.scenario, sw.dist)
     stacked, _ = gain_grid(sw.job.gains[4], {"rho1": [5.0]})
     gains4 = jax.tree_util.tree_map(lambda x: jnp.repeat(x, 2, 0), stacked)
-    both, _ = sweeps.batched_rollout(sw.job.configs[4], sc, gains4, sw.job.clik, in_axes=(0, 0, None),
+    both, _, _ = sweeps.batched_rollout(sw.job.configs[4], sc, gains4, sw.job.clik, in_axes=(0, 0, None),
                                      window=sw.window, compiler_options=sw.compiler_options)
-    shared, _ = sweeps.batched_rollout(sw.job.configs[4], sc, jax.tree_util.tree_map(lambda x: x[0], stacked), sw.job.clik,
+    shared, _, _ = sweeps.batched_rollout(sw.job.configs[4], sc, jax.tree_util.tree_map(lambda x: x[0], stacked), sw.job.clik,
                                        window=sw.window, compiler_options=sw.compiler_options)
     np.testing.assert_allclose(np.asarray(both.E_ee), np.asarray(shared.E_ee), rtol=1e-12)
     with pytest.raises(ValueError, match="in_axes"):

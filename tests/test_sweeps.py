@@ -149,8 +149,9 @@ def test_diverging_member_does_not_poison_the_others(reference):
     pp = sc.plant_params
     bad = sc.replace(plant_params=pp.replace(uncertainty=pp.uncertainty.replace(mass=pp.uncertainty.mass.at[2].set(0.05))))
     run = lambda s: sweeps.batched_rollout(cfg, s, sw.job.gains[4], sw.job.clik, mesh=sw.mesh, window=sw.window, compiler_options=sw.compiler_options)
-    m0, h0 = run(sc)
-    m1, h1 = run(bad)
+    m0, h0, a0 = run(sc)
+    m1, h1, _ = run(bad)
+    assert a0 == {}  # the paper's ideal inputs have no actuator metrics
     np.testing.assert_array_equal(np.asarray(h0.diverged), [False] * CHUNK)
     np.testing.assert_array_equal(np.asarray(h1.diverged), [k == 2 for k in range(CHUNK)])
     assert 0 < float(h1.fail_time[2]) <= DUR and int(h1.fail_index[2]) >= 0

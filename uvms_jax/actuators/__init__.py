@@ -35,6 +35,8 @@ from .joint_motors import (
     validate_motors,
 )
 from .metrics import (
+    METRIC_UNITS,
+    actuator_metric_columns,
     ENERGY_EXPONENT,
     MotorMetrics,
     ThrusterMetrics,
@@ -60,6 +62,8 @@ from .thrusters import (
 )
 
 __all__ = [
+    "METRIC_UNITS",
+    "actuator_metric_columns",
     "ALLOCATIONS",
     "ENERGY_EXPONENT",
     "Actuator",

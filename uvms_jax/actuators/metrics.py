@@ -20,6 +20,8 @@ from .thrusters import ThrusterAux
 
 __all__ = [
     "ENERGY_EXPONENT",
+    "METRIC_UNITS",
+    "actuator_metric_columns",
     "MotorMetrics",
     "ThrusterMetrics",
     "actuator_metrics",
@@ -140,3 +142,53 @@ def actuator_metrics(aux, t):
     if aux == ():
         return ()
     raise TypeError(f"actuator_metrics: unknown aux type {type(aux).__name__}")
+
+
+#: Unit of each metric field ("1": a fraction of the time).
+METRIC_UNITS = {
+    "saturation_fraction": "1",
+    "peak_thrust": "N",
+    "wrench_error_rms": "force",  # N on the linear body axes, N m on the angular ones
+    "energy_proxy": "N^1.5 s",
+    "peak_torque": "N m",
+    "torque_error_rms": "N m",
+}
+
+
+def actuator_metric_columns(metrics, body_axes=("x", "y", "z", "phi", "theta", "psi"), joint_names=None) -> dict:
+    """The metrics of `actuator_metrics` as named columns, one per component.
+
+    **Arguments:** `metrics`: `ThrusterMetrics`, `MotorMetrics`, the combined dict or ``()``
+    (leading batch axes allowed); `body_axes`: names of the free body axes (the wrench
+    error's components); `joint_names`: names of the joints (default q1..qn).
+
+    **Returns:** ``{name: (values, unit)}`` with names such as
+    ``"thrusters.saturation_fraction.T3"``, ``"thrusters.wrench_error_rms.psi"``,
+    ``"thrusters.energy_proxy"``, ``"motors.peak_torque.q2"``; empty for ``()``.
+    """
+    if isinstance(metrics, dict):
+        parts = metrics.items()
+    elif isinstance(metrics, ThrusterMetrics):
+        parts = [("thrusters", metrics)]
+    elif isinstance(metrics, MotorMetrics):
+        parts = [("motors", metrics)]
+    else:
+        return {}
+    out = {}
+    for group, m in parts:
+        for field, v in m._asdict().items():
+            v = jnp.asarray(v)
+            unit = METRIC_UNITS[field]
+            if group == "motors":
+                names = list(joint_names) if joint_names is not None else [f"q{i + 1}" for i in range(v.shape[-1])]
+            elif field == "wrench_error_rms":
+                names = list(body_axes)
+            elif field in ("saturation_fraction", "peak_thrust"):
+                names = [f"T{i + 1}" for i in range(v.shape[-1])]
+            else:
+                out[f"{group}.{field}"] = (v, unit)
+                continue
+            for i, name in enumerate(names):
+                u = ("N" if name in ("x", "y", "z") else "N m") if unit == "force" else unit
+                out[f"{group}.{field}.{name}"] = (v[..., i], u)
+    return out

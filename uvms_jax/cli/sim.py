@@ -19,6 +19,7 @@ from pathlib import Path
 
 from .. import runtime
 from ..files import ResultWriteError, check_output_dir
+from ..actuators import ALLOCATIONS
 from ..presets import PRESETS
 
 PRECISIONS = runtime.PRECISIONS
@@ -59,7 +60,7 @@ def build_parser():
                     help="simulate a real vehicle instead of the paper's model: its parameters, thrusters, "
                          "joint motors and a task scaled to it (default: [model] preset of --config, else "
                          "the paper's model); runs case 4 unless --cases is given")
-    ap.add_argument("--allocation", choices=("clip", "redistributed", "box_lsq"), default=None,
+    ap.add_argument("--allocation", choices=ALLOCATIONS, default=None,
                     help="thrust allocation of a --preset: clipped pseudo-inverse, redistributed "
                          "pseudo-inverse or box-constrained least squares (default box_lsq)")
     ap.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
@@ -160,6 +161,10 @@ def main(argv=None) -> int:
     except (ResultWriteError, ValueError) as e:
         return _error(e)
     print_tables(result["tables"], result["paper"], job.cases, result["window"])
+    for c, table in (result["doc"].get("actuators") or {}).items():
+        print(f"\nActuators, {c}, over the whole run:")
+        for name, e in table.items():
+            print(f"{name:>40} {e['value']:>10.4g} {e['unit']}")
     for c, info in result["diverged"].items():
         print(f"\n{c} DIVERGED at t = {info['time']:.3f} s: {info['state']} left the finite range "
               f"(|x| <= {info['threshold']:g}); its table entries are omitted.")

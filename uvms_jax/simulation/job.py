@@ -60,6 +60,7 @@ from ..control import (
     paper_gains,
     validate_gains,
 )
+from ..actuators import ALLOCATIONS
 from ..files import LABELS_KEY, atomic_write, json_default, load_npz, save_npz
 from ..kinematics._clik import (
     PAPER_Q0_GUESS,
@@ -94,8 +95,6 @@ __all__ = [
 #: Largest record one case may hold in memory, bytes (2 GiB: about 20 000 s of simulated
 #: time at the default 0.05 s sampling of the paper's 10-DOF system).
 MAX_RECORD_BYTES = 2 * 1024**3
-#: Thrust allocations a preset's thrusters may use (`uvms_jax.actuators.allocate`).
-ALLOCATIONS = ("clip", "redistributed", "box_lsq")
 #: Version of the case files' layout (labelled archives; older unlabelled ones are read too).
 CASE_FILE_FORMAT = 2
 
@@ -499,6 +498,8 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
                 for table in tables.values():
                     table[f"case{case}"] = None
                 continue
+            if job.actuator_params is not None:
+                extra.setdefault("actuators", {})[f"case{case}"] = _actuator_table(rec, params)
             m = compute_metrics(rec, window=window)
             tb = tables_from_metrics(m, params.n_dof)
             for t, table in tables.items():
@@ -522,6 +523,8 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
         tau_frame="body-frame input tau = J^-T tau_zeta",
         settling_time=extra["settling_time"],
         chattering=extra["chattering"],
+        actuators=extra.get("actuators"),
+        actuators_rule="over the whole run, trapezoidal in time; saturation fractions of the time (1)" if job.actuator_params is not None else None,
         diverged=diverged,
         paper=PAPER_TABLES if job.preset is None else None,
         preset=job.preset,
@@ -546,6 +549,21 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
             figs += plot_actuators(records, job.actuator_params, out, dof_names=params.dof_names)
     return {"tables": tables, "diverged": diverged, "figures": figs, "records": records, "doc": doc, "window": window,
             "paper": paper}
+
+
+def _actuator_table(rec: dict, params) -> dict:
+    """The actuator metrics of a flat record of `thrusters_and_motors` over the whole run:
+    ``{column: {"value", "unit"}}`` (`uvms_jax.actuators.actuator_metric_columns`)."""
+    from ..actuators import MotorAux, ThrusterAux, actuator_metric_columns, actuator_metrics
+    from ..actuators import UVMSActuatorAux
+
+    aux = UVMSActuatorAux(
+        ThrusterAux(**{f: jnp.asarray(rec[f"actuator.thrusters.{f}"]) for f in ThrusterAux._fields}),
+        MotorAux(**{f: jnp.asarray(rec[f"actuator.motors.{f}"]) for f in MotorAux._fields}),
+    )
+    cols = actuator_metric_columns(actuator_metrics(aux, jnp.asarray(rec["t"])), params.vehicle_dofs,
+                                   params.dof_names[params.n_vehicle:])
+    return {k: {"value": float(v), "unit": u} for k, (v, u) in cols.items()}
 
 
 def conflict_message(out: Path, clash: list) -> str:
