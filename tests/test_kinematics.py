@@ -44,6 +44,22 @@ def test_quaternion_error_is_small_angle_half_rotation():
     np.testing.assert_allclose(e_o, 0.5 * dth, rtol=1e-3)
 
 
+def test_quaternion_error_takes_the_shorter_rotation():
+    """Q and -Q are one rotation: e_o is the same for both, and near a half turn from the
+    identity (where eta crosses zero and quat_from_rotation's eta >= 0 flips the sign) it
+    stays half the small rotation between reference and desired, not a flipped vector."""
+    rng = np.random.default_rng(4)
+    for e_d in ([3.1, 0.15, -3.1], [-3.135, 0.1, 3.13], list(rng.uniform(-3, 3, 3))):
+        R_d = K.rzyx(jnp.asarray(e_d))
+        dth = jnp.asarray(rng.normal(size=3) * 1e-4)
+        R_r = jax.scipy.linalg.expm(K.smtrx(dth)) @ R_d
+        Q_r, Q_d = K.quat_from_rotation(R_r), K.quat_from_euler(jnp.asarray(e_d))
+        for s_r in (1.0, -1.0):
+            for s_d in (1.0, -1.0):
+                e_o = K.quaternion_error(s_r * Q_r, s_d * Q_d)
+                np.testing.assert_allclose(e_o, 0.5 * dth, rtol=1e-3, atol=1e-9)
+
+
 def test_initial_configuration_matches_notes():
     p = paper_params()
     z0 = K.solve_ik(p, K.PAPER_X_E0, K.PAPER_Q0_GUESS)

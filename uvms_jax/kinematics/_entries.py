@@ -166,7 +166,13 @@ def quat_from_euler_entries(phi, theta, psi):
 
 
 def quaternion_error_entries(Q_r, Q_d):
-    """`quaternion_error`: e_o = -(eta_r eps_d - eta_d eps_r - eps_d x eps_r) (Eq. 10)."""
+    """`quaternion_error`: e_o = -(eta_r eps_d - eta_d eps_r - eps_d x eps_r) (Eq. 10), with
+    Q_d taken on Q_r's hemisphere (Q_d and -Q_d are one rotation: where Q_r . Q_d < 0, -Q_d),
+    so that e_o measures the shorter rotation (Siciliano et al., *Robotics*, Section 3.7.3).
+    Without this, e_o changes sign where the two quaternions straddle eta = 0, as they do for
+    orientations about pi from the identity."""
+    dot = S.add(S.mul(Q_r[0], Q_d[0]), S.dot(Q_r[1:], Q_d[1:]))
+    Q_d = tuple(jnp.where(dot < 0, S.neg(x), x) for x in Q_d)
     cx = S.cross(Q_d[1:], Q_r[1:])
     return tuple(-(Q_r[0] * ed - Q_d[0] * er - c) for ed, er, c in zip(Q_d[1:], Q_r[1:], cx))
 
