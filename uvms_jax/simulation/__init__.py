@@ -4,11 +4,14 @@ from .closed_loop import (
     Actuator,
     ActuatorRequest,
     ClosedLoop,
+    DigitalState,
+    Hold,
     Record,
     RolloutResult,
     SimState,
     body_input,
     compiled_rollout,
+    control_period,
     ee_error,
     identity_actuator,
     init_state,
@@ -24,6 +27,7 @@ from .closed_loop import (
     vector_field,
 )
 from .scenario import (
+    CONTROL_RATE_RANGE,
     DisturbanceParams,
     Scenario,
     SimConfig,

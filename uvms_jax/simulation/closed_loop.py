@@ -21,6 +21,16 @@ and the public pieces, in the style of MJX ``step(model, data)`` and brax ``rese
 
 The true lumped disturbance of Eq. (18) is recorded as d = zeta_ddot - F - u.
 
+A digital controller (``cfg.control_rate`` set; continuous when None, the default): the
+CLIKA, the nominal model F and the controller are evaluated once per control period
+T = 1 / control_rate on the sample of the plant taken at the period's start (measurement
+noise added to the sample, delayed by ``cfg.sensor_delay`` periods through a ring buffer
+in the loop's state); the commanded M_hat u is held (zero-order hold) while the
+integrator steps the plant and the actuators with ``dt`` inside the period; the reference
+zeta_r and the controller's state are advanced by forward Euler of their own dynamics at
+the period T (`DigitalState`, `control_period`). The continuous loop's program is not
+touched by this path (it is another function, chosen in Python from the configuration).
+
 Divergence: after every step the new state is checked (finite and below
 ``divergence_threshold``); the first failing step freezes the state, so a batch member that
 diverges never turns the others' numbers into NaN, and the result says when and which state
@@ -57,6 +67,9 @@ __all__ = [
     "ClosedLoop",
     "paper_loop",
     "SimState",
+    "DigitalState",
+    "Hold",
+    "control_period",
     "Record",
     "RolloutResult",
     "init_state",
@@ -104,6 +117,50 @@ class SimState(NamedTuple):
     zeta_r: Any
     controller: Any
     actuator: Any = ()
+
+
+class Hold(NamedTuple):
+    """What one control sample computes and the zero-order hold keeps over its period.
+
+    - `tau_zeta`: the commanded generalised input M_hat(zeta_m) u, held (the actuator
+      stage's request); `u`: the commanded acceleration (Eq. 19's u);
+    - `zeta_r_dot`, `zeta_r_ddot`, `clik_error`: the CLIKA at the sample (Eqs. 9-11);
+    - `controller_dot`: the controller state's derivative at the sample (the Euler step
+      taken at the next sample);
+    - `zeta_m`, `zeta_dot_m`: the measurement the controller used (noisy, delayed);
+    - `aux`: the controller's diagnostics at the sample.
+    """
+
+    tau_zeta: Any
+    u: Any
+    zeta_r_dot: Any
+    zeta_r_ddot: Any
+    clik_error: Any
+    controller_dot: Any
+    zeta_m: Any
+    zeta_dot_m: Any
+    aux: Any
+
+
+class DigitalState(NamedTuple):
+    """The state of the loop with a digital controller (``cfg.control_rate`` set).
+
+    - `zeta`, `zeta_dot`, `actuator`: the plant and the actuators (continuous, integrated
+      with ``dt``);
+    - `zeta_r`, `controller`: the CLIKA reference and the controller's state at the last
+      sample instant t_k (advanced by forward Euler at t_k+1, from `hold`);
+    - `hold`: the `Hold` of the last sample;
+    - `sensor`: the ring buffer of the last ``cfg.sensor_delay`` samples ``(zeta, zeta_dot)``,
+      each (K, N), oldest first (``()`` without delay).
+    """
+
+    zeta: Any
+    zeta_dot: Any
+    zeta_r: Any
+    controller: Any
+    actuator: Any
+    hold: Any
+    sensor: Any
 
 
 class Record(NamedTuple):
@@ -183,7 +240,12 @@ def state_names(state, dof_names=None) -> list[str]:
 def loop_state_names(cfg: SimConfig, scenario: Scenario, gains, actuator_params=None, *, loop: ClosedLoop | None = None) -> list[str]:
     """`state_names` of the loop's `SimState` for this scenario: the names that
     ``RolloutResult.fail_index`` indexes (nothing is computed, only shapes)."""
-    shapes = jax.eval_shape(lambda: init_state(cfg, scenario, gains, actuator_params, loop=loop))
+    if cfg.control_rate is None:
+        shapes = jax.eval_shape(lambda: init_state(cfg, scenario, gains, actuator_params, loop=loop))
+    if cfg.control_rate is not None:
+        method = resolve_method(cfg.dynamics_method)
+        shapes = jax.eval_shape(lambda: _checked(_digital_init(cfg, loop or paper_loop(cfg), method, scenario, gains, None,
+                                                               actuator_params)))
     return state_names(shapes, scenario.params.dof_names)
 
 
@@ -228,10 +290,16 @@ def ee_error(x_E, x_d):
     return jnp.concatenate([e[..., :3], _wrap(e[..., 3:])], -1)
 
 
-def init_state(cfg: SimConfig, scenario: Scenario, gains, actuator_params=None, *, loop: ClosedLoop | None = None) -> SimState:
+def init_state(cfg: SimConfig, scenario: Scenario, gains, actuator_params=None, *, loop: ClosedLoop | None = None,
+               clik: ClikGains | None = None) -> SimState:
     """The closed loop's initial state: the scenario's zeta0, zeta_dot0, zeta_r0, the
-    controller's and the actuator's initial states."""
+    controller's and the actuator's initial states (a `SimState`). With a control rate,
+    the `DigitalState` holding the first sample, taken at t = 0 (it needs `clik`)."""
     loop = paper_loop(cfg) if loop is None else loop
+    if cfg.control_rate is not None:
+        if clik is None:
+            raise ValueError("init_state: with config.control_rate set, the first control sample needs clik (ClikGains)")
+        return _digital_init(cfg, loop, resolve_method(cfg.dynamics_method), scenario, gains, clik, actuator_params)
     dtype = jnp.asarray(scenario.zeta0).dtype
     return SimState(
         zeta=jnp.asarray(scenario.zeta0),
@@ -274,6 +342,7 @@ def vector_field(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains, act
     `init_state`. `method`: the evaluation (default: ``cfg.dynamics_method`` for one
     member)."""
     loop = paper_loop(cfg) if loop is None else loop
+    _continuous_only(cfg, "vector_field")
     method = resolve_method(cfg.dynamics_method if method is None else method)
 
     def f(t, y):
@@ -287,6 +356,7 @@ def step(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains, t, y: SimSt
     """One step of ``cfg.dt`` of the loop's integrator from (t, y); `noise`: the
     measurement noise held over the step (``(noise_zeta, noise_zeta_dot)`` or None)."""
     loop = paper_loop(cfg) if loop is None else loop
+    _continuous_only(cfg, "step")
     method = resolve_method(cfg.dynamics_method if method is None else method)
     h = jnp.asarray(cfg.dt, jnp.asarray(y.zeta).dtype)
 
@@ -369,13 +439,206 @@ def _simulate(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario,
     return RolloutResult(rec, diverged, fail_time, jnp.where(diverged, fail_idx, -1))
 
 
+# --- the digital controller (cfg.control_rate set) ----------------------------------------
+
+
+def _continuous_only(cfg: SimConfig, name: str):
+    if cfg.control_rate is not None:
+        raise ValueError(f"{name}: config.control_rate = {cfg.control_rate!r} makes the controller digital; its loop "
+                         "has no continuous vector field: use control_period or simulate")
+
+
+def _checked(y: DigitalState) -> DigitalState:
+    """The part of a `DigitalState` the divergence guard checks (and `loop_state_names`
+    names): everything but the hold, which the next step recomputes from it."""
+    return y._replace(hold=())
+
+
+def _sample_noise(cfg: SimConfig, scenario: Scenario, k, dtype):
+    """The measurement noise of control sample `k` (drawn from ``scenario.noise_seed``), or None."""
+    if not cfg.measurement_noise:
+        return None
+    key = jax.random.fold_in(jax.random.PRNGKey(scenario.noise_seed), k)
+    k1, k2 = jax.random.split(key)
+    n = scenario.params.n_dof
+    return (scenario.noise_zeta * jax.random.normal(k1, (n,), dtype),
+            scenario.noise_zeta_dot * jax.random.normal(k2, (n,), dtype))
+
+
+def _sample(loop: ClosedLoop, cfg: SimConfig, method: str, scenario: Scenario, gains, clik, t, y: DigitalState, noise):
+    """Control sample at the instant t: measure (noise, then the delay line), evaluate the
+    CLIKA at the held reference, the nominal model at the measurement and the controller;
+    returns the state with the new `Hold` and the pushed sensor buffer."""
+    p = scenario.params
+    zeta_s, zeta_dot_s = (y.zeta, y.zeta_dot) if noise is None else (y.zeta + noise[0], y.zeta_dot + noise[1])
+    if cfg.sensor_delay:
+        buf_z, buf_zd = y.sensor
+        zeta_m, zeta_dot_m = buf_z[0], buf_zd[0]
+        sensor = (jnp.concatenate([buf_z[1:], zeta_s[None]]), jnp.concatenate([buf_zd[1:], zeta_dot_s[None]]))
+    else:
+        zeta_m, zeta_dot_m, sensor = zeta_s, zeta_dot_s, ()
+    zr_dot, zr_ddot, e_clik = clik_acceleration(p, clik, scenario.trajectory, y.zeta_r, t, method=cfg.clik_method, evaluation=method)
+    nom = model_and_plant_ops(p, p, zeta_m, zeta_dot_m, method=method)[0]  # the model at the measurement
+    F = nom.accel(None)
+    inputs = ControlInputs(e1=zeta_m - y.zeta_r, z1=zeta_dot_m - zr_dot, zeta_r_ddot=zr_ddot, F=F, t=t, zeta=zeta_m,
+                           zeta_dot=zeta_dot_m, zeta_r=y.zeta_r, zeta_r_dot=zr_dot)
+    u, c_dot, c_aux = loop.controller.dynamics(gains, y.controller, inputs)
+    hold = Hold(tau_zeta=nom.mul(u), u=u, zeta_r_dot=zr_dot, zeta_r_ddot=zr_ddot, clik_error=e_clik, controller_dot=c_dot,
+                zeta_m=zeta_m, zeta_dot_m=zeta_dot_m, aux=c_aux)
+    return y._replace(hold=hold, sensor=sensor)
+
+
+def _euler(y: DigitalState, T) -> DigitalState:
+    """Forward Euler over one control period of the reference and the controller state:
+    zeta_r,k+1 = zeta_r,k + T zeta_r_dot,k (Eqs. 9-10) and x_k+1 = x_k + T f(x_k, sample_k)
+    for the controller's state (for the paper's cases the ESO of Eqs. 26-27 / 45-46, the
+    integrals of Eqs. 21 and 24 and the adaptive laws of Eqs. 31, 37, 44, 48, 51)."""
+    c = jax.tree_util.tree_map(lambda x, dx: x + T * dx, y.controller, y.hold.controller_dot)
+    return y._replace(zeta_r=y.zeta_r + T * y.hold.zeta_r_dot, controller=c)
+
+
+def _digital_init(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario, gains, clik, actuator_params):
+    """The initial `DigitalState` with the sample at t = 0 (`clik` None: ``hold = ()``, for shapes)."""
+    dtype = jnp.asarray(scenario.zeta0).dtype
+    zeta0, zeta_dot0 = jnp.asarray(scenario.zeta0), jnp.asarray(scenario.zeta_dot0)
+    noise = _sample_noise(cfg, scenario, 0, dtype)
+    z_s, zd_s = (zeta0, zeta_dot0) if noise is None else (zeta0 + noise[0], zeta_dot0 + noise[1])
+    K = cfg.sensor_delay
+    # Before the first sample the delay line holds it: the controller sees sample max(k - K, 0).
+    sensor = (jnp.broadcast_to(z_s, (K,) + z_s.shape), jnp.broadcast_to(zd_s, (K,) + zd_s.shape)) if K else ()
+    y = DigitalState(
+        zeta=zeta0, zeta_dot=zeta_dot0, zeta_r=jnp.asarray(scenario.zeta_r0),
+        controller=loop.controller.init(gains, scenario.params.n_dof, dtype),
+        actuator=loop.actuator.init(actuator_params, scenario.params, dtype), hold=(), sensor=sensor,
+    )
+    if clik is None:
+        return y
+    return _sample(loop, cfg, method, scenario, gains, clik, jnp.zeros((), dtype), y, noise)
+
+
+def _plant_field(loop: ClosedLoop, method: str, scenario: Scenario, actuator_params, hold: Hold, t, x):
+    """The plant and actuators under the held command: ``x = (zeta, zeta_dot, actuator)``
+    -> (x_dot, diagnostics); d = zeta_ddot - F(zeta, zeta_dot) - u_held (Eq. 18 at the
+    true state)."""
+    zeta, zeta_dot, act = x
+    p = scenario.params
+    nom, tru = model_and_plant_ops(p, scenario.plant_params, zeta, zeta_dot, method=method)
+    request = ActuatorRequest(t=t, zeta=zeta, zeta_dot=zeta_dot, tau_zeta=hold.tau_zeta)
+    tau_zeta, a_dot, a_aux = loop.actuator.dynamics(actuator_params, act, request, p)
+    d_zeta = external_disturbance(scenario.disturbance, t)
+    zeta_ddot = tru.accel(tau_zeta + nom.mul(d_zeta))  # tau_zeta,d = -M_hat d_zeta
+    return (zeta_dot, zeta_ddot, a_dot), dict(tau_zeta=tau_zeta, d=zeta_ddot - nom.accel(None) - hold.u, actuator=a_aux)
+
+
+def _plant_step(loop, method, scenario, actuator_params, t, y: DigitalState, h) -> DigitalState:
+    x = loop.integrator.step(lambda s, x: _plant_field(loop, method, scenario, actuator_params, y.hold, s, x)[0],
+                             t, (y.zeta, y.zeta_dot, y.actuator), h)
+    return y._replace(zeta=x[0], zeta_dot=x[1], actuator=x[2])
+
+
+def control_period(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains, k, y: DigitalState, actuator_params=None, *,
+                   loop: ClosedLoop | None = None, method: str | None = None) -> DigitalState:
+    """One control period [t_k, t_k+1) of the digital loop, T = 1 / ``cfg.control_rate``:
+    the plant and the actuators are integrated over ``T / cfg.dt`` steps under the held
+    command of ``y.hold``; at t_k+1 the reference and the controller's state take their
+    forward-Euler step (x_k+1 = x_k + T f(x_k, sample_k), for the paper's ESO Eqs. 26-27 on
+    z2, Eqs. 45-46 on z1) and the sample k+1 is taken (noise, sensor delay).
+
+    **Arguments:** `cfg` (with ``control_rate``), `scenario`, `gains`, `clik`, `actuator_params`,
+    `loop` as in `simulate`; `k`: the index of the period (t_k = k T); `y`: the
+    `DigitalState` at t_k (`init_state` for k = 0).
+
+    **Returns:** the `DigitalState` at t_k+1 (no divergence guard: `simulate` has it).
+    """
+    loop = paper_loop(cfg) if loop is None else loop
+    method = resolve_method(cfg.dynamics_method if method is None else method)
+    dtype = jnp.asarray(y.zeta).dtype
+    h = jnp.asarray(cfg.dt, dtype)
+    n_sub = cfg.steps_per_period
+    for j in range(n_sub):
+        y = _plant_step(loop, method, scenario, actuator_params, (k * n_sub + j) * h, y, h)
+    t1 = ((k + 1) * n_sub) * h
+    y = _euler(y, jnp.asarray(n_sub * cfg.dt, dtype))
+    return _sample(loop, cfg, method, scenario, gains, clik, t1, y, _sample_noise(cfg, scenario, k + 1, dtype))
+
+
+def _simulate_digital(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario, gains, clik: ClikGains,
+                      actuator_params=None) -> RolloutResult:
+    """`_simulate` with the digital controller: per integration step the plant under the
+    held command; after the step that ends a control period the Euler step of the
+    controller and the next sample (`control_period`), all in one scan over steps."""
+    p = scenario.params
+    y0 = _digital_init(cfg, loop, method, scenario, gains, clik, actuator_params)
+    dtype = y0.zeta.dtype
+    h = jnp.asarray(cfg.dt, dtype)
+    n_sub = cfg.steps_per_period
+    T = jnp.asarray(n_sub * cfg.dt, dtype)
+    k_steps = cfg.steps_per_record
+    thr = jnp.asarray(cfg.divergence_threshold, dtype)
+
+    def bad_components(y):
+        flat, _ = ravel_pytree(_checked(y))
+        return ~jnp.isfinite(flat) | (jnp.abs(flat) > thr)
+
+    def resample(y, i1):
+        k1 = i1 // n_sub
+        y = _euler(y, T)
+        return _sample(loop, cfg, method, scenario, gains, clik, i1.astype(dtype) * h, y, _sample_noise(cfg, scenario, k1, dtype))
+
+    def guarded_step(carry, _):
+        y, i, alive, fail_step, fail_idx = carry
+        t = i.astype(dtype) * h
+        y_new = _plant_step(loop, method, scenario, actuator_params, t, y, h)
+        i1 = i + 1
+        y_new = jax.lax.cond(i1 % n_sub == 0, resample, lambda y, i1: y, y_new, i1)
+        bad = bad_components(y_new)
+        ok = ~jnp.any(bad)
+        newly = alive & ~ok
+        fail_step = jnp.where(newly, i1, fail_step)
+        fail_idx = jnp.where(newly, jnp.argmax(bad).astype(jnp.int32), fail_idx)
+        keep = alive & ok
+        y_next = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), y_new, y)
+        return (y_next, i1, keep, fail_step, fail_idx), None
+
+    def record_interval(carry, _):
+        y, i, alive = carry[0], carry[1], carry[2]
+        t = i.astype(dtype) * h
+        _, aux = _plant_field(loop, method, scenario, actuator_params, y.hold, t, (y.zeta, y.zeta_dot, y.actuator))
+        carry, _ = jax.lax.scan(guarded_step, carry, None, length=k_steps)
+        kin = forward_kinematics(scenario.plant_params, y.zeta)
+        x_E = jnp.concatenate([kin.p_E, euler_from_rotation(kin.I_R_E)])
+        x_d = desired_pose(scenario.trajectory, t)
+        hold = y.hold
+        rec = Record(
+            t=t, x_d=x_d, x_E=x_E, e_E=ee_error(x_E, x_d), zeta=y.zeta, zeta_dot=y.zeta_dot, zeta_r=y.zeta_r,
+            zeta_r_dot=hold.zeta_r_dot, zeta_r_ddot=hold.zeta_r_ddot, tau_zeta=aux["tau_zeta"],
+            tau=body_input(p, y.zeta, aux["tau_zeta"], method=method), d=aux["d"],
+            sigma_min=sigma_min(p, y.zeta_r, method=method), clik_error=hold.clik_error,
+            controller=y.controller, aux=hold.aux, actuator=aux["actuator"],
+        )
+        rec = jax.tree_util.tree_map(lambda x: jnp.where(alive | (i > 0), x, jnp.zeros_like(x)), rec)
+        return carry, rec
+
+    bad0 = bad_components(y0)
+    alive0 = ~jnp.any(bad0)
+    body = jax.checkpoint(record_interval) if cfg.checkpoint else record_interval
+    carry0 = (y0, jnp.asarray(0, jnp.int32), alive0, jnp.where(alive0, -1, 0).astype(jnp.int32),
+              jnp.where(alive0, -1, jnp.argmax(bad0)).astype(jnp.int32))
+    carry, rec = jax.lax.scan(body, carry0, None, length=cfg.n_records)
+    _, _, alive, fail_step, fail_idx = carry
+    last = (cfg.n_records - 1) * k_steps
+    diverged = (~alive) & (fail_step <= last)
+    fail_time = jnp.where(diverged, fail_step.astype(dtype) * h, -1.0)
+    return RolloutResult(rec, diverged, fail_time, jnp.where(diverged, fail_idx, -1))
+
+
 @functools.lru_cache(maxsize=None)
 def compiled_rollout(cfg: SimConfig, loop: ClosedLoop, method: str, in_axes: tuple | None = None):
     """The one compiled rollout per static configuration: ``jit(f)`` (``jit(vmap(f,
     in_axes))`` with `in_axes`) of ``f(scenario, gains, clik, actuator_params=None) ->
     RolloutResult``, for the resolved evaluation `method`. `simulate`, `simulate_batch`
     and `make_rollout` all return or call it; no argument validation here."""
-    fn = functools.partial(_simulate, cfg, loop, resolve_method(method))
+    fn = functools.partial(_simulate if cfg.control_rate is None else _simulate_digital, cfg, loop, resolve_method(method))
     return jax.jit(fn if in_axes is None else jax.vmap(fn, in_axes=in_axes))
 
 

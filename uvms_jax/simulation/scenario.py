@@ -27,6 +27,7 @@ __all__ = [
     "Scenario",
     "paper_scenario",
     "SimConfig",
+    "CONTROL_RATE_RANGE",
     "validate_scenario",
     "validate_config",
 ]
@@ -96,7 +97,8 @@ class Scenario:
     - `zeta_r0`: initial CLIKA state, (N,).
     - `noise_zeta`, `noise_zeta_dot`: standard deviations of the measurement noise the
       controller sees on zeta and zeta_dot, (N,) (zero: none). Noise is drawn per
-      integration step from `noise_seed` and held over the step.
+      integration step from `noise_seed` and held over the step (with a digital
+      controller, `SimConfig.control_rate`: per control sample).
     - `noise_seed`: integer seed (a leaf so scenarios can be batched).
     """
 
@@ -157,6 +159,10 @@ def paper_scenario(params: UVMSParams | None = None, dtype=None, *, zeta0=None, 
     )
 
 
+#: Allowed control rates of the digital controller, Hz (`SimConfig.control_rate`).
+CONTROL_RATE_RANGE = (100.0, 1000.0)
+
+
 @dataclasses.dataclass(frozen=True)
 class SimConfig:
     """Static settings of a closed-loop rollout (hashable: one compilation per config).
@@ -184,6 +190,13 @@ class SimConfig:
       longer to compile); "auto" (default) picks by the number of members simulated
       together (`uvms_jax.dynamics.resolve_method`). Both give the same numbers to
       rounding.
+    - `control_rate`: None (default): the continuous loop of the paper. A rate in Hz, from
+      `CONTROL_RATE_RANGE` (100-1000): a digital controller, evaluated once per control
+      period T = 1 / control_rate on the sample taken at the period's start, its command
+      held (zero-order hold), its state and the CLIKA reference advanced by forward Euler
+      at T; T must be a whole number of steps `dt` (`uvms_jax.simulation.closed_loop`).
+    - `sensor_delay`: the samples reach the controller this many control periods late, a
+      whole number >= 0 (default 0; needs `control_rate`).
     """
 
     case: int = 4
@@ -197,6 +210,15 @@ class SimConfig:
     checkpoint: bool = True
     measurement_noise: bool = False
     dynamics_method: str = "auto"
+    control_rate: float | None = None
+    sensor_delay: int = 0
+
+    @property
+    def steps_per_period(self) -> int:
+        """Integration steps per control period (digital loop; 0 for the continuous one)."""
+        if self.control_rate is None:
+            return 0
+        return int(round(1.0 / (self.control_rate * self.dt)))
 
     @property
     def steps_per_record(self) -> int:
@@ -214,6 +236,7 @@ def validate_config(cfg: SimConfig) -> SimConfig:
     from .._math import SAT_MODES
     from .._params import check_field_types
 
+    _validate_digital(cfg)
     check_field_types(cfg, "config")
     from ..control import CASES
 
@@ -238,7 +261,27 @@ def validate_config(cfg: SimConfig) -> SimConfig:
     allowed = ("auto",) + DYNAMICS_METHODS
     if cfg.dynamics_method not in allowed:
         raise ValueError(f"config.dynamics_method = {cfg.dynamics_method!r}: allowed values are {allowed}")
+    if cfg.control_rate is not None:
+        k = 1.0 / (cfg.control_rate * cfg.dt)
+        if abs(k - round(k)) > 1e-9 * k or round(k) < 1:
+            raise ValueError(f"config.control_rate = {cfg.control_rate!r} Hz: its period {1.0 / cfg.control_rate:.6g} s must be a "
+                             f"whole number of steps config.dt = {cfg.dt!r} s")
     return cfg
+
+
+def _validate_digital(cfg: SimConfig) -> None:
+    """The digital controller's fields (`control_rate`, `sensor_delay`), named with their ranges."""
+    lo, hi = CONTROL_RATE_RANGE
+    r = cfg.control_rate
+    if r is not None and (isinstance(r, (bool, np.bool_)) or not isinstance(r, (int, float, np.integer, np.floating))
+                          or not (math.isfinite(r) and lo <= r <= hi)):
+        raise ValueError(f"config.control_rate = {r!r}: allowed range is [{lo:g}, {hi:g}] Hz, or None for the continuous loop")
+    k = cfg.sensor_delay
+    if isinstance(k, (bool, np.bool_)) or not isinstance(k, (int, np.integer)) or k < 0:
+        raise ValueError(f"config.sensor_delay = {k!r}: allowed range is the whole numbers 0, 1, 2, ... (control periods)")
+    if k and r is None:
+        raise ValueError(f"config.sensor_delay = {k!r}: a sensor delay needs config.control_rate (allowed range "
+                         f"[{lo:g}, {hi:g}] Hz); the continuous loop allows only 0")
 
 
 def validate_scenario(sc: Scenario, cfg: SimConfig | None = None) -> Scenario:
