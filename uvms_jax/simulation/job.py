@@ -14,7 +14,8 @@ Configuration files (TOML) may contain the tables of `uvms_jax._config` ([model]
 - ``[initial]``: x_E0 (initial end-effector pose), q_guess (inverse-kinematics start), or
   zeta0 directly;
 - ``[simulation]``: cases (used when no cases are passed), duration, dt, record_dt,
-  clik_method, sat_mode, divergence_threshold, dynamics_method.
+  clik_method, sat_mode, divergence_threshold, dynamics_method, control_rate (Hz, a
+  digital controller; absent: continuous), sensor_delay (control periods).
 
 Every value is checked strictly, by name: its type (a bool is not a number, a string is not
 a number), its shape (a list where a scalar belongs is an error giving the expected shape),
@@ -107,7 +108,12 @@ _SIM = {
     "sat_mode": ("str", SimConfig.sat_mode),
     "divergence_threshold": ("positive", SimConfig.divergence_threshold),
     "dynamics_method": ("str", SimConfig.dynamics_method),
+    "control_rate": ("rate", SimConfig.control_rate),
+    "sensor_delay": ("delay", SimConfig.sensor_delay),
 }
+#: [simulation] keys written to the effective configuration only when not at their default
+#: (so the continuous loop's files and resume keys stay what they were).
+_OPTIONAL = ("control_rate", "sensor_delay")
 _KNOWN = {*PARAM_TABLES, "gains", "clik", "trajectory", "disturbance", "initial", "simulation"} | {
     f"gains_case{c}" for c in CASES
 }
@@ -155,11 +161,27 @@ def _sim_value(sim: dict, key: str):
         if not isinstance(v, str):
             raise ValueError(f"[simulation] {key} = {v!r}: expected a string")
         return v
+    if kind in ("rate", "delay"):
+        return _digital_value(f"[simulation] {key}", kind, v)
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise ValueError(f"[simulation] {key} = {v!r}: expected a number in (0, inf)")  # noqa: TRY004 (bad input is a ValueError everywhere)
     if not (math.isfinite(v) and v > 0):
         raise ValueError(f"[simulation] {key} = {v!r}: allowed range is (0, inf)")
     return float(v)
+
+
+def _digital_value(where: str, kind: str, v):
+    """A control rate (Hz) or a sensor delay (control periods), checked by name and range."""
+    from .scenario import CONTROL_RATE_RANGE
+
+    if kind == "rate":
+        lo, hi = CONTROL_RATE_RANGE
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and lo <= v <= hi):
+            raise ValueError(f"{where} = {v!r}: allowed range is [{lo:g}, {hi:g}] Hz")
+        return float(v)
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise ValueError(f"{where} = {v!r}: allowed range is the whole numbers 0, 1, 2, ... (control periods)")
+    return int(v)
 
 
 def record_bytes(cfg: SimConfig, n_dof: int, itemsize: int = 8) -> int:
@@ -206,12 +228,12 @@ class SimJob:
 
     @classmethod
     def from_args(cls, cases=None, duration=None, dt=None, precision="float64", config=None, clik=None, sat=None,
-                  config_option="--config"):
+                  config_option="--config", control_rate=None, sensor_delay=None):
         """Build and validate a job (nothing is compiled).
 
         **Arguments:** `cases` (default: ``[simulation] cases`` of the file, else 1-4),
-        `duration`, `dt`, `clik` (clik_method), `sat` (sat_mode): override the file's
-        ``[simulation]`` values; `precision`: "float64" or "float32"; `config`: a TOML path
+        `duration`, `dt`, `clik` (clik_method), `sat` (sat_mode), `control_rate` (Hz),
+        `sensor_delay` (control periods): override the file's ``[simulation]`` values; `precision`: "float64" or "float32"; `config`: a TOML path
         (`config_option` names it in messages).
 
         **Raises:** ``ValueError`` naming the bad value and its allowed range or shape.
@@ -236,6 +258,10 @@ class SimJob:
         for k, v in (("duration", duration), ("dt", dt), ("clik_method", clik), ("sat_mode", sat)):
             if v is not None:
                 base[k] = v
+        for k, v, kind in (("control_rate", control_rate, "rate"), ("sensor_delay", sensor_delay, "delay")):
+            if v is not None:
+                base[k] = _digital_value(k, kind, v)
+        base = {k: v for k, v in base.items() if k not in _OPTIONAL or v != _SIM[k][1]}
         configs = {}
         n = params.n_dof
         for c in cases:
