@@ -8,6 +8,7 @@ from .closed_loop import (
     Hold,
     Record,
     RolloutResult,
+    SensorBuffer,
     SimState,
     body_input,
     compiled_rollout,

@@ -69,6 +69,7 @@ __all__ = [
     "SimState",
     "DigitalState",
     "Hold",
+    "SensorBuffer",
     "control_period",
     "Record",
     "RolloutResult",
@@ -142,6 +143,13 @@ class Hold(NamedTuple):
     aux: Any
 
 
+class SensorBuffer(NamedTuple):
+    """The sensor delay line: the last K samples, oldest first, each (K, N)."""
+
+    zeta: Any
+    zeta_dot: Any
+
+
 class DigitalState(NamedTuple):
     """The state of the loop with a digital controller (``cfg.control_rate`` set).
 
@@ -150,8 +158,8 @@ class DigitalState(NamedTuple):
     - `zeta_r`, `controller`: the CLIKA reference and the controller's state at the last
       sample instant t_k (advanced by forward Euler at t_k+1, from `hold`);
     - `hold`: the `Hold` of the last sample;
-    - `sensor`: the ring buffer of the last ``cfg.sensor_delay`` samples ``(zeta, zeta_dot)``,
-      each (K, N), oldest first (``()`` without delay).
+    - `sensor`: the `SensorBuffer` of the last K = ``cfg.sensor_delay`` samples, oldest
+      first (``()`` without delay).
     """
 
     zeta: Any
@@ -474,7 +482,7 @@ def _sample(loop: ClosedLoop, cfg: SimConfig, method: str, scenario: Scenario, g
     if cfg.sensor_delay:
         buf_z, buf_zd = y.sensor
         zeta_m, zeta_dot_m = buf_z[0], buf_zd[0]
-        sensor = (jnp.concatenate([buf_z[1:], zeta_s[None]]), jnp.concatenate([buf_zd[1:], zeta_dot_s[None]]))
+        sensor = SensorBuffer(jnp.concatenate([buf_z[1:], zeta_s[None]]), jnp.concatenate([buf_zd[1:], zeta_dot_s[None]]))
     else:
         zeta_m, zeta_dot_m, sensor = zeta_s, zeta_dot_s, ()
     zr_dot, zr_ddot, e_clik = clik_acceleration(p, clik, scenario.trajectory, y.zeta_r, t, method=cfg.clik_method, evaluation=method)
@@ -505,7 +513,7 @@ def _digital_init(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scena
     z_s, zd_s = (zeta0, zeta_dot0) if noise is None else (zeta0 + noise[0], zeta_dot0 + noise[1])
     K = cfg.sensor_delay
     # Before the first sample the delay line holds it: the controller sees sample max(k - K, 0).
-    sensor = (jnp.broadcast_to(z_s, (K,) + z_s.shape), jnp.broadcast_to(zd_s, (K,) + zd_s.shape)) if K else ()
+    sensor = SensorBuffer(jnp.broadcast_to(z_s, (K,) + z_s.shape), jnp.broadcast_to(zd_s, (K,) + zd_s.shape)) if K else ()
     y = DigitalState(
         zeta=zeta0, zeta_dot=zeta_dot0, zeta_r=jnp.asarray(scenario.zeta_r0),
         controller=loop.controller.init(gains, scenario.params.n_dof, dtype),
@@ -555,11 +563,15 @@ def control_period(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains, k
     dtype = jnp.asarray(y.zeta).dtype
     h = jnp.asarray(cfg.dt, dtype)
     n_sub = cfg.steps_per_period
-    for j in range(n_sub):
-        y = _plant_step(loop, method, scenario, actuator_params, (k * n_sub + j) * h, y, h)
-    t1 = ((k + 1) * n_sub) * h
+    i0 = jnp.asarray(k, jnp.int32) * n_sub
+
+    def sub_step(j, y):
+        return _plant_step(loop, method, scenario, actuator_params, (i0 + j).astype(dtype) * h, y, h)
+
+    y = jax.lax.fori_loop(0, n_sub, sub_step, y)
+    t1 = (i0 + n_sub).astype(dtype) * h
     y = _euler(y, jnp.asarray(n_sub * cfg.dt, dtype))
-    return _sample(loop, cfg, method, scenario, gains, clik, t1, y, _sample_noise(cfg, scenario, k + 1, dtype))
+    return _sample(loop, cfg, method, scenario, gains, clik, t1, y, _sample_noise(cfg, scenario, jnp.asarray(k, jnp.int32) + 1, dtype))
 
 
 def _simulate_digital(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario, gains, clik: ClikGains,
