@@ -206,6 +206,10 @@ def test_control_period_matches_rollout(world, noisy, hold_run):
     assert not any(n.startswith("hold") for n in names)
     with pytest.raises(ValueError, match="needs clik"):
         init_state(CFG_HOLD, noisy, g, loop=PROBE)
+    for call in (lambda: closed_loop.step(CFG_HOLD, noisy, g, ck, 0.0, y, loop=PROBE),
+                 lambda: closed_loop.vector_field(CFG_HOLD, noisy, g, ck, loop=PROBE)):
+        with pytest.raises(ValueError, match="config.control_rate = 100.0 makes the controller digital"):
+            call()
 
 
 def _loss(rec):

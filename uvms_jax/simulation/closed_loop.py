@@ -187,6 +187,11 @@ class Record(NamedTuple):
     - `aux`: the controller's diagnostics (for the paper's cases a `ControllerAux`: the
       ESO estimate ``aux.d_hat``, the sliding variable ``aux.s``, ``aux.z2``, ...);
     - `actuator`: the actuator stage's diagnostics (``()`` for the identity).
+
+    With a digital controller (`DigitalState`) `zeta_r`, `zeta_r_dot`, `zeta_r_ddot`,
+    `clik_error`, `controller` and `aux` are those of the last control sample at or before
+    `t`, `tau_zeta` is the held command through the actuators, and `d` is Eq. (18) with the
+    held u and F at the true state.
     """
 
     t: Any
@@ -250,7 +255,7 @@ def loop_state_names(cfg: SimConfig, scenario: Scenario, gains, actuator_params=
     ``RolloutResult.fail_index`` indexes (nothing is computed, only shapes)."""
     if cfg.control_rate is None:
         shapes = jax.eval_shape(lambda: init_state(cfg, scenario, gains, actuator_params, loop=loop))
-    if cfg.control_rate is not None:
+    else:  # the digital loop's guarded state (`DigitalState` without its hold)
         method = resolve_method(cfg.dynamics_method)
         shapes = jax.eval_shape(lambda: _checked(_digital_init(cfg, loop or paper_loop(cfg), method, scenario, gains, None,
                                                                actuator_params)))
