@@ -54,13 +54,13 @@ def build_parser():
                     help="CLIKA law: quaternion (Eq. 10) or euler (Eq. 9) (default quaternion)")
     ap.add_argument("--sat", choices=("paper", "continuous"), default=None,
                     help="the ESO's sat: as printed in Eq. (27), or continuous (default paper)")
+    ap.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
     ap.add_argument("--control-rate", type=float, default=None, metavar="HZ",
                     help="run the controller digitally at this rate, 100-1000 Hz, with a zero-order hold; "
                          "1/HZ must be a whole number of --dt steps (default: continuous)")
     ap.add_argument("--sensor-delay", type=int, default=None, metavar="K",
                     help="the controller sees the samples K control periods late, K = 0, 1, 2, ... "
                          "(needs --control-rate; default 0)")
-    ap.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
     ap.add_argument("--force", action="store_true",
                     help="recompute finished cases, and replace results in --out (or the --write-config "
                          "file) made with other options")
@@ -132,12 +132,12 @@ def main(argv=None) -> int:
             cases=args.cases,
             duration=args.duration,
             dt=args.dt,
+            control_rate=args.control_rate,
+            sensor_delay=args.sensor_delay,
             precision=args.precision,
             config=args.config,
             clik=args.clik,
             sat=args.sat,
-            control_rate=args.control_rate,
-            sensor_delay=args.sensor_delay,
         )
         if args.write_config is None:
             check_output_dir(args.out, "--out")

@@ -111,12 +111,12 @@ _SIM = {
     "control_rate": ("rate", SimConfig.control_rate),
     "sensor_delay": ("delay", SimConfig.sensor_delay),
 }
-#: [simulation] keys written to the effective configuration only when not at their default
-#: (so the continuous loop's files and resume keys stay what they were).
-_OPTIONAL = ("control_rate", "sensor_delay")
 _KNOWN = {*PARAM_TABLES, "gains", "clik", "trajectory", "disturbance", "initial", "simulation"} | {
     f"gains_case{c}" for c in CASES
 }
+#: [simulation] keys written to the effective configuration only when not at their default
+#: (so the continuous loop's files and resume keys stay what they were).
+_OPTIONAL = ("control_rate", "sensor_delay")
 
 
 def load_job_config(path, option: str = "--config") -> dict:
@@ -232,9 +232,12 @@ class SimJob:
         """Build and validate a job (nothing is compiled).
 
         **Arguments:** `cases` (default: ``[simulation] cases`` of the file, else 1-4),
-        `duration`, `dt`, `clik` (clik_method), `sat` (sat_mode), `control_rate` (Hz),
-        `sensor_delay` (control periods): override the file's ``[simulation]`` values; `precision`: "float64" or "float32"; `config`: a TOML path
+        `duration`, `dt`, `clik` (clik_method), `sat` (sat_mode): override the file's
+        ``[simulation]`` values; `precision`: "float64" or "float32"; `config`: a TOML path
         (`config_option` names it in messages).
+
+        `control_rate` (Hz) and `sensor_delay` (control periods) override the file's
+        ``[simulation]`` values too: a digital controller (`SimConfig.control_rate`).
 
         **Raises:** ``ValueError`` naming the bad value and its allowed range or shape.
         """
