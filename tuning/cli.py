@@ -3,15 +3,22 @@
     uvms-tune                          # case 4, defaults of tuning/default.toml, results in ./tune_out/
     uvms-tune --case 2 4 --steps 60 --out run1
     uvms-tune --case all --tune default exponents clik
+    uvms-tune --preset bluerov2-alpha5 --allocation box_lsq --out rov   # the BlueROV2 Heavy + Alpha 5
 
 Training: Adam (gradient clipped by global norm) on the mean loss of a batch of sampled
 scenarios (`sweeps` distributions), smooth surrogates, a shorter horizon and a coarser step.
 Evaluation: the Table 4 gains and the tuned gains on a separate held-out batch (another
 key), with the paper's non-smooth functions, 50 s and 5 ms step.
 
+``--preset NAME`` (`uvms_jax.presets`) tunes on a real vehicle instead of the paper's model:
+its model and task are the base of both batches, and its thrusters (``--allocation``) and
+joint motors act between the controller and the plant, with soft differentiable limits in
+training and the hard ones in the evaluation (as ``uvms-sim --preset``).
+
 Outputs in OUT: ``tuned_gains.toml`` (``[gains_caseK]`` tables, accepted by
-``uvms-sim --config`` and ``uvms-sweep --gains``; cases tuned earlier into the same folder are
-kept), ``loss_curve_caseK.png``, ``before_after.json`` / ``.csv`` (units in the CSV headers,
+``uvms-sim --config`` and ``uvms-sweep --gains``, with ``[model] preset`` and ``[actuators]
+allocation`` after ``--preset``; cases tuned earlier into the same folder on the same model
+are kept), ``loss_curve_caseK.png``, ``before_after.json`` / ``.csv`` (units in the CSV headers,
 the metrics window in every row; the tables are also printed on standard output),
 ``caseK/history.json`` and ``caseK/checkpoint.npz``. A checkpoint is written every
 ``--checkpoint-every`` steps; rerun the same command (``--steps``, the evaluation options and
@@ -101,6 +108,10 @@ def build_parser():
     ap.add_argument("--w-chatter", type=float, default=_D.w_chatter, help="w_c, weight of the normalised chattering")
     ap.add_argument("--checkpoint-every", type=int, default=_D.checkpoint_every, help="steps between checkpoints")
     ap.add_argument("--distributions", type=Path, default=None, help="TOML file whose [distributions] table overrides those of sweeps/default.toml")
+    ap.add_argument("--preset", default=_D.preset,
+                    help="tune on this vehicle (uvms_jax.presets: bluerov2-alpha5) with its thrusters and joint motors; default: the paper's model")
+    ap.add_argument("--allocation", default=_D.allocation,
+                    help="thrust allocation of the preset: clip, redistributed or box_lsq (default box_lsq; only with --preset)")
     ap.add_argument("--out", type=Path, default=Path("tune_out"), help="output folder")
     ap.add_argument("--fresh", "--force", dest="fresh", action="store_true",
                     help="discard the checkpoints of the cases run (also those made with other options) and start over")
@@ -217,8 +228,46 @@ def prepare(args) -> Plan:
             except CheckpointError as e:
                 raise UsageError(str(e)) from None
     toml = _read_previous(out / "tuned_gains.toml", load_toml, args.fresh)
-    table = _read_previous(out / "before_after.json", lambda p: dict(json.loads(p.read_text()).get("cases", {})), args.fresh)
-    return Plan(configs=configs, out=out, toml=toml, table=table)
+    doc = _read_previous(out / "before_after.json", lambda p: dict(json.loads(p.read_text())), args.fresh)
+    model = model_tables(configs[0])
+    held = [m for m in ((_model_of_toml(toml) if toml else model), (_model_of_doc(doc) if doc else model)) if m != model]
+    if held:  # earlier results of another model are not merged with these
+        if not args.fresh:
+            held = _describe(held[0])
+            raise UsageError(
+                f"--out {out} holds results tuned on {held}, this run tunes on {_describe(model)}; "
+                "choose another --out or rerun with --force to replace them"
+            )
+        toml, doc = {}, {}
+    return Plan(configs=configs, out=out, toml=toml, table=dict(doc.get("cases", {})))
+
+
+def model_tables(tc: TuneConfig) -> dict:
+    """The tables of ``tuned_gains.toml`` that name the model the gains were tuned on:
+    ``{"model": {"preset": ...}, "actuators": {"allocation": ...}}`` with a preset (read by
+    `uvms_jax.simulation.job.SimJob.from_args`), ``{}`` for the paper's model."""
+    if tc.preset is None:
+        return {}
+    return {"model": {"preset": tc.preset}, "actuators": {"allocation": tc.allocation}}
+
+
+def _model_of_toml(toml: dict) -> dict:
+    preset = (toml.get("model") or {}).get("preset")
+    if preset is None:
+        return {}
+    return {"model": {"preset": preset}, "actuators": {"allocation": (toml.get("actuators") or {}).get("allocation", "box_lsq")}}
+
+
+def _model_of_doc(doc: dict) -> dict:
+    if doc.get("preset") is None:
+        return {}
+    return {"model": {"preset": doc["preset"]}, "actuators": {"allocation": doc.get("allocation")}}
+
+
+def _describe(model: dict) -> str:
+    if not model:
+        return "the paper's model"
+    return f"preset {model['model']['preset']!r} with {model['actuators']['allocation']!r} allocation"
 
 
 def main(argv=None, *, callback=None) -> int:
@@ -256,6 +305,9 @@ def _run(args, plan: Plan, callback) -> int:
 
     runtime.enable_compilation_cache(not args.no_cache)
     out, toml, table = plan.out, dict(plan.toml), dict(plan.table)
+    model = model_tables(plan.configs[0])
+    toml.update(model)
+    extra = {"preset": plan.configs[0].preset, "allocation": plan.configs[0].allocation}
     log = lambda msg: progress.log(msg, quiet=args.quiet)
     t0 = time.perf_counter()
     done, clik_cases = [], []
@@ -290,7 +342,7 @@ def _run(args, plan: Plan, callback) -> int:
         # Written after every case, so finished cases survive an interruption of a later one.
         _write_toml(out / "tuned_gains.toml", toml)
         if table:
-            files = write_table(out / "before_after", table)
+            files = write_table(out / "before_after", table, extra)
     if len(clik_cases) > 1:
         log(f"uvms-tune: note: the CLIKA gains are shared by all cases in uvms-sim; [clik] holds case {clik_cases[-1]}'s")
     log(f"wrote {out / 'tuned_gains.toml'}" + (f", {', '.join(str(f) for f in files)}" if table else "") + f"; total {time.perf_counter() - t0:.0f} s")

@@ -1,7 +1,8 @@
 """Held-out evaluation: before/after metrics of two gain sets on the same scenarios.
 
 The evaluation uses the paper's functions (``smooth=False``, ``sat_mode="paper"``), its
-50 s scenario and its 5 ms step by default, and the window (10, 50] s of Eq. (54). Both
+50 s scenario and its 5 ms step by default, and the window (10, 50] s of Eq. (54); with a
+vehicle preset, its hard (non-smooth) thrusters and joint motors as ``uvms-sim --preset``. Both
 gain sets run on the same batch; scenario means are taken over the scenarios on which
 neither diverged (the failures are counted separately).
 """
@@ -57,18 +58,19 @@ def eval_config(case: int, duration: float = 50.0, dt: float = 0.005) -> SimConf
     return SimConfig(case=int(case), duration=float(duration), dt=float(dt), smooth=False, sat_mode="paper")
 
 
-def compile_batch_terms(cfg: SimConfig, scenarios, gains, clik, window):
+def compile_batch_terms(cfg: SimConfig, scenarios, gains, clik, window, loop=None, actuator_params=None):
     """Compile the batched evaluation of `evaluate_terms` for these argument types (so that
     its compilation can be timed apart from its run)."""
-    return make_batch_terms(cfg, window).compile(scenarios, gains, clik)
+    return make_batch_terms(cfg, window, loop).compile(scenarios, gains, clik, actuator_params)
 
 
-def evaluate_terms(cfg: SimConfig, scenarios, gains, clik, window) -> Terms:
-    """`Terms` of every scenario of a batch (NumPy arrays)."""
+def evaluate_terms(cfg: SimConfig, scenarios, gains, clik, window, loop=None, actuator_params=None) -> Terms:
+    """`Terms` of every scenario of a batch (NumPy arrays); `loop` and `actuator_params` as
+    for `tuning.loss.rollout_terms` (None: the paper's loop)."""
     import jax
 
-    f = make_batch_terms(cfg, window)
-    t = jax.block_until_ready(f(scenarios, gains, clik))
+    f = make_batch_terms(cfg, window, loop)
+    t = jax.block_until_ready(f(scenarios, gains, clik, actuator_params))
     return Terms(*(np.asarray(x) for x in t))
 
 

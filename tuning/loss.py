@@ -95,17 +95,24 @@ class Terms(NamedTuple):
     diverged: Any
 
 
-def rollout_terms(cfg: SimConfig, scenario, gains, clik, window) -> Terms:
+def rollout_terms(cfg: SimConfig, scenario, gains, clik, window, loop=None, actuator_params=None) -> Terms:
     """Simulate one scenario and return its `Terms` (differentiable in every argument).
 
     **Arguments:**
     - `cfg`: `SimConfig` (static), e.g. ``smooth=True`` for training.
     - `scenario`, `gains`, `clik`: as for ``uvms_jax.simulation.rollout``.
     - `window`: (t0, t1] of the RMS values, s (clipped to the record).
+    - `loop`: the `uvms_jax.simulation.ClosedLoop` (static; None: ``paper_loop(cfg)``, the
+      paper's ideal inputs).
+    - `actuator_params`: the parameters of the loop's actuator stage (None for the paper's
+      loop), e.g. `uvms_jax.presets.preset_actuators` for ``thrusters_and_motors()``.
 
-    **Returns:** `Terms`.
+    **Returns:** `Terms`. ``tau`` is the body-frame input the plant receives (after the
+    actuators).
     """
-    res = compiled_rollout(cfg, paper_loop(cfg), resolve_method(cfg.dynamics_method))(scenario, gains, clik)
+    loop = paper_loop(cfg) if loop is None else loop
+    extra = () if actuator_params is None else (actuator_params,)
+    res = compiled_rollout(cfg, loop, resolve_method(cfg.dynamics_method))(scenario, gains, clik, *extra)
     r = res.record
     m = window_mask(r.t, window).astype(r.t.dtype)
     n1 = jnp.maximum(jnp.sum(m), 1.0)
@@ -142,7 +149,8 @@ def scenario_loss(terms: Terms, ref: Terms, lc: LossConfig):
     return loss, {"track": track, "pos": pos, "ori": ori, "effort": effort, "chatter": chatter, "diverged": div}
 
 
-def batch_loss(theta, base_gains, base_clik, scenarios, ref: Terms, *, cfg: SimConfig, param: Parameterisation, lc: LossConfig):
+def batch_loss(theta, base_gains, base_clik, scenarios, ref: Terms, actuator_params=None, *, cfg: SimConfig, param: Parameterisation,
+               lc: LossConfig, loop=None):
     """Mean of `scenario_loss` over a batch of scenarios (leading axis), gains shared.
 
     **Arguments:**
@@ -150,14 +158,16 @@ def batch_loss(theta, base_gains, base_clik, scenarios, ref: Terms, *, cfg: SimC
     - `base_gains`, `base_clik`: the gains that are not tuned.
     - `scenarios`: a batched `Scenario`.
     - `ref`: batched reference `Terms` (normalisers; `unit_reference` for raw units).
-    - `cfg`, `param`, `lc`: static configuration.
+    - `actuator_params`: the actuator stage's parameters, shared by the batch (None: the
+      paper's loop).
+    - `cfg`, `param`, `lc`, `loop`: static configuration (`loop` as for `rollout_terms`).
 
     **Returns:** ``(loss, aux)``: aux holds the batch-mean parts and the raw `Terms`.
     """
     gains, clik = param.to_gains(theta, base_gains, base_clik)
 
     def one(sc, r):
-        terms = rollout_terms(cfg, sc, gains, clik, lc.window)
+        terms = rollout_terms(cfg, sc, gains, clik, lc.window, loop, actuator_params)
         loss, parts = scenario_loss(terms, r, lc)
         return loss, parts, terms
 
@@ -189,24 +199,25 @@ def _canonical(fn):
     return call
 
 
-def make_value_and_grad(cfg: SimConfig, param: Parameterisation, lc: LossConfig):
-    """The jit-compiled ``f(theta, base_gains, base_clik, scenarios, ref) -> ((loss, aux),
-    grad_theta)`` of `batch_loss` (cached per static configuration); ``f.compile(*args)``
-    compiles it ahead of the first call (to time the compilation apart from the run)."""
-    key = ("vg", cfg, param, lc)
+def make_value_and_grad(cfg: SimConfig, param: Parameterisation, lc: LossConfig, loop=None):
+    """The jit-compiled ``f(theta, base_gains, base_clik, scenarios, ref, actuator_params=None)
+    -> ((loss, aux), grad_theta)`` of `batch_loss` (cached per static configuration, `loop`
+    included: None is the paper's); ``f.compile(*args)`` compiles it ahead of the first call
+    (to time the compilation apart from the run)."""
+    key = ("vg", cfg, param, lc, loop)
     if key not in _CACHE:
-        f = lambda th, g, c, sc, r: batch_loss(th, g, c, sc, r, cfg=cfg, param=param, lc=lc)
+        f = lambda th, g, c, sc, r, ap=None: batch_loss(th, g, c, sc, r, ap, cfg=cfg, param=param, lc=lc, loop=loop)
         _CACHE[key] = _canonical(jax.jit(jax.value_and_grad(f, has_aux=True)))
     return _CACHE[key]
 
 
-def make_batch_terms(cfg: SimConfig, window):
-    """The jit-compiled ``f(scenarios, gains, clik) -> Terms`` (batched over scenarios, gains
-    shared), e.g. for the held-out evaluation with the paper's functions (cached;
-    ``f.compile(*args)`` as for `make_value_and_grad`)."""
+def make_batch_terms(cfg: SimConfig, window, loop=None):
+    """The jit-compiled ``f(scenarios, gains, clik, actuator_params=None) -> Terms`` (batched
+    over scenarios, gains and actuator parameters shared), e.g. for the held-out evaluation
+    with the paper's functions (cached; ``f.compile(*args)`` as for `make_value_and_grad`)."""
     window = tuple(float(w) for w in window)
-    key = ("terms", cfg, window)
+    key = ("terms", cfg, window, loop)
     if key not in _CACHE:
-        f = lambda sc, g, c: jax.vmap(lambda s: rollout_terms(cfg, s, g, c, window))(sc)
+        f = lambda sc, g, c, ap=None: jax.vmap(lambda s: rollout_terms(cfg, s, g, c, window, loop, ap))(sc)
         _CACHE[key] = _canonical(jax.jit(f))
     return _CACHE[key]

@@ -22,6 +22,13 @@ By default each per-coordinate gain is tuned as one value for all coordinates
 position error on the held-out batch too, but raise the orientation error there (the
 per-coordinate optimum of the surrogate model does not carry over to the paper's
 functions), while uniform gains carry over.
+
+With a vehicle preset (``TuneConfig.preset``, `uvms_jax.presets`) the model, its task
+(`uvms_jax.presets.preset_scenario`, the base of both sampled batches) and its thrusters and
+joint motors (`uvms_jax.presets.preset_actuators`) replace the paper's ideal inputs: the
+training rollout runs them with their soft, differentiable limits (``smooth=True``: the
+allocation, the limits and the thrust lag are C-infinity), the held-out evaluation with the
+hard ones, as ``uvms-sim --preset`` does.
 """
 
 from __future__ import annotations
@@ -41,7 +48,7 @@ from uvms_jax.simulation import metrics_window
 from uvms_jax import progress
 from uvms_jax.control import CASES, gains_to_dict, paper_gains, validate_gains
 from uvms_jax.kinematics import paper_clik_gains
-from uvms_jax.simulation import SimConfig, paper_scenario, validate_config
+from uvms_jax.simulation import ClosedLoop, SimConfig, paper_scenario, validate_config
 
 from .checkpoint import config_key, load_checkpoint, save_checkpoint
 from .errors import CheckpointError, OptionError
@@ -55,7 +62,18 @@ from .scenarios import load_distributions, sample_scenarios
 #: the continuous sat), "paper-sat" (everything as printed, sat of Eq. 27 included).
 TRAIN_MODES = ("smooth", "paper", "paper-sat")
 
-__all__ = ["CHECKPOINT_FORMAT", "TRAIN_MODES", "TuneConfig", "eval_window", "make_optimizer", "train_sim_config", "tune_case"]
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "TRAIN_MODES",
+    "TuneConfig",
+    "base_scenario",
+    "eval_window",
+    "make_optimizer",
+    "model_actuators",
+    "model_loop",
+    "train_sim_config",
+    "tune_case",
+]
 
 #: Bumped when the meaning of a checkpoint changes (part of the configuration hash).
 CHECKPOINT_FORMAT = 2
@@ -65,6 +83,8 @@ RESUMABLE_CHANGES = ("steps", "eval_batch", "eval_duration", "eval_dt", "checkpo
 N_DOF = 10
 #: alpha2 of Table 4 (the initial value of a tuning run).
 TABLE4_ALPHA2 = 0.95
+#: The thrust allocation of a preset when none is given (that of ``uvms-sim --preset``).
+DEFAULT_ALLOCATION = "box_lsq"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,6 +111,11 @@ class TuneConfig:
     - `w_orientation`, `w_effort`, `w_chatter`: loss weights (`tuning.loss.LossConfig`).
     - `checkpoint_every`: steps between checkpoints (5).
     - `distributions`: TOML file of scenario distributions (None: ``sweeps/default.toml``).
+    - `preset`: a vehicle of `uvms_jax.presets.PRESETS` (None: the paper's model with ideal
+      inputs); its model, task, thrusters and joint motors are tuned on.
+    - `allocation`: the preset's thrust allocation, one of
+      `uvms_jax.actuators.ALLOCATIONS` (None with a preset: "box_lsq", as ``uvms-sim``;
+      only with a preset).
 
     Every field is checked on construction (nothing is compiled): a bad value raises
     `tuning.errors.OptionError` naming the field and its allowed range or values; `tune`
@@ -118,9 +143,12 @@ class TuneConfig:
     w_chatter: float = 0.1
     checkpoint_every: int = 5
     distributions: str | None = None
+    preset: str | None = None
+    allocation: str | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "tune", (self.tune,) if isinstance(self.tune, str) else tuple(self.tune))
+        self._check_preset()
         if isinstance(self.case, bool) or self.case not in CASES:
             raise OptionError("case", f"{self.case!r}: allowed values are {', '.join(map(str, CASES))}")
         for name in ("steps", "batch", "eval_batch", "checkpoint_every", "seed"):
@@ -161,6 +189,22 @@ class TuneConfig:
                 msg = str(e) if str(e).startswith(where) else f"{where}: {e}"  # file errors name it already
                 raise OptionError("distributions", msg) from None
 
+    def _check_preset(self):
+        from uvms_jax.actuators import ALLOCATIONS
+        from uvms_jax.presets import PRESETS
+
+        if self.preset is not None and (not isinstance(self.preset, str) or self.preset not in PRESETS):
+            raise OptionError("preset", f"{self.preset!r}: allowed values are {', '.join(sorted(PRESETS))}")
+        if self.allocation is None:
+            if self.preset is not None:
+                object.__setattr__(self, "allocation", DEFAULT_ALLOCATION)
+            return
+        if self.preset is None:
+            raise OptionError("allocation", f"{self.allocation!r}: thrusters exist only with a vehicle preset; give --preset too "
+                              f"({', '.join(sorted(PRESETS))})")
+        if not isinstance(self.allocation, str) or self.allocation not in ALLOCATIONS:
+            raise OptionError("allocation", f"{self.allocation!r}: allowed values are {', '.join(ALLOCATIONS)}")
+
     def parameterisation(self, n: int | None = None) -> Parameterisation:
         """The `Parameterisation` of this run for `n` coordinates (default that of Section 4)."""
         n = N_DOF if n is None else n
@@ -180,6 +224,8 @@ class TuneConfig:
         for k in RESUMABLE_CHANGES:
             d.pop(k)
         d["tune"] = list(d["tune"])
+        if d["preset"] is None:  # the paper's model: the options (and key) of its runs as before presets existed
+            d.pop("preset"), d.pop("allocation")
         return d
 
     def replace(self, **kw) -> TuneConfig:
@@ -205,6 +251,41 @@ def train_sim_config(tc: TuneConfig) -> SimConfig:
             sat_mode="paper" if tc.train_mode == "paper-sat" else "continuous", checkpoint=True,
         )
     )
+
+
+def base_scenario(tc: TuneConfig, dtype=None):
+    """The scenario both batches are sampled around: Section 4's (`paper_scenario`), or the
+    preset's task on its model (`uvms_jax.presets.preset_scenario`)."""
+    if tc.preset is None:
+        return paper_scenario(dtype=dtype)
+    from uvms_jax.presets import preset_params, preset_scenario
+
+    return preset_scenario(tc.preset, preset_params(tc.preset, dtype), dtype)
+
+
+def model_actuators(tc: TuneConfig, model_params, *, smooth: bool, dtype=None):
+    """The actuator parameters of the rollouts: None (the paper's ideal inputs), or the
+    preset's thrusters and joint motors (`uvms_jax.presets.preset_actuators`) with
+    `tc.allocation`; `smooth` selects their soft, differentiable limits (training) or the
+    hard ones (evaluation)."""
+    if tc.preset is None:
+        return None
+    from uvms_jax.presets import preset_actuators
+
+    return preset_actuators(tc.preset, allocation=tc.allocation, smooth=smooth, model_params=model_params, dtype=dtype)
+
+
+def model_loop(tc: TuneConfig, cfg: SimConfig):
+    """The closed loop of a rollout with `cfg`: None (`tuning.loss.rollout_terms` then uses
+    ``paper_loop(cfg)``), or with a preset the controller of `cfg` and
+    ``thrusters_and_motors()``, the loop of ``uvms-sim --preset``
+    (`uvms_jax.simulation.job.SimJob.loop`)."""
+    if tc.preset is None:
+        return None
+    from uvms_jax.actuators import thrusters_and_motors
+    from uvms_jax.control import make_controller
+
+    return ClosedLoop(make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth), actuator=thrusters_and_motors())
 
 
 def eval_window(duration: float) -> tuple:
@@ -264,7 +345,7 @@ def tune_case(tc: TuneConfig, out_dir, *, log: Callable | None = None, callback:
         _WARNED.add(tc.train_mode)
         progress.log("uvms-tune: " + NON_SMOOTH_WARNING.format(mode=tc.train_mode))
     dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
-    base_sc = paper_scenario(dtype=dtype)
+    base_sc = base_scenario(tc, dtype)
     n = base_sc.params.n_dof
     dist = load_distributions(tc.distributions)
     root = jax.random.PRNGKey(tc.seed)
@@ -276,17 +357,19 @@ def tune_case(tc: TuneConfig, out_dir, *, log: Callable | None = None, callback:
     init_clik = paper_clik_gains(dtype)
     theta0 = param.init(init_gains, init_clik, dtype)
     opt = make_optimizer(tc.lr, tc.clip_norm)
-    vg = make_value_and_grad(sim_cfg, param, lc)
+    vg = make_value_and_grad(sim_cfg, param, lc, model_loop(tc, sim_cfg))
+    train_act = model_actuators(tc, base_sc.params, smooth=True, dtype=dtype)
     train_sc = sample_scenarios(k_train, tc.batch, base_sc, dist)
     key = tc.training_key()
     ck_path = out / "checkpoint.npz"
+    on = "" if tc.preset is None else f" of {tc.preset} (smooth thrusters, {tc.allocation} allocation, and joint motors)"
     log(
-        f"[case {tc.case}] tuning {param.size} parameters ({', '.join(param.tuned)}) on {tc.batch} scenarios, "
+        f"[case {tc.case}] tuning {param.size} parameters ({', '.join(param.tuned)}) on {tc.batch} scenarios{on}, "
         f"{tc.train_duration:g} s at dt = {tc.train_dt:g} s ({tc.train_mode} functions), loss window ({lc.window[0]:g}, {lc.window[1]:g}] s"
     )
     ck = load_checkpoint(ck_path, key=key, opt_state_template=opt.init(theta0), ref_type=Terms, options=tc.training_options())
     timing = {}
-    args_of = lambda th, r: (th, init_gains, init_clik, train_sc, r)
+    args_of = lambda th, r: (th, init_gains, init_clik, train_sc, r) + (() if train_act is None else (train_act,))
     if ck is not None:
         step = ck["step"]
         theta = {k: jnp.asarray(v, dtype) for k, v in ck["theta"].items()}
@@ -382,20 +465,21 @@ def tune_case(tc: TuneConfig, out_dir, *, log: Callable | None = None, callback:
     }
     if tc.eval_batch > 0:
         ecfg = eval_config(tc.case, tc.eval_duration, tc.eval_dt)
+        eloop, eact = model_loop(tc, ecfg), model_actuators(tc, base_sc.params, smooth=False, dtype=dtype)
         window = eval_window(tc.eval_duration)
         eval_sc = sample_scenarios(k_eval, tc.eval_batch, base_sc, dist)
         log(
             f"[case {tc.case}] held-out evaluation: {tc.eval_batch} scenarios, {tc.eval_duration:g} s at dt = {tc.eval_dt:g} s, "
-            f"paper functions, window ({window[0]:g}, {window[1]:g}] s"
+            f"paper functions{'' if tc.preset is None else ', hard thruster and motor limits'}, window ({window[0]:g}, {window[1]:g}] s"
         )
         with progress.compiling(f"case {tc.case} held-out evaluation", quiet=quiet) as info:
-            compile_batch_terms(ecfg, eval_sc, init_gains, init_clik, window)
+            compile_batch_terms(ecfg, eval_sc, init_gains, init_clik, window, eloop, eact)
         timing["eval_compile_s"] = info["seconds"]
         runs = {}
         with progress.bar(total=2, desc=f"case {tc.case} held-out evaluation", unit="gain set", quiet=quiet) as eb:
             for name, (g, c) in (("before", (init_gains, init_clik)), ("after", (gains, clik))):
                 t0 = time.perf_counter()
-                runs[name] = evaluate_terms(ecfg, eval_sc, g, c, window)
+                runs[name] = evaluate_terms(ecfg, eval_sc, g, c, window, eloop, eact)
                 timing[f"eval_{name}_s"] = time.perf_counter() - t0
                 eb.update(1)
         summary = compare(runs["before"], runs["after"])
