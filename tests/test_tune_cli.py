@@ -131,6 +131,9 @@ BAD = [
     (["--eval-dt", "-0.005"], "--eval-dt -0.005", "allowed range is (0, inf)"),
     (["--steps", "x"], "argument --steps", "invalid int value"),
     (["--train-mode", "rough"], "argument --train-mode", "invalid choice"),
+    (["--preset", "bluerov3"], "--preset 'bluerov3'", "allowed values are bluerov2-alpha5"),
+    (["--allocation", "clip"], "--allocation 'clip'", "only with a vehicle preset; give --preset too"),
+    (["--preset", "bluerov2-alpha5", "--allocation", "pinv"], "--allocation 'pinv'", "allowed values are clip, redistributed, box_lsq"),
 ]
 
 
@@ -156,6 +159,9 @@ def test_bad_distributions_file(tmp_path, earlier, capsys):
         ("[tune]\nw_effort = -1.0\n", ("[tune] w_effort = -1.0", "allowed range is [0, inf)")),
         ('[tune]\ncase = 1\ntune = ["rho5"]\n', ("[tune] tune = rho5", "not used by case 1")),
         ("[tune]\nstep = 7\n", ("unknown key", "'step'")),
+        ('[tune]\npreset = "bluerov3"\n', ("[tune] preset = 'bluerov3'", "allowed values are bluerov2-alpha5")),
+        ('[tune]\nallocation = "clip"\n', ("[tune] allocation = 'clip'", "only with a vehicle preset")),
+        ('[tune]\npreset = "bluerov2-alpha5"\nallocation = "lsq"\n', ("[tune] allocation = 'lsq'", "clip, redistributed, box_lsq")),
         ("[tunes]\nsteps = 7\n", ("unknown table",)),
         ("[tune\n", ("not valid TOML",)),
     ],
@@ -240,7 +246,8 @@ def test_fresh_and_force_pass_a_mismatched_checkpoint(flag, earlier, capsys):
     assert (earlier / "tuned_gains.toml").read_text() == "[gains_case2]\nk1 = 3.0\n"  # other cases' results stay
 
 
-@pytest.mark.parametrize("argv, needle", [(["--case", "5"], "--case '5'"), (["--w-effort", "-1"], "--w-effort -1.0")])
+@pytest.mark.parametrize("argv, needle", [(["--case", "5"], "--case '5'"), (["--w-effort", "-1"], "--w-effort -1.0"),
+                                         (["--preset", "nope"], "--preset 'nope'")])
 def test_the_command_exits_2(argv, needle, tmp_path):
     """The process itself (``python -m tuning.cli``), not only `main`'s return value."""
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
@@ -271,3 +278,71 @@ def test_non_smooth_training_warns_once(monkeypatch, tmp_path, capsys):
     with pytest.raises(Stop):
         TUNE_CASE(TuneConfig(case=4), tmp_path / "smooth", quiet=True)
     assert "smoothed" not in capsys.readouterr().err
+
+
+PRESET = ["--preset", "bluerov2-alpha5"]
+
+
+def test_preset_options_reach_tuning(tmp_path):
+    """The positive control of the preset's bad inputs: --preset alone (box_lsq, as
+    uvms-sim) and with each allocation, on the command line or in the [tune] table, gets
+    past every check, and the options name the model (the paper's runs keep their options,
+    so their checkpoints resume)."""
+    from tuning.cli import parse_args, prepare
+
+    for extra in ([], ["--allocation", "clip"], ["--allocation", "redistributed"], ["--allocation", "box_lsq"]):
+        tc = prepare(parse_args(PRESET + extra + ["--out", str(tmp_path / "o")])).configs[0]
+        assert tc.preset == "bluerov2-alpha5" and tc.allocation == (extra[1] if extra else "box_lsq")
+        assert {"preset", "allocation"} <= set(tc.training_options())
+    assert "preset" not in TuneConfig().training_options() and TuneConfig().allocation is None
+    assert TuneConfig(preset="bluerov2-alpha5").training_key() != TuneConfig().training_key()
+    assert TuneConfig(preset="bluerov2-alpha5", allocation="clip").training_key() != TuneConfig(preset="bluerov2-alpha5").training_key()
+    assert TuneConfig(preset="bluerov2-alpha5").training_key() == TuneConfig(preset="bluerov2-alpha5", allocation="box_lsq").training_key()
+
+
+def test_preset_in_the_config_file(tmp_path):
+    from tuning.cli import parse_args, prepare
+
+    f = tmp_path / "t.toml"
+    f.write_text('[tune]\npreset = "bluerov2-alpha5"\nallocation = "clip"\n')
+    tc = prepare(parse_args(["--config", str(f), "--out", str(tmp_path / "o")])).configs[0]
+    assert (tc.preset, tc.allocation) == ("bluerov2-alpha5", "clip")
+    tc = prepare(parse_args(["--config", str(f), "--allocation", "box_lsq", "--out", str(tmp_path / "o")])).configs[0]
+    assert tc.allocation == "box_lsq"  # a flag overrides the file
+
+
+def test_checkpoint_without_the_preset_is_refused(earlier, capsys):
+    """The case-4 checkpoint of `earlier` was made on the paper's model: --preset names
+    what differs; --fresh (or --force) passes it."""
+    _refused(SHORT + PRESET + ["--out", str(earlier)], capsys, earlier, "checkpoint.npz", "made with other options",
+             "--preset None there, 'bluerov2-alpha5' now", "--allocation None there, 'box_lsq' now", "--fresh")
+    with pytest.raises(AssertionError, match="tune_case was reached"):
+        main(SHORT + PRESET + ["--fresh", "--out", str(earlier)])
+
+
+@pytest.mark.parametrize("held, run, needles", [
+    ('[model]\npreset = "bluerov2-alpha5"\n\n[actuators]\nallocation = "box_lsq"\n\n[gains_case4]\nk1 = 3.0\n', [],
+     ("tuned on preset 'bluerov2-alpha5' with 'box_lsq' allocation", "this run tunes on the paper's model")),
+    ("[gains_case2]\nk1 = 3.0\n", PRESET, ("tuned on the paper's model", "this run tunes on preset 'bluerov2-alpha5'")),
+    ('[model]\npreset = "bluerov2-alpha5"\n\n[actuators]\nallocation = "clip"\n', PRESET, ("with 'clip' allocation", "with 'box_lsq' allocation")),
+])
+def test_results_of_another_model_are_not_merged(held, run, needles, tmp_path, capsys):
+    """tuned_gains.toml holds gains of one model (the preset, its allocation, or the
+    paper's): a run on another is refused, naming both, unless --force replaces them."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "tuned_gains.toml").write_text(held)
+    _refused(run + ["--out", str(out)], capsys, out, f"--out {out} holds results", *needles, "--force")
+    from tuning.cli import parse_args, prepare
+
+    assert prepare(parse_args(run + ["--force", "--out", str(out)])).toml == {}  # replaced, not merged
+
+
+def test_before_after_of_another_model_is_not_merged(tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "before_after.json").write_text(json.dumps({"preset": "bluerov2-alpha5", "allocation": "box_lsq", "cases": {"case4": {}}}))
+    _refused(["--out", str(out)], capsys, out, "tuned on preset 'bluerov2-alpha5'", "the paper's model")
+    from tuning.cli import parse_args, prepare
+
+    assert prepare(parse_args(PRESET + ["--out", str(out)])).table == {"case4": {}}  # the same model: merged
