@@ -239,17 +239,18 @@ def short_problem():
     return {"cfg": cfg, "param": param, "lc": lc, "sc": sc, "g0": g0, "c0": c0, "vg": vg, "theta0": theta0, "ref": ref}
 
 
-def _numpy_terms(cfg, scenarios, gains, clik, window):
-    """The loss terms of every scenario from the records of the public rollout, computed
-    in NumPy from the definitions (module docstring of `tuning.loss`), not by
-    `tuning.loss.rollout_terms`."""
+def _numpy_terms(cfg, scenarios, gains, clik, window, loop=None, actuator_params=None):
+    """The loss terms of every scenario from the records of the public rollout (with `loop`
+    and `actuator_params`, default the paper's loop), computed in NumPy from the definitions
+    (module docstring of `tuning.loss`), not by `tuning.loss.rollout_terms`."""
     from uvms_jax.simulation import make_rollout
 
-    f = make_rollout(cfg)
+    f = make_rollout(cfg, loop=loop)
+    extra = () if actuator_params is None else (actuator_params,)
     out = []
     for i in range(np.shape(scenarios.zeta0)[0]):
         sc = jax.tree_util.tree_map(lambda x, i=i: x[i], scenarios)
-        res = f(sc, gains, clik)
+        res = f(sc, gains, clik, *extra)
         t, e, tau = (np.asarray(x) for x in (res.record.t, res.record.e_E, res.record.tau))
         m = (t > window[0] + 1e-9) & (t <= window[1] + 1e-9)
         ms = np.mean(e[m] ** 2, axis=0)
@@ -358,6 +359,144 @@ def test_non_smooth_gradient_is_finite():
         assert np.any(g[1] != 0), f"{name}: zero gradient at random gains"
     # at the exactly tracking start the law's gains still act (the sampled scenario moves it)
     assert np.any(np.asarray(grads["k1"]) != 0)
+
+
+# -------------------------------------------------------------------------------------
+# A vehicle preset: its thrusters and joint motors in the loop (one shared compiled gradient)
+
+PRESET = "bluerov2-alpha5"
+#: The preset's short configuration; `PRESET_CLI` gives the same options to the command.
+PRESET_SHORT = TuneConfig(
+    case=4, steps=1, batch=2, train_duration=0.5, train_window_start=0.1, eval_batch=2, eval_duration=0.5, preset=PRESET,
+)
+PRESET_CLI = [
+    "--preset", PRESET, "--case", "4", "--steps", "1", "--batch", "2", "--train-duration", "0.5", "--train-window-start", "0.1",
+    "--eval-batch", "2", "--eval-duration", "0.5",
+]
+
+
+@pytest.fixture(scope="module")
+def preset_problem():
+    """The training problem of `PRESET_SHORT` as `tune_case` builds it: the preset's task,
+    two scenarios sampled around it, its smooth thrusters (box_lsq allocation, soft limits,
+    thrust lag) and joint motors, normalisers of the Table 4 gains."""
+    from tuning.train import base_scenario, model_actuators, model_loop
+
+    tc = PRESET_SHORT
+    base = base_scenario(tc, jnp.float64)
+    n = base.params.n_dof
+    cfg = train_sim_config(tc)
+    param, lc = tc.parameterisation(n), tc.loss_config()
+    k_train, _ = jax.random.split(jax.random.PRNGKey(tc.seed))
+    sc = sample_scenarios(k_train, tc.batch, base, load_distributions())
+    act = model_actuators(tc, base.params, smooth=True, dtype=jnp.float64)
+    assert act.thrusters.smooth and act.motors.smooth and act.thrusters.lag and act.thrusters.allocation == "box_lsq"
+    g0, c0 = paper_gains(n), paper_clik_gains()
+    vg = make_value_and_grad(cfg, param, lc, model_loop(tc, cfg))
+    theta0 = param.init(g0, c0)
+    (_loss, aux), _ = vg(theta0, g0, c0, sc, unit_reference(tc.batch, n), act)
+    return {"param": param, "lc": lc, "sc": sc, "g0": g0, "c0": c0, "vg": vg, "theta0": theta0, "ref": aux["terms"], "act": act}
+
+
+def test_preset_gradient_matches_central_differences(preset_problem):
+    """The preset's training loss (smooth controller, thrusters and motors, 0.5 s): at
+    gains away from Table 4, d loss / d theta along k1, along rho1 and along a random
+    direction of all tuned gains agrees with central differences of the same loss, so the
+    gradient through the allocation, the soft limits and the thrust lag is right. The
+    thrusters' limits and lag act in this loss: widening the limits or shortening the lag
+    (the same compiled function, other actuator parameters) changes loss and gradient."""
+    P = preset_problem
+    vg, act = P["vg"], P["act"]
+    args = (P["g0"], P["c0"], P["sc"], P["ref"])
+    rng = np.random.default_rng(1)
+    theta = {k: v + 0.1 * rng.standard_normal(np.shape(v)) for k, v in P["theta0"].items()}
+    (loss, aux), grads = vg(theta, *args, act)
+    assert float(aux["diverged"]) == 0.0 and math.isfinite(float(loss))
+    assert all(np.all(np.isfinite(np.asarray(g))) for g in grads.values())
+    dirs = {}
+    for name in ("k1", "rho1"):
+        dirs[name] = {k: np.zeros(np.shape(v)) + (k == name) for k, v in theta.items()}
+    r = {k: rng.standard_normal(np.shape(v)) for k, v in theta.items()}
+    norm = math.sqrt(sum(float(np.sum(v**2)) for v in r.values()))
+    dirs["random"] = {k: v / norm for k, v in r.items()}
+    h = 1e-4
+    for name, d in dirs.items():
+        plus = {k: theta[k] + h * d[k] for k in theta}
+        minus = {k: theta[k] - h * d[k] for k in theta}
+        fd = (float(vg(plus, *args, act)[0][0]) - float(vg(minus, *args, act)[0][0])) / (2 * h)
+        ad = sum(float(np.sum(np.asarray(grads[k]) * d[k])) for k in theta)
+        rel = abs(ad - fd) / max(abs(ad), abs(fd))
+        print(f"preset FD check {name:>6}: autodiff {ad:+.10e}  central differences {fd:+.10e}  rel {rel:.1e}")
+        assert ad != 0.0, f"{name}: zero gradient"
+        assert rel < 1e-5, f"{name}: autodiff {ad:.10e} vs central differences {fd:.10e} (rel {rel:.2e})"
+    thr = act.thrusters
+    wide = act.replace(thrusters=thr.replace(thrust_min=100.0 * thr.thrust_min, thrust_max=100.0 * thr.thrust_max))
+    fast = act.replace(thrusters=thr.replace(time_constant=0.01 * thr.time_constant))
+    for other in (wide, fast):
+        (loss2, _), grads2 = vg(theta, *args, other)
+        assert abs(float(loss2) - float(loss)) > 1e-3 * abs(float(loss))
+        assert not np.allclose(np.asarray(grads2["k1"]), np.asarray(grads["k1"]), rtol=1e-3)
+
+
+@pytest.fixture(scope="module")
+def preset_cli_run(tmp_path_factory, preset_problem):
+    """``uvms-tune --preset`` (`PRESET_CLI`), after `preset_problem` (its training gradient
+    is the one compiled there)."""
+    out = tmp_path_factory.mktemp("tune_preset") / "out"
+    assert tune_main(PRESET_CLI + ["--quiet", "--out", str(out)]) == 0
+    return out
+
+
+def test_preset_tuned_gains_run_in_uvms_sim(preset_cli_run, capsys):
+    """The tuned gains file names the preset and its allocation and is accepted by
+    uvms-sim's job loader with ``--preset`` (and without: the file names it); the held-out
+    numbers are those of that job's closed loop (hard thruster and motor limits, computed
+    here from the public rollout's records) on the held-out scenarios, before and after."""
+    from tuning.evaluate import eval_config
+    from tuning.train import base_scenario
+    from uvms_jax import load_toml
+    from uvms_jax.files import load_npz
+
+    out = preset_cli_run
+    d = load_toml(out / "tuned_gains.toml")
+    assert d["model"] == {"preset": PRESET} and d["actuators"] == {"allocation": "box_lsq"}
+    job = SimJob.from_args(preset=PRESET, config=out / "tuned_gains.toml", duration=PRESET_SHORT.eval_duration, dt=PRESET_SHORT.eval_dt)
+    assert job.configs[4] == eval_config(4, PRESET_SHORT.eval_duration, PRESET_SHORT.eval_dt)
+    assert job.preset == PRESET and job.cases == (4,) and not job.actuator_params.thrusters.smooth
+    assert job.actuator_params.thrusters.allocation == "box_lsq" and not job.actuator_params.motors.smooth
+    g = gains_from_dict(d["gains_case4"], N)
+    for f in dataclasses.fields(Gains):
+        np.testing.assert_array_equal(np.asarray(getattr(job.gains[4], f.name)), np.asarray(getattr(g, f.name)))
+    assert not np.allclose(np.asarray(g.k1), np.asarray(paper_gains(N).k1))
+    assert SimJob.from_args(config=out / "tuned_gains.toml", duration=1.0).preset == PRESET
+    # outputs record the preset and the allocation
+    doc = json.loads((out / "before_after.json").read_text())
+    assert doc["preset"] == PRESET and doc["allocation"] == "box_lsq"
+    s = doc["cases"]["case4"]
+    assert s["options"]["preset"] == PRESET and s["options"]["allocation"] == "box_lsq"
+    _, meta = load_npz(out / "case4" / "checkpoint.npz")
+    assert meta["checkpoint"]["options"]["preset"] == PRESET and meta["checkpoint"]["options"]["allocation"] == "box_lsq"
+    assert json.loads((out / "case4" / "history.json").read_text())["options"]["preset"] == PRESET
+    # the held-out batch: the preset's task with the sweep distributions, the second key of the seed
+    base = base_scenario(PRESET_SHORT, jnp.float64)
+    for a, b in zip(jax.tree_util.tree_leaves(base), jax.tree_util.tree_leaves(job.scenario)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    _, k_eval = jax.random.split(jax.random.PRNGKey(PRESET_SHORT.seed))
+    eval_sc = sample_scenarios(k_eval, PRESET_SHORT.eval_batch, base, load_distributions())
+    cfg, w = job.configs[4], tuple(s["window"])
+    ps = s["per_scenario"]
+    for when, gains in (("before", paper_gains(N)), ("after", job.gains[4])):
+        t = _numpy_terms(cfg, eval_sc, gains, job.clik, w, loop=job.loop(4), actuator_params=job.actuator_params)
+        assert not t.diverged.any()
+        np.testing.assert_allclose(ps[f"pos_{when}"], t.pos, rtol=1e-9)
+        np.testing.assert_allclose(ps[f"ori_{when}"], t.ori, rtol=1e-9)
+    # a rerun on another model or allocation is refused (its checkpoint was made with the preset's)
+    for other, needle in (([], "--preset 'bluerov2-alpha5' there, None now"), (["--allocation", "clip"], "--allocation 'box_lsq' there, 'clip' now")):
+        argv = [a for a in PRESET_CLI if a not in ("--preset", PRESET)] if not other else PRESET_CLI + other
+        capsys.readouterr()
+        assert tune_main(argv + ["--quiet", "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "made with other options" in err and needle in err, err
 
 
 # -------------------------------------------------------------------------------------
