@@ -401,10 +401,11 @@ def preset_problem():
 def test_preset_gradient_matches_central_differences(preset_problem):
     """The preset's training loss (smooth controller, thrusters and motors, 0.5 s): at
     gains away from Table 4, d loss / d theta along k1, along rho1 and along a random
-    direction of all tuned gains agrees with central differences of the same loss, so the
-    gradient through the allocation, the soft limits and the thrust lag is right. The
-    thrusters' limits and lag act in this loss: widening the limits or shortening the lag
-    (the same compiled function, other actuator parameters) changes loss and gradient."""
+    direction of all tuned gains agrees with central differences of the same loss to 5e-6
+    (relative), so the gradient through the allocation, the soft limits and the thrust lag
+    is right. The thrusters' limits and lag act in this loss: widening the limits or
+    shortening the lag (the same compiled function, other actuator parameters) changes loss
+    and gradient."""
     P = preset_problem
     vg, act = P["vg"], P["act"]
     args = (P["g0"], P["c0"], P["sc"], P["ref"])
@@ -428,7 +429,7 @@ def test_preset_gradient_matches_central_differences(preset_problem):
         rel = abs(ad - fd) / max(abs(ad), abs(fd))
         print(f"preset FD check {name:>6}: autodiff {ad:+.10e}  central differences {fd:+.10e}  rel {rel:.1e}")
         assert ad != 0.0, f"{name}: zero gradient"
-        assert rel < 1e-5, f"{name}: autodiff {ad:.10e} vs central differences {fd:.10e} (rel {rel:.2e})"
+        assert rel < 5e-6, f"{name}: autodiff {ad:.10e} vs central differences {fd:.10e} (rel {rel:.2e})"
     thr = act.thrusters
     wide = act.replace(thrusters=thr.replace(thrust_min=100.0 * thr.thrust_min, thrust_max=100.0 * thr.thrust_max))
     fast = act.replace(thrusters=thr.replace(time_constant=0.01 * thr.time_constant))
@@ -604,7 +605,9 @@ def test_cli_outputs(cli_runs):
         np.testing.assert_allclose(np.asarray(getattr(job.gains[4], f.name)), np.asarray(getattr(g, f.name)), rtol=1e-15)
     assert not np.allclose(np.asarray(g.k1), np.asarray(paper_gains(N).k1))
     np.testing.assert_allclose(np.asarray(job.clik.k_p), d["clik"]["k_p"])
+    assert "model" not in d and "actuators" not in d and job.preset is None  # the paper's model, ideal inputs
     doc = json.loads((a / "before_after.json").read_text())
+    assert doc["preset"] is None and doc["allocation"] is None
     assert doc["units"]["pos"] == "m" and doc["units"]["ori"] == "rad" and doc["units"]["window"] == "s"
     s = doc["cases"]["case4"]
     assert s["n_scenarios"] == 2 and s["window"] == [0.1, 0.5]

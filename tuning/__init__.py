@@ -7,7 +7,8 @@
 - `TuneConfig`, `tune_case`: the resumable optax training loop with held-out evaluation;
   `OptionError` names a bad option, `CheckpointError` a checkpoint that cannot be resumed.
 - `USED_GAINS`: the gains that act in each case (only those can be tuned).
-- `uvms-tune` (`tuning.cli.main`): the command line.
+- `uvms-tune` (`tuning.cli.main`): the command line; ``--preset`` tunes on a vehicle of
+  `uvms_jax.presets` with its thrusters and joint motors in the loop.
 """
 
 from .checkpoint import check_checkpoint, load_checkpoint, save_checkpoint
