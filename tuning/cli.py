@@ -23,7 +23,8 @@ the metrics window in every row; the tables are also printed on standard output)
 ``caseK/history.json`` and ``caseK/checkpoint.npz``. A checkpoint is written every
 ``--checkpoint-every`` steps; rerun the same command (``--steps``, the evaluation options and
 output-only options may change) to resume an interrupted run. A checkpoint made with other
-training options is refused unless ``--fresh`` (or ``--force``) starts over. Progress goes
+training options is refused unless ``--fresh`` (or ``--force``) starts over; so are earlier
+results in OUT tuned on another model (replaced with ``--force``). Progress goes
 to standard error (``--quiet`` silences it); standard output carries only the final tables.
 
 Every usage error (an option out of range, an unreadable file, an output folder that cannot
@@ -114,7 +115,8 @@ def build_parser():
                     help="thrust allocation of the preset: clip, redistributed or box_lsq (default box_lsq; only with --preset)")
     ap.add_argument("--out", type=Path, default=Path("tune_out"), help="output folder")
     ap.add_argument("--fresh", "--force", dest="fresh", action="store_true",
-                    help="discard the checkpoints of the cases run (also those made with other options) and start over")
+                    help="discard the checkpoints of the cases run (also those made with other options) and start over; "
+                    "results in OUT tuned on another model (preset, allocation) are replaced, not merged")
     ap.add_argument("--no-plot", action="store_true", help="skip the loss-curve PNG")
     ap.add_argument("--quiet", action="store_true", help="no progress on standard error (errors and warnings still)")
     ap.add_argument("--no-cache", action="store_true",
@@ -332,7 +334,7 @@ def _run(args, plan: Plan, callback) -> int:
         if not args.no_plot and res["history"]:
             from .plots import plot_loss_curve
 
-            plot_loss_curve(res["history"], out / f"loss_curve_case{tc.case}.png", f"uvms-tune case {tc.case}: training loss")
+            plot_loss_curve(res["history"], out / f"loss_curve_case{tc.case}.png", f"uvms-tune case {tc.case}{'' if tc.preset is None else ' on ' + tc.preset}: training loss")
         if res["summary"] is not None:
             table[f"case{tc.case}"] = {
                 **res["summary"], "window": list(res["window"]), "best_step": res["best_step"],
