@@ -492,7 +492,7 @@ def match_table(cfg: StudyConfig, rows: list[dict]) -> list[dict]:
     of each) at which ours / paper lies in [1 / match_factor, match_factor], the eps1
     whose ratio is closest to 1, the log-log slope d log E / d log eps1 between the two
     smallest eps1, and (where no eps1 matches and the entry still falls towards the paper's
-    value there, slope > 0.1) the eps1 at which that line reaches the paper's value,
+    value there, slope > 0.25) the eps1 at which that line reaches the paper's value,
     ``eps1_min (paper / E(eps1_min))^(1 / slope)``: an extrapolation, not a simulation."""
     f = cfg.study["match_factor"]
     units = _units()
@@ -512,7 +512,7 @@ def match_table(cfg: StudyConfig, rows: list[dict]) -> list[dict]:
                 if len(pts) >= 2:
                     (e1, v1), (e0, v0) = [(r["eps1"], r[entry]) for r in pts[-2:]]
                     slope = math.log(v1 / v0) / math.log(e1 / e0)
-                    if not ok and slope > 0.1 and paper < v0:
+                    if not ok and slope > 0.25 and paper < v0:
                         extra = e0 * (paper / v0) ** (1 / slope)
                 out.append({"sat_mode": mode, "case": case, "table": table, "entry": entry, "unit": units[entry],
                             "paper": paper, "matching_eps1": ok, "best_eps1": best[0], "best_ratio": best[1],

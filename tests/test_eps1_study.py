@@ -94,14 +94,16 @@ def test_default_study_plan():
     cfg = es.load_study()
     assert len(cfg.eps1) >= 7 and cfg.eps1.max() == pytest.approx(0.02) and cfg.eps1.min() == pytest.approx(1e-4)
     batches = es.plan(cfg)
-    for mode in ("paper", "continuous"):
-        for case in (1, 2, 3, 4):
+    assert cfg.sat_modes["paper"] == [1, 2, 3, 4] and "continuous" in cfg.sat_modes
+    for mode, cases in cfg.sat_modes.items():
+        for case in cases:
             got = sorted(e for b in batches if b["sat_mode"] == mode and b["case"] == case for e in b["eps1"])
             assert np.allclose(got, np.sort(cfg.eps1))
     for b in batches:
         k = 0.05 / b["dt"]
         assert abs(k - round(k)) < 1e-9 and b["dt"] <= 0.0025
-        assert all(es.step_for(e, 5.0, 6.0, 0.04, cfg.study["dt_choices"], 0.0025) == b["dt"] for e in b["eps1"])
+        assert all(es.step_for(e, 5.0, 6.0, 0.04, cfg.study["dt_choices"], 0.0025, cfg.study["safety"]) == b["dt"]
+                   for e in b["eps1"])
 
 
 @pytest.fixture(scope="module")
@@ -139,12 +141,14 @@ def test_tiny_study_outputs_and_single_rollout(tiny_run):
     g = g.replace(eps1=np.full(10, 0.001))
     res = compiled_rollout(cfg, paper_loop(cfg), "jacobian")(sc, g, c)
     m = compute_metrics(res.record, window=metrics_window(1.0))
-    r = rows[1]
-    ours = np.asarray([float(r[f"E_{k}"]) for k in ("x [m]", "y [m]", "z [m]", "phi [rad]", "theta [rad]", "psi [rad]")])
+    j = int(np.flatnonzero(arrays["eps1"].data == 0.001)[0])  # full precision from the NPZ
+    ours = np.asarray([arrays[f"E_{k}"].data[j] for k in ("x", "y", "z", "phi", "theta", "psi")])
     np.testing.assert_allclose(ours, np.asarray(m.E_ee), rtol=1e-9, atol=0)
-    e_d = np.asarray([float(r[h]) for h in head if h.startswith("E_d")])
+    e_d = np.asarray([arrays[f"E_d{i}"].data[j] for i in range(1, 11)])
     np.testing.assert_allclose(e_d, np.asarray(m.E_d), rtol=1e-9, atol=0)
-    assert float(r["floor [m/s^2 or rad/s^2]"]) == pytest.approx(5 * math.sqrt(0.001 * 1.0 / 6), rel=1e-12)
+    csv_e_x = float(rows[[float(r["eps1 [m/s or rad/s]"]) for r in rows].index(0.001)]["E_x [m]"])
+    assert csv_e_x == pytest.approx(float(m.E_ee[0]), rel=1e-9)
+    assert arrays["floor"].data[j] == pytest.approx(5 * math.sqrt(0.001 * 1.0 / 6), rel=1e-12)
     md = (out / "match.md").read_text()
     assert "| E_x |" in md and "E_d9" in md and "eps1 = 0.001:" in md
 
