@@ -111,13 +111,18 @@ def step_for(eps1, rho1, rho3, d_dot, choices, dt_max, safety: float = 1.0) -> f
 # ------------------------------------------------------------------------------ configuration
 class StudyConfig:
     """A validated study: the TOML values (``study``: the ``[study]`` keys with defaults filled
-    in; ``sat_modes``: {mode: cases}) and the plan of batches (`plan`)."""
+    in; ``sat_modes``: {mode: cases}; ``mode_eps1``: {mode: the eps1 values it runs};
+    ``mode_halving``: {mode: whether it gets the step-halving check}), see `plan`."""
 
-    def __init__(self, study: dict, sat_modes: dict, eps1: np.ndarray, source: str):
+    def __init__(self, study: dict, sat_modes: dict, eps1: np.ndarray, source: str, mode_eps1=None, mode_halving=None):
         self.study, self.sat_modes, self.eps1, self.source = study, sat_modes, eps1, source
+        self.mode_eps1 = mode_eps1 or {m: eps1 for m in sat_modes}
+        self.mode_halving = mode_halving or {m: study["halving_check"] for m in sat_modes}
 
     def describe(self) -> dict:
-        return {"study": {**self.study, "eps1": self.eps1.tolist()}, "sat_modes": self.sat_modes, "format": POINT_FORMAT}
+        return {"study": {**self.study, "eps1": self.eps1.tolist()}, "sat_modes": self.sat_modes,
+                "mode_eps1": {m: v.tolist() for m, v in self.mode_eps1.items()}, "mode_halving": self.mode_halving,
+                "format": POINT_FORMAT}
 
     def fingerprint(self) -> str:
         return hashlib.sha256(json.dumps(self.describe(), sort_keys=True).encode()).hexdigest()[:16]
@@ -208,20 +213,44 @@ def load_study(path=None) -> StudyConfig:
     modes = d.get("sat_modes", {"paper": s["cases"]})
     if not isinstance(modes, dict) or not modes:
         raise ValueError("[sat_modes]: expected a table of sat variants, e.g. paper = [1, 2, 3, 4]")
-    sat = {}
-    for name, cases in modes.items():
+    sat, mode_eps1, mode_halving = {}, {}, {}
+    for name, entry in modes.items():
         try:
             validate_config(SimConfig(sat_mode=name))
         except ValueError as e:
             raise ValueError(f"[sat_modes] {name}: {str(e).split(': ', 1)[-1]}") from None
+        if isinstance(entry, dict):  # {cases = [...], eps1 = [...], halving_check = bool}
+            bad = set(entry) - {"cases", "eps1", "halving_check"}
+            if bad or "cases" not in entry:
+                raise ValueError(f"[sat_modes] {name}: expected a list of cases or a table with cases and optionally "
+                                 f"eps1 and halving_check (got keys {sorted(entry)})")
+            cases = entry["cases"]
+        else:
+            entry, cases = {}, entry
         sat[name] = _cases(f"[sat_modes] {name}", cases)
         extra = set(sat[name]) - set(s["cases"])
         if extra:
             raise ValueError(f"[sat_modes] {name} = {cases}: case(s) {sorted(extra)} not in [study] cases = {s['cases']}")
+        sub = eps1
+        if "eps1" in entry:
+            vals = parse_grid_spec("eps1", entry["eps1"], f"[sat_modes] {name}")
+            sub = []
+            for v in vals:
+                hit = [e for e in eps1 if abs(e - v) <= 1e-9 * e]
+                if not hit:
+                    raise ValueError(f"[sat_modes] {name} eps1 = {v:g}: not one of [study] eps1 = "
+                                     f"{', '.join(f'{e:.6g}' for e in eps1)}")
+                sub.append(hit[0])
+            sub = np.asarray(sorted(set(sub), reverse=True))
+        mode_eps1[name] = sub
+        hc = entry.get("halving_check", s["halving_check"])
+        if not isinstance(hc, bool):
+            raise ValueError(f"[sat_modes] {name} halving_check = {hc!r}: expected true or false")
+        mode_halving[name] = hc
     g = _paper_rho()
     for v in eps1:  # every eps1 must have a step
         step_for(v, g["rho1"], g["rho3"], s["d_dot"], s["dt_choices"], s["dt_max"], s["safety"])
-    return StudyConfig(s, sat, eps1, str(path))
+    return StudyConfig(s, sat, eps1, str(path), mode_eps1, mode_halving)
 
 
 def _paper_rho() -> dict:
@@ -240,8 +269,9 @@ def plan(cfg: StudyConfig) -> list[dict]:
     for mode, cases in cfg.sat_modes.items():
         for case in cases:
             for h in sorted(set(steps.values()), reverse=True):
-                out.append({"sat_mode": mode, "case": case, "dt": h, "eps1": [e for e in cfg.eps1.tolist() if steps[e] == h],
-                            "role": "sweep"})
+                vals = [e for e in cfg.mode_eps1[mode].tolist() if steps[e] == h]
+                if vals:
+                    out.append({"sat_mode": mode, "case": case, "dt": h, "eps1": vals, "role": "sweep"})
     return out
 
 
@@ -349,8 +379,8 @@ def run_study(cfg: StudyConfig, out, *, force: bool = False, quiet: bool = False
     batches = plan(cfg)
     results, computed, reused = [], 0, 0
     work = lambda b: len(b["eps1"]) * round(s["duration"] / b["dt"])
-    first_halvings = [{"eps1": [0.0], "dt": _step_of(batches, m, c, float(cfg.eps1.min())) / 2}
-                      for m, cs in cfg.sat_modes.items() for c in cs] if s["halving_check"] else []
+    first_halvings = [{"eps1": [0.0], "dt": _step_of(batches, m, c, float(cfg.mode_eps1[m].min())) / 2}
+                      for m, cs in cfg.sat_modes.items() for c in cs if cfg.mode_halving[m]]
     total = sum(work(b) for b in batches + first_halvings)
     with progress.bar(total=total, desc="eps1 study (member steps)", unit="step", quiet=quiet) as bar:
         def do(b):
@@ -370,11 +400,10 @@ def run_study(cfg: StudyConfig, out, *, force: bool = False, quiet: bool = False
             return data
 
         halving = []
-        e_min = float(cfg.eps1.min())
-
         def halve(mode, case):
             """The step-halving chain at the smallest eps1 (stops at the first halving that
             moves every entry by less than step_tolerance)."""
+            e_min = float(cfg.mode_eps1[mode].min())
             base = next(bb for bb in batches if bb["sat_mode"] == mode and bb["case"] == case and e_min in bb["eps1"])
             prev_h = base["dt"]
             prev = {k: v[base["eps1"].index(e_min)] for k, v in results_for(results, base).items()}
@@ -405,7 +434,7 @@ def run_study(cfg: StudyConfig, out, *, force: bool = False, quiet: bool = False
                 for b in batches:
                     if b["sat_mode"] == mode and b["case"] == case:
                         do(b)
-                if s["halving_check"]:
+                if cfg.mode_halving[mode]:
                     halve(mode, case)
     rows = _rows(cfg, job, results)
     files = write_outputs(cfg, out, rows, halving, figures=figures)

@@ -69,6 +69,11 @@ def test_bad_sat_mode_and_missing_file(tmp_path, capsys):
     assert es.main(["--config", str(cfg), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "[sat_modes] smooth" in err[0] and "paper" in err[0]
+    cfg = _write(tmp_path, "[sat_modes]\ncontinuous = { cases = [4], eps1 = [0.03] }\n")
+    assert es.main(["--config", str(cfg), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "[sat_modes] continuous eps1 = 0.03" in err[0] and "[study] eps1" in err[0]
+    assert not (tmp_path / "o").exists()
     assert es.main(["--config", str(tmp_path / "nope.toml")]) == 2
     assert "no such file" in capsys.readouterr().err
 
@@ -98,7 +103,8 @@ def test_default_study_plan():
     for mode, cases in cfg.sat_modes.items():
         for case in cases:
             got = sorted(e for b in batches if b["sat_mode"] == mode and b["case"] == case for e in b["eps1"])
-            assert np.allclose(got, np.sort(cfg.eps1))
+            assert np.allclose(got, np.sort(cfg.mode_eps1[mode]))
+    assert np.allclose(cfg.mode_eps1["paper"], cfg.eps1) and cfg.mode_halving["paper"]
     for b in batches:
         k = 0.05 / b["dt"]
         assert abs(k - round(k)) < 1e-9 and b["dt"] <= 0.0025
