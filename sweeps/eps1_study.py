@@ -519,7 +519,8 @@ def _entries():
 def match_table(cfg: StudyConfig, rows: list[dict]) -> list[dict]:
     """Per sat variant, case and printed entry of Tables 5 and 7: the eps1 values (finest step
     of each) at which ours / paper lies in [1 / match_factor, match_factor], the eps1
-    whose ratio is closest to 1, the log-log slope d log E / d log eps1 between the two
+    whose ratio is closest to 1, the eps1 values where ours crosses the paper's value
+    (interpolated linearly in log-log between neighbouring eps1), the log-log slope d log E / d log eps1 between the two
     smallest eps1, and (where no eps1 matches and the entry still falls towards the paper's
     value there, slope > 0.25) the eps1 at which that line reaches the paper's value,
     ``eps1_min (paper / E(eps1_min))^(1 / slope)``: an extrapolation, not a simulation."""
@@ -537,14 +538,24 @@ def match_table(cfg: StudyConfig, rows: list[dict]) -> list[dict]:
                 ratios = [(r["eps1"], r[entry] / paper) for r in pts]
                 ok = [e for e, q in ratios if 1 / f <= q <= f]
                 best = min(ratios, key=lambda t: abs(math.log(t[1]))) if ratios else (math.nan, math.nan)
+                cross = []
+                for (ea, qa), (eb, qb) in zip(ratios, ratios[1:]):
+                    la, lb = math.log(qa), math.log(qb)
+                    if la == 0.0:
+                        cross.append(ea)
+                    elif la * lb < 0:
+                        cross.append(math.exp(math.log(ea) + (math.log(eb) - math.log(ea)) * la / (la - lb)))
+                if ratios and math.log(ratios[-1][1]) == 0.0:
+                    cross.append(ratios[-1][0])
                 slope = extra = math.nan
                 if len(pts) >= 2:
                     (e1, v1), (e0, v0) = [(r["eps1"], r[entry]) for r in pts[-2:]]
                     slope = math.log(v1 / v0) / math.log(e1 / e0)
-                    if not ok and slope > 0.25 and paper < v0:
+                    if not ok and not cross and slope > 0.25 and paper < v0:
                         extra = e0 * (paper / v0) ** (1 / slope)
                 out.append({"sat_mode": mode, "case": case, "table": table, "entry": entry, "unit": units[entry],
                             "paper": paper, "matching_eps1": ok, "best_eps1": best[0], "best_ratio": best[1],
+                            "crossing_eps1": cross,
                             "slope": slope, "extrapolated_eps1": extra})
     return out
 
@@ -560,7 +571,8 @@ def match_markdown(cfg: StudyConfig, match: list[dict], halving: list[dict]) -> 
     f = cfg.study["match_factor"]
     lines = [f"# eps1 matching each printed entry of Tables 5 and 7 within a factor of {f:g}", "",
              f"Nominal scenario, {cfg.study['duration']:g} s; cell: eps1 values (m/s or rad/s) where ours/paper is in "
-             f"[{1 / f:g}, {f:g}], or none; in brackets the eps1 closest to the paper and ours/paper there, and for an entry "
+             f"[{1 / f:g}, {f:g}], or none; in brackets the eps1 closest to the paper and ours/paper there, the eps1 where "
+             "ours equals the paper's value (log-log interpolation between neighbouring eps1), and for an entry "
              "matched nowhere that still falls towards the paper's value at the smallest eps1, the eps1 where the "
              "log-log line through the two smallest eps1 reaches it (an extrapolation, not a simulation).", ""]
     for mode, cases in cfg.sat_modes.items():
@@ -574,7 +586,8 @@ def match_markdown(cfg: StudyConfig, match: list[dict], halving: list[dict]) -> 
                     cells.append("-")
                     continue
                 extra = "" if not math.isfinite(m["extrapolated_eps1"]) else f"; extrapolated {m['extrapolated_eps1']:.2g}"
-                cells.append(f"{_fmt_list(m['matching_eps1'])} ({m['best_eps1']:.3g}: x{m['best_ratio']:.3g}{extra})")
+                cross = "" if not m["crossing_eps1"] else "; equal at " + ", ".join(f"{e:.2g}" for e in m["crossing_eps1"])
+                cells.append(f"{_fmt_list(m['matching_eps1'])} ({m['best_eps1']:.3g}: x{m['best_ratio']:.3g}{cross}{extra})")
             lines.append(f"| {entry} | " + " | ".join(cells) + " |")
         mm = [x for x in match if x["sat_mode"] == mode]
         lines += ["", f"Entries matched at one eps1 ({len(mm)} printed entries, all cases):", ""]
@@ -612,10 +625,12 @@ def write_outputs(cfg: StudyConfig, out: Path, rows, halving, *, figures: bool =
               "worst_table5_entry": None, "worst_table7": "-", "worst_table7_entry": None, "passed": None}
     atomic_write(out / "step_halving.csv", _csv(halving, hunits))
     match = match_table(cfg, rows)
-    mrows = [{**m, "matching_eps1": ";".join(f"{e:.6g}" for e in m["matching_eps1"]) or "none"} for m in match]
+    mrows = [{**m, "matching_eps1": ";".join(f"{e:.6g}" for e in m["matching_eps1"]) or "none",
+              "crossing_eps1": ";".join(f"{e:.6g}" for e in m["crossing_eps1"]) or "none"} for m in match]
     atomic_write(out / "match.csv", _csv(mrows, {"sat_mode": None, "case": None, "table": None, "entry": None, "unit": None,
                                                  "paper": "unit", "matching_eps1": "m/s or rad/s",
-                                                 "best_eps1": "m/s or rad/s", "best_ratio": "-", "slope": "-",
+                                                 "best_eps1": "m/s or rad/s", "best_ratio": "-",
+                                                 "crossing_eps1": "m/s or rad/s", "slope": "-",
                                                  "extrapolated_eps1": "m/s or rad/s"}))
     atomic_write(out / "match.md", match_markdown(cfg, match, halving))
     files = ["eps1_study.csv", "eps1_study.npz", "step_halving.csv", "match.csv", "match.md"]
