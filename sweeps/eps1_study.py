@@ -635,7 +635,7 @@ def write_outputs(cfg: StudyConfig, out: Path, rows, halving, *, figures: bool =
     atomic_write(out / "match.md", match_markdown(cfg, match, halving))
     files = ["eps1_study.csv", "eps1_study.npz", "step_halving.csv", "match.csv", "match.md"]
     if figures and rows:
-        figure(cfg, rows).savefig(out / "eps1_study.png", dpi=110)
+        figure(cfg, rows).savefig(out / "eps1_study.png", dpi=80)
         files.append("eps1_study.png")
     return files
 
@@ -685,7 +685,7 @@ def figure(cfg: StudyConfig, rows):
             ax.set_ylabel(label, fontsize=8)
             ax.set_title(f"case {case}" if i == 0 else "", fontsize=11)
             ax.grid(True, which="both", alpha=0.3)
-            if j == 0:
+            if j == 0 or len([m for m, mc in cfg.sat_modes.items() if case in mc]) > 1:
                 ax.legend(fontsize=7)
     return fig
 
