@@ -182,7 +182,7 @@ def load_study(path=None) -> StudyConfig:
     s["safety"] = _num("[study] safety", s["safety"], hi=1.0, hi_open=False, rng="(0, 1]")
     s["step_tolerance"] = _num("[study] step_tolerance", s["step_tolerance"], hi=1.0, rng="(0, 1)")
     s["match_factor"] = _num("[study] match_factor", s["match_factor"], lo=1.0, lo_open=False, rng="[1, inf)")
-    if isinstance(s["halving_check"], bool) is False:
+    if not isinstance(s["halving_check"], bool):
         raise ValueError(f"[study] halving_check = {s['halving_check']!r}: expected true or false")
     mh = s["max_halvings"]
     if isinstance(mh, bool) or not isinstance(mh, int) or not 1 <= mh <= 6:
