@@ -126,7 +126,8 @@ def failed_members(per_scenario: dict, threshold: float):
 def summarize_study(results, threshold: float) -> list[dict]:
     """One row per (allocation, speed): members, failures, failure rate, divergences, the
     median position and orientation errors of the members that did not fail, and the mean
-    thruster saturation fraction and wrench error over all members."""
+    thruster saturation fraction, wrench error and joint-motor saturation fraction over the
+    members that did not diverge (a diverged member's metrics are NaN)."""
     import numpy as np
 
     rows = []
@@ -136,6 +137,7 @@ def summarize_study(results, threshold: float) -> list[dict]:
         med = lambda k: float(np.median(cols[k][ok])) if ok.any() else None
         sat = np.stack([v for k, v in cols.items() if k.startswith("thrusters.saturation_fraction.")], 1)
         werr = np.stack([v for k, v in cols.items() if k.startswith("thrusters.wrench_error_rms.")], 1)
+        msat = np.stack([v for k, v in cols.items() if k.startswith("motors.saturation_fraction.")], 1)
         rows.append({
             "allocation": alloc,
             "current_speed [m/s]": speed,
@@ -147,6 +149,7 @@ def summarize_study(results, threshold: float) -> list[dict]:
             "median E_psi [rad]": med("E_psi"),
             "mean thruster saturation fraction [1]": float(np.nanmean(sat)),
             "mean wrench error rms [N or N m]": float(np.nanmean(werr)),
+            "mean joint motor saturation fraction [1]": float(np.nanmean(msat)),
         })
     return rows
 
@@ -164,15 +167,19 @@ def plot_study(rows: list[dict], path: Path, threshold: float) -> Path:
         rs = sorted((r for r in rows if r["allocation"] == alloc), key=lambda r: r["current_speed [m/s]"])
         v = [r["current_speed [m/s]"] for r in rs]
         ax1.plot(v, [r["failure_rate [1]"] for r in rs], "o-", label=labels.get(alloc, alloc))
-        ax2.plot(v, [r["mean thruster saturation fraction [1]"] for r in rs], "o-", label=labels.get(alloc, alloc))
+        line, = ax2.plot(v, [r["mean thruster saturation fraction [1]"] for r in rs], "o-", label=f"thrusters, {alloc}")
+        ax2.plot(v, [r["mean joint motor saturation fraction [1]"] for r in rs], "s--", color=line.get_color(),
+                 label=f"joint motors, {alloc}")
     n = rows[0]["n"]
     ax1.set(xlabel="current speed [m/s]", ylabel="failure rate [1]", ylim=(-0.03, 1.03),
             title=f"failed: diverged or RMS position error > {threshold:g} m ({n} scenarios each)")
-    ax2.set(xlabel="current speed [m/s]", ylabel="mean thruster saturation fraction [1]", title="time at a thrust limit")
+    ax2.set(xlabel="current speed [m/s]", ylabel="mean saturation fraction [1]",
+            title="time at a limit (members that did not diverge)")
     for ax in (ax1, ax2):
         ax.grid(True, lw=0.4, alpha=0.5)
         ax.title.set_fontsize(9)
     ax1.legend(fontsize="small")
+    ax2.legend(fontsize="x-small")
     return save_figure(fig, path)
 
 

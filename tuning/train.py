@@ -48,7 +48,7 @@ from uvms_jax.simulation import metrics_window
 from uvms_jax import progress
 from uvms_jax.control import CASES, gains_to_dict, paper_gains, validate_gains
 from uvms_jax.kinematics import paper_clik_gains
-from uvms_jax.simulation import ClosedLoop, SimConfig, paper_scenario, validate_config
+from uvms_jax.simulation import SimConfig, actuated_loop, paper_scenario, validate_config
 
 from .checkpoint import config_key, load_checkpoint, save_checkpoint
 from .errors import CheckpointError, OptionError
@@ -277,15 +277,9 @@ def model_actuators(tc: TuneConfig, model_params, *, smooth: bool, dtype=None):
 
 def model_loop(tc: TuneConfig, cfg: SimConfig):
     """The closed loop of a rollout with `cfg`: None (`tuning.loss.rollout_terms` then uses
-    ``paper_loop(cfg)``), or with a preset the controller of `cfg` and
-    ``thrusters_and_motors()``, the loop of ``uvms-sim --preset``
-    (`uvms_jax.simulation.job.SimJob.loop`)."""
-    if tc.preset is None:
-        return None
-    from uvms_jax.actuators import thrusters_and_motors
-    from uvms_jax.control import make_controller
-
-    return ClosedLoop(make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth), actuator=thrusters_and_motors())
+    ``paper_loop(cfg)``), or with a preset `uvms_jax.simulation.actuated_loop` (the loop of
+    ``uvms-sim --preset``)."""
+    return None if tc.preset is None else actuated_loop(cfg)
 
 
 def eval_window(duration: float) -> tuple:

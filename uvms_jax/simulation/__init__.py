@@ -1,6 +1,7 @@
 """The closed-loop simulation: the loop assembled from pieces, scenario pytrees, metrics."""
 
 from .closed_loop import (
+    actuated_loop,
     Actuator,
     ActuatorRequest,
     ClosedLoop,

@@ -110,6 +110,16 @@ def paper_loop(cfg: SimConfig) -> ClosedLoop:
     return ClosedLoop(controller=make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth))
 
 
+def actuated_loop(cfg: SimConfig) -> ClosedLoop:
+    """The controller of ``cfg.case`` (as `paper_loop`) through thrusters and joint motors
+    (`uvms_jax.actuators.thrusters_and_motors`): the loop of a vehicle preset, whose
+    `UVMSActuatorParams` are the rollout's ``actuator_params``."""
+    from ..actuators import thrusters_and_motors
+
+    return ClosedLoop(controller=make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth),
+                      actuator=thrusters_and_motors())
+
+
 class SimState(NamedTuple):
     """The augmented closed-loop state: plant, CLIKA reference, controller, actuators."""
 

@@ -73,7 +73,7 @@ from ..kinematics._clik import (
 from ..runtime import PRECISIONS
 from .labels import flatten_record, record_labels
 from .metrics import EE_NAMES, compute_metrics, metrics_window
-from .closed_loop import ClosedLoop, loop_state_names, make_rollout, paper_loop
+from .closed_loop import actuated_loop, loop_state_names, make_rollout, paper_loop
 from .scenario import (
     SimConfig,
     paper_disturbance,
@@ -232,12 +232,7 @@ class SimJob:
     def loop(self, case):
         """The `ClosedLoop` of `case`: the paper's, or with the preset's thrusters and motors."""
         cfg = self.configs[case]
-        if self.actuator_params is None:
-            return paper_loop(cfg)
-        from ..actuators import thrusters_and_motors
-        from ..control import make_controller
-
-        return ClosedLoop(make_controller(case, sat_mode=cfg.sat_mode, smooth=cfg.smooth), actuator=thrusters_and_motors())
+        return paper_loop(cfg) if self.actuator_params is None else actuated_loop(cfg)
 
     @classmethod
     def from_args(cls, cases=None, duration=None, dt=None, precision="float64", config=None, clik=None, sat=None,
