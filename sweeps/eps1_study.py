@@ -33,7 +33,6 @@ import json
 import math
 import sys
 import time
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -157,17 +156,13 @@ def load_study(path=None) -> StudyConfig:
 
     **Raises:** ``ValueError`` (one line, naming the table and key and the allowed range).
     """
+    from uvms_jax import load_toml
     from uvms_jax.simulation import SimConfig, validate_config
 
     from .grid import parse_grid_spec
 
     path = DEFAULT_CONFIG if path is None else Path(path)
-    try:
-        d = tomllib.loads(path.read_text())
-    except OSError as e:
-        raise ValueError(f"--config {path}: cannot be read ({e.strerror or e})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"--config {path}: not valid TOML ({e})") from None
+    d = load_toml(path, "--config")
     bad = set(d) - {"study", "sat_modes"}
     if bad:
         raise ValueError(f"--config {path}: unknown table(s) {sorted(bad)}; allowed: ['sat_modes', 'study']")

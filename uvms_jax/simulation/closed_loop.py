@@ -389,6 +389,23 @@ def step(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains, t, y: SimSt
     return loop.integrator.step(f, t, y, h)
 
 
+def _scan_records(cfg: SimConfig, record_interval, y0, bad0, k_steps: int, h, dtype) -> RolloutResult:
+    """Scan `record_interval` over the ``cfg.n_records`` samples from `y0` (rematerialised
+    per interval with ``cfg.checkpoint``) and report the first failure: the carry is (state,
+    step, alive, failing step, failing component); `bad0` flags `y0`'s bad components."""
+    alive0 = ~jnp.any(bad0)
+    body = jax.checkpoint(record_interval) if cfg.checkpoint else record_interval
+    carry0 = (y0, jnp.asarray(0, jnp.int32), alive0, jnp.where(alive0, -1, 0).astype(jnp.int32),
+              jnp.where(alive0, -1, jnp.argmax(bad0)).astype(jnp.int32))
+    carry, rec = jax.lax.scan(body, carry0, None, length=cfg.n_records)
+    _, _, alive, fail_step, fail_idx = carry
+    # A failure after the last sample is not part of the rollout.
+    last = (cfg.n_records - 1) * k_steps
+    diverged = (~alive) & (fail_step <= last)
+    fail_time = jnp.where(diverged, fail_step.astype(dtype) * h, -1.0)
+    return RolloutResult(rec, diverged, fail_time, jnp.where(diverged, fail_idx, -1))
+
+
 def _simulate(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario, gains, clik: ClikGains,
               actuator_params=None) -> RolloutResult:
     p = scenario.params
@@ -448,18 +465,7 @@ def _simulate(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario,
         rec = jax.tree_util.tree_map(lambda x: jnp.where(alive | (i > 0), x, jnp.zeros_like(x)), rec)
         return carry, rec
 
-    bad0 = bad_components(y0)
-    alive0 = ~jnp.any(bad0)
-    body = jax.checkpoint(record_interval) if cfg.checkpoint else record_interval
-    carry0 = (y0, jnp.asarray(0, jnp.int32), alive0, jnp.where(alive0, -1, 0).astype(jnp.int32),
-              jnp.where(alive0, -1, jnp.argmax(bad0)).astype(jnp.int32))
-    carry, rec = jax.lax.scan(body, carry0, None, length=cfg.n_records)
-    _, _, alive, fail_step, fail_idx = carry
-    # A failure after the last sample is not part of the rollout.
-    last = (cfg.n_records - 1) * k_steps
-    diverged = (~alive) & (fail_step <= last)
-    fail_time = jnp.where(diverged, fail_step.astype(dtype) * h, -1.0)
-    return RolloutResult(rec, diverged, fail_time, jnp.where(diverged, fail_idx, -1))
+    return _scan_records(cfg, record_interval, y0, bad_components(y0), k_steps, h, dtype)
 
 
 # --- the digital controller (cfg.control_rate set) ----------------------------------------
@@ -646,17 +652,7 @@ def _simulate_digital(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: S
         rec = jax.tree_util.tree_map(lambda x: jnp.where(alive | (i > 0), x, jnp.zeros_like(x)), rec)
         return carry, rec
 
-    bad0 = bad_components(y0)
-    alive0 = ~jnp.any(bad0)
-    body = jax.checkpoint(record_interval) if cfg.checkpoint else record_interval
-    carry0 = (y0, jnp.asarray(0, jnp.int32), alive0, jnp.where(alive0, -1, 0).astype(jnp.int32),
-              jnp.where(alive0, -1, jnp.argmax(bad0)).astype(jnp.int32))
-    carry, rec = jax.lax.scan(body, carry0, None, length=cfg.n_records)
-    _, _, alive, fail_step, fail_idx = carry
-    last = (cfg.n_records - 1) * k_steps
-    diverged = (~alive) & (fail_step <= last)
-    fail_time = jnp.where(diverged, fail_step.astype(dtype) * h, -1.0)
-    return RolloutResult(rec, diverged, fail_time, jnp.where(diverged, fail_idx, -1))
+    return _scan_records(cfg, record_interval, y0, bad_components(y0), k_steps, h, dtype)
 
 
 @functools.lru_cache(maxsize=None)
