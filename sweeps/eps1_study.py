@@ -326,7 +326,7 @@ def _run_batch(cfg: StudyConfig, job, b: dict, quiet: bool):
     with progress.compiling(f"case {b['case']}, sat {b['sat_mode']}, dt = {b['dt']:g} s, {len(b['eps1'])} eps1 value(s)",
                             quiet=quiet):
         exe = compile_batched_rollout(sim, args, in_axes=in_axes, window=sweep_window(sim.duration))
-    metrics, health = jax.block_until_ready(exe(*args))
+    metrics, health, _ = jax.block_until_ready(exe(*args, None))  # the paper's ideal inputs: no actuator metrics
     return {
         "eps1": np.asarray(b["eps1"], float),
         "E_ee": np.asarray(metrics.E_ee),
