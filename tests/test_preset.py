@@ -314,3 +314,17 @@ def test_sim_preset_runs_thrusters_in_the_loop(tmp_path, capsys):
     assert np.all(np.abs(tq.data) <= np.asarray(load_preset(NAME)["arm_joints"]["torque_max"]) + 1e-9)
     assert (out / "figA_thrust.png").stat().st_size > 10_000
     assert (out / "figA_joint_motor_torque.png").stat().st_size > 10_000
+
+
+def test_preset_model_in_float32():
+    """With float64 off the preset's model is float32, its DH table computed in float64
+    first (the row check of dh_from_urdf would fail on float32 arithmetic)."""
+    from uvms_jax.presets import preset_params
+
+    p64 = preset_params(NAME)
+    with jax.enable_x64(False):
+        p32 = preset_params(NAME)
+        assert p32.arm.d.dtype == jnp.float32 and p32.vehicle.mass.dtype == jnp.float32
+        for name in ("alpha", "a", "d", "theta_offset", "base_position", "link_radius", "density"):
+            np.testing.assert_allclose(np.asarray(getattr(p32.arm, name), float), np.asarray(getattr(p64.arm, name)),
+                                       rtol=1e-6, atol=1e-7, err_msg=name)

@@ -771,40 +771,34 @@ def plot_all(
 ACTUATOR_FIGURE_FILES = ("figA_thrust.png", "figA_joint_motor_torque.png")
 
 
-def fig_thrust(records: Mapping[int, Any], thrust_min, thrust_max) -> Figure:
-    """Thrust of each thruster over time with its forward and reverse limits (N)."""
-    recs = _normalise(records)
+def _series_with_limits(recs, key: str, lo, hi, title: str, ylabel, limit_label: str) -> Figure:
+    """One subplot per column of `key` over time, every case, with the column's limits."""
     cases = sorted(recs)
-    u = _get(recs, cases[0], "actuator.thrusters.thrust")
-    m = u.shape[1]
-    fig, axes = _grid(m, "Thrust of each thruster, with its limits")
-    lo, hi = np.broadcast_to(np.asarray(thrust_min, float), (m,)), np.broadcast_to(np.asarray(thrust_max, float), (m,))
+    n = _get(recs, cases[0], key).shape[1]
+    fig, axes = _grid(n, title)
+    lo, hi = np.broadcast_to(np.asarray(lo, float), (n,)), np.broadcast_to(np.asarray(hi, float), (n,))
     for i, ax in enumerate(axes):
         for c in cases:
-            ax.plot(_get(recs, c, "t"), _get(recs, c, "actuator.thrusters.thrust")[:, i], color=_color(c), lw=0.9)
+            ax.plot(_get(recs, c, "t"), _get(recs, c, key)[:, i], color=_color(c), lw=0.9)
         for lim in (lo[i], hi[i]):
             ax.axhline(lim, color="k", ls="--", lw=0.8)
-        ax.set_ylabel(f"$u_{{{i + 1}}}$ [N]", fontsize=9)
-    _legend(fig, _case_handles(cases) + [Line2D([], [], color="k", ls="--", lw=0.8, label="thrust limits")])
+        ax.set_ylabel(ylabel(i), fontsize=9)
+    _legend(fig, _case_handles(cases) + [Line2D([], [], color="k", ls="--", lw=0.8, label=limit_label)])
     return fig
+
+
+def fig_thrust(records: Mapping[int, Any], thrust_min, thrust_max) -> Figure:
+    """Thrust of each thruster over time with its forward and reverse limits (N)."""
+    return _series_with_limits(_normalise(records), "actuator.thrusters.thrust", thrust_min, thrust_max,
+                               "Thrust of each thruster, with its limits", lambda i: f"$u_{{{i + 1}}}$ [N]", "thrust limits")
 
 
 def fig_motor_torque(records: Mapping[int, Any], torque_min, torque_max, *, dof_names: Sequence[str]) -> Figure:
     """Delivered joint torque of each motor over time with its limits (N m)."""
-    recs = _normalise(records)
-    cases = sorted(recs)
     _, joints = _split(tuple(dof_names))
-    n = len(joints)
-    fig, axes = _grid(n, "Joint motor torques, with their limits")
-    lo, hi = np.broadcast_to(np.asarray(torque_min, float), (n,)), np.broadcast_to(np.asarray(torque_max, float), (n,))
-    for i, ax in enumerate(axes):
-        for c in cases:
-            ax.plot(_get(recs, c, "t"), _get(recs, c, "actuator.motors.torque")[:, i], color=_color(c), lw=0.9)
-        for lim in (lo[i], hi[i]):
-            ax.axhline(lim, color="k", ls="--", lw=0.8)
-        ax.set_ylabel(f"{_tex(dof_names[joints[i]])} torque [N m]", fontsize=9)
-    _legend(fig, _case_handles(cases) + [Line2D([], [], color="k", ls="--", lw=0.8, label="torque limits")])
-    return fig
+    return _series_with_limits(_normalise(records), "actuator.motors.torque", torque_min, torque_max,
+                               "Joint motor torques, with their limits",
+                               lambda i: f"{_tex(dof_names[joints[i]])} torque [N m]", "torque limits")
 
 
 def plot_actuators(records: Mapping[int, Any], actuator_params, out_dir, *, dof_names: Sequence[str],

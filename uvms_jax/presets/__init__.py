@@ -163,8 +163,9 @@ def preset_params(name: str = "bluerov2-alpha5", dtype=None) -> UVMSParams:
     """
     d = load_preset(name)
     f = lambda x: jnp.asarray(x, dtype=dtype if dtype is not None else jnp.result_type(float))
-    joints, (R0, p0) = preset_arm_joints(name, dtype=np.float64)
-    dh = dh_from_urdf(joints, (np.asarray(R0), np.asarray(p0)))
+    with jax.enable_x64(True):  # the table is a float64 constant whatever the run's precision
+        joints, (R0, p0) = preset_arm_joints(name, dtype=np.float64)
+        dh = dh_from_urdf(joints, (np.asarray(R0), np.asarray(p0)))
     links = d["arm_links"]
     m, V = np.asarray(links["mass"], float), np.asarray(links["volume"], float)
     n = len(dh.d)
@@ -174,7 +175,7 @@ def preset_params(name: str = "bluerov2-alpha5", dtype=None) -> UVMSParams:
     length = np.abs(dh.d) + np.abs(a_next)
     radius = np.sqrt(V[1:] / (math.pi * length))
     fl = d["fluid"]
-    veh = preset_vehicle(name, dtype=np.float64)
+    veh = preset_vehicle(name, dtype=dtype)
     m_v = float(veh.mass)
     buoyancy = float(veh.buoyancy_ratio) * m_v + fl["density"] * V[0]  # kg of water displaced
     vehicle = jax.tree_util.tree_map(f, veh.replace(mass=m_v + m[0], buoyancy_ratio=buoyancy / (m_v + m[0])))

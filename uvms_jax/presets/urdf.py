@@ -212,6 +212,11 @@ def dh_from_urdf(joints: URDFJoints, base=None, tol: float = 1e-9) -> DHArm:
 
     **Returns:** `DHArm`.
     """
+    with jax.enable_x64(True):  # float64 whatever the precision JAX runs in
+        return _dh_from_urdf(joints, base, tol)
+
+
+def _dh_from_urdf(joints: URDFJoints, base, tol: float) -> DHArm:
     validate_urdf_joints(joints)
     xyz, rpy, axis = (np.asarray(getattr(joints, k), float) for k in ("xyz", "rpy", "axis"))
     n = xyz.shape[0]
