@@ -127,7 +127,7 @@ BAD = [
     (["--seed", "99999999999"], "--seed 99999999999", "0..4294967295"),
     (["--lr", "0"], "--lr 0.0", "allowed range is (0, inf)"),
     (["--train-dt", "0.03"], "--train-dt 0.03", "must divide"),
-    (["--train-window-start", "20"], "--train-window-start 20.0", "allowed range is [0, train_duration = 15.0)"),
+    (["--train-window-start", "20"], "--train-window-start 20.0", "allowed range is [0, train_duration = 6.0)"),
     (["--eval-dt", "-0.005"], "--eval-dt -0.005", "allowed range is (0, inf)"),
     (["--steps", "x"], "argument --steps", "invalid int value"),
     (["--train-mode", "rough"], "argument --train-mode", "invalid choice"),

@@ -8,6 +8,7 @@ static configuration and the CLI builds the same one) and one compiled evaluatio
 
 import dataclasses
 import json
+import re
 import math
 import sys
 from pathlib import Path
@@ -583,7 +584,9 @@ def test_earlier_cases_are_kept(cli_runs):
 def test_progress_on_stderr_tables_on_stdout(cli_runs):
     out, err = cli_runs[2]["a"]
     assert "compiling case 4 training gradient ... " in err and "compiling case 4 held-out evaluation ... " in err
-    assert "case 4 tuning" in err and "4/4" in err and "loss=" in err and "s/step" in err  # tqdm: rate, ETA, loss
+    assert "case 4 tuning" in err and "4/4" in err and "loss=" in err  # tqdm: the bar, its loss
+    # its rate, either way round (tqdm writes s/step below one step per second, step/s above)
+    assert re.search(r"\d(s/step|step/s)", err), err
     assert "compiling" not in out and "%|" not in out and "s/step" not in out and "[case 4]" not in out
     assert out.startswith("case 4: held-out batch") and "window (0.1, 0.5] s" in out and out.rstrip().endswith("tuned_gains.toml")
     out_b, err_b = cli_runs[2]["b"]

@@ -96,9 +96,9 @@ class TuneConfig:
     - `steps`: optimiser steps (20). `lr`: Adam learning rate in the unconstrained
       space (0.05: about 5 % per step on a log-space gain). `clip_norm`: global-norm clip
       of the gradient before Adam (1.0).
-    - `batch`: training scenarios (8); `eval_batch`: held-out scenarios (8; 0 skips the
+    - `batch`: training scenarios (4); `eval_batch`: held-out scenarios (8; 0 skips the
       evaluation).
-    - `train_duration` (15 s), `train_dt` (0.01 s), `train_window_start` (10 s): training
+    - `train_duration` (6 s), `train_dt` (0.01 s), `train_window_start` (2 s): training
       horizon, RK4 step and loss window (t0, train_duration].
     - `eval_duration` (50 s), `eval_dt` (0.005 s): the held-out evaluation (window
       (10, 50] s of Eq. 54; shorter evaluations use (duration / 5, duration]).
@@ -126,11 +126,11 @@ class TuneConfig:
     steps: int = 20
     lr: float = 0.05
     clip_norm: float = 1.0
-    batch: int = 8
+    batch: int = 4
     eval_batch: int = 8
-    train_duration: float = 15.0
+    train_duration: float = 6.0
     train_dt: float = 0.01
-    train_window_start: float = 10.0
+    train_window_start: float = 2.0
     train_mode: str = "smooth"
     per_coordinate: bool = False
     eval_duration: float = 50.0
