@@ -42,16 +42,10 @@ _STUDY_KEYS = {
 def load_study(path=DEFAULT_CONFIG, option: str = "--config") -> dict:
     """The ``[study]`` table (every key checked, ``ValueError`` naming it) and the
     ``[distributions]`` overrides of a study file."""
-    from uvms_jax import load_toml
+    from .sampling import load_study_file
 
-    d = load_toml(path, option)
-    unknown = set(d) - {"study", "distributions"}
-    if unknown:
-        raise ValueError(f"{path}: unknown table(s) {sorted(unknown)}; allowed: ['distributions', 'study']")
-    st = dict(d.get("study", {}))
-    bad = set(st) - set(_STUDY_KEYS)
-    if bad:
-        raise ValueError(f"[study] unknown key(s) {sorted(bad)}; allowed: {sorted(_STUDY_KEYS)}")
+    d = load_study_file(path, ("study", "distributions"), _STUDY_KEYS, option)
+    st = d["study"]
     missing = {"preset", "speeds", "allocations", "n", "duration"} - set(st)
     if missing:
         raise ValueError(f"[study]: missing key(s) {sorted(missing)}")

@@ -156,20 +156,14 @@ def load_study(path=None) -> StudyConfig:
 
     **Raises:** ``ValueError`` (one line, naming the table and key and the allowed range).
     """
-    from uvms_jax import load_toml
     from uvms_jax.simulation import SimConfig, validate_config
 
     from .grid import parse_grid_spec
+    from .sampling import load_study_file
 
     path = DEFAULT_CONFIG if path is None else Path(path)
-    d = load_toml(path, "--config")
-    bad = set(d) - {"study", "sat_modes"}
-    if bad:
-        raise ValueError(f"--config {path}: unknown table(s) {sorted(bad)}; allowed: ['sat_modes', 'study']")
-    raw = dict(d.get("study", {}))
-    bad = set(raw) - set(_STUDY_KEYS)
-    if bad:
-        raise ValueError(f"[study] unknown key(s) {sorted(bad)}; allowed: {sorted(_STUDY_KEYS)}")
+    d = load_study_file(path, ("study", "sat_modes"), _STUDY_KEYS)
+    raw = d["study"]
     s = {**_STUDY_KEYS, **raw}
     s["cases"] = _cases("[study] cases", s["cases"])
     for k in ("duration", "record_dt", "dt_max", "d_dot"):

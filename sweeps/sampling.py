@@ -204,6 +204,23 @@ def load_sweep_file(path=None, option: str | None = "--config") -> tuple[SweepDi
     return dist, grid
 
 
+def load_study_file(path, tables, study_keys, option: str = "--config") -> dict:
+    """A study's TOML file: only the given `tables` (one of them ``study``), and in
+    ``[study]`` only `study_keys` (``ValueError`` naming the unknown ones and the allowed).
+
+    **Returns:** the parsed file, its ``study`` table as a plain dict (empty if absent).
+    """
+    d = load_toml(path, option)
+    bad = set(d) - set(tables)
+    if bad:
+        raise ValueError(f"{option} {path}: unknown table(s) {sorted(bad)}; allowed: {sorted(tables)}")
+    d["study"] = dict(d.get("study", {}))
+    bad = set(d["study"]) - set(study_keys)
+    if bad:
+        raise ValueError(f"[study] unknown key(s) {sorted(bad)}; allowed: {sorted(study_keys)}")
+    return d
+
+
 def _table(d: dict, path) -> dict:
     unknown = set(d) - {"distributions", "grid"}
     if unknown:
