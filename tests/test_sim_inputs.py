@@ -459,6 +459,8 @@ def test_bad_config_file(sim, tmp_path, toml, needles):
         (["--duration", "1", "--dt", "0.003"], ["config.dt = 0.003", "must divide"]),
         (["--cases", "5"], ["cases: 5 is not a case"]),
         (["--cases", "4", "4"], ["give each case once"]),
+        (["--cpu-devices", "0"], ["--cpu-devices = 0", "allowed range is [1, "]),
+        (["--cpu-devices", "4096"], ["--cpu-devices = 4096", "allowed range is [1, "]),
     ],
 )
 def test_bad_options(sim, tmp_path, argv, needles):

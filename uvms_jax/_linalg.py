@@ -8,6 +8,7 @@ reductions fuse into a few loops; the kinematics and dynamics here are made of m
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 __all__ = ["einsum", "mm", "mv", "mtv", "eigvalsh_jacobi"]
@@ -68,8 +69,9 @@ def eigvalsh_jacobi(A, sweeps: int = 8):
     n = A.shape[-1]
     if A.shape[-2] != n:
         raise ValueError(f"eigvalsh_jacobi: A must be square, got shape {A.shape}")
-    rows = [[A[..., i, j] for j in range(n)] for i in range(n)]
-    for _ in range(sweeps):
+
+    def sweep(_, stacked):
+        rows = [[stacked[..., i, j] for j in range(n)] for i in range(n)]
         for p in range(n - 1):
             for q in range(p + 1, n):
                 apq = rows[p][q]
@@ -86,7 +88,8 @@ def eigvalsh_jacobi(A, sweeps: int = 8):
                 row_p = [c * rows[p][k] - s * rows[q][k] for k in range(n)]
                 row_q = [s * rows[p][k] + c * rows[q][k] for k in range(n)]
                 rows[p], rows[q] = row_p, row_q
-        # materialise once per sweep so that XLA does not recompute the whole history
-        stacked = jnp.stack([jnp.stack(r, -1) for r in rows], -2)
-        rows = [[stacked[..., i, j] for j in range(n)] for i in range(n)]
-    return jnp.sort(jnp.stack([rows[i][i] for i in range(n)], -1), axis=-1)
+        return jnp.stack([jnp.stack(r, -1) for r in rows], -2)
+
+    # one sweep is written out, the sweeps are a loop: the program holds the rotations once
+    A = jax.lax.fori_loop(0, sweeps, sweep, A)
+    return jnp.sort(jnp.diagonal(A, axis1=-2, axis2=-1), axis=-1)

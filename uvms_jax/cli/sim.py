@@ -78,6 +78,9 @@ def build_parser():
     ap.add_argument("--quiet", action="store_true", help="no progress on standard error")
     ap.add_argument("--no-cache", action="store_true",
                     help="do not use JAX's persistent compilation cache (UVMS_JAX_NO_CACHE=1 does the same)")
+    ap.add_argument("--cpu-devices", type=int, default=None, metavar="K",
+                    help="split the host CPU into K XLA devices and run the cases side by side, case k on device "
+                         "k mod K (default: min(2, usable cores); ignored when XLA_FLAGS already sets a device count)")
     return ap
 
 
@@ -129,6 +132,10 @@ def _check_write_config(path: Path, force: bool) -> None:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    cores = runtime.usable_cores()
+    if args.cpu_devices is not None and not 1 <= args.cpu_devices <= cores:
+        return _error(f"--cpu-devices = {args.cpu_devices}: this machine has {cores} usable cores; allowed range is [1, {cores}]")
+    runtime.force_cpu_devices(min(2, cores) if args.cpu_devices is None else args.cpu_devices)
     runtime.enable_precision(args.precision)
     if not args.no_cache:
         runtime.enable_compilation_cache()

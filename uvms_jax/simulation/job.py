@@ -1,7 +1,8 @@
 """The main job: the Section 4 simulation of the chosen cases, resumable, with outputs.
 
 A `SimJob` holds everything a run needs (validated before anything is compiled); `run_job`
-runs the cases one after another, writing each case's time series as soon as it is done,
+runs the cases overlapped (the next case is traced and compiled while the previous one runs,
+on as many devices as there are), writing each case's time series as soon as it is done,
 then ``tables.json``, ``timeseries.npz``, ``tables.md`` and the figures.
 
 Configuration files (TOML) may contain the tables of `uvms_jax._config` ([model],
@@ -456,20 +457,58 @@ def tables_from_metrics(metrics, n_dof) -> dict:
     return {"table5": t5, "table6": t6, "table7": t7}
 
 
-def _run_case(job: SimJob, case, quiet, bar):
-    cfg = job.configs[case]
-    args = (job.scenario, job.gains[case], job.clik) + (() if job.actuator_params is None else (job.actuator_params,))
-    fn = make_rollout(cfg, loop=job.loop(case))
-    bar.clear()  # the compile counter gets its own line
-    with progress.compiling(f"case {case}", quiet=quiet) as info:
-        compiled = fn.lower(*args).compile()
-    bar.refresh()
-    t1 = time.perf_counter()
-    res = jax.block_until_ready(compiled(*args))
-    t2 = time.perf_counter()
-    rec = flatten_record(res.record)
-    health = {"diverged": bool(res.diverged), "fail_time": float(res.fail_time), "fail_index": int(res.fail_index)}
-    return rec, health, {"compile_s": info["seconds"], "run_s": t2 - t1}
+def _run_cases(job: SimJob, cases, quiet, bar, save):
+    """Run `cases` in order, overlapped: this thread traces and lowers case k + 1 while a
+    worker compiles case k (XLA compiles without holding Python's lock) and starts it (JAX
+    dispatches asynchronously) on device k mod D of the D local devices (`uvms-sim
+    --cpu-devices` splits the CPU into several), and one worker per device waits for its
+    runs to end and calls ``save(case, record, health)`` at once (a finished run is kept if
+    the job is interrupted later). Each case runs the same compiled program with the same
+    inputs as it would alone, so the records are the same.
+
+    **Yields:** ``(case, record, health, timing)`` in the order of `cases`."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    devices = jax.local_devices()
+    compile_pool = ThreadPoolExecutor(1)
+    wait_pools = [ThreadPoolExecutor(1) for _ in devices]
+    last_end = [0.0] * len(devices)
+
+    def wait(d, case, out, t_start, compile_s):
+        jax.block_until_ready(out)
+        t_end = time.perf_counter()
+        run_s = t_end - max(t_start, last_end[d])  # runs on one device queue: each starts when the previous ends
+        last_end[d] = t_end
+        rec = flatten_record(out.record)
+        health = {"diverged": bool(out.diverged), "fail_time": float(out.fail_time), "fail_index": int(out.fail_index)}
+        save(case, rec, health)
+        return rec, health, {"compile_s": compile_s, "run_s": run_s}
+
+    def compile_and_start(d, case, lowered, args, lower_s):
+        t0 = time.perf_counter()
+        compiled = lowered.compile()
+        compile_s = lower_s + time.perf_counter() - t0
+        if not quiet:
+            bar.write(f"compiling case {case} ... {compile_s:.1f} s", file=sys.stderr)
+        t_start = time.perf_counter()
+        return wait_pools[d].submit(wait, d, case, compiled(*args), t_start, compile_s)
+
+    try:
+        started = []
+        for i, case in enumerate(cases):
+            d = i % len(devices)
+            args = (job.scenario, job.gains[case], job.clik) + (() if job.actuator_params is None else (job.actuator_params,))
+            args = jax.device_put(args, devices[d])
+            bar.set_postfix_str(f"compiling case {case}")
+            t0 = time.perf_counter()
+            lowered = make_rollout(job.configs[case], loop=job.loop(case)).lower(*args)
+            started.append((case, compile_pool.submit(compile_and_start, d, case, lowered, args, time.perf_counter() - t0)))
+        bar.set_postfix_str("running")
+        for case, fut in started:
+            yield (case, *fut.result().result())
+    finally:
+        for pool in (compile_pool, *wait_pools):
+            pool.shutdown(wait=False, cancel_futures=True)
 
 
 def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> dict:
@@ -492,23 +531,30 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
     extra = {"settling_time": {}, "chattering": {}}
     window = job.window
     bar = progress.bar(total=len(job.cases), desc="cases", unit="case", quiet=quiet)
+    stored = {}  # finished cases of this job, reused
     try:
         for case in job.cases:
             path = out / f"timeseries_case{case}.npz"
-            key = job.case_key(case)
-            rec = None
             if path.exists() and not force:
-                stored, health = _read_case_header(path)
-                if stored == key:
-                    rec = _read_case(path)
-                    if not quiet:  # above the bar, on standard error
-                        bar.write(f"case {case} ({CASE_NAMES[case]}): reusing {path}", file=sys.stderr)
-            if rec is None:
-                bar.set_postfix_str(f"case {case}")
-                rec, health, timing[f"case{case}"] = _run_case(job, case, quiet, bar)
-                meta = {"key": key, "health": health, "case": case, "format": CASE_FILE_FORMAT,
-                        "window": list(window), "dof_names": list(params.dof_names)}
-                save_npz(path, rec, record_labels(rec, params), meta=meta)
+                key, health = _read_case_header(path)
+                if key == job.case_key(case):
+                    stored[case] = (_read_case(path), health)
+
+        def save(case, rec, health):
+            meta = {"key": job.case_key(case), "health": health, "case": case, "format": CASE_FILE_FORMAT,
+                    "window": list(window), "dof_names": list(params.dof_names)}
+            save_npz(out / f"timeseries_case{case}.npz", rec, record_labels(rec, params), meta=meta)
+
+        fresh = _run_cases(job, [c for c in job.cases if c not in stored], quiet, bar, save)
+        for case in job.cases:
+            path = out / f"timeseries_case{case}.npz"
+            if case in stored:
+                rec, health = stored[case]
+                if not quiet:  # above the bar, on standard error
+                    bar.write(f"case {case} ({CASE_NAMES[case]}): reusing {path}", file=sys.stderr)
+            else:
+                done, rec, health, timing[f"case{case}"] = next(fresh)
+                assert done == case
             bar.update(1)
             records[case] = rec
             if health["diverged"]:
