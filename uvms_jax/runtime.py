@@ -39,8 +39,9 @@ def cache_dir() -> Path:
 
 
 def enable_compilation_cache(enabled: bool = True) -> Path | None:
-    """Turn on JAX's persistent compilation cache (every program that takes at least 0.5 s
-    to compile is stored and reused across processes).
+    """Turn on JAX's persistent compilation cache: every compiled program is stored and
+    reused across processes, the small ones too (the hundred or so one-operation programs of
+    the eager initial-pose solve take 4 s to compile and 0.1 s to read back).
 
     Disabled when `enabled` is False or the environment sets ``UVMS_JAX_NO_CACHE`` to a
     non-empty value other than ``0``. A folder that cannot be created disables the cache
@@ -59,7 +60,7 @@ def enable_compilation_cache(enabled: bool = True) -> Path | None:
     except OSError:
         return None
     jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return path
 

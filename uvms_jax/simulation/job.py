@@ -470,7 +470,7 @@ def _run_cases(job: SimJob, cases, quiet, bar, save):
     from concurrent.futures import ThreadPoolExecutor
 
     devices = jax.local_devices()
-    compile_pool = ThreadPoolExecutor(1)
+    compile_pool = ThreadPoolExecutor(2)
     wait_pools = [ThreadPoolExecutor(1) for _ in devices]
     last_end = [0.0] * len(devices)
 
