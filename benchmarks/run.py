@@ -48,7 +48,7 @@ from benchmarks._common import (  # noqa: E402
     precision,
 )
 
-SECTIONS = ("plant", "closed", "latency", "gradient", "profile")
+SECTIONS = ("plant", "closed", "latency", "defaults", "command", "gradient", "profile")
 HERE = Path(__file__).resolve().parent
 
 
@@ -65,12 +65,14 @@ def _settings(quick: bool) -> dict:
             closed_batches=[1, 16], closed_dtypes=["float64"], closed_duration=0.1,
             numpy_steps=20, latency_duration=5.0, latency_dtypes=["float64"], grad_duration=0.5,
             profile_batch=32, min_time=0.2, recursive_plant_batches=[64], recursive_closed_batches=[16],
+            default_batches=[8], default_batch_duration=0.5, default_latency_duration=5.0,
         )
     return dict(
         plant_batches=[1, 64, 256, 1024], plant_dtypes=["float64", "float32"], mujoco_nthreads=[1, 2],
         closed_batches=[1, 64, 256, 1024], closed_dtypes=["float64", "float32"], closed_duration=0.2,
         numpy_steps=200, latency_duration=50.0, latency_dtypes=["float64", "float32"], grad_duration=10.0,
         profile_batch=256, min_time=1.0, recursive_plant_batches=[64, 256, 1024], recursive_closed_batches=[1024],
+        default_batches=[32, 256], default_batch_duration=2.0, default_latency_duration=50.0,
     )
 
 
@@ -144,6 +146,31 @@ def section_latency(cfg, log):
     return {"rows": rows}
 
 
+def section_defaults(cfg, log):
+    from benchmarks import bench_defaults as bd
+
+    rows = []
+    for b in cfg["default_batches"]:
+        r = bd.run_batching(b, cfg["default_batch_duration"], min_time=cfg["min_time"])
+        log(f"  default settings, batch {b} ({r['method']}): simulate_batch {r['batch_best_s']:.2f} s, Python loop of simulate "
+            f"{r['loop_best_s']:.2f} s: {r['ratio']:.2f}x per member (compile batched {r['batch_compile_s']:.1f} s, "
+            f"single {r['single_compile_s']:.1f} s; max |zeta difference| {r['max_abs_zeta_difference']:.1e})")
+        rows.append(r)
+    lat = bd.run_default_latency(cfg["default_latency_duration"])
+    log(f"  {lat['duration_s']:g} s rollout at the default dt {lat['dt_s']:g} s: run {lat['run_best_s']:.3f} s, "
+        f"lower {lat['lower_s']:.1f} s, compile {lat['compile_s']:.1f} s")
+    return {"batching": rows, "latency": lat}
+
+
+def section_command(cfg, log):
+    from benchmarks import bench_defaults as bd
+
+    r = bd.run_command()
+    log(f"  uvms-sim: cold cache {r['cold_s']:.1f} s, warm {r['warm_s']:.1f} s; one device: first {r['one_device_first_s']:.1f} s, "
+        f"warm {r['one_device_warm_s']:.1f} s")
+    return r
+
+
 def section_gradient(cfg, log):
     from benchmarks import bench_closed_loop as bc
 
@@ -194,7 +221,7 @@ def targets(res) -> list[dict]:
                     f">= mujoco.rollout (nthread={nt})",
                     "measured": f"{ratio:.2f}x", "met": ratio >= 1.0, "margin": f"{ratio / 1.0:.2f} of target",
                 })
-        for dtype in ("float64", "float32"):
+        for dtype, need in (("float64", 1.0), ("float32", 1.5)):
             cb = [r for r in closed if r["engine"] == "uvms_jax closed loop" and r["dtype"] == dtype]
             if cb:
                 top = max(r["batch"] for r in cb)
@@ -202,30 +229,45 @@ def targets(res) -> list[dict]:
                 m2 = _find(mj, batch=c["batch"], nthread=nt) or m
                 ratio = c["steps_per_s"] / m2["steps_per_s"]
                 out.append({
-                    "target": f"closed-loop batched ({dtype}, {c.get('method', 'jacobian')}{_dev(c)}, batch {c['batch']}) "
-                    f">= 0.5 x MuJoCo plant-only (batch {m2['batch']})",
-                    "measured": f"{ratio:.3f}x", "met": ratio >= 0.5, "margin": f"{ratio / 0.5:.2f} of target",
+                    "target": f"1. closed-loop batched ({dtype}, {c.get('method', 'jacobian')}{_dev(c)}, batch {c['batch']}) "
+                    f">= {need:g} x mujoco.rollout plant-only (nthread={nt}, batch {m2['batch']})",
+                    "measured": f"{ratio:.3f}x", "met": ratio >= need, "margin": f"{ratio / need:.2f} of target",
                 })
-    l64 = _find(lat, dtype="float64")
-    if l64:
-        scale = 50.0 / l64["duration_s"]
-        run = l64["run_best_s"] * scale
-        note = "" if scale == 1 else f" (scaled from {l64['duration_s']:g} s)"
+    dflt = res.get("defaults", {})
+    for r in dflt.get("batching", []):
+        need = 5.0 if r["batch"] <= 32 else 10.0
         out.append({
-            "target": "single closed-loop 50 s rollout < 1 s after compile (float64)",
+            "target": f"2. default settings, batch {r['batch']}: simulate_batch per-member throughput >= {need:g} x a Python "
+            f"loop of simulate ({r['method']} form)",
+            "measured": f"{r['ratio']:.2f}x", "met": r["ratio"] >= need, "margin": f"{r['ratio'] / need:.2f} of target",
+        })
+    cbig = [r for r in closed if r["engine"] == "uvms_jax closed loop" and r["dtype"] == "float64"]
+    if cbig:
+        c = max(cbig, key=lambda r: (r["batch"], r["steps_per_s"]))
+        out.append({
+            "target": f"3. compile of the batched closed loop (float64, {c.get('method', 'jacobian')}, batch {c['batch']}) < 30 s",
+            "measured": f"{c['compile_s']:.1f} s", "met": c["compile_s"] < 30.0, "margin": f"{30.0 / c['compile_s']:.2f} of target",
+        })
+    lat = dflt.get("latency")
+    if lat:
+        comp = lat["lower_s"] + lat["compile_s"]
+        out.append({
+            "target": "3. compile (lower + compile) of one rollout < 10 s (float64, default step)",
+            "measured": f"{comp:.1f} s", "met": comp < 10.0, "margin": f"{10.0 / comp:.2f} of target",
+        })
+        scale = 50.0 / lat["duration_s"]
+        run = lat["run_best_s"] * scale
+        note = "" if scale == 1 else f" (scaled from {lat['duration_s']:g} s)"
+        out.append({
+            "target": f"4. one 50 s case-4 rollout at the default step ({lat['dt_s']:g} s) < 1 s after compiling",
             "measured": f"{run:.3f} s{note}", "met": run < 1.0, "margin": f"{1.0 / run:.2f} of target",
         })
-        comp = l64["lower_s"] + l64["compile_s"]
-        out.append({
-            "target": "compile (lower + compile) of the 50 s rollout < 30 s (float64)",
-            "measured": f"{comp:.1f} s", "met": comp < 30.0, "margin": f"{30.0 / comp:.2f} of target",
-        })
-        npy = _find(closed, engine="NumPy baseline closed loop")
-        if npy:
-            ratio = l64["steps_per_s"] / npy["steps_per_s"]
+    cmd = res.get("command")
+    if cmd:
+        for key, label, need in (("cold_s", "empty compilation cache", 30.0), ("warm_s", "second run", 10.0)):
             out.append({
-                "target": ">= 50x the NumPy baseline's closed-loop steps/s, one scenario (float64)",
-                "measured": f"{ratio:.1f}x", "met": ratio >= 50.0, "margin": f"{ratio / 50.0:.2f} of target",
+                "target": f"5. uvms-sim with no arguments, {label} < {need:g} s",
+                "measured": f"{cmd[key]:.1f} s", "met": cmd[key] < need, "margin": f"{need / cmd[key]:.2f} of target",
             })
     return out
 
@@ -335,6 +377,27 @@ def markdown(res) -> str:
         out += ["## 3. Single rollout (case 4, unbatched)", "", _md_table(
             ["dtype", "duration s", "steps", "run s (best)", "steps/s", "lower s", "compile s", "XLA temp MiB",
              "XLA output MiB", "process max RSS MiB"], body), ""]
+    if "defaults" in res:
+        d = res["defaults"]
+        body = [[r["batch"], r["method"], f"{r['duration_s']:g}", f"{r['loop_best_s']:.2f}", f"{r['batch_best_s']:.2f}",
+                 f"{r['ratio']:.2f}", f"{r['single_compile_s']:.1f}", f"{r['batch_compile_s']:.1f}",
+                 f"{r['max_abs_zeta_difference']:.1e}"] for r in d.get("batching", [])]
+        lat = d.get("latency")
+        out += ["## 3b. Default settings (`SimConfig()`: dt 2.5 ms, dynamics_method auto; case 4, float64)", "",
+                "`simulate_batch` over the batch against a Python loop of `simulate` over the same members (each "
+                "compiled once before the timing):", "",
+                _md_table(["batch", "form", "duration s", "loop s", "batched s", "per-member ratio", "compile single s",
+                           "compile batched s", "max abs zeta difference"], body), ""]
+        if lat:
+            out += [f"One {lat['duration_s']:g} s rollout at dt {lat['dt_s']:g} s ({lat['steps']} steps): run "
+                    f"{lat['run_best_s']:.3f} s (best), lower {lat['lower_s']:.1f} s, compile {lat['compile_s']:.1f} s.", ""]
+    if "command" in res:
+        c = res["command"]
+        out += ["## 3c. The `uvms-sim` command (no options: four cases, 50 s, tables and figures; a subprocess)", "",
+                _md_table(["run", "wall s"], [["empty compilation cache", f"{c['cold_s']:.1f}"],
+                                               ["second run (warm cache)", f"{c['warm_s']:.1f}"],
+                                               ["`--cpu-devices 1`, first run on one device", f"{c['one_device_first_s']:.1f}"],
+                                               ["`--cpu-devices 1`, warm", f"{c['one_device_warm_s']:.1f}"]]), ""]
     if "gradient" in res:
         g = res["gradient"]
         out += ["### Gradient (`jax.grad` of mean squared EE position error w.r.t. all gains, smooth=True, float64)", "",
@@ -402,6 +465,8 @@ def main(argv=None):
         "plant": lambda: section_plant(cfg, log),
         "closed": lambda: section_closed(cfg, log),
         "latency": lambda: section_latency(cfg, log),
+        "defaults": lambda: section_defaults(cfg, log),
+        "command": lambda: section_command(cfg, log),
         "gradient": lambda: section_gradient(cfg, log),
         "profile": lambda: section_profile(cfg, log, args.quick),
     }

@@ -185,18 +185,26 @@ def test_lapack_free_record_terms_match():
     assert _rel(sigma_min(p, z, method="recursive"), sigma_min(p, z)) < 1e-10
 
 
-def test_recursive_rollout_calls_no_lapack_and_equals_jacobian():
+def test_recursive_rollout_calls_no_lapack_and_steps_as_jacobian():
     # Batched LAPACK custom calls can deadlock when the CPU is split into several XLA
-    # devices; the recursive rollout must contain none (the Jacobian form has LU and SVD).
-    # Executed, both evaluations give the same record.
-    from uvms_jax.simulation import make_rollout
+    # devices; the recursive rollout must contain none (the Jacobian form has LU and SVD),
+    # so `method` reaches every part of it (init, steps, record).
+    # Executed: the rollout scans the integrator's steps and records the field's
+    # diagnostics, body_input and sigma_min, each compared above at given states; here the
+    # steps of both evaluations, chained from the same initial state, stay together.
+    from uvms_jax.simulation import make_rollout, step
 
     sc, g, c = paper_scenario(), paper_gains(10), paper_clik_gains()
     lowered = {m: make_rollout(SimConfig(case=4, duration=0.2, dt=0.01, dynamics_method=m)).lower(sc, g, c)
                for m in ("jacobian", "recursive")}
     assert "lapack" in lowered["jacobian"].as_text()
     assert "custom_call" not in lowered["recursive"].as_text()
-    a, b = (lowered[m].compile()(sc, g, c).record for m in ("jacobian", "recursive"))
-    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
-        np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-9, atol=1e-9)
-    assert float(jnp.abs(a.zeta[-1] - a.zeta[0]).max()) > 1e-3  # the loop moved
+    cfg = SimConfig(case=4, duration=0.2, dt=0.01)
+    steps = {m: jax.jit(lambda t, y, m=m: step(cfg, sc, g, c, t, y, method=m)) for m in ("jacobian", "recursive")}
+    y0 = init_state(cfg, sc, g)
+    ys = {m: y0 for m in steps}
+    for k in range(20):
+        ys = {m: steps[m](jnp.asarray(k * cfg.dt), ys[m]) for m in steps}
+        for a, b in zip(jax.tree_util.tree_leaves(ys["recursive"]), jax.tree_util.tree_leaves(ys["jacobian"])):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-9)
+    assert float(jnp.abs(ys["jacobian"].zeta - y0.zeta).max()) > 1e-3  # the loop moved

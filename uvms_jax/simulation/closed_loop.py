@@ -357,11 +357,6 @@ def _field(loop: ClosedLoop, cfg: SimConfig, method: str, scenario, gains, clik,
     return y_dot, aux
 
 
-#: `_field` as one traced function: the record's evaluation and the integrator's stages
-#: call it with the same types, so the rollout traces and lowers the vector field once.
-_field_traced_once = jax.jit(_field, static_argnums=(0, 1, 2))
-
-
 def vector_field(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains, actuator_params=None, *,
                  loop: ClosedLoop | None = None, method: str | None = None):
     """The closed loop's vector field ``f(t, y) -> y_dot`` on `SimState` (measured state
@@ -430,7 +425,7 @@ def _simulate(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario,
                 scenario.noise_zeta_dot * jax.random.normal(k2, (n,), dtype))
 
     def field(t, y, noise):
-        return _field_traced_once(loop, cfg, method, scenario, gains, clik, actuator_params, t, y, noise)
+        return _field(loop, cfg, method, scenario, gains, clik, actuator_params, t, y, noise)
 
     def bad_components(y):
         flat, _ = ravel_pytree(y)
@@ -547,7 +542,7 @@ def _digital_init(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scena
     )
     if clik is None:
         return y
-    return _sample_traced_once(loop, cfg, method, scenario, gains, clik, jnp.zeros((), dtype), y, noise)
+    return _sample(loop, cfg, method, scenario, gains, clik, jnp.zeros((), dtype), y, noise)
 
 
 def _plant_field(loop: ClosedLoop, method: str, scenario: Scenario, actuator_params, hold: Hold, t, x):
@@ -564,14 +559,8 @@ def _plant_field(loop: ClosedLoop, method: str, scenario: Scenario, actuator_par
     return (zeta_dot, zeta_ddot, a_dot), dict(tau_zeta=tau_zeta, d=zeta_ddot - nom.accel(None) - hold.u, actuator=a_aux)
 
 
-#: The sample and the plant's field as traced functions, each traced and lowered once per
-#: rollout (the initial sample and the scan's, the record's field and the stages').
-_sample_traced_once = jax.jit(_sample, static_argnums=(0, 1, 2))
-_plant_field_traced_once = jax.jit(_plant_field, static_argnums=(0, 1))
-
-
 def _plant_step(loop, method, scenario, actuator_params, t, y: DigitalState, h) -> DigitalState:
-    x = loop.integrator.step(lambda s, x: _plant_field_traced_once(loop, method, scenario, actuator_params, y.hold, s, x)[0],
+    x = loop.integrator.step(lambda s, x: _plant_field(loop, method, scenario, actuator_params, y.hold, s, x)[0],
                              t, (y.zeta, y.zeta_dot, y.actuator), h)
     return y._replace(zeta=x[0], zeta_dot=x[1], actuator=x[2])
 
@@ -603,7 +592,7 @@ def control_period(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains, k
     y = jax.lax.fori_loop(0, n_sub, sub_step, y)
     t1 = (i0 + n_sub).astype(dtype) * h
     y = _euler(y, jnp.asarray(n_sub * cfg.dt, dtype))
-    return _sample_traced_once(loop, cfg, method, scenario, gains, clik, t1, y, _sample_noise(cfg, scenario, jnp.asarray(k, jnp.int32) + 1, dtype))
+    return _sample(loop, cfg, method, scenario, gains, clik, t1, y, _sample_noise(cfg, scenario, jnp.asarray(k, jnp.int32) + 1, dtype))
 
 
 def _simulate_digital(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario, gains, clik: ClikGains,
@@ -627,7 +616,7 @@ def _simulate_digital(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: S
     def resample(y, i1):
         k1 = i1 // n_sub
         y = _euler(y, T)
-        return _sample_traced_once(loop, cfg, method, scenario, gains, clik, i1.astype(dtype) * h, y, _sample_noise(cfg, scenario, k1, dtype))
+        return _sample(loop, cfg, method, scenario, gains, clik, i1.astype(dtype) * h, y, _sample_noise(cfg, scenario, k1, dtype))
 
     def guarded_step(carry, _):
         y, i, alive, fail_step, fail_idx = carry
@@ -647,7 +636,7 @@ def _simulate_digital(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: S
     def record_interval(carry, _):
         y, i, alive = carry[0], carry[1], carry[2]
         t = i.astype(dtype) * h
-        _, aux = _plant_field_traced_once(loop, method, scenario, actuator_params, y.hold, t, (y.zeta, y.zeta_dot, y.actuator))
+        _, aux = _plant_field(loop, method, scenario, actuator_params, y.hold, t, (y.zeta, y.zeta_dot, y.actuator))
         carry, _ = jax.lax.scan(guarded_step, carry, None, length=k_steps)
         kin = forward_kinematics(scenario.plant_params, y.zeta)
         x_E = jnp.concatenate([kin.p_E, euler_from_rotation(kin.I_R_E)])

@@ -498,7 +498,8 @@ def _run_cases(job: SimJob, cases, quiet, bar, save):
         for i, case in enumerate(cases):
             d = i % len(devices)
             args = (job.scenario, job.gains[case], job.clik) + (() if job.actuator_params is None else (job.actuator_params,))
-            args = jax.device_put(args, devices[d])
+            if d:  # device 0 takes the arguments as they are: the program `simulate` compiles
+                args = jax.device_put(args, devices[d])
             bar.set_postfix_str(f"compiling case {case}")
             t0 = time.perf_counter()
             lowered = make_rollout(job.configs[case], loop=job.loop(case)).lower(*args)

@@ -1,0 +1,129 @@
+"""What a user gets with the default settings: batching against a Python loop, one 50 s
+rollout at the default step, and the ``uvms-sim`` command from a cold and a warm cache.
+
+- Batching: case 4 at the default `SimConfig` (``dt`` 2.5 ms, ``dynamics_method="auto"``),
+  `simulate_batch` over a batch of paper scenarios with perturbed zeta(0) = zeta_r(0)
+  (`bench_closed_loop.batched_scenario`) against a Python loop calling `simulate` on each
+  member (compiled once, before the timing). The ratio is the batched call's per-member
+  throughput over the loop's: ``t_loop / t_batch``. Both compile times are reported.
+- Latency: one 50 s case-4 rollout at the default step (`SimConfig()`), after compiling.
+- Command: ``uvms-sim --out DIR`` (no other argument: the four cases, tables and figures) as
+  a subprocess, first with an empty compilation cache folder, then again with the cache it
+  filled; and the warm run once more with ``--cpu-devices 1`` (the cases one after another
+  on one device), the same-run baseline of the overlap.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ._common import precision, time_call
+
+__all__ = ["run_batching", "run_default_latency", "run_command"]
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_batching(batch: int, duration: float = 2.0, *, min_time: float = 0.5) -> dict:
+    """Per-member throughput of `simulate_batch` over `batch` members against a Python loop
+    of `simulate` over the same members (default settings, case 4, float64)."""
+    import jax
+
+    import uvms_jax as U
+    from uvms_jax.dynamics import resolve_method
+
+    from .bench_closed_loop import batched_scenario
+
+    with precision("float64"):
+        base, gains, clik = U.paper_scenario(), U.paper_gains(10), U.paper_clik_gains()
+        cfg = U.SimConfig(case=4, duration=duration)
+        sc = batched_scenario(base, batch)
+        members = [jax.tree_util.tree_map(lambda x, i=i: x[i], sc) for i in range(batch)]
+        t0 = time.perf_counter()
+        one = jax.block_until_ready(U.simulate(cfg, members[0], gains, clik))
+        single_compile_s = time.perf_counter() - t0
+
+        def loop():
+            return [jax.block_until_ready(U.simulate(cfg, m, gains, clik)) for m in members]
+
+        t_loop = time_call(loop, min_time=min_time, min_reps=1, warmup=False)
+        del one
+        t0 = time.perf_counter()
+        res = jax.block_until_ready(U.simulate_batch(cfg, sc, gains, clik))
+        batch_first_s = time.perf_counter() - t0
+        t_batch = time_call(lambda: jax.block_until_ready(U.simulate_batch(cfg, sc, gains, clik)),
+                            min_time=min_time, min_reps=2, warmup=False)
+        singles = loop()
+        err = max(float(np.max(np.abs(np.asarray(res.record.zeta[i]) - np.asarray(singles[i].record.zeta))))
+                  for i in range(batch))
+    steps = cfg.n_records * cfg.steps_per_record
+    return {
+        "batch": batch,
+        "duration_s": duration,
+        "dt_s": cfg.dt,
+        "method": resolve_method(cfg.dynamics_method, batch),
+        "single_compile_s": single_compile_s,
+        "batch_compile_s": batch_first_s - t_batch["best"],
+        "loop_best_s": t_loop["best"],
+        "batch_best_s": t_batch["best"],
+        "loop_steps_per_s": batch * steps / t_loop["best"],
+        "batch_steps_per_s": batch * steps / t_batch["best"],
+        "ratio": t_loop["best"] / t_batch["best"],
+        "max_abs_zeta_difference": err,
+        "diverged": int(np.sum(np.asarray(res.diverged))),
+    }
+
+
+def run_default_latency(duration: float = 50.0, *, min_reps: int = 3) -> dict:
+    """One case-4 rollout of `duration` s at the default step: lower, compile, best run."""
+    import jax
+
+    import uvms_jax as U
+
+    with precision("float64"):
+        sc, gains, clik = U.paper_scenario(), U.paper_gains(10), U.paper_clik_gains()
+        cfg = U.SimConfig(case=4, duration=duration)
+        fn = U.make_rollout(cfg)
+        t0 = time.perf_counter()
+        lowered = fn.lower(sc, gains, clik)
+        t1 = time.perf_counter()
+        compiled = lowered.compile()
+        t2 = time.perf_counter()
+        jax.block_until_ready(compiled(sc, gains, clik))
+        tm = time_call(lambda: jax.block_until_ready(compiled(sc, gains, clik)), min_time=0.0, min_reps=min_reps,
+                       warmup=False)
+    steps = cfg.n_records * cfg.steps_per_record
+    return {"duration_s": duration, "dt_s": cfg.dt, "steps": steps, "lower_s": t1 - t0, "compile_s": t2 - t1,
+            "run_best_s": tm["best"], "run_median_s": tm["median"], "steps_per_s": steps / tm["best"]}
+
+
+def _uvms_sim(out: Path, cache: Path, *extra) -> float:
+    env = dict(os.environ, UVMS_JAX_CACHE_DIR=str(cache))
+    env.pop("XLA_FLAGS", None)  # the command as a user starts it
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "uvms_jax.cli.sim", "--out", str(out), *extra], cwd=ROOT, env=env,
+                   check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def run_command() -> dict:
+    """Wall time of ``uvms-sim`` with no options: cold cache, warm cache, and warm on one
+    device (the same-run baseline)."""
+    tmp = Path(tempfile.mkdtemp(prefix="uvms_bench_cli_"))
+    try:
+        cache = tmp / "cache"
+        cold = _uvms_sim(tmp / "cold", cache)
+        warm = _uvms_sim(tmp / "warm", cache)
+        one_device = _uvms_sim(tmp / "one", cache, "--cpu-devices", "1")
+        one_device_warm = _uvms_sim(tmp / "one2", cache, "--cpu-devices", "1")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return {"cold_s": cold, "warm_s": warm, "one_device_first_s": one_device, "one_device_warm_s": one_device_warm}
