@@ -108,7 +108,7 @@ def test_integrators_orders_and_tableau():
 
 def test_loop_with_heun_and_vector_field(paper):
     sc, g, c = paper
-    cfg = uv.SimConfig(case=4, duration=0.1, dt=0.01)
+    cfg = CFG  # the rollout of test_every_case_runs[4]: compiled once for both
     # the public vector field, stepped by hand with RK4, reproduces the scanned rollout
     f = uv.vector_field(cfg, sc, g, c)
     y = uv.init_state(cfg, sc, g)
@@ -116,11 +116,13 @@ def test_loop_with_heun_and_vector_field(paper):
     for i in range(5):
         y = rk4(i * cfg.dt, y)
     rec = uv.simulate(cfg, sc, g, c).record
+    assert float(rec.t[1]) == pytest.approx(5 * cfg.dt)
     np.testing.assert_allclose(np.asarray(y.zeta), np.asarray(rec.zeta[1]), rtol=1e-12, atol=1e-12)
     # another integrator is a value of the loop: Heun at the same step stays close to RK4
+    # over the first 0.1 s
     heun = uv.ClosedLoop(controller=uv.paper_loop(cfg).controller, integrator=uv.HEUN)
     rh = uv.simulate(cfg, sc, g, c, loop=heun).record
-    assert 0 < float(jnp.abs(rh.zeta - rec.zeta).max()) < 1e-3
+    assert 0 < float(jnp.abs(rh.zeta[:3] - rec.zeta[:3]).max()) < 1e-3
 
 
 # --- every case executed; the two evaluations executed against each other --------------

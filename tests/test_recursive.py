@@ -1,7 +1,7 @@
 """The entry-wise recursion (method="recursive") against the Jacobian form of the dynamics,
 and the entry-wise CLIKA (evaluation="recursive") against its array form.
 
-Everything here runs eagerly (op by op): the recursion is thousands of scalar operations,
+Most of it runs eagerly (op by op): the recursion is thousands of scalar operations,
 cheaper to execute a few times than to compile (its jitted gradient compiles for ~40 s).
 """
 
@@ -73,7 +73,8 @@ def test_vmap_and_derivatives_match():
     rng = np.random.default_rng(2)
     zs, zds = jnp.asarray(rng.uniform(-1, 1, (2, 10))), jnp.asarray(rng.normal(size=(2, 10)))
     tau = jnp.asarray(rng.normal(size=10) * 20)
-    fd = lambda m: jax.vmap(lambda z, zd: D.forward_dynamics(p, z, zd, tau, method=m))(zs, zds)
+    # jitted: the batched recursion compiles faster than it runs op by op (12 s against 21 s)
+    fd = jax.jit(lambda m: jax.vmap(lambda z, zd: D.forward_dynamics(p, z, zd, tau, method=m))(zs, zds), static_argnums=0)
     assert _rel(fd("recursive"), fd("jacobian")) < 1e-11
 
     # Directional derivative in (zeta, vehicle mass) (forward mode: the reverse mode is its

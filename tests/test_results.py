@@ -305,23 +305,19 @@ def test_folder_of_an_earlier_version_resumes(run, no_rollout, tmp_path):
 
 
 def test_cases_side_by_side_equal_their_rollouts_alone(run, tmp_path, cpu_devices):
-    """Two cases run overlapped (case 1 traced and compiled while case 4 runs, each on its
-    own device): every recorded array equals that case's rollout run alone, bitwise."""
-    from uvms_jax.simulation import simulate
-    from uvms_jax.simulation.job import SimJob
-    from uvms_jax.simulation.labels import flatten_record
-
+    """Two cases run overlapped (case 4 traced and compiled while case 1 runs, and run on
+    the second device): every array of case 4's record equals that of the one-case job
+    (`run`: case 4 alone, on the first device), bitwise."""
     out = tmp_path / "two"
-    rc, _, stderr = _main(["--cases", "4", "1", "--duration", "1", "--dt", "0.01", "--no-figures", "--quiet",
+    rc, _, stderr = _main(["--cases", "1", "4", "--duration", "1", "--dt", "0.01", "--no-figures", "--quiet",
                            "--out", str(out)])
     assert rc == 0, stderr
-    job = SimJob.from_args(cases=(4, 1), duration=1.0, dt=0.01)
-    for case in (4, 1):
-        arrays, _ = load_npz(out / f"timeseries_case{case}.npz")
-        alone = flatten_record(simulate(job.configs[case], job.scenario, job.gains[case], job.clik).record)
-        assert set(alone) <= set(arrays)
-        for k, v in alone.items():
-            np.testing.assert_array_equal(arrays[k].data, np.asarray(v), err_msg=f"case {case}: {k}")
+    alone, _ = load_npz(run[0] / "timeseries_case4.npz")
+    second, _ = load_npz(out / "timeseries_case4.npz")
+    assert set(second) == set(alone)
+    for k, v in alone.items():
+        np.testing.assert_array_equal(second[k].data, v.data, err_msg=k)
     tables = json.loads((out / "tables.json").read_text())
-    assert list(tables["table5"]) == ["case4", "case1"]
+    assert list(tables["table5"]) == ["case1", "case4"]
     assert tables["table5"]["case1"] != tables["table5"]["case4"]
+    assert tables["table5"]["case4"] == json.loads((run[0] / "tables.json").read_text())["table5"]["case4"]

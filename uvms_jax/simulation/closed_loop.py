@@ -322,7 +322,8 @@ def init_state(cfg: SimConfig, scenario: Scenario, gains, actuator_params=None, 
     if cfg.control_rate is not None:
         if clik is None:
             raise ValueError("init_state: with config.control_rate set, the first control sample needs clik (ClikGains)")
-        return _digital_init(cfg, loop, resolve_method(cfg.dynamics_method), scenario, gains, clik, actuator_params)
+        # compiled, not run op by op: the first sample evaluates the CLIKA, the model and the law
+        return _digital_init_jit(cfg, loop, resolve_method(cfg.dynamics_method), scenario, gains, clik, actuator_params)
     dtype = jnp.asarray(scenario.zeta0).dtype
     return SimState(
         zeta=jnp.asarray(scenario.zeta0),
@@ -543,6 +544,9 @@ def _digital_init(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scena
     if clik is None:
         return y
     return _sample(loop, cfg, method, scenario, gains, clik, jnp.zeros((), dtype), y, noise)
+
+
+_digital_init_jit = jax.jit(_digital_init, static_argnums=(0, 1, 2))
 
 
 def _plant_field(loop: ClosedLoop, method: str, scenario: Scenario, actuator_params, hold: Hold, t, x):
