@@ -149,15 +149,16 @@ def _memory(compiled) -> dict:
     return {k.replace("_in_bytes", "_mib"): getattr(ma, k, 0) / 2**20 for k in keys if hasattr(ma, k)}
 
 
-def run_latency(dtype: str, duration: float = 50.0, *, min_reps: int = 3) -> dict:
-    """Lowering, compile and run time of one unbatched case-4 rollout; XLA memory analysis."""
+def run_latency(dtype: str, duration: float = 50.0, *, min_reps: int = 3, step: float | None = DT) -> dict:
+    """Lowering, compile and run time of one unbatched case-4 rollout; XLA memory analysis.
+    `step`: the RK4 step, s (None: `SimConfig`'s default)."""
     import jax
 
     import uvms_jax as U
 
     with precision(dtype) as dt:
         sc, gains, clik = _setup(dt)
-        cfg = U.SimConfig(case=4, duration=duration, dt=DT)
+        cfg = U.SimConfig(case=4, duration=duration) if step is None else U.SimConfig(case=4, duration=duration, dt=step)
         fn = U.make_rollout(cfg)
         t0 = time.perf_counter()
         lowered = fn.lower(sc, gains, clik)
@@ -169,6 +170,7 @@ def run_latency(dtype: str, duration: float = 50.0, *, min_reps: int = 3) -> dic
     return {
         "dtype": dtype,
         "duration_s": duration,
+        "dt_s": cfg.dt,
         "steps": _steps(cfg),
         "lower_s": t1 - t0,
         "compile_s": t2 - t1,

@@ -83,26 +83,10 @@ def run_batching(batch: int, duration: float = 2.0, *, min_time: float = 0.5) ->
 
 
 def run_default_latency(duration: float = 50.0, *, min_reps: int = 3) -> dict:
-    """One case-4 rollout of `duration` s at the default step: lower, compile, best run."""
-    import jax
+    """One case-4 rollout of `duration` s at the default step (`bench_closed_loop.run_latency`)."""
+    from .bench_closed_loop import run_latency
 
-    import uvms_jax as U
-
-    with precision("float64"):
-        sc, gains, clik = U.paper_scenario(), U.paper_gains(10), U.paper_clik_gains()
-        cfg = U.SimConfig(case=4, duration=duration)
-        fn = U.make_rollout(cfg)
-        t0 = time.perf_counter()
-        lowered = fn.lower(sc, gains, clik)
-        t1 = time.perf_counter()
-        compiled = lowered.compile()
-        t2 = time.perf_counter()
-        jax.block_until_ready(compiled(sc, gains, clik))
-        tm = time_call(lambda: jax.block_until_ready(compiled(sc, gains, clik)), min_time=0.0, min_reps=min_reps,
-                       warmup=False)
-    steps = cfg.n_records * cfg.steps_per_record
-    return {"duration_s": duration, "dt_s": cfg.dt, "steps": steps, "lower_s": t1 - t0, "compile_s": t2 - t1,
-            "run_best_s": tm["best"], "run_median_s": tm["median"], "steps_per_s": steps / tm["best"]}
+    return run_latency("float64", duration, min_reps=min_reps, step=None)
 
 
 def _uvms_sim(out: Path, cache: Path, *extra) -> float:
