@@ -79,8 +79,8 @@ def build_parser():
     ap.add_argument("--no-cache", action="store_true",
                     help="do not use JAX's persistent compilation cache (UVMS_JAX_NO_CACHE=1 does the same)")
     ap.add_argument("--cpu-devices", type=int, default=None, metavar="K",
-                    help="split the host CPU into K XLA devices and run the cases side by side, case k on device "
-                         "k mod K (default: min(2, usable cores); ignored when XLA_FLAGS already sets a device count)")
+                    help="split the host CPU into K XLA devices and run the cases side by side, the i-th case on device "
+                         "i mod K (default: min(2, usable cores); ignored when XLA_FLAGS already sets a device count)")
     return ap
 
 

@@ -460,8 +460,9 @@ def tables_from_metrics(metrics, n_dof) -> dict:
 def _run_cases(job: SimJob, cases, quiet, bar, save):
     """Run `cases` in order, overlapped: this thread traces and lowers the cases one after
     another while two workers compile them (XLA compiles without holding Python's lock) and
-    start each as soon as it is compiled (JAX dispatches asynchronously), case k on device k mod D of the D local devices (`uvms-sim
-    --cpu-devices` splits the CPU into several), and one worker per device waits for its
+    start each as soon as it is compiled (JAX dispatches asynchronously), the i-th case on
+    device i mod D of the D local devices (`uvms-sim --cpu-devices` splits the CPU into
+    several), and one worker per device waits for its
     runs to end and calls ``save(case, record, health)`` at once (a finished run is kept if
     the job is interrupted later). Each case runs the same compiled program with the same
     inputs as it would alone, so the records are the same.
