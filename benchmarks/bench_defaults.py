@@ -40,7 +40,7 @@ def run_batching(batch: int, duration: float = 2.0, *, min_time: float = 0.5) ->
     import uvms_jax as U
     from uvms_jax.dynamics import resolve_method
 
-    from .bench_closed_loop import batched_scenario
+    from .bench_closed_loop import _steps, batched_scenario
 
     with precision("float64"):
         base, gains, clik = U.paper_scenario(), U.paper_gains(10), U.paper_clik_gains()
@@ -48,14 +48,13 @@ def run_batching(batch: int, duration: float = 2.0, *, min_time: float = 0.5) ->
         sc = batched_scenario(base, batch)
         members = [jax.tree_util.tree_map(lambda x, i=i: x[i], sc) for i in range(batch)]
         t0 = time.perf_counter()
-        one = jax.block_until_ready(U.simulate(cfg, members[0], gains, clik))
+        jax.block_until_ready(U.simulate(cfg, members[0], gains, clik))
         single_compile_s = time.perf_counter() - t0
 
         def loop():
             return [jax.block_until_ready(U.simulate(cfg, m, gains, clik)) for m in members]
 
         t_loop = time_call(loop, min_time=min_time, min_reps=1, warmup=False)
-        del one
         t0 = time.perf_counter()
         res = jax.block_until_ready(U.simulate_batch(cfg, sc, gains, clik))
         batch_first_s = time.perf_counter() - t0
@@ -64,7 +63,7 @@ def run_batching(batch: int, duration: float = 2.0, *, min_time: float = 0.5) ->
         singles = loop()
         err = max(float(np.max(np.abs(np.asarray(res.record.zeta[i]) - np.asarray(singles[i].record.zeta))))
                   for i in range(batch))
-    steps = cfg.n_records * cfg.steps_per_record
+    steps = _steps(cfg)
     return {
         "batch": batch,
         "duration_s": duration,

@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 from uvms_jax.presets import PRESETS
-from uvms_jax.runtime import PRECISIONS, force_cpu_devices, usable_cores
+from uvms_jax.runtime import PRECISIONS, check_cpu_devices, force_cpu_devices, usable_cores
 from uvms_jax.actuators import ALLOCATIONS
 
 EXIT_DIVERGED, EXIT_USAGE, EXIT_STOPPED = 1, 2, 3
@@ -122,9 +122,10 @@ def _parse_range(text):
 
 def _check_args(args) -> None:
     """Everything that needs no JAX, before JAX starts (its device count is set here)."""
-    cores = usable_cores()
-    if args.cpu_devices is not None and not 1 <= args.cpu_devices <= cores:
-        raise _Usage(f"--cpu-devices = {args.cpu_devices}: this machine has {cores} usable cores; allowed range is [1, {cores}]")
+    try:
+        check_cpu_devices(args.cpu_devices)
+    except ValueError as e:
+        raise _Usage(str(e)) from None
     for name in ("n", "chunk"):
         v = getattr(args, name)
         if v is not None and v < 1:

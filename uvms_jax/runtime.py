@@ -13,7 +13,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["PRECISIONS", "enable_precision", "enable_compilation_cache", "cache_dir", "usable_cores", "force_cpu_devices"]
+__all__ = [
+    "PRECISIONS", "enable_precision", "enable_compilation_cache", "cache_dir", "usable_cores", "check_cpu_devices",
+    "force_cpu_devices",
+]
 
 #: The floating-point precisions of the entry points.
 PRECISIONS = ("float64", "float32")
@@ -71,6 +74,14 @@ def usable_cores() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
         return os.cpu_count() or 1
+
+
+def check_cpu_devices(k) -> None:
+    """Raise ``ValueError`` naming ``--cpu-devices`` unless `k` is None or a device count in
+    [1, usable cores] (the option of ``uvms-sim`` and ``uvms-sweep``)."""
+    cores = usable_cores()
+    if k is not None and not 1 <= k <= cores:
+        raise ValueError(f"--cpu-devices = {k}: this machine has {cores} usable cores; allowed range is [1, {cores}]")
 
 
 def force_cpu_devices(k: int) -> None:

@@ -132,10 +132,11 @@ def _check_write_config(path: Path, force: bool) -> None:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    cores = runtime.usable_cores()
-    if args.cpu_devices is not None and not 1 <= args.cpu_devices <= cores:
-        return _error(f"--cpu-devices = {args.cpu_devices}: this machine has {cores} usable cores; allowed range is [1, {cores}]")
-    runtime.force_cpu_devices(min(2, cores) if args.cpu_devices is None else args.cpu_devices)
+    try:
+        runtime.check_cpu_devices(args.cpu_devices)
+    except ValueError as e:
+        return _error(e)
+    runtime.force_cpu_devices(min(2, runtime.usable_cores()) if args.cpu_devices is None else args.cpu_devices)
     runtime.enable_precision(args.precision)
     if not args.no_cache:
         runtime.enable_compilation_cache()
