@@ -5,7 +5,9 @@ rollout at the default step, and the ``uvms-sim`` command from a cold and a warm
   `simulate_batch` over a batch of paper scenarios with perturbed zeta(0) = zeta_r(0)
   (`bench_closed_loop.batched_scenario`) against a Python loop calling `simulate` on each
   member (compiled once, before the timing). The ratio is the batched call's per-member
-  throughput over the loop's: ``t_loop / t_batch``. Both compile times are reported.
+  throughput over the loop's: ``t_loop / t_batch``. Both compile times are reported. Where
+  the batch runs member by member (`uvms_jax.dynamics.batch_mode` "map": the Jacobian form
+  on a CPU), the same batch vectorised (``mode="vmap"``) is timed too, as its baseline.
 - Latency: one 50 s case-4 rollout at the default step (`SimConfig()`), after compiling.
 - Command: ``uvms-sim --out DIR`` (no other argument: the four cases, tables and figures) as
   a subprocess, first with an empty compilation cache folder, then again with the cache it
@@ -38,7 +40,8 @@ def run_batching(batch: int, duration: float = 2.0, *, min_time: float = 0.5) ->
     import jax
 
     import uvms_jax as U
-    from uvms_jax.dynamics import resolve_method
+    from uvms_jax.dynamics import batch_mode, resolve_method
+    from uvms_jax.simulation import compiled_rollout, paper_loop
 
     from .bench_closed_loop import _steps, batched_scenario
 
@@ -63,12 +66,26 @@ def run_batching(batch: int, duration: float = 2.0, *, min_time: float = 0.5) ->
         singles = loop()
         err = max(float(np.max(np.abs(np.asarray(res.record.zeta[i]) - np.asarray(singles[i].record.zeta))))
                   for i in range(batch))
+        method = resolve_method(cfg.dynamics_method, batch)
+        mode = batch_mode(method, batch)
+        vec = None
+        if mode == "map":  # the same run's vectorised form of the same batch: the baseline of the mapped one
+            f = compiled_rollout(cfg, paper_loop(cfg), method, (0, None, None, None), mode="vmap")
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(sc, gains, clik, None))
+            vec_first_s = time.perf_counter() - t0
+            vec = time_call(lambda: jax.block_until_ready(f(sc, gains, clik, None)), min_time=min_time, min_reps=2,
+                            warmup=False)
     steps = _steps(cfg)
     return {
         "batch": batch,
         "duration_s": duration,
         "dt_s": cfg.dt,
-        "method": resolve_method(cfg.dynamics_method, batch),
+        "method": method,
+        "batching": mode,
+        "vmap_best_s": None if vec is None else vec["best"],
+        "vmap_compile_s": None if vec is None else vec_first_s - vec["best"],
+        "map_over_vmap": None if vec is None else vec["best"] / t_batch["best"],
         "single_compile_s": single_compile_s,
         "batch_compile_s": batch_first_s - t_batch["best"],
         "loop_best_s": t_loop["best"],

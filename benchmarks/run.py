@@ -152,9 +152,12 @@ def section_defaults(cfg, log):
     rows = []
     for b in cfg["default_batches"]:
         r = bd.run_batching(b, cfg["default_batch_duration"], min_time=cfg["min_time"])
-        log(f"  default settings, batch {b} ({r['method']}): simulate_batch {r['batch_best_s']:.2f} s, Python loop of simulate "
-            f"{r['loop_best_s']:.2f} s: {r['ratio']:.2f}x per member (compile batched {r['batch_compile_s']:.1f} s, "
-            f"single {r['single_compile_s']:.1f} s; max |zeta difference| {r['max_abs_zeta_difference']:.1e})")
+        log(f"  default settings, batch {b} ({r['method']}, {r['batching']}): simulate_batch {r['batch_best_s']:.2f} s, "
+            f"Python loop of simulate {r['loop_best_s']:.2f} s: {r['ratio']:.2f}x per member (compile batched "
+            f"{r['batch_compile_s']:.1f} s, single {r['single_compile_s']:.1f} s; max |zeta difference| "
+            f"{r['max_abs_zeta_difference']:.1e})"
+            + ("" if r["vmap_best_s"] is None else f"; vectorised {r['vmap_best_s']:.2f} s, mapped / vectorised "
+               f"{r['map_over_vmap']:.2f}x"))
         rows.append(r)
     lat = bd.run_default_latency(cfg["default_latency_duration"])
     log(f"  {lat['duration_s']:g} s rollout at the default dt {lat['dt_s']:g} s: run {lat['run_best_s']:.3f} s, "
@@ -379,15 +382,18 @@ def markdown(res) -> str:
              "XLA output MiB", "process max RSS MiB"], body), ""]
     if "defaults" in res:
         d = res["defaults"]
-        body = [[r["batch"], r["method"], f"{r['duration_s']:g}", f"{r['loop_best_s']:.2f}", f"{r['batch_best_s']:.2f}",
-                 f"{r['ratio']:.2f}", f"{r['single_compile_s']:.1f}", f"{r['batch_compile_s']:.1f}",
+        body = [[r["batch"], r["method"], r.get("batching", "vmap"), f"{r['duration_s']:g}", f"{r['loop_best_s']:.2f}",
+                 f"{r['batch_best_s']:.2f}", f"{r['ratio']:.2f}",
+                 "-" if r.get("vmap_best_s") is None else f"{r['vmap_best_s']:.2f} ({r['map_over_vmap']:.2f}x)",
+                 f"{r['single_compile_s']:.1f}", f"{r['batch_compile_s']:.1f}",
                  f"{r['max_abs_zeta_difference']:.1e}"] for r in d.get("batching", [])]
         lat = d.get("latency")
         out += ["## 3b. Default settings (`SimConfig()`: dt 2.5 ms, dynamics_method auto; case 4, float64)", "",
                 "`simulate_batch` over the batch against a Python loop of `simulate` over the same members (each "
                 "compiled once before the timing):", "",
-                _md_table(["batch", "form", "duration s", "loop s", "batched s", "per-member ratio", "compile single s",
-                           "compile batched s", "max abs zeta difference"], body), ""]
+                _md_table(["batch", "form", "batching", "duration s", "loop s", "batched s", "per-member ratio",
+                           "vectorised s (its time / batched)", "compile single s", "compile batched s",
+                           "max abs zeta difference"], body), ""]
         if lat:
             out += [f"One {lat['duration_s']:g} s rollout at dt {lat['dt_s']:g} s ({lat['steps']} steps): run "
                     f"{lat['run_best_s']:.3f} s (best), lower {lat['lower_s']:.1f} s, compile {lat['compile_s']:.1f} s.", ""]

@@ -1,10 +1,13 @@
-"""One compiled, vmapped (and optionally sharded) rollout that returns metrics only.
+"""One compiled, batched (and optionally sharded) rollout that returns metrics only.
 
 The record of a 50 s rollout is about a megabyte per scenario; the metrics of Eq. (54) are a
 few dozen numbers. `batched_rollout` computes them inside the compiled function, so a chunk
 of scenarios returns small arrays. Each argument is batched or shared (`in_axes`): by default
-the scenarios are batched and the gains shared; a gain grid batches the gains. With a `jax.sharding.Mesh` the batch axis is split across its devices; every
-member is simulated independently, so the numbers do not depend on the sharding.
+the scenarios are batched and the gains shared; a gain grid batches the gains. The batch
+runs as `uvms_jax.dynamics.batch_mode` says: on a CPU the Jacobian form member by member,
+each member's numbers then independent of the chunk size; the recursive form vectorised.
+With a `jax.sharding.Mesh` the batch axis is split across its devices; every member is
+simulated independently, so the numbers do not depend on the sharding.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from uvms_jax.actuators import actuator_metric_columns, actuator_metrics
 from uvms_jax.simulation import SimConfig, compute_metrics, validate_config
-from uvms_jax.dynamics import resolve_method
+from uvms_jax.dynamics import batch_mode, over_batch, resolve_method
 from uvms_jax.simulation import compiled_rollout, metrics_window, paper_loop
 
 __all__ = ["SCENARIO_AXES", "Health", "batch_mesh", "batch_size", "batched_rollout", "compile_batched_rollout", "compiled_batched_rollout", "place_batch", "sweep_window"]
@@ -96,10 +99,14 @@ def _jitted(cfg, window, mesh, opts, in_axes, method, loop):
         act = {k: v for k, (v, _) in act.items()}  # over the whole run; empty for ideal inputs
         return compute_metrics(res.record, window=window), Health(res.diverged, res.fail_time, res.fail_index), act
 
-    fn = jax.vmap(one, in_axes=(*in_axes, None))
+    mode = batch_mode(method, platform=None if mesh is None else mesh.devices.flat[0].platform)
+    fn = over_batch(one, (*in_axes, None), mode)
     options = None if opts is None else dict(opts)
     if mesh is None:
         return jax.jit(fn, compiler_options=options)
+    if mode == "map":  # each device maps over its own members
+        specs = tuple(PartitionSpec() if a is None else PartitionSpec("batch") for a in in_axes) + (PartitionSpec(),)
+        fn = jax.shard_map(fn, mesh=mesh, in_specs=specs, out_specs=PartitionSpec("batch"), check_vma=False)
     batch = NamedSharding(mesh, PartitionSpec("batch"))
     rep = NamedSharding(mesh, PartitionSpec())
     shard = tuple(rep if a is None else batch for a in in_axes) + (rep,)

@@ -7,7 +7,7 @@
 
 N random scenarios (plant scales, added mass, drag, current, disturbance, initial offsets,
 noise; see ``sweeps/default.toml``), optionally crossed with a grid of gains, are simulated
-for every case in chunks through one compiled vmapped rollout per case, sharded over all
+for every case in chunks through one compiled batched rollout per case, sharded over all
 devices when there are several (on a CPU the cores are made into XLA devices,
 ``--cpu-devices``). Each chunk is written to ``OUT/chunks/`` as soon as it is done;
 re-running the same command resumes, a folder made with other options is refused unless

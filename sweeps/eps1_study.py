@@ -8,7 +8,7 @@ is simulated for log-spaced eps1 values (Table 4's other gains). The ESO is stif
 ``z_tilde = 0`` (linearised rate ``rho1^2 / (2 |d_tilde|)``, `uvms_jax.observer.eso`), so
 each eps1 runs at the largest step of ``dt_choices`` that resolves it at its boundary-layer
 floor (`step_for`); the eps1 values that share a step, a case and a sat variant run as one
-compiled, vmapped rollout (`sweeps.compile_batched_rollout`, gains batched). At the
+compiled, batched rollout (`sweeps.compile_batched_rollout`, gains batched). At the
 smallest eps1 the step is halved (and halved again while an entry moves by more than
 ``step_tolerance``). Every batch is written to ``OUT/points/`` as soon as it is done; a
 rerun resumes, a folder made with other options is refused unless ``--force``.

@@ -2,7 +2,7 @@
 
 A grid is a mapping from field names of `uvms_jax.control.Gains` to 1-D arrays of values.
 `gain_grid` forms the Cartesian product (the first name varies slowest) and stacks the
-resulting gain sets along a leading axis, so a vmapped rollout with the gains batched
+resulting gain sets along a leading axis, so a batched rollout with the gains batched
 (``in_axes=(None or 0, 0, None)``, see `sweeps.batched_rollout`) runs every grid point in
 one compiled program. A per-coordinate gain (``c1``, ``k1``, ...) set by a grid takes the
 same value on every coordinate.

@@ -1,7 +1,7 @@
 """A resumable Monte Carlo sweep: N random scenarios (and optionally a gain grid) x cases.
 
 `Sweep.from_args` validates everything (before anything is compiled); `run_sweep` runs it:
-per case, ONE compiled vmapped rollout (`batched_rollout`) is applied to chunks of the same
+per case, ONE compiled batched rollout (`batched_rollout`) is applied to chunks of the same
 size (the last one padded with repeated members whose results are dropped). The members of
 a sweep are the pairs (grid point g, scenario i), member k = g * N + i (without a grid: the
 scenarios). Every finished chunk is written at once, atomically, to
@@ -50,7 +50,7 @@ from uvms_jax.files import (
 )
 from uvms_jax.simulation import EE_NAMES, SimConfig, loop_state_names
 from uvms_jax.simulation.job import SimJob
-from uvms_jax.dynamics import AUTO_BATCH, calls_lapack
+from uvms_jax.dynamics import batch_mode
 
 from .batch import batch_mesh, compile_batched_rollout, place_batch, sweep_window
 from .grid import gain_grid
@@ -83,13 +83,6 @@ __all__ = [
     "shard_chunks",
     "summarize",
 ]
-
-#: Largest per-device batch of the LAPACK-calling (Jacobian-form) rollout when the batch is
-#: sharded over several CPU devices: jaxlib's batched LAPACK kernels split a batch over
-#: XLA's thread pool and block a pool thread until the slices finish; with two devices
-#: both pool threads blocked so (stack dump: `jax::ParallelBatchMap`) at 64 per device,
-#: while 16 per device ran.
-MAX_LAPACK_SHARD = 16
 
 #: Bumped when the content of a chunk file changes meaning.
 CHUNK_FORMAT = 2
@@ -225,14 +218,6 @@ class Sweep:
             raise ValueError(f"chunk = {chunk!r}: must be an integer in [1, inf)")
         if chunk % n_dev:
             raise ValueError(f"chunk = {chunk}: must be a multiple of the {n_dev} devices the batch is sharded over")
-        lapack = any(calls_lapack(cfg.dynamics_method, chunk) for cfg in job.configs.values())
-        if n_dev > 1 and lapack and chunk // n_dev > MAX_LAPACK_SHARD:
-            raise ValueError(
-                f"chunk = {chunk}: with the Jacobian form (dynamics_method 'jacobian', or 'auto' below "
-                f"{AUTO_BATCH} members) sharded over {n_dev} devices the allowed "
-                f"range is [1, {MAX_LAPACK_SHARD * n_dev}] ({MAX_LAPACK_SHARD} per device): larger batched LAPACK "
-                "calls split over XLA's thread pool and can wait on each other for ever (jaxlib 0.10.2). Set "
-                "dynamics_method = 'recursive' in the [simulation] table (no LAPACK call) or use one device")
         opts = dict(FAST_COMPILE_OPTIONS) if fast_compile else None
         return cls(int(n), int(seed), int(chunk), job, dist, win, mesh, opts, table, sampled,
                    {k: np.asarray(v, float) for k, v in axes.items()} or None)
@@ -250,6 +235,13 @@ class Sweep:
     def members(self) -> int:
         """Members per case: grid points x scenarios."""
         return self.n_grid * self.n
+
+    @property
+    def batching(self) -> str:
+        """How a chunk runs (`uvms_jax.dynamics.batch_mode`): "map", member by member (the
+        Jacobian form on a CPU), or "vmap", vectorised."""
+        cfg = self.job.configs[self.cases[0]]
+        return batch_mode(cfg.dynamics_method, self.chunk, None if self.mesh is None else self.mesh.devices.flat[0].platform)
 
     @property
     def n_chunks(self) -> int:
@@ -285,6 +277,7 @@ class Sweep:
             "window": list(self.window),
             "precision": self.job.precision,
             "devices": 1 if self.mesh is None else int(self.mesh.size),
+            "batching": self.batching,
             "fast_compile": self.compiler_options is not None,
             "grid": None if self.grid is None else {k: np.asarray(v).tolist() for k, v in self.grid_axes.items()},
             "distributions": self.dist.to_dict(),

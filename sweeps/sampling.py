@@ -362,7 +362,7 @@ def sample_scenarios(key, n, base_scenario: Scenario, dist: SweepDistributions, 
     - `indices`: optional integer array of scenario indices to draw instead.
 
     **Returns:** a `Scenario` whose leaves all have a leading axis of length n (or
-    ``len(indices)``), ready for a vmapped rollout.
+    ``len(indices)``), ready for a batched rollout.
     """
     idx = jnp.arange(n) if indices is None else indices
     return _with_factors_jit(key, jnp.asarray(idx, jnp.uint32), base_scenario, dist)[1]

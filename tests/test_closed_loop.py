@@ -77,11 +77,40 @@ def test_simulate_batch_axes_and_auto(paper):
     gains = PDGains(kp=kps, kd=jnp.full((2, n), 4.0))
     res = uv.simulate_batch(CFG, sc, gains, clik, loop=PD, in_axes=(None, 0, None, None))
     one = uv.simulate(CFG, sc, PDGains(kps[1], gains.kd[1]), clik, loop=PD)
-    np.testing.assert_allclose(np.asarray(res.record.zeta[1]), np.asarray(one.record.zeta), rtol=1e-12, atol=1e-14)
+    # On a CPU the Jacobian form runs member by member: each member is its unbatched rollout.
+    for a, b in zip(jax.tree_util.tree_leaves(res), jax.tree_util.tree_leaves(one)):
+        np.testing.assert_array_equal(np.asarray(a)[1], np.asarray(b))
+    # Vectorised (the accelerators' mode): the same to rounding.
+    vec = uv.simulation.compiled_rollout(CFG, PD, "jacobian", (None, 0, None, None), mode="vmap")(sc, gains, clik, None)
+    np.testing.assert_allclose(np.asarray(vec.record.zeta[1]), np.asarray(one.record.zeta), rtol=1e-12, atol=1e-14)
     assert uv.dynamics.resolve_method("auto", 2) == "jacobian"
     assert uv.dynamics.resolve_method("auto", uv.dynamics.AUTO_BATCH) == "recursive"
+    bm = uv.dynamics.batch_mode
+    assert (bm("auto", 2, "cpu"), bm("jacobian", 256, "cpu"), bm("auto", 64, "cpu"), bm("jacobian", 2, "gpu")) == (
+        "map", "map", "vmap", "vmap")
     with pytest.raises(ValueError, match="leading size"):
         uv.simulate_batch(CFG, sc, PDGains(kps, gains.kd[:1]), clik, loop=PD, in_axes=(None, 0, None, None))
+
+
+def test_over_batch_modes_agree_and_refuse_bad_input():
+    """Both batch modes give vmap's outputs, with a batch axis other than 0 and a shared
+    argument; a bad mode or in_axes is refused by name."""
+    from uvms_jax.dynamics import BATCH_MODES, over_batch
+
+    f = lambda x, y, z: {"s": jnp.sin(x).sum() * y + z, "p": x * y}
+    x, y, z = jnp.arange(12.0).reshape(3, 4), jnp.asarray(2.0), jnp.arange(4.0)
+    out = {m: jax.jit(over_batch(f, (1, None, 0), m))(x, y, z) for m in BATCH_MODES}
+    ref = jax.vmap(f, in_axes=(1, None, 0))(x, y, z)
+    for m in BATCH_MODES:
+        assert out[m]["p"].shape == (4, 3)
+        for a, b in zip(jax.tree_util.tree_leaves(out[m]), jax.tree_util.tree_leaves(ref)):
+            np.testing.assert_allclose(a, b, rtol=1e-15)
+    with pytest.raises(ValueError, match=r"mode = 'scan': allowed values are \('vmap', 'map'\)"):
+        over_batch(f, (0, None, None), "scan")
+    with pytest.raises(ValueError, match=r"in_axes = \(\(0,\), None\): each entry must be an int"):
+        over_batch(f, ((0,), None), "map")
+    with pytest.raises(ValueError, match=r"in_axes = \(0, None\): one entry per argument, got 3"):
+        over_batch(f, (0, None), "map")(x, y, z)
 
 
 # --- integrators as values -------------------------------------------------------------

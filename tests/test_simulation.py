@@ -84,8 +84,9 @@ def test_vmap_equals_python_loop(setup):
         sc_i = jax.tree_util.tree_map(lambda x: x[i], batch)
         g_i = jax.tree_util.tree_map(lambda x: x[i], gb)
         res_i = single(sc_i, g_i, c)
-        for a, b in zip(jax.tree_util.tree_leaves(res_i.record), jax.tree_util.tree_leaves(res_b.record)):
-            np.testing.assert_allclose(np.asarray(b[i]), np.asarray(a), rtol=1e-9, atol=1e-9)
+        # on a CPU the Jacobian form runs member by member: the same program, bitwise
+        for a, b in zip(jax.tree_util.tree_leaves(res_i), jax.tree_util.tree_leaves(res_b)):
+            np.testing.assert_array_equal(np.asarray(b[i]), np.asarray(a))
     # the members really differ
     assert float(jnp.abs(res_b.record.tau[0] - res_b.record.tau[2]).max()) > 1.0
 

@@ -151,23 +151,23 @@ def test_failed_write_names_the_result(tmp_path):
         ({"n": 2.5}, r"n = 2\.5"),
         ({"n": 4, "cases": (4, 5)}, r"cases: 5 is not a case"),
         ({"n": 4, "chunk": 6}, r"chunk = 6: must be a multiple of the 4 devices"),
-        ({"n": 4, "chunk": 68, "gains": "jacobian"}, r"chunk = 68: with the Jacobian form .* sharded over 4 devices.*\[1, 64\]"),
         ({"n": 4, "duration": -1.0}, r"duration = -1\.0"),
         ({"n": 4, "seed": True}, r"seed = True"),
         ({"n": 4, "grid": {"rho1": [1.0, -1.0]}}, r"grid rho1 = -1: allowed range is \(0, inf\)"),
     ],
 )
 def test_api_bad_input(kw, match, tmp_path, no_compile):
-    if kw.get("gains") == "jacobian":  # a config selecting the Jacobian form explicitly
-        (tmp_path / "jac.toml").write_text('[simulation]\ndynamics_method = "jacobian"\n')
-        kw = {**kw, "gains": tmp_path / "jac.toml"}
     with pytest.raises(ValueError, match=match):
         run_sweep(out=tmp_path / "x", **{**COMMON, **kw})
     assert not (tmp_path / "x").exists()
 
 
-def test_recursive_form_any_chunk(tmp_path):
-    """The LAPACK-free recursive form may be sharded in chunks of any size."""
-    rec = tmp_path / "recursive.toml"
-    rec.write_text('[simulation]\ndynamics_method = "recursive"\n')
-    assert Sweep.from_args(4, chunk=68, gains=rec, **COMMON).chunk == 68
+@pytest.mark.parametrize(("method", "batching"), [("jacobian", "map"), ("recursive", "vmap"), ("auto", "vmap")])
+def test_any_form_any_chunk(method, batching, tmp_path):
+    """Either form may be sharded in chunks of any size: on a CPU the Jacobian form runs
+    member by member (unbatched LAPACK calls), the recursive form calls no LAPACK routine;
+    "auto" at 68 members is the recursive form. The batching is part of the configuration."""
+    f = tmp_path / "method.toml"
+    f.write_text(f'[simulation]\ndynamics_method = "{method}"\n')
+    sw = Sweep.from_args(4, chunk=68, gains=f, **COMMON)
+    assert sw.chunk == 68 and sw.batching == batching and sw.describe()["batching"] == batching

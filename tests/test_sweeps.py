@@ -174,13 +174,14 @@ def test_diverging_member_does_not_poison_the_others(reference):
 
 
 def test_sharded_equals_unsharded(reference, tmp_path):
-    """The reference shards chunks of 8 over 4 devices (two members per device, the vmapped
-    layout of a sweep); on one device with chunks of 2 every member runs in the same
-    two-member program, and the numbers are bitwise the same. (One-device chunks of 8
-    vectorise differently: rounding differences, amplified by the controllers'
-    discontinuous sat/sign, then reach about 1e-7 relative after 2 s.)"""
+    """The reference shards chunks of 8 over 4 devices (two members per device); on one
+    device with chunks of 2 the numbers are bitwise the same. On a CPU the Jacobian form
+    runs member by member, so the chunk size does not round differently (vectorised, the
+    rounding differences, amplified by the controllers' discontinuous sat/sign, reached
+    about 1e-7 relative after 2 s)."""
     res = run_sweep(out=tmp_path, n=CHUNK, chunk=2, seed=7, mesh=None, figures=False, progress=False, **COMMON)
     assert res["summary"]["config"]["devices"] == 1 and reference["summary"]["config"]["devices"] == 4
+    assert res["summary"]["config"]["batching"] == reference["summary"]["config"]["batching"] == "map"
     ref = {k: v[:CHUNK] for k, v in _columns(reference).items()}
     _assert_same_columns(_columns(res), ref, rtol=0.0)
 

@@ -11,11 +11,21 @@ The body-level physics is written once (`uvms_jax.dynamics._wrenches`,
 
 ``SimConfig.dynamics_method`` may also be ``"auto"``: `resolve_method` picks "recursive"
 for batches of at least `AUTO_BATCH` members and "jacobian" otherwise.
+
+A batch of members runs in one of two ways (`batch_mode`, `over_batch`): ``"vmap"``, one
+program vectorised over the batch, or ``"map"``, the one-member program applied to the
+members in turn (``jax.lax.map``). On a CPU the Jacobian form is mapped: vectorised, its
+small array operations and batched LAPACK calls cost 1.5-2.5x a loop over the members,
+while mapped each member runs its own program and its numbers equal an unbatched call's.
 """
 
 from __future__ import annotations
 
-__all__ = ["DYNAMICS_METHODS", "AUTO_BATCH", "check_method", "resolve_method", "calls_lapack"]
+import jax
+import jax.numpy as jnp
+
+__all__ = ["DYNAMICS_METHODS", "AUTO_BATCH", "BATCH_MODES", "check_method", "resolve_method", "calls_lapack",
+           "batch_mode", "over_batch"]
 
 #: The two evaluations of Eq. (13) and of the CLIKA.
 DYNAMICS_METHODS = ("jacobian", "recursive")
@@ -47,3 +57,48 @@ def calls_lapack(method: str, batch: int = 1) -> bool:
     shard there at any batch size. `batch`: the members simulated together (resolves
     ``"auto"``)."""
     return resolve_method(method, batch) == "jacobian"
+
+
+#: The two ways a batch runs: vectorised (``jax.vmap``) or member by member (``jax.lax.map``).
+BATCH_MODES = ("vmap", "map")
+
+
+def batch_mode(method: str, batch: int = 1, platform: str | None = None) -> str:
+    """How a batch of `batch` members of the evaluation `method` runs on `platform`
+    (default ``jax.default_backend()``): ``"map"`` for the Jacobian form on a CPU (see the
+    module docstring; measured at batches 16 and 32 against a loop of unbatched calls), and
+    ``"vmap"`` otherwise: the recursive form is written to be vectorised, and on an
+    accelerator the vectorised program fills the device."""
+    platform = jax.default_backend() if platform is None else platform
+    return "map" if platform == "cpu" and resolve_method(method, batch) == "jacobian" else "vmap"
+
+
+def over_batch(fn, in_axes: tuple, mode: str):
+    """`fn` over a batch, called as ``jax.vmap(fn, in_axes)`` would be: `in_axes` gives
+    each positional argument's batch axis (an int) or None (shared). ``mode="vmap"`` is
+    ``jax.vmap``; ``"map"`` applies `fn` to one member at a time (``jax.lax.map``) and
+    stacks the outputs on a leading axis, so each member computes exactly what an
+    unbatched call computes."""
+    if mode not in BATCH_MODES:
+        raise ValueError(f"mode = {mode!r}: allowed values are {BATCH_MODES}")
+    in_axes = tuple(in_axes)
+    if any(ax is not None and not isinstance(ax, int) for ax in in_axes):
+        raise ValueError(f"in_axes = {in_axes!r}: each entry must be an int (the batch axis) or None")
+    if mode == "vmap":
+        return jax.vmap(fn, in_axes=in_axes)
+
+    def mapped(*args):
+        if len(args) != len(in_axes):
+            raise ValueError(f"in_axes = {in_axes!r}: one entry per argument, got {len(args)} arguments")
+        pos = [i for i, ax in enumerate(in_axes) if ax is not None]
+        xs = tuple(jax.tree_util.tree_map(lambda x, ax=in_axes[i]: jnp.moveaxis(x, ax, 0), args[i]) for i in pos)
+
+        def one(member):
+            full = list(args)
+            for i, x in zip(pos, member):
+                full[i] = x
+            return fn(*full)
+
+        return jax.lax.map(one, xs)
+
+    return mapped

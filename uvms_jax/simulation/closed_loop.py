@@ -50,7 +50,7 @@ from jax.flatten_util import ravel_pytree
 
 from .. import _scalar as S
 from ..actuators._base import Actuator, ActuatorRequest, identity_actuator
-from .._evaluation import calls_lapack, resolve_method
+from .._evaluation import batch_mode, calls_lapack, over_batch, resolve_method
 from .._linalg import eigvalsh_jacobi, mm, mv
 from ..control import ControlInputs, Controller, make_controller, validate_gains
 from ..dynamics import model_and_plant_ops
@@ -660,13 +660,19 @@ def _simulate_digital(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: S
 
 
 @functools.lru_cache(maxsize=None)
-def compiled_rollout(cfg: SimConfig, loop: ClosedLoop, method: str, in_axes: tuple | None = None):
-    """The one compiled rollout per static configuration: ``jit(f)`` (``jit(vmap(f,
-    in_axes))`` with `in_axes`) of ``f(scenario, gains, clik, actuator_params=None) ->
-    RolloutResult``, for the resolved evaluation `method`. `simulate`, `simulate_batch`
-    and `make_rollout` all return or call it; no argument validation here."""
-    fn = functools.partial(_simulate if cfg.control_rate is None else _simulate_digital, cfg, loop, resolve_method(method))
-    return jax.jit(fn if in_axes is None else jax.vmap(fn, in_axes=in_axes))
+def compiled_rollout(cfg: SimConfig, loop: ClosedLoop, method: str, in_axes: tuple | None = None,
+                     mode: str | None = None):
+    """The one compiled rollout per static configuration: ``jit(f)`` of ``f(scenario,
+    gains, clik, actuator_params=None) -> RolloutResult`` for the resolved evaluation
+    `method`; with `in_axes`, ``jit`` of `f` over the batch (`uvms_jax._evaluation.over_batch`:
+    `mode` "vmap" or "map", default `batch_mode`, which maps the Jacobian form on a CPU).
+    `simulate`, `simulate_batch` and `make_rollout` all return or call it; no argument
+    validation here."""
+    method = resolve_method(method)
+    fn = functools.partial(_simulate if cfg.control_rate is None else _simulate_digital, cfg, loop, method)
+    if in_axes is None:
+        return jax.jit(fn)
+    return jax.jit(over_batch(fn, in_axes, batch_mode(method) if mode is None else mode))
 
 
 def _is_concrete(tree) -> bool:
@@ -731,7 +737,10 @@ def simulate_batch(cfg: SimConfig, scenarios, gains, clik, actuator_params=None,
     """`simulate` over a batch: `in_axes` says which of (scenarios, gains, clik,
     actuator_params) carry a leading batch axis (0) and which are shared (None), as in
     ``jax.vmap``. ``dynamics_method = "auto"`` picks the evaluation by the batch size
-    (`uvms_jax._evaluation.resolve_method`).
+    (`uvms_jax._evaluation.resolve_method`). On a CPU the Jacobian form runs the members
+    one after another in one compiled program (`uvms_jax._evaluation.batch_mode`: faster
+    there than vectorising it), so each member's result equals its `simulate` bitwise; the
+    recursive form, and every form on an accelerator, is vectorised.
 
     **Returns:** `RolloutResult` with a leading batch axis.
     """
