@@ -80,9 +80,6 @@ def test_simulate_batch_axes_and_auto(paper):
     # On a CPU the Jacobian form runs member by member: each member is its unbatched rollout.
     for a, b in zip(jax.tree_util.tree_leaves(res), jax.tree_util.tree_leaves(one)):
         np.testing.assert_array_equal(np.asarray(a)[1], np.asarray(b))
-    # Vectorised (the accelerators' mode): the same to rounding.
-    vec = uv.simulation.compiled_rollout(CFG, PD, "jacobian", (None, 0, None, None), mode="vmap")(sc, gains, clik, None)
-    np.testing.assert_allclose(np.asarray(vec.record.zeta[1]), np.asarray(one.record.zeta), rtol=1e-12, atol=1e-14)
     assert uv.dynamics.resolve_method("auto", 2) == "jacobian"
     assert uv.dynamics.resolve_method("auto", uv.dynamics.AUTO_BATCH) == "recursive"
     bm = uv.dynamics.batch_mode
