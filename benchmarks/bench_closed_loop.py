@@ -83,7 +83,7 @@ def run_throughput(batch: int, dtype: str, duration: float, *, min_time: float, 
 
     import uvms_jax as U
 
-    from uvms_jax.dynamics import calls_lapack
+    from uvms_jax.dynamics import batch_mode, calls_lapack
 
     from ._common import batch_sharding
 
@@ -106,6 +106,7 @@ def run_throughput(batch: int, dtype: str, duration: float, *, min_time: float, 
     return {
         "engine": "uvms_jax closed loop",
         "method": method,
+        "batching": batch_mode(method, batch),
         "dtype": dtype,
         "batch": batch,
         "devices": 1 if shd is None else shd[0].mesh.size,

@@ -354,19 +354,21 @@ def markdown(res) -> str:
                 continue
             m_ = _find(mj, batch=r["batch"], nthread=nt)
             body.append([
-                r.get("method", "jacobian"), r["dtype"], r["batch"], r.get("devices", 1), r["steps_per_rollout"],
+                r.get("method", "jacobian"), r.get("batching", "vmap"), r["dtype"], r["batch"], r.get("devices", 1),
+                r["steps_per_rollout"],
                 fmt_rate(r["steps_per_s"]),
                 f"{r['steps_per_s'] / m_['steps_per_s']:.3f}" if m_ else "-",
                 f"{r['steps_per_s'] / npy['steps_per_s']:.1f}" if npy else "-",
                 f"{r['compile_s']:.1f}", r["diverged"],
             ])
         out += [
-            "## 2. Closed loop (CLIKA + ESO + case-4 control + plant, vmapped rollout)", "",
+            "## 2. Closed loop (CLIKA + ESO + case-4 control + plant, batched rollout)", "",
             f"NumPy baseline (`numpy_baseline.py`, one scenario, float64): **{fmt_rate(npy['steps_per_s'])} steps/s**."
             if npy else "", "",
             "Rows on more than one device: the batch sharded over the CPU split into XLA devices "
-            "(`--cpu-devices`, one thread each); the Jacobian form calls LAPACK and stays on one device.", "",
-            _md_table(["dynamics", "dtype", "batch", "devices", "steps/rollout", "uvms_jax steps/s", f"/ MuJoCo plant-only (nthread={nt})",
+            "(`--cpu-devices`, one thread each); the Jacobian form stays on one device. Batching: `vmap` "
+            "vectorised, `map` member by member (`uvms_jax.dynamics.batch_mode`, the Jacobian form on a CPU).", "",
+            _md_table(["dynamics", "batching", "dtype", "batch", "devices", "steps/rollout", "uvms_jax steps/s", f"/ MuJoCo plant-only (nthread={nt})",
                        "/ NumPy baseline", "compile s", "diverged"], body), "",
         ]
     if "latency" in res:
