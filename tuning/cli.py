@@ -86,7 +86,7 @@ def build_parser():
     ap.add_argument("--steps", type=int, default=_D.steps, help="optimiser steps per case")
     ap.add_argument("--lr", type=float, default=_D.lr, help="Adam learning rate (unconstrained space: log gains, logits)")
     ap.add_argument("--clip-norm", type=float, default=_D.clip_norm, help="clip the gradient to this global norm before Adam")
-    ap.add_argument("--batch", type=int, default=_D.batch, help="training scenarios (vmapped)")
+    ap.add_argument("--batch", type=int, default=_D.batch, help="training scenarios (batched)")
     ap.add_argument("--eval-batch", type=int, default=_D.eval_batch, help="held-out scenarios (0: no evaluation)")
     ap.add_argument("--train-duration", type=float, default=_D.train_duration, help="training horizon, s")
     ap.add_argument("--train-dt", type=float, default=_D.train_dt, help="training RK4 step, s (must divide 0.05)")

@@ -16,8 +16,9 @@ the same scenario) as normalisers,
           + w_div [scenario diverged]
 
 so that L = 1 + w_u + w_c at the reference gains. The batch loss is the mean of L_b over
-the scenarios (``vmap``). Square roots use the "double where" trick, so the gradient is
-finite even when every error in the window is exactly zero.
+the scenarios (`uvms_jax.dynamics.over_batch`: on a CPU one scenario after another). Square
+roots use the "double where" trick, so the gradient is finite even when every error in the
+window is exactly zero.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ import jax.numpy as jnp
 
 from uvms_jax.simulation import SimConfig
 from uvms_jax.simulation.metrics import chattering_index
-from uvms_jax.dynamics import resolve_method
+from uvms_jax.dynamics import batch_mode, over_batch, resolve_method
 from uvms_jax import safe_sqrt
 from uvms_jax.simulation import compiled_rollout, paper_loop, window_mask
 
@@ -171,7 +172,8 @@ def batch_loss(theta, base_gains, base_clik, scenarios, ref: Terms, actuator_par
         loss, parts = scenario_loss(terms, r, lc)
         return loss, parts, terms
 
-    losses, parts, terms = jax.vmap(one)(scenarios, ref)
+    n = jax.tree_util.tree_leaves(scenarios)[0].shape[0]
+    losses, parts, terms = over_batch(one, (0, 0), batch_mode(resolve_method(cfg.dynamics_method), n))(scenarios, ref)
     aux = {k: jnp.mean(v) for k, v in parts.items()}
     aux["terms"] = terms
     return jnp.mean(losses), aux
@@ -218,6 +220,9 @@ def make_batch_terms(cfg: SimConfig, window, loop=None):
     window = tuple(float(w) for w in window)
     key = ("terms", cfg, window, loop)
     if key not in _CACHE:
-        f = lambda sc, g, c, ap=None: jax.vmap(lambda s: rollout_terms(cfg, s, g, c, window, loop, ap))(sc)
+        def f(sc, g, c, ap=None):
+            n = jax.tree_util.tree_leaves(sc)[0].shape[0]
+            one = lambda s: rollout_terms(cfg, s, g, c, window, loop, ap)
+            return over_batch(one, (0,), batch_mode(resolve_method(cfg.dynamics_method), n))(sc)
         _CACHE[key] = _canonical(jax.jit(f))
     return _CACHE[key]
