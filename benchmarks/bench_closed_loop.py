@@ -76,9 +76,10 @@ def run_throughput(batch: int, dtype: str, duration: float, *, min_time: float, 
 
     `shard` (default: for ``method="recursive"``) splits the batch over all JAX devices
     (on a CPU: ``--xla_force_host_platform_device_count``, one thread each). The Jacobian
-    form stays on one device: its batched LAPACK calls (LU, SVD) split over XLA's thread
-    pool, and with several CPU devices those splits were seen to wait on each other for
-    ever (jaxlib 0.10.2, batch >= 128)."""
+    form stays on one device: on a CPU `make_rollout(batch=True)` maps it member by member
+    (`uvms_jax.dynamics.batch_mode`), a loop that splitting the batch axis does not divide
+    (`uvms-sweep` shards such batches with ``shard_map``); vectorised, its batched LAPACK
+    calls were seen to hang on a CPU split into devices (jaxlib 0.10.2, batch >= 128)."""
     import jax
 
     import uvms_jax as U
