@@ -25,7 +25,7 @@ from uvms_jax.simulation import SimConfig, compute_metrics, validate_config
 from uvms_jax.dynamics import batch_mode, over_batch, resolve_method
 from uvms_jax.simulation import compiled_rollout, metrics_window, paper_loop
 
-__all__ = ["SCENARIO_AXES", "Health", "batch_mesh", "batch_size", "batched_rollout", "compile_batched_rollout", "compiled_batched_rollout", "place_batch", "sweep_window"]
+__all__ = ["SCENARIO_AXES", "Health", "batch_mesh", "batch_size", "batched_rollout", "chunk_batching", "compile_batched_rollout", "compiled_batched_rollout", "place_batch", "sweep_window"]
 
 
 class Health(NamedTuple):
@@ -58,6 +58,12 @@ def batch_mesh(devices=None) -> Mesh | None:
 
 #: Default batch axes of (scenarios, gains, clik): scenarios batched, gains and CLIKA gains shared.
 SCENARIO_AXES = (0, None, None)
+
+
+def chunk_batching(method: str, batch: int, mesh: Mesh | None) -> str:
+    """How a batch of `batch` members of `method` runs (`uvms_jax.dynamics.batch_mode`) on
+    the platform of `mesh`'s devices (the default backend's without a mesh)."""
+    return batch_mode(method, batch, None if mesh is None else mesh.devices.flat[0].platform)
 
 
 def _check_axes(in_axes) -> tuple:
@@ -99,7 +105,7 @@ def _jitted(cfg, window, mesh, opts, in_axes, method, loop):
         act = {k: v for k, (v, _) in act.items()}  # over the whole run; empty for ideal inputs
         return compute_metrics(res.record, window=window), Health(res.diverged, res.fail_time, res.fail_index), act
 
-    mode = batch_mode(method, platform=None if mesh is None else mesh.devices.flat[0].platform)
+    mode = chunk_batching(method, 1, mesh)
     fn = over_batch(one, (*in_axes, None), mode)
     options = None if opts is None else dict(opts)
     if mesh is None:

@@ -50,9 +50,8 @@ from uvms_jax.files import (
 )
 from uvms_jax.simulation import EE_NAMES, SimConfig, loop_state_names
 from uvms_jax.simulation.job import SimJob
-from uvms_jax.dynamics import batch_mode
 
-from .batch import batch_mesh, compile_batched_rollout, place_batch, sweep_window
+from .batch import batch_mesh, chunk_batching, compile_batched_rollout, place_batch, sweep_window
 from .grid import gain_grid
 from .sampling import (
     ScenarioFactors,
@@ -240,8 +239,7 @@ class Sweep:
     def batching(self) -> str:
         """How a chunk runs (`uvms_jax.dynamics.batch_mode`): "map", member by member (the
         Jacobian form on a CPU), or "vmap", vectorised."""
-        cfg = self.job.configs[self.cases[0]]
-        return batch_mode(cfg.dynamics_method, self.chunk, None if self.mesh is None else self.mesh.devices.flat[0].platform)
+        return chunk_batching(self.job.configs[self.cases[0]].dynamics_method, self.chunk, self.mesh)
 
     @property
     def n_chunks(self) -> int:

@@ -172,8 +172,7 @@ def batch_loss(theta, base_gains, base_clik, scenarios, ref: Terms, actuator_par
         loss, parts = scenario_loss(terms, r, lc)
         return loss, parts, terms
 
-    n = jax.tree_util.tree_leaves(scenarios)[0].shape[0]
-    losses, parts, terms = over_batch(one, (0, 0), batch_mode(resolve_method(cfg.dynamics_method), n))(scenarios, ref)
+    losses, parts, terms = over_batch(one, (0, 0), batch_mode(resolve_method(cfg.dynamics_method)))(scenarios, ref)
     aux = {k: jnp.mean(v) for k, v in parts.items()}
     aux["terms"] = terms
     return jnp.mean(losses), aux
@@ -220,9 +219,7 @@ def make_batch_terms(cfg: SimConfig, window, loop=None):
     window = tuple(float(w) for w in window)
     key = ("terms", cfg, window, loop)
     if key not in _CACHE:
-        def f(sc, g, c, ap=None):
-            n = jax.tree_util.tree_leaves(sc)[0].shape[0]
-            one = lambda s: rollout_terms(cfg, s, g, c, window, loop, ap)
-            return over_batch(one, (0,), batch_mode(resolve_method(cfg.dynamics_method), n))(sc)
+        mode = batch_mode(resolve_method(cfg.dynamics_method))
+        f = lambda sc, g, c, ap=None: over_batch(lambda s: rollout_terms(cfg, s, g, c, window, loop, ap), (0,), mode)(sc)
         _CACHE[key] = _canonical(jax.jit(f))
     return _CACHE[key]
