@@ -53,9 +53,10 @@ def calls_lapack(method: str, batch: int = 1) -> bool:
     """Whether the evaluation calls LAPACK routines: the Jacobian form solves with LU and
     takes sigma_min from an SVD; the recursive form calls none. Batched LAPACK calls split
     over XLA's thread pool, and on a CPU split into several devices those splits can wait
-    on each other for ever (seen with jaxlib 0.10.2), so only the recursive form is safe to
-    shard there at any batch size. `batch`: the members simulated together (resolves
-    ``"auto"``)."""
+    on each other for ever (seen with jaxlib 0.10.2); the library's own batches of the
+    Jacobian form make only unbatched calls there (`batch_mode` maps them on a CPU), a
+    hand-written ``jax.vmap`` of it does not. `batch`: the members simulated together
+    (resolves ``"auto"``)."""
     return resolve_method(method, batch) == "jacobian"
 
 
