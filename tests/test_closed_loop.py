@@ -48,7 +48,7 @@ def test_user_controller_runs_vmaps_and_differentiates(paper):
     assert not bool(res.diverged)
     rec = res.record
     # the recorded diagnostics are the controller's own, and tau_zeta = M_hat u
-    M = jax.vmap(lambda z: uv.mass_matrix(sc.params, z))(rec.zeta)
+    M = jax.jit(jax.vmap(lambda z: uv.mass_matrix(sc.params, z)))(rec.zeta)
     np.testing.assert_allclose(np.einsum("tij,tj->ti", M, rec.aux["u"]), rec.tau_zeta, rtol=1e-10, atol=1e-8)
     # the computed-torque loop tracks the CLIKA reference; weaker gains track worse
     e1 = np.abs(np.asarray(rec.zeta - rec.zeta_r))[10:].max()
@@ -117,8 +117,9 @@ def test_integrators_orders_and_tableau():
 
     def err(integ, h):
         y, t = {"a": jnp.asarray(1.0)}, 0.0
+        step = jax.jit(lambda t, y, h: integ.step(f, t, y, h))  # one small program per method
         for _ in range(int(round(1.0 / h))):
-            y = integ.step(f, t, y, h)
+            y = step(t, y, h)
             t += h
         return abs(float(y["a"]) - exact(1.0))
 

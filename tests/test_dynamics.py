@@ -173,6 +173,7 @@ def test_matches_euler_lagrange(name):
         return M_el, c_el, jax.grad(U)(z)
 
     terms_fn = jax.jit(lambda z, zd: D.dynamics_terms(p, z, zd))
+    grad_potential = jax.jit(jax.grad(lambda z: D.potential_energy(p, z)))
     for seed in range(3):
         z, zd = _state(p, 20 + seed)
         M_el, c_el, g_el = euler_lagrange(z, zd)
@@ -180,14 +181,14 @@ def test_matches_euler_lagrange(name):
         np.testing.assert_allclose(terms.mass_matrix, M_el, atol=1e-9, rtol=1e-9)
         np.testing.assert_allclose(terms.bias.coriolis, c_el, atol=1e-9, rtol=1e-9)
         np.testing.assert_allclose(terms.bias.restoring, g_el, atol=1e-9, rtol=1e-9)
-        np.testing.assert_allclose(terms.bias.restoring, jax.grad(lambda z: D.potential_energy(p, z))(z), atol=1e-9)
+        np.testing.assert_allclose(terms.bias.restoring, grad_potential(z), atol=1e-9)
 
 
 def test_restoring_matches_potential_with_fluid():
     p = paper_params(vehicle_dofs=SIX)
     z, _ = _state(p, 3)
-    np.testing.assert_allclose(D.bias_forces(p, z, jnp.zeros(p.n_dof)).restoring,
-                               jax.grad(lambda z: D.potential_energy(p, z))(z), atol=1e-9)
+    both = jax.jit(lambda z: (D.bias_forces(p, z, jnp.zeros(p.n_dof)).restoring, jax.grad(lambda z: D.potential_energy(p, z))(z)))
+    np.testing.assert_allclose(*both(z), atol=1e-9)
 
 
 def test_arm_net_weight_in_water():
@@ -304,5 +305,5 @@ def test_jit_vmap_grad():
     M = jax.jit(jax.vmap(lambda z: D.mass_matrix(p, z)))(zs)
     np.testing.assert_allclose(M[3], D.mass_matrix(p, zs[3]), rtol=1e-12, atol=1e-10)
     # Gradient of an energy with respect to a physical parameter (the link radius).
-    g = jax.grad(lambda r: D.kinetic_energy(p.replace(arm=p.arm.replace(link_radius=r)), zs[0], zs[1]))(p.arm.link_radius)
+    g = jax.jit(jax.grad(lambda r: D.kinetic_energy(p.replace(arm=p.arm.replace(link_radius=r)), zs[0], zs[1])))(p.arm.link_radius)
     assert np.all(np.isfinite(g)) and np.abs(g).max() > 0

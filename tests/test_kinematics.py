@@ -79,17 +79,22 @@ def test_ee_jacobian_matches_autodiff(params):
     p = params
     f_pos = lambda z: K.forward_kinematics(p, z).p_E
     f_rot = lambda z: K.forward_kinematics(p, z).I_R_E
-    for seed in range(4):
-        z = random_state(p, seed)[0]
-        zd = jnp.asarray(np.random.default_rng(100 + seed).normal(size=p.n_dof))
-        J = K.ee_jacobian(p, z)
+
+    @jax.jit  # one program for the four states (op by op it compiles each operation)
+    def both(z, zd):
         v_ad = jax.jvp(f_pos, (z,), (zd,))[1]
         R, Rdot = jax.jvp(f_rot, (z,), (zd,))
         W = Rdot @ R.T
         w_ad = jnp.array([W[2, 1], W[0, 2], W[1, 0]])
-        np.testing.assert_allclose(J @ zd, jnp.concatenate([v_ad, w_ad]), atol=1e-11)
+        return K.ee_jacobian(p, z) @ zd, jnp.concatenate([v_ad, w_ad]), K.ee_jacobian_euler(p, z), jax.jacfwd(lambda z: K.ee_pose(p, z))(z)
+
+    for seed in range(4):
+        z = random_state(p, seed)[0]
+        zd = jnp.asarray(np.random.default_rng(100 + seed).normal(size=p.n_dof))
+        Jzd, Jzd_ad, J_OE, J_OE_ad = both(z, zd)
+        np.testing.assert_allclose(Jzd, Jzd_ad, atol=1e-11)
         # J_OE is the Jacobian of k_ee (A14).
-        np.testing.assert_allclose(K.ee_jacobian_euler(p, z), jax.jacfwd(lambda z: K.ee_pose(p, z))(z), atol=1e-10)
+        np.testing.assert_allclose(J_OE, J_OE_ad, atol=1e-10)
 
 
 def test_body_jacobians_match_autodiff(params):

@@ -146,7 +146,8 @@ def test_rk4_step_pytree():
     # y' = [-y0, t]: exact y0 = exp(-t), y1 = t^2 / 2; RK4 is exact for the polynomial part.
     f = lambda t, y: {"a": -y["a"], "b": t}
     y, h = {"a": jnp.asarray(1.0), "b": jnp.asarray(0.0)}, 0.01
+    step = jax.jit(lambda t, y: rk4_step(f, t, y, h))
     for k in range(100):
-        y = rk4_step(f, k * h, y, h)
+        y = step(k * h, y)
     np.testing.assert_allclose(y["a"], np.exp(-1.0), rtol=1e-10)
     np.testing.assert_allclose(y["b"], 0.5, rtol=1e-12)

@@ -5,6 +5,8 @@ Most of it runs eagerly (op by op): the recursion is thousands of scalar operati
 cheaper to execute a few times than to compile (its jitted gradient compiles for ~40 s).
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,6 +18,7 @@ from uvms_jax import _scalar as S
 from uvms_jax import dynamics as D
 from uvms_jax._params import paper_params
 from uvms_jax.control import paper_gains
+from uvms_jax.integrators import EULER
 from uvms_jax.kinematics import clik_acceleration, clik_velocity, ee_jacobian, forward_kinematics, paper_clik_gains, paper_trajectory
 from uvms_jax.kinematics._entries import ee_entries
 from uvms_jax.simulation import SimConfig, paper_scenario, validate_config
@@ -201,7 +204,10 @@ def test_recursive_rollout_calls_no_lapack_and_steps_as_jacobian():
     assert "lapack" in lowered["jacobian"].as_text()
     assert "custom_call" not in lowered["recursive"].as_text()
     cfg = SimConfig(case=4, duration=0.2, dt=0.01)
-    steps = {m: jax.jit(lambda t, y, m=m: step(cfg, sc, g, c, t, y, method=m)) for m in ("jacobian", "recursive")}
+    # Euler steps: one field evaluation per step (the field is what differs between the
+    # evaluations; RK4's four stages would only quadruple the recursion's compile time).
+    loop = dataclasses.replace(paper_loop(cfg), integrator=EULER)
+    steps = {m: jax.jit(lambda t, y, m=m: step(cfg, sc, g, c, t, y, loop=loop, method=m)) for m in ("jacobian", "recursive")}
     y0 = init_state(cfg, sc, g)
     ys = {m: y0 for m in steps}
     for k in range(20):

@@ -64,7 +64,7 @@ def test_lumped_disturbance_matches_eq18(setup, short_run):
         F = -jnp.linalg.solve(nom.mass_matrix, nom.bias.total())
         return F, jnp.linalg.solve(nom.mass_matrix, tau_zeta)
 
-    F, u = jax.vmap(F_u)(rec.zeta[1:-1], rec.zeta_dot[1:-1], rec.tau_zeta[1:-1])
+    F, u = jax.jit(jax.vmap(F_u))(rec.zeta[1:-1], rec.zeta_dot[1:-1], rec.tau_zeta[1:-1])
     d_fd = zdd - F - u
     k = slice(200, 900)  # away from the initial transient of the sign terms
     np.testing.assert_allclose(rec.d[1:-1][k], d_fd[k], atol=5e-3 * float(jnp.abs(rec.d).max()) + 1e-3)

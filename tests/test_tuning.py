@@ -344,15 +344,18 @@ def test_non_smooth_gradient_is_finite():
     scs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([jnp.asarray(a)[None], b]), base, other)
     th_paper = param.init(g0, c0)
     th_rand = param.init(_random_valid_gains(np.random.default_rng(3)), c0.replace(k_p=jnp.asarray([0.7, 1.3, 1.1])))
-    thetas = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), th_paper, th_rand)
     ref = unit_reference(1, N)
 
     def loss(th, sc):
         sc1 = jax.tree_util.tree_map(lambda x: x[None], sc)
         return batch_loss(th, g0, c0, sc1, ref, cfg=cfg, param=param, lc=lc)
 
-    f = jax.jit(jax.vmap(jax.value_and_grad(loss, has_aux=True)))
-    (val, _), grads = f(thetas, scs)
+    # one compiled gradient, called at both points (a vmap over the points would compile a
+    # second, batched program)
+    f = jax.jit(jax.value_and_grad(loss, has_aux=True))
+    points = [f(th, jax.tree_util.tree_map(lambda x, i=i: x[i], scs)) for i, th in enumerate((th_paper, th_rand))]
+    val = np.stack([np.asarray(v) for (v, _), _ in points])
+    grads = {k: np.stack([np.asarray(gr[k]) for _, gr in points]) for k in points[0][1]}
     assert np.all(np.isfinite(np.asarray(val)))
     for name, g in grads.items():
         g = np.asarray(g)
