@@ -4,7 +4,7 @@ The benchmark's ">= 50x the NumPy baseline" is only honest if both simulate the 
 The baseline writes the same equations independently in NumPy and takes uvms_jax's two
 forward-mode derivatives (J_b_dot zeta_dot in the Coriolis term, zeta_r_ddot of the CLIKA)
 by the complex step, which is exact to rounding. So the two may differ only by rounding in a
-different order of operations, amplified by the closed loop over 1 s (200 RK4 steps; the
+different order of operations, amplified by the closed loop over 1 s (100 RK4 steps of 10 ms, the step of the other closed-loop tests, so the rollout is compiled once for them; the
 ESO's sig(.)^(1/2) terms have unbounded slope at z_tilde = 0). The tolerances, relative to
 each signal's largest magnitude over the run:
 
@@ -47,7 +47,7 @@ def _rel(a, b):
 
 def test_initial_state_layout(setup):
     sc, gains, clik, nb = setup
-    cfg = U.SimConfig(case=4, duration=1.0, dt=0.005)
+    cfg = U.SimConfig(case=4, duration=1.0, dt=0.01)
     flat, _ = ravel_pytree(U.init_state(cfg, sc, gains))
     assert flat.shape == (nb.size,)
     np.testing.assert_array_equal(np.asarray(flat), nb.y0)
@@ -56,7 +56,7 @@ def test_initial_state_layout(setup):
 @pytest.fixture(scope="module")
 def rollouts(setup):
     sc, gains, clik, nb = setup
-    cfg = U.SimConfig(case=4, duration=1.0, dt=0.005)
+    cfg = U.SimConfig(case=4, duration=1.0, dt=0.01)
     rec = U.make_rollout(cfg)(sc, gains, clik).record
     return rec, nb.simulate(cfg.duration, cfg.dt, cfg.record_dt)
 
