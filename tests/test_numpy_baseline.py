@@ -4,11 +4,12 @@ The benchmark's ">= 50x the NumPy baseline" is only honest if both simulate the 
 The baseline writes the same equations independently in NumPy and takes uvms_jax's two
 forward-mode derivatives (J_b_dot zeta_dot in the Coriolis term, zeta_r_ddot of the CLIKA)
 by the complex step, which is exact to rounding. So the two may differ only by rounding in a
-different order of operations, amplified by the closed loop over 1 s (100 RK4 steps of 10 ms, the step of the other closed-loop tests, so the rollout is compiled once for them; the
+different order of operations, amplified by the closed loop over 1 s (100 RK4 steps of
+10 ms, the step of the other closed-loop tests, whose compiled rollout this one is; the
 ESO's sig(.)^(1/2) terms have unbounded slope at z_tilde = 0). The tolerances, relative to
 each signal's largest magnitude over the run:
 
-- at t = 0 (same state, one vector-field evaluation): 1e-10 (seen: <= 1.2e-14);
+- at t = 0 (same state, one vector-field evaluation): 1e-10 (seen: <= 8e-15);
 - over the 1 s rollout: 1e-9 for every recorded signal (seen: <= 2.7e-13, the true lumped
   disturbance d, a difference of accelerations).
 
