@@ -350,8 +350,8 @@ def test_non_smooth_gradient_is_finite():
         sc1 = jax.tree_util.tree_map(lambda x: x[None], sc)
         return batch_loss(th, g0, c0, sc1, ref, cfg=cfg, param=param, lc=lc)
 
-    # one compiled gradient, called at both points (a vmap over the points would compile a
-    # second, batched program)
+    # one unbatched compiled gradient, called at both points (it compiles in less time than
+    # a vmap over the points)
     f = jax.jit(jax.value_and_grad(loss, has_aux=True))
     points = [f(th, jax.tree_util.tree_map(lambda x, i=i: x[i], scs)) for i, th in enumerate((th_paper, th_rand))]
     val = np.stack([np.asarray(v) for (v, _), _ in points])
