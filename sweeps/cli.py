@@ -65,7 +65,7 @@ def build_parser():
     ap.add_argument("--precision", choices=PRECISIONS, default="float64", help="floating-point precision (default float64)")
     ap.add_argument("--window-start", type=float, default=None,
                     help="metrics window start t0, s (default 10, or duration/5 for runs of 10 s or less)")
-    ap.add_argument("--fast-compile", action="store_true", help="lower XLA optimisation: about half the compile time, twice the run time")
+    ap.add_argument("--fast-compile", action="store_true", help="lower XLA optimisation: 10-20%% less compile time, about 1.3x the run time (worth it for short sweeps)")
     ap.add_argument("--max-chunks", type=int, default=None, help="compute at most this many chunks, then stop (resume later)")
     ap.add_argument("--shard", default=None, metavar="I/K",
                     help="compute only part I of K (0 <= I < K) of the chunks, e.g. one array job of a scheduler; "

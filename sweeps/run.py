@@ -85,8 +85,9 @@ __all__ = [
 
 #: Bumped when the content of a chunk file changes meaning.
 CHUNK_FORMAT = 2
-#: XLA options of ``fast_compile``: about half the compile time, about twice the run time
-#: (worth it for short sweeps and tests).
+#: XLA options of ``fast_compile``: 10-20 % less compile time, about 1.3x the run time
+#: (measured on one case, 16 members mapped: 8.9 -> 7.2 s; 64 members vectorised, recursive
+#: form: 113 -> 100 s); worth it only for short sweeps and tests.
 FAST_COMPILE_OPTIONS = {"xla_backend_optimization_level": 0}
 DEFAULT_N = 16
 DEFAULT_CHUNK = 16
