@@ -115,16 +115,16 @@ def test_integrators_orders_and_tableau():
     f = lambda t, y: {"a": -2.0 * y["a"] + jnp.cos(t)}
     exact = lambda t: (2 * np.cos(t) + np.sin(t)) / 5 + (1 - 2 / 5) * np.exp(-2 * t)
 
-    def err(integ, h):
+    def err(step, h):
         y, t = {"a": jnp.asarray(1.0)}, 0.0
-        step = jax.jit(lambda t, y, h: integ.step(f, t, y, h))  # one small program per method
         for _ in range(int(round(1.0 / h))):
             y = step(t, y, h)
             t += h
         return abs(float(y["a"]) - exact(1.0))
 
     for integ, order in ((uv.EULER, 1), (uv.HEUN, 2), (uv.RK4, 4)):
-        ratio = err(integ, 0.02) / err(integ, 0.01)
+        step = jax.jit(lambda t, y, h, integ=integ: integ.step(f, t, y, h))  # one small program per method
+        ratio = err(step, 0.02) / err(step, 0.01)
         assert abs(np.log2(ratio) - order) < 0.2, (integ.name, ratio)
     tab = uv.integrators.ButcherTableau(a=((), (0.5,), (0.0, 0.5), (0.0, 0.0, 1.0)), b=(1 / 6, 1 / 3, 1 / 3, 1 / 6),
                                         c=(0.0, 0.5, 0.5, 1.0))

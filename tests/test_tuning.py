@@ -339,21 +339,18 @@ def test_non_smooth_gradient_is_finite():
     param = Parameterisation(tuned, N)
     lc = LossConfig(window=(0.2, 1.0))
     g0, c0 = paper_gains(N), paper_clik_gains()
+    # batches of one scenario each: the paper's, and one sampled around it
     base = paper_scenario()
+    paper_sc = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], base)
     other = sample_scenarios(jax.random.PRNGKey(1), 1, base, load_distributions())
-    scs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([jnp.asarray(a)[None], b]), base, other)
     th_paper = param.init(g0, c0)
     th_rand = param.init(_random_valid_gains(np.random.default_rng(3)), c0.replace(k_p=jnp.asarray([0.7, 1.3, 1.1])))
     ref = unit_reference(1, N)
 
-    def loss(th, sc):
-        sc1 = jax.tree_util.tree_map(lambda x: x[None], sc)
-        return batch_loss(th, g0, c0, sc1, ref, cfg=cfg, param=param, lc=lc)
-
     # one unbatched compiled gradient, called at both points (it compiles in less time than
     # a vmap over the points)
-    f = jax.jit(jax.value_and_grad(loss, has_aux=True))
-    points = [f(th, jax.tree_util.tree_map(lambda x, i=i: x[i], scs)) for i, th in enumerate((th_paper, th_rand))]
+    f = jax.jit(jax.value_and_grad(lambda th, sc: batch_loss(th, g0, c0, sc, ref, cfg=cfg, param=param, lc=lc), has_aux=True))
+    points = [f(th_paper, paper_sc), f(th_rand, other)]
     val = np.stack([np.asarray(v) for (v, _), _ in points])
     grads = {k: np.stack([np.asarray(gr[k]) for _, gr in points]) for k in points[0][1]}
     assert np.all(np.isfinite(np.asarray(val)))
