@@ -5,7 +5,9 @@ rollout at the default step, and the ``uvms-sim`` command from a cold and a warm
   `simulate_batch` over a batch of paper scenarios with perturbed zeta(0) = zeta_r(0)
   (`bench_closed_loop.batched_scenario`) against a Python loop calling `simulate` on each
   member (compiled once, before the timing). The ratio is the batched call's per-member
-  throughput over the loop's: ``t_loop / t_batch``. Both compile times are reported. Where
+  throughput over the loop's: ``t_loop / t_batch``. Both compile times are reported. With
+  several devices `simulate_batch` splits the batch over them; the same batch on one device
+  (``devices=jax.devices()[:1]``) is timed too, as the baseline of the split. Where
   the batch runs member by member (`uvms_jax.dynamics.batch_mode` "map": the Jacobian form
   on a CPU), the same batch vectorised (``mode="vmap"``) is timed too, as its baseline.
 - Latency: one 50 s case-4 rollout at the default step (`SimConfig()`), after compiling.
@@ -66,6 +68,12 @@ def run_batching(batch: int, duration: float = 2.0, *, min_time: float = 0.5) ->
         singles = loop()
         err = max(float(np.max(np.abs(np.asarray(res.record.zeta[i]) - np.asarray(singles[i].record.zeta))))
                   for i in range(batch))
+        one_dev = None
+        if len(jax.devices()) > 1:  # the same batch on one device: the baseline of the split over the devices
+            one = jax.devices()[:1]
+            jax.block_until_ready(U.simulate_batch(cfg, sc, gains, clik, devices=one))
+            one_dev = time_call(lambda: jax.block_until_ready(U.simulate_batch(cfg, sc, gains, clik, devices=one)),
+                                min_time=min_time, min_reps=2, warmup=False)
         method = resolve_method(cfg.dynamics_method, batch)
         mode = batch_mode(method, batch)
         vec = None
@@ -86,6 +94,9 @@ def run_batching(batch: int, duration: float = 2.0, *, min_time: float = 0.5) ->
         "vmap_best_s": None if vec is None else vec["best"],
         "vmap_compile_s": None if vec is None else vec_first_s - vec["best"],
         "map_over_vmap": None if vec is None else vec["best"] / t_batch["best"],
+        "devices": len(jax.devices()),
+        "one_device_best_s": None if one_dev is None else one_dev["best"],
+        "devices_over_one": None if one_dev is None else one_dev["best"] / t_batch["best"],
         "single_compile_s": single_compile_s,
         "batch_compile_s": batch_first_s - t_batch["best"],
         "loop_best_s": t_loop["best"],

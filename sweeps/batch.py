@@ -18,11 +18,11 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import Mesh
 
 from uvms_jax.actuators import actuator_metric_columns, actuator_metrics
 from uvms_jax.simulation import SimConfig, compute_metrics, validate_config
-from uvms_jax.dynamics import batch_mode, over_batch, resolve_method
+from uvms_jax.dynamics import batch_mesh, batch_mode, place_on_mesh, resolve_method, sharded_over_batch
 from uvms_jax.simulation import compiled_rollout, metrics_window, paper_loop
 
 __all__ = ["SCENARIO_AXES", "Health", "batch_mesh", "batch_size", "batched_rollout", "chunk_batching", "compile_batched_rollout", "compiled_batched_rollout", "place_batch", "sweep_window"]
@@ -47,13 +47,6 @@ def sweep_window(duration: float, start: float | None = None) -> tuple:
     `uvms_jax.simulation.metrics_window` (Eq. 54's (10, 50] clipped to the record, or
     (duration / 5, duration] for rollouts of 10 s or less)."""
     return metrics_window(float(duration), start)
-
-
-def batch_mesh(devices=None) -> Mesh | None:
-    """A one-axis mesh named ``"batch"`` over `devices` (default ``jax.devices()``); None for
-    a single device."""
-    devices = jax.devices() if devices is None else list(devices)
-    return Mesh(np.asarray(devices), ("batch",)) if len(devices) > 1 else None
 
 
 #: Default batch axes of (scenarios, gains, clik): scenarios batched, gains and CLIKA gains shared.
@@ -105,18 +98,8 @@ def _jitted(cfg, window, mesh, opts, in_axes, method, loop):
         act = {k: v for k, (v, _) in act.items()}  # over the whole run; empty for ideal inputs
         return compute_metrics(res.record, window=window), Health(res.diverged, res.fail_time, res.fail_index), act
 
-    mode = chunk_batching(method, 1, mesh)
-    fn = over_batch(one, (*in_axes, None), mode)
-    options = None if opts is None else dict(opts)
-    if mesh is None:
-        return jax.jit(fn, compiler_options=options)
-    if mode == "map":  # each device maps over its own members
-        specs = tuple(PartitionSpec() if a is None else PartitionSpec("batch") for a in in_axes) + (PartitionSpec(),)
-        fn = jax.shard_map(fn, mesh=mesh, in_specs=specs, out_specs=PartitionSpec("batch"), check_vma=False)
-    batch = NamedSharding(mesh, PartitionSpec("batch"))
-    rep = NamedSharding(mesh, PartitionSpec())
-    shard = tuple(rep if a is None else batch for a in in_axes) + (rep,)
-    return jax.jit(fn, in_shardings=shard, out_shardings=batch, compiler_options=options)
+    return sharded_over_batch(one, (*in_axes, None), chunk_batching(method, 1, mesh), mesh,
+                              None if opts is None else dict(opts))
 
 
 _COMPILED = {}
@@ -154,11 +137,7 @@ def batch_size(args, in_axes=SCENARIO_AXES) -> int:
 def place_batch(args, in_axes=SCENARIO_AXES, mesh: Mesh | None = None):
     """Lay `(scenarios, gains, clik)` out as the compiled function expects them: batched
     arguments split along the mesh's ``"batch"`` axis, shared ones replicated."""
-    if mesh is None:
-        return tuple(args)
-    batch = NamedSharding(mesh, PartitionSpec("batch"))
-    rep = NamedSharding(mesh, PartitionSpec())
-    return tuple(jax.device_put(a, rep if ax is None else batch) for a, ax in zip(args, _check_axes(in_axes)))
+    return place_on_mesh(args, _check_axes(in_axes), mesh)
 
 
 def batched_rollout(cfg: SimConfig, scenarios, gains, clik, *, in_axes=SCENARIO_AXES, mesh: Mesh | None = None, window=None,

@@ -75,11 +75,24 @@ def test_simulate_batch_axes_and_auto(paper):
     n = sc.params.n_dof
     kps = jnp.asarray([2.0, 4.0])[:, None] * jnp.ones(n)
     gains = PDGains(kp=kps, kd=jnp.full((2, n), 4.0))
-    res = uv.simulate_batch(CFG, sc, gains, clik, loop=PD, in_axes=(None, 0, None, None))
+    res = uv.simulate_batch(CFG, sc, gains, clik, loop=PD, in_axes=(None, 0, None, None), devices=jax.devices()[:1])
     one = uv.simulate(CFG, sc, PDGains(kps[1], gains.kd[1]), clik, loop=PD)
     # On a CPU the Jacobian form runs member by member: each member is its unbatched rollout.
     for a, b in zip(jax.tree_util.tree_leaves(res), jax.tree_util.tree_leaves(one)):
         np.testing.assert_array_equal(np.asarray(a)[1], np.asarray(b))
+    # Split over two devices, three members padded to four: the same members, to rounding.
+    kps3 = jnp.asarray([2.0, 4.0, 3.0])[:, None] * jnp.ones(n)
+    three = PDGains(kp=kps3, kd=jnp.full((3, n), 4.0))
+    split = uv.simulate_batch(CFG, sc, three, clik, loop=PD, in_axes=(None, 0, None, None), devices=jax.devices()[:2])
+    assert split.record.zeta.shape == (3,) + res.record.zeta.shape[1:]
+    assert {d.id for s in split.record.zeta.addressable_shards for d in [s.device]} <= {d.id for d in jax.devices()[:2]}
+    for a, b in zip(jax.tree_util.tree_leaves(split), jax.tree_util.tree_leaves(res)):
+        np.testing.assert_allclose(np.asarray(a)[:2], np.asarray(b), rtol=1e-9, atol=1e-12)
+    assert np.abs(np.asarray(split.record.zeta[2] - split.record.zeta[1])).max() > 1e-6  # the third member is its own
+    with pytest.raises(ValueError, match="devices"):
+        uv.simulate_batch(CFG, sc, gains, clik, loop=PD, in_axes=(None, 0, None, None), devices=[])
+    with pytest.raises(ValueError, match="in_axes"):
+        uv.simulate_batch(CFG, sc, gains, clik, loop=PD, in_axes=(None, 1, None, None))
     assert uv.dynamics.resolve_method("auto", 2) == "jacobian"
     assert uv.dynamics.resolve_method("auto", uv.dynamics.AUTO_BATCH) == "recursive"
     bm = uv.dynamics.batch_mode

@@ -17,15 +17,22 @@ program vectorised over the batch, or ``"map"``, the one-member program applied 
 members in turn (``jax.lax.map``). On a CPU the Jacobian form is mapped: vectorised, its
 small array operations and batched LAPACK calls cost 1.5-2.5x a loop over the members,
 while mapped each member runs its own program and its numbers equal an unbatched call's.
+
+With several devices (GPUs, or the host CPU split into XLA devices,
+`uvms_jax.runtime.force_cpu_devices`) the batch axis is split over a one-axis mesh named
+``"batch"`` (`batch_mesh`, `sharded_over_batch`, `place_on_mesh`): each device runs its
+members in the batch mode above, so a mapped member's numbers do not depend on the split.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 __all__ = ["DYNAMICS_METHODS", "AUTO_BATCH", "BATCH_MODES", "check_method", "resolve_method", "calls_lapack",
-           "batch_mode", "over_batch"]
+           "batch_mode", "over_batch", "batch_mesh", "sharded_over_batch", "place_on_mesh"]
 
 #: The two evaluations of Eq. (13) and of the CLIKA.
 DYNAMICS_METHODS = ("jacobian", "recursive")
@@ -103,3 +110,44 @@ def over_batch(fn, in_axes: tuple, mode: str):
         return jax.lax.map(one, xs)
 
     return mapped
+
+
+def batch_mesh(devices=None) -> Mesh | None:
+    """A one-axis mesh named ``"batch"`` over `devices` (default ``jax.devices()``); None for
+    a single device."""
+    devices = jax.devices() if devices is None else list(devices)
+    return Mesh(np.asarray(devices), ("batch",)) if len(devices) > 1 else None
+
+
+def _shardings(in_axes, mesh: Mesh):
+    batch = NamedSharding(mesh, PartitionSpec("batch"))
+    rep = NamedSharding(mesh, PartitionSpec())
+    return tuple(rep if ax is None else batch for ax in in_axes), batch
+
+
+def sharded_over_batch(fn, in_axes: tuple, mode: str, mesh: Mesh | None = None, compiler_options=None):
+    """``jax.jit`` of `over_batch` ``(fn, in_axes, mode)``, its batch axis split over
+    `mesh`'s ``"batch"`` axis (unsplit for None). Mapped, each device runs
+    ``jax.lax.map`` over its own members (``jax.shard_map``); vectorised, XLA partitions the
+    one program. `in_axes` entries: 0 (batched, the batch a multiple of the mesh's size)
+    or None (shared, replicated); the outputs carry the batch axis first, split the same
+    way. `compiler_options` are passed to ``jax.jit``."""
+    body = over_batch(fn, in_axes, mode)
+    if mesh is None:
+        return jax.jit(body, compiler_options=compiler_options)
+    if any(ax not in (0, None) for ax in in_axes):
+        raise ValueError(f"in_axes = {tuple(in_axes)!r}: split over a mesh, each entry must be 0 (batched) or None (shared)")
+    if mode == "map":
+        specs = tuple(PartitionSpec() if ax is None else PartitionSpec("batch") for ax in in_axes)
+        body = jax.shard_map(body, mesh=mesh, in_specs=specs, out_specs=PartitionSpec("batch"), check_vma=False)
+    ins, out = _shardings(in_axes, mesh)
+    return jax.jit(body, in_shardings=ins, out_shardings=out, compiler_options=compiler_options)
+
+
+def place_on_mesh(args, in_axes: tuple, mesh: Mesh | None):
+    """Lay `args` out as `sharded_over_batch` expects: batched arguments (axis 0) split
+    along the mesh's ``"batch"`` axis, shared ones (None) replicated; unchanged for None."""
+    if mesh is None:
+        return tuple(args)
+    ins, _ = _shardings(in_axes, mesh)
+    return tuple(jax.device_put(a, s) for a, s in zip(args, ins))

@@ -50,7 +50,7 @@ from jax.flatten_util import ravel_pytree
 
 from .. import _scalar as S
 from ..actuators._base import Actuator, ActuatorRequest, identity_actuator
-from .._evaluation import batch_mode, calls_lapack, over_batch, resolve_method
+from .._evaluation import batch_mesh, batch_mode, calls_lapack, place_on_mesh, resolve_method, sharded_over_batch
 from .._linalg import eigvalsh_jacobi, mm, mv
 from ..control import ControlInputs, Controller, make_controller, validate_gains
 from ..dynamics import model_and_plant_ops
@@ -661,18 +661,20 @@ def _simulate_digital(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: S
 
 @functools.lru_cache(maxsize=None)
 def compiled_rollout(cfg: SimConfig, loop: ClosedLoop, method: str, in_axes: tuple | None = None,
-                     mode: str | None = None):
+                     mode: str | None = None, mesh=None):
     """The one compiled rollout per static configuration: ``jit(f)`` of ``f(scenario,
     gains, clik, actuator_params=None) -> RolloutResult`` for the resolved evaluation
     `method`; with `in_axes`, ``jit`` of `f` over the batch (`uvms_jax._evaluation.over_batch`:
-    `mode` "vmap" or "map", default `batch_mode`, which maps the Jacobian form on a CPU).
+    `mode` "vmap" or "map", default `batch_mode`, which maps the Jacobian form on a CPU),
+    its batch axis split over the devices of `mesh` when one is given
+    (`uvms_jax._evaluation.sharded_over_batch`; the batch a multiple of the mesh's size).
     `simulate`, `simulate_batch` and `make_rollout` all return or call it; no argument
     validation here."""
     method = resolve_method(method)
     fn = functools.partial(_simulate if cfg.control_rate is None else _simulate_digital, cfg, loop, method)
     if in_axes is None:
         return jax.jit(fn)
-    return jax.jit(over_batch(fn, in_axes, batch_mode(method) if mode is None else mode))
+    return sharded_over_batch(fn, in_axes, batch_mode(method) if mode is None else mode, mesh)
 
 
 def _is_concrete(tree) -> bool:
@@ -733,7 +735,7 @@ def _batch_size(args, in_axes) -> int:
 
 
 def simulate_batch(cfg: SimConfig, scenarios, gains, clik, actuator_params=None, *, loop: ClosedLoop | None = None,
-                   in_axes=(0, None, None, None)) -> RolloutResult:
+                   in_axes=(0, None, None, None), devices=None) -> RolloutResult:
     """`simulate` over a batch: `in_axes` says which of (scenarios, gains, clik,
     actuator_params) carry a leading batch axis (0) and which are shared (None), as in
     ``jax.vmap``. ``dynamics_method = "auto"`` picks the evaluation by the batch size
@@ -742,14 +744,41 @@ def simulate_batch(cfg: SimConfig, scenarios, gains, clik, actuator_params=None,
     there than vectorising it), so each member's result equals its `simulate` bitwise; the
     recursive form, and every form on an accelerator, is vectorised.
 
+    `devices` (default ``jax.devices()``: every device of the default backend, e.g. the
+    GPUs, or the CPU split into one XLA device per core by
+    `uvms_jax.runtime.force_cpu_devices`, as the commands do): with more than one, the
+    batch is split over min(len(devices), batch) of them, padded to a multiple of that
+    count with copies of its last member (computed, then dropped), and the devices run
+    their members at the same time. The split program is compiled apart from the
+    one-device one: its members equal their `simulate` to rounding, not bitwise (give one
+    device for that).
+
     **Returns:** `RolloutResult` with a leading batch axis.
     """
     loop = paper_loop(cfg) if loop is None else loop
     in_axes = tuple(in_axes)
     args = (scenarios, gains, clik, actuator_params)
     validate_config(cfg)
+    if len(in_axes) != len(args) or any(ax not in (0, None) for ax in in_axes):
+        raise ValueError(f"simulate_batch: in_axes = {in_axes!r}: expected four entries, each 0 (batched) or None (shared), "
+                         "for (scenarios, gains, clik, actuator_params)")
     b = _batch_size(args, in_axes)
-    return compiled_rollout(cfg, loop, resolve_method(cfg.dynamics_method, b), in_axes)(*args)
+    method = resolve_method(cfg.dynamics_method, b)
+    devices = jax.devices() if devices is None else list(devices)
+    if not devices:
+        raise ValueError("simulate_batch: devices = []: give at least one device (default: jax.devices())")
+    mode = batch_mode(method, b, devices[0].platform)
+    mesh = batch_mesh(devices[:b])
+    if mesh is None:
+        if devices[0] != jax.devices()[0]:
+            args = jax.device_put(args, devices[0])
+        return compiled_rollout(cfg, loop, method, in_axes, mode)(*args)
+    pad = -b % mesh.size
+    if pad:
+        args = tuple(a if ax is None else jax.tree_util.tree_map(
+            lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]), a) for a, ax in zip(args, in_axes))
+    res = compiled_rollout(cfg, loop, method, in_axes, mode, mesh)(*place_on_mesh(args, in_axes, mesh))
+    return jax.tree_util.tree_map(lambda x: x[:b], res) if pad else res
 
 
 def make_rollout(cfg: SimConfig, *, batch: bool = False, loop: ClosedLoop | None = None):
