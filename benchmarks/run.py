@@ -157,7 +157,9 @@ def section_defaults(cfg, log):
             f"{r['batch_compile_s']:.1f} s, single {r['single_compile_s']:.1f} s; max |zeta difference| "
             f"{r['max_abs_zeta_difference']:.1e})"
             + ("" if r["vmap_best_s"] is None else f"; vectorised {r['vmap_best_s']:.2f} s, mapped / vectorised "
-               f"{r['map_over_vmap']:.2f}x"))
+               f"{r['map_over_vmap']:.2f}x")
+            + ("" if r.get("one_device_best_s") is None else f"; on one device {r['one_device_best_s']:.2f} s, "
+               f"{r['devices']} devices / one {r['devices_over_one']:.2f}x"))
         rows.append(r)
     lat = bd.run_default_latency(cfg["default_latency_duration"])
     log(f"  {lat['duration_s']:g} s rollout at the default dt {lat['dt_s']:g} s: run {lat['run_best_s']:.3f} s, "
@@ -387,6 +389,8 @@ def markdown(res) -> str:
         body = [[r["batch"], r["method"], r.get("batching", "vmap"), f"{r['duration_s']:g}", f"{r['loop_best_s']:.2f}",
                  f"{r['batch_best_s']:.2f}", f"{r['ratio']:.2f}",
                  "-" if r.get("vmap_best_s") is None else f"{r['vmap_best_s']:.2f} ({r['map_over_vmap']:.2f}x)",
+                 r.get("devices", 1),
+                 "-" if r.get("one_device_best_s") is None else f"{r['one_device_best_s']:.2f} ({r['devices_over_one']:.2f}x)",
                  f"{r['single_compile_s']:.1f}", f"{r['batch_compile_s']:.1f}",
                  f"{r['max_abs_zeta_difference']:.1e}"] for r in d.get("batching", [])]
         lat = d.get("latency")
@@ -394,7 +398,8 @@ def markdown(res) -> str:
                 "`simulate_batch` over the batch against a Python loop of `simulate` over the same members (each "
                 "compiled once before the timing):", "",
                 _md_table(["batch", "form", "batching", "duration s", "loop s", "batched s", "per-member ratio",
-                           "vectorised s (its time / batched)", "compile single s", "compile batched s",
+                           "vectorised s (its time / batched)", "devices", "one device s (its time / batched)",
+                           "compile single s", "compile batched s",
                            "max abs zeta difference"], body), ""]
         if lat:
             out += [f"One {lat['duration_s']:g} s rollout at dt {lat['dt_s']:g} s ({lat['steps']} steps): run "
