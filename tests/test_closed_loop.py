@@ -102,6 +102,25 @@ def test_simulate_batch_axes_and_auto(paper):
         uv.simulate_batch(CFG, sc, PDGains(kps, gains.kd[:1]), clik, loop=PD, in_axes=(None, 0, None, None))
 
 
+def test_split_batch_gradient_matches_central_difference(paper):
+    """Reverse mode through a batch split over two devices (the split is shard_map's, so
+    the backward pass takes the residuals as the forward pass laid them out)."""
+    sc, _, clik = paper
+    n = sc.params.n_dof
+
+    def loss(s):
+        kps = s * jnp.asarray([2.0, 4.0, 3.0])[:, None] * jnp.ones(n)
+        g = PDGains(kp=kps, kd=jnp.full((3, n), 4.0))
+        rec = uv.simulate_batch(CFG, sc, g, clik, loop=PD, in_axes=(None, 0, None, None), devices=jax.devices()[:2]).record
+        return jnp.mean(rec.e_E ** 2)
+
+    g = float(jax.grad(loss)(1.0))
+    h = 1e-4
+    fd = (float(loss(1.0 + h)) - float(loss(1.0 - h))) / (2 * h)
+    assert g != 0.0
+    np.testing.assert_allclose(g, fd, rtol=1e-5)
+
+
 def test_over_batch_modes_agree_and_refuse_bad_input():
     """Both batch modes give vmap's outputs, with a batch axis other than 0 and a shared
     argument; a bad mode or in_axes is refused by name."""

@@ -138,8 +138,11 @@ def sharded_over_batch(fn, in_axes: tuple, mode: str, mesh: Mesh | None = None, 
     if any(ax not in (0, None) for ax in in_axes):
         raise ValueError(f"in_axes = {tuple(in_axes)!r}: split over a mesh, each entry must be 0 (batched) or None (shared)")
     if mode == "map":
+        # The split is shard_map's alone (no in/out shardings on the jit): reverse-mode AD
+        # then passes its residuals between the two halves as it laid them out.
         specs = tuple(PartitionSpec() if ax is None else PartitionSpec("batch") for ax in in_axes)
         body = jax.shard_map(body, mesh=mesh, in_specs=specs, out_specs=PartitionSpec("batch"), check_vma=False)
+        return jax.jit(body, compiler_options=compiler_options)
     ins, out = _shardings(in_axes, mesh)
     return jax.jit(body, in_shardings=ins, out_shardings=out, compiler_options=compiler_options)
 
