@@ -21,7 +21,9 @@ while mapped each member runs its own program and its numbers equal an unbatched
 With several devices (GPUs, or the host CPU split into XLA devices,
 `uvms_jax.runtime.force_cpu_devices`) the batch axis is split over a one-axis mesh named
 ``"batch"`` (`batch_mesh`, `sharded_over_batch`, `place_on_mesh`): each device runs its
-members in the batch mode above, so a mapped member's numbers do not depend on the split.
+members in the batch mode above. The split program is compiled apart from the unsplit
+one, so its members agree with the unsplit ones to rounding (the sweep tests find them
+bitwise at XLA's optimisation level 0).
 """
 
 from __future__ import annotations
