@@ -46,7 +46,11 @@ def build_parser():
     ap.add_argument("--cases", type=int, nargs="+", default=None, help="controller cases (default 1 2 3 4; 4 with --preset)")
     ap.add_argument("--seed", type=int, default=0, help="PRNG seed of the scenarios, in [0, 2^32 - 1] (default 0)")
     ap.add_argument("--chunk", type=int, default=None,
-                    help="members per compiled batch (default min(16, members), a multiple of the device count)")
+                    help="members per compiled batch (default min(16, members), a multiple of the device count); "
+                         "with dynamics_method auto (the default), chunks of 64 or more run the recursive form vectorised: "
+                         "--chunk 256 on 2 cores ran 50 s "
+                         "members in 1.0 s each against 1.9 s with the default, after a 104 s compile per case, "
+                         "with 3 GB of memory and progress once per chunk")
     ap.add_argument("--duration", type=float, default=50.0, help="simulated time, s (default 50)")
     ap.add_argument("--dt", type=float, default=None, help="RK4 step, s (default 0.0025, as uvms-sim; must divide 0.05)")
     ap.add_argument("--config", "--distributions", dest="config", type=Path, default=None,
