@@ -85,7 +85,7 @@ def test_simulate_batch_axes_and_auto(paper):
     three = PDGains(kp=kps3, kd=jnp.full((3, n), 4.0))
     split = uv.simulate_batch(CFG, sc, three, clik, loop=PD, in_axes=(None, 0, None, None), devices=jax.devices()[:2])
     assert split.record.zeta.shape == (3,) + res.record.zeta.shape[1:]
-    assert {d.id for s in split.record.zeta.addressable_shards for d in [s.device]} <= {d.id for d in jax.devices()[:2]}
+    assert split.record.zeta.sharding.device_set == set(jax.devices()[:2])  # computed on both devices
     for a, b in zip(jax.tree_util.tree_leaves(split), jax.tree_util.tree_leaves(res)):
         np.testing.assert_allclose(np.asarray(a)[:2], np.asarray(b), rtol=1e-9, atol=1e-12)
     assert np.abs(np.asarray(split.record.zeta[2] - split.record.zeta[1])).max() > 1e-6  # the third member is its own
