@@ -165,6 +165,44 @@ def test_integrators_orders_and_tableau():
     np.testing.assert_allclose(rk4_tab.step(f, 0.1, y, 0.05)["a"], uv.RK4.step(f, 0.1, y, 0.05)["a"], rtol=1e-14)
 
 
+def test_integrators_give_the_first_stage_aux():
+    """``has_aux``: the same next state (bitwise) and the aux of f(t, y); a user's integrator
+    without it is marked so, and a tableau whose first stage is not at t is refused."""
+    f_aux = lambda t, y: ({"a": -2.0 * y["a"] + jnp.cos(t)}, {"t": t, "y": 3.0 * y["a"]})
+    f = lambda t, y: f_aux(t, y)[0]
+    y = {"a": jnp.asarray(0.3)}
+    for integ in (uv.EULER, uv.HEUN, uv.RK4):
+        assert integ.has_aux
+        y1, aux = integ.step(f_aux, 0.1, y, 0.05, has_aux=True)
+        assert float(y1["a"]) == float(integ.step(f, 0.1, y, 0.05)["a"]) != 0.3, integ.name
+        assert (float(aux["t"]), float(aux["y"])) == (0.1, float(3.0 * y["a"])), integ.name
+    assert not uv.integrators.Integrator("user", lambda f, t, y, h: y).has_aux
+    with pytest.raises(ValueError, match=r"explicit_rk: c\[0\] = 0.5"):
+        uv.integrators.explicit_rk("late", uv.integrators.ButcherTableau(a=((),), b=(1.0,), c=(0.5,)))
+
+
+def test_batched_like_keeps_values_and_takes_the_batch_axis():
+    """`batched_like`: bitwise the same leaves (NaN, -0.0, integers), batched under vmap when
+    a reference is, unbatched when none is, and folded away in an unbatched program."""
+    from uvms_jax.dynamics import batched_like
+
+    v = {"f": jnp.asarray([-0.0, jnp.nan, jnp.inf, 1.5]), "i": jnp.asarray(7, jnp.int32)}
+    r = jnp.arange(3.0)
+    out = jax.vmap(lambda ri: batched_like(v, {"r": ri}, None))(r)
+    assert out["f"].shape == (3, 4) and out["i"].shape == (3,)
+    for k in range(3):
+        np.testing.assert_array_equal(np.asarray(out["f"][k]).view(np.int64), np.asarray(v["f"]).view(np.int64))
+        assert int(out["i"][k]) == 7
+    # out_axes=None accepts only an unbatched output
+    unb = jax.vmap(lambda ri: batched_like(v["f"], r), out_axes=None)(r)
+    np.testing.assert_array_equal(np.asarray(unb).view(np.int64), np.asarray(v["f"]).view(np.int64))
+    with pytest.raises(ValueError, match="out_axes"):
+        jax.vmap(lambda ri: batched_like(v["f"], r, ri), out_axes=None)(r)
+    assert batched_like(v, ()) is v
+    hlo = jax.jit(batched_like).lower(v["f"], r).compile().as_text()
+    assert "select" not in hlo
+
+
 def test_loop_with_heun_and_vector_field(paper):
     sc, g, c = paper
     cfg = CFG  # the rollout of test_every_case_runs[4]: compiled once for both

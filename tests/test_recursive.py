@@ -215,3 +215,29 @@ def test_recursive_rollout_calls_no_lapack_and_steps_as_jacobian():
         for a, b in zip(jax.tree_util.tree_leaves(ys["recursive"]), jax.tree_util.tree_leaves(ys["jacobian"])):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-9)
     assert float(jnp.abs(ys["jacobian"].zeta - y0.zeta).max()) > 1e-3  # the loop moved
+
+
+def test_recursive_rollout_records_the_first_stage():
+    """The recursive form takes the record's diagnostics from the integrator's first stage
+    (`Integrator.has_aux`) instead of evaluating the field again; executed, they are the
+    field's diagnostics at each recorded (t, state), here evaluated by the Jacobian form."""
+    from uvms_jax.simulation import simulate
+
+    sc, g, c = paper_scenario(), paper_gains(10), paper_clik_gains()
+    cfg = SimConfig(case=4, duration=0.2, dt=0.01, record_dt=0.05, dynamics_method="recursive")
+    res = simulate(cfg, sc, g, c)
+    assert not bool(res.diverged)
+    rec, loop, y0 = res.record, paper_loop(cfg), init_state(cfg, sc, g)
+
+    @jax.jit
+    @jax.vmap
+    def diagnostics(t, zeta, zeta_dot, zeta_r, controller):
+        y = y0._replace(zeta=zeta, zeta_dot=zeta_dot, zeta_r=zeta_r, controller=controller)
+        return _field(loop, cfg, "jacobian", sc, g, c, None, t, y)[1]
+
+    aux = diagnostics(rec.t, rec.zeta, rec.zeta_dot, rec.zeta_r, rec.controller)
+    assert rec.t.shape == (5,) and float(jnp.abs(rec.zeta[-1] - rec.zeta[0]).max()) > 1e-4  # it moved
+    for name in ("zeta_r_dot", "zeta_r_ddot", "tau_zeta", "d", "clik_error"):
+        np.testing.assert_allclose(np.asarray(getattr(rec, name)), np.asarray(aux[name]), rtol=1e-9, atol=1e-9, err_msg=name)
+    for a, b in zip(jax.tree_util.tree_leaves(rec.aux), jax.tree_util.tree_leaves(aux["aux"])):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-9)

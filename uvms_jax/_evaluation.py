@@ -34,7 +34,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 __all__ = ["DYNAMICS_METHODS", "AUTO_BATCH", "BATCH_MODES", "check_method", "resolve_method", "calls_lapack",
-           "batch_mode", "over_batch", "batch_mesh", "sharded_over_batch", "place_on_mesh"]
+           "batch_mode", "over_batch", "batch_mesh", "sharded_over_batch", "place_on_mesh", "batched_like"]
 
 #: The two evaluations of Eq. (13) and of the CLIKA.
 DYNAMICS_METHODS = ("jacobian", "recursive")
@@ -48,6 +48,25 @@ def check_method(method, name: str = "method") -> str:
     if method not in DYNAMICS_METHODS:
         raise ValueError(f"{name} = {method!r}: allowed values are {DYNAMICS_METHODS}")
     return method
+
+
+def batched_like(tree, *refs):
+    """`tree`, bitwise unchanged, carrying the batch axis of any of `refs` that has one
+    under ``jax.vmap``.
+
+    Each leaf becomes ``where(flag, leaf, leaf)`` on a flag read from every leaf of `refs`;
+    no arithmetic touches the values, and in an unbatched program XLA folds the select
+    away. What it is for: JAX batches a ``lax.scan`` body once per round of a fixpoint
+    until the set of batched carries stops growing, so a carry that starts unbatched (a
+    controller state of zeros from shared gains, an integrator's zero stages) but leaves
+    the body batched makes the whole body be batched again, in every scan it is nested
+    in. Starting the carries as batched as they end keeps it to one round.
+    """
+    firsts = [jnp.ravel(x)[:1] for x in jax.tree_util.tree_leaves(refs) if np.size(x)]
+    if not firsts:
+        return tree
+    flag = jnp.any(jnp.concatenate([x == x for x in firsts]))
+    return jax.tree_util.tree_map(lambda x: jnp.where(flag, x, x), tree)
 
 
 def resolve_method(method: str, batch: int = 1) -> str:

@@ -50,7 +50,7 @@ from jax.flatten_util import ravel_pytree
 
 from .. import _scalar as S
 from ..actuators._base import Actuator, ActuatorRequest, identity_actuator
-from .._evaluation import batch_mesh, batch_mode, calls_lapack, place_on_mesh, resolve_method, sharded_over_batch
+from .._evaluation import batch_mesh, batch_mode, batched_like, calls_lapack, place_on_mesh, resolve_method, sharded_over_batch
 from .._linalg import eigvalsh_jacobi, mm, mv
 from ..control import ControlInputs, Controller, make_controller, validate_gains
 from ..dynamics import model_and_plant_ops
@@ -410,7 +410,8 @@ def _scan_records(cfg: SimConfig, record_interval, y0, bad0, k_steps: int, h, dt
 def _simulate(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario, gains, clik: ClikGains,
               actuator_params=None) -> RolloutResult:
     p = scenario.params
-    y0 = init_state(cfg, scenario, gains, actuator_params, loop=loop)
+    # Batched under vmap as soon as any input is (`batched_like`): one batching round of the scans.
+    y0 = batched_like(init_state(cfg, scenario, gains, actuator_params, loop=loop), scenario, gains, clik, actuator_params)
     dtype = y0.zeta.dtype
     h = jnp.asarray(cfg.dt, dtype)
     k_steps = cfg.steps_per_record
@@ -432,11 +433,21 @@ def _simulate(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario,
         flat, _ = ravel_pytree(y)
         return ~jnp.isfinite(flat) | (jnp.abs(flat) > thr)
 
+    # The diagnostics at a sample time t are those of stage 1 of the step that starts there.
+    # The recursive form takes them from that stage (`Integrator.has_aux`), which keeps one
+    # copy of the vector field in the program; the Jacobian form evaluates the field once
+    # more per sample, the program Tables 5-7 were computed with (taking them from the
+    # stage changes its rounding: Table 5 moves by up to 1.8e-5 relative).
+    stage_aux = method == "recursive" and loop.integrator.has_aux
+
     def guarded_step(carry, _):
         y, i, alive, fail_step, fail_idx = carry
         t = i.astype(dtype) * h
         noise = noise_at(i)
-        y_new = loop.integrator.step(lambda s, x: field(s, x, noise)[0], t, y, h)
+        if stage_aux:
+            y_new, aux = loop.integrator.step(lambda s, x: field(s, x, noise), t, y, h, has_aux=True)
+        else:
+            y_new, aux = loop.integrator.step(lambda s, x: field(s, x, noise)[0], t, y, h), None
         bad = bad_components(y_new)
         ok = ~jnp.any(bad)
         newly = alive & ~ok
@@ -444,14 +455,17 @@ def _simulate(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario,
         fail_idx = jnp.where(newly, jnp.argmax(bad).astype(jnp.int32), fail_idx)
         keep = alive & ok
         y_next = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), y_new, y)
-        return (y_next, i + 1, keep, fail_step, fail_idx), None
+        return (y_next, i + 1, keep, fail_step, fail_idx), aux
 
     def record_interval(carry, _):
         y, i, alive = carry[0], carry[1], carry[2]
         t = i.astype(dtype) * h
-        # The diagnostics at the sample time t: stage 1 of the step that starts there.
-        _, aux = field(t, y, noise_at(i))
-        carry, _ = jax.lax.scan(guarded_step, carry, None, length=k_steps)
+        if stage_aux:
+            carry, auxs = jax.lax.scan(guarded_step, carry, None, length=k_steps)
+            aux = jax.tree_util.tree_map(lambda x: x[0], auxs)
+        else:
+            _, aux = field(t, y, noise_at(i))
+            carry, _ = jax.lax.scan(guarded_step, carry, None, length=k_steps)
         kin = forward_kinematics(scenario.plant_params, y.zeta)
         x_E = jnp.concatenate([kin.p_E, euler_from_rotation(kin.I_R_E)])
         x_d = desired_pose(scenario.trajectory, t)
@@ -605,7 +619,8 @@ def _simulate_digital(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: S
     held command; after the step that ends a control period the Euler step of the
     controller and the next sample (`control_period`), all in one scan over steps."""
     p = scenario.params
-    y0 = _digital_init(cfg, loop, method, scenario, gains, clik, actuator_params)
+    y0 = batched_like(_digital_init(cfg, loop, method, scenario, gains, clik, actuator_params),
+                      scenario, gains, clik, actuator_params)  # as in `_simulate`
     dtype = y0.zeta.dtype
     h = jnp.asarray(cfg.dt, dtype)
     n_sub = cfg.steps_per_period
