@@ -49,7 +49,7 @@ def build_parser():
                     help="members per compiled batch (default min(16, members), a multiple of the device count); "
                          "with dynamics_method auto (the default), chunks of 64 or more run the recursive form vectorised: "
                          "--chunk 256 on 2 cores ran 50 s "
-                         "members in 1.0 s each against 1.9 s with the default, after a 104 s compile per case, "
+                         "members in 0.9 s each against 1.9 s with the default, after a 45 s compile per case, "
                          "with 3 GB of memory and progress once per chunk")
     ap.add_argument("--duration", type=float, default=50.0, help="simulated time, s (default 50)")
     ap.add_argument("--dt", type=float, default=None, help="RK4 step, s (default 0.0025, as uvms-sim; must divide 0.05)")
