@@ -61,9 +61,8 @@ def explicit_rk(name: str, tableau: ButcherTableau) -> Integrator:
                 if aij:
                     y_i = _axpy(aij * h, ks[j], y_i)
             k = f(t + c[i] * h, y_i)
-            if has_aux:
-                k, aux = k
-                aux0 = aux if i == 0 else aux0
+            k, aux = k if has_aux else (k, None)
+            aux0 = aux if i == 0 else aux0
             ks.append(k)
         acc = jax.tree_util.tree_map(lambda *k: sum(bi * ki for bi, ki in zip(b, k) if bi), *ks)
         y_next = _axpy(h, acc, y)
