@@ -5,8 +5,6 @@ Most of it runs eagerly (op by op): the recursion is thousands of scalar operati
 cheaper to execute a few times than to compile (its jitted gradient compiles for ~40 s).
 """
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -18,7 +16,6 @@ from uvms_jax import _scalar as S
 from uvms_jax import dynamics as D
 from uvms_jax._params import paper_params
 from uvms_jax.control import paper_gains
-from uvms_jax.integrators import EULER
 from uvms_jax.kinematics import clik_acceleration, clik_velocity, ee_jacobian, forward_kinematics, paper_clik_gains, paper_trajectory
 from uvms_jax.kinematics._entries import ee_entries
 from uvms_jax.simulation import SimConfig, paper_scenario, validate_config
@@ -189,55 +186,38 @@ def test_lapack_free_record_terms_match():
     assert _rel(sigma_min(p, z, method="recursive"), sigma_min(p, z)) < 1e-10
 
 
-def test_recursive_rollout_calls_no_lapack_and_steps_as_jacobian():
-    # Batched LAPACK custom calls can deadlock when the CPU is split into several XLA
-    # devices; the recursive rollout must contain none (the Jacobian form has LU and SVD),
-    # so `method` reaches every part of it (init, steps, record).
-    # Executed: the rollout scans the integrator's steps and records the field's
-    # diagnostics, body_input and sigma_min, each compared above at given states; here the
-    # steps of both evaluations, chained from the same initial state, stay together.
-    from uvms_jax.simulation import make_rollout, step
+def test_recursive_rollout_calls_no_lapack_and_records_the_first_stage():
+    """One recursive rollout, compiled once, against the Jacobian form's rollout of the same
+    configuration, chained from the same initial state.
+
+    - Batched LAPACK custom calls can deadlock when the CPU is split into several XLA
+      devices: the recursive rollout must contain none (the Jacobian form has LU and SVD),
+      so `method` reaches every part of it (init, steps, record).
+    - The recursive form takes the record's diagnostics from the integrator's first stage
+      (`Integrator.has_aux`); the Jacobian form evaluates the field again at each recorded
+      (t, state). Every recorded leaf (states, tau_zeta, d, zeta_r_dot, zeta_r_ddot, the
+      CLIKA error, the controller's aux, body_input, sigma_min) agrees to 1e-9, so the
+      steps agree and each recorded diagnostic is the field's at its own sample (a stage of
+      another time would differ by O(dt)).
+    """
+    from uvms_jax.simulation import make_rollout
 
     sc, g, c = paper_scenario(), paper_gains(10), paper_clik_gains()
-    lowered = {m: make_rollout(SimConfig(case=4, duration=0.2, dt=0.01, dynamics_method=m)).lower(sc, g, c)
-               for m in ("jacobian", "recursive")}
-    assert "lapack" in lowered["jacobian"].as_text()
-    assert "custom_call" not in lowered["recursive"].as_text()
-    cfg = SimConfig(case=4, duration=0.2, dt=0.01)
-    # Euler steps: one field evaluation per step (the field is what differs between the
-    # evaluations; RK4's four stages would only quadruple the recursion's compile time).
-    loop = dataclasses.replace(paper_loop(cfg), integrator=EULER)
-    steps = {m: jax.jit(lambda t, y, m=m: step(cfg, sc, g, c, t, y, loop=loop, method=m)) for m in ("jacobian", "recursive")}
-    y0 = init_state(cfg, sc, g)
-    ys = {m: y0 for m in steps}
-    for k in range(20):
-        ys = {m: steps[m](jnp.asarray(k * cfg.dt), ys[m]) for m in steps}
-        for a, b in zip(jax.tree_util.tree_leaves(ys["recursive"]), jax.tree_util.tree_leaves(ys["jacobian"])):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-9)
-    assert float(jnp.abs(ys["jacobian"].zeta - y0.zeta).max()) > 1e-3  # the loop moved
-
-
-def test_recursive_rollout_records_the_first_stage():
-    """The recursive form takes the record's diagnostics from the integrator's first stage
-    (`Integrator.has_aux`) instead of evaluating the field again; executed, they are the
-    field's diagnostics at each recorded (t, state), here evaluated by the Jacobian form."""
-    from uvms_jax.simulation import simulate
-
-    sc, g, c = paper_scenario(), paper_gains(10), paper_clik_gains()
-    cfg = SimConfig(case=4, duration=0.2, dt=0.01, record_dt=0.05, dynamics_method="recursive")
-    res = simulate(cfg, sc, g, c)
-    assert not bool(res.diverged)
-    rec, loop, y0 = res.record, paper_loop(cfg), init_state(cfg, sc, g)
-
-    @jax.jit
-    @jax.vmap
-    def diagnostics(t, zeta, zeta_dot, zeta_r, controller):
-        y = y0._replace(zeta=zeta, zeta_dot=zeta_dot, zeta_r=zeta_r, controller=controller)
-        return _field(loop, cfg, "jacobian", sc, g, c, None, t, y)[1]
-
-    aux = diagnostics(rec.t, rec.zeta, rec.zeta_dot, rec.zeta_r, rec.controller)
-    assert rec.t.shape == (5,) and float(jnp.abs(rec.zeta[-1] - rec.zeta[0]).max()) > 1e-4  # it moved
-    for name in ("zeta_r_dot", "zeta_r_ddot", "tau_zeta", "d", "clik_error"):
-        np.testing.assert_allclose(np.asarray(getattr(rec, name)), np.asarray(aux[name]), rtol=1e-9, atol=1e-9, err_msg=name)
-    for a, b in zip(jax.tree_util.tree_leaves(rec.aux), jax.tree_util.tree_leaves(aux["aux"])):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-9)
+    res = {}
+    for m in ("jacobian", "recursive"):
+        cfg = SimConfig(case=4, duration=0.2, dt=0.01, record_dt=0.05, dynamics_method=m)
+        lowered = make_rollout(cfg).lower(sc, g, c)
+        text = lowered.as_text()
+        if m == "jacobian":
+            assert "lapack" in text
+        else:
+            assert "custom_call" not in text
+        res[m] = lowered.compile()(sc, g, c)
+    rec = res["recursive"].record
+    assert not bool(res["recursive"].diverged) and rec.t.shape == (5,)
+    assert float(jnp.abs(rec.zeta[-1] - rec.zeta[0]).max()) > 1e-4  # the loop moved
+    assert float(jnp.abs(rec.tau_zeta[-1] - rec.tau_zeta[0]).max()) > 1e-2
+    assert jax.tree_util.tree_structure(res["recursive"]) == jax.tree_util.tree_structure(res["jacobian"])
+    paths = jax.tree_util.tree_leaves_with_path(res["jacobian"])
+    for (path, b), a in zip(paths, jax.tree_util.tree_leaves(res["recursive"])):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-9, err_msg=jax.tree_util.keystr(path))
