@@ -222,6 +222,29 @@ def test_loop_with_heun_and_vector_field(paper):
     assert 0 < float(jnp.abs(rh.zeta[:3] - rec.zeta[:3]).max()) < 1e-3
 
 
+def test_record_from_stage_equals_the_evaluated_record(paper):
+    """`SimConfig.record_from_stage`: the Jacobian form's record taken from the
+    integrator's first stage equals, to rounding, the default record (the field evaluated
+    once more at each sample), from a program with one copy of the field fewer; an
+    integrator without ``has_aux`` keeps the default program."""
+    from uvms_jax.simulation import make_rollout
+
+    sc, g, c = paper
+    staged = dataclasses.replace(CFG, record_from_stage=True)
+    ref = uv.simulate(CFG, sc, g, c)  # the rollout of test_every_case_runs[4]
+    res = uv.simulate(staged, sc, g, c)
+    assert not bool(res.diverged) and float(jnp.abs(res.record.tau_zeta[-1] - res.record.tau_zeta[0]).max()) > 1e-2
+    paths = jax.tree_util.tree_leaves_with_path(ref)
+    assert jax.tree_util.tree_structure(res) == jax.tree_util.tree_structure(ref)
+    for (path, b), a in zip(paths, jax.tree_util.tree_leaves(res)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-9, err_msg=jax.tree_util.keystr(path))
+    text = {k: make_rollout(cfg).lower(sc, g, c).as_text() for k, cfg in (("default", CFG), ("staged", staged))}
+    assert len(text["staged"]) < 0.75 * len(text["default"])
+    mine = uv.ClosedLoop(controller=uv.paper_loop(CFG).controller, integrator=uv.Integrator("rk4, no aux", uv.RK4.step))
+    own = {k: make_rollout(cfg, loop=mine).lower(sc, g, c).as_text() for k, cfg in (("default", CFG), ("staged", staged))}
+    assert own["staged"] == own["default"]
+
+
 # --- every case executed; the two evaluations executed against each other --------------
 @pytest.mark.parametrize("case", [1, 2, 3, 4])
 def test_every_case_runs(paper, case):

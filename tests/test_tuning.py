@@ -54,7 +54,7 @@ from uvms_jax.control import (
     validate_gains,
 )
 from uvms_jax.kinematics import paper_clik_gains
-from uvms_jax.simulation import SimConfig, paper_scenario
+from uvms_jax.simulation import paper_scenario
 from uvms_jax.simulation.job import SimJob
 
 N = 10
@@ -334,7 +334,8 @@ def test_non_smooth_gradient_is_finite():
     scenario (exactly zero initial errors, where sig(x)^a and sign have their kinks) and at
     random valid gains on a sampled scenario. 1 s rather than the paper's 50 s: the exact
     zeros, where a NaN would come from, are at t = 0; a longer horizon adds run time."""
-    cfg = SimConfig(case=4, duration=1.0, dt=0.01, smooth=False, sat_mode="paper", checkpoint=True)
+    cfg = train_sim_config(TuneConfig(case=4, train_duration=1.0, train_dt=0.01, train_window_start=0.2, train_mode="paper-sat"))
+    assert (cfg.smooth, cfg.sat_mode, cfg.checkpoint, cfg.record_from_stage) == (False, "paper", True, True)
     tuned = resolve_tuned(CASE4_ALL, 4)
     param = Parameterisation(tuned, N)
     lc = LossConfig(window=(0.2, 1.0))

@@ -244,11 +244,13 @@ class TuneConfig:
 
 
 def train_sim_config(tc: TuneConfig) -> SimConfig:
-    """The training `SimConfig` (`TuneConfig.train_mode`; checkpointed scan)."""
+    """The training `SimConfig` (`TuneConfig.train_mode`; checkpointed scan; the record's
+    diagnostics from the integrator's first stage, `SimConfig.record_from_stage`)."""
     return validate_config(
         SimConfig(
             case=tc.case, duration=float(tc.train_duration), dt=float(tc.train_dt), smooth=tc.train_mode == "smooth",
             sat_mode="paper" if tc.train_mode == "paper-sat" else "continuous", checkpoint=True,
+            record_from_stage=True,
         )
     )
 

@@ -434,11 +434,12 @@ def _simulate(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario,
         return ~jnp.isfinite(flat) | (jnp.abs(flat) > thr)
 
     # The diagnostics at a sample time t are those of stage 1 of the step that starts there.
-    # The recursive form takes them from that stage (`Integrator.has_aux`), which keeps one
-    # copy of the vector field in the program; the Jacobian form evaluates the field once
-    # more per sample, the program Tables 5-7 were computed with (taking them from the
-    # stage changes its rounding: Table 5 moves by up to 1.8e-5 relative).
-    stage_aux = method == "recursive" and loop.integrator.has_aux
+    # The recursive form, and `cfg.record_from_stage`, take them from that stage
+    # (`Integrator.has_aux`), which keeps one copy of the vector field in the program; by
+    # default the Jacobian form evaluates the field once more per sample, the program
+    # Tables 5-7 were computed with (taking them from the stage changes its rounding: Table
+    # 5 moves by up to 1.8e-5 relative).
+    stage_aux = (method == "recursive" or cfg.record_from_stage) and loop.integrator.has_aux
 
     def guarded_step(carry, _):
         y, i, alive, fail_step, fail_idx = carry

@@ -197,6 +197,13 @@ class SimConfig:
       at T; T must be a whole number of steps `dt` (`uvms_jax.simulation.closed_loop`).
     - `sensor_delay`: the samples reach the controller this many control periods late, a
       whole number >= 0 (default 0; needs `control_rate`).
+    - `record_from_stage`: the continuous loop's record takes its diagnostics (tau_zeta,
+      d, the CLIKA's terms, the controller's and the actuator's aux) from the integrator's
+      first stage, which is the vector field at the sample (`Integrator.has_aux`), instead
+      of evaluating the field once more per sample: one copy of the field in the compiled
+      program (about a quarter less compile time), the same values to rounding. The
+      recursive form always does. False (default): the Jacobian form's program that
+      Tables 5-7 were computed with; training rollouts (`tuning`) set it.
     """
 
     case: int = 4
@@ -212,6 +219,7 @@ class SimConfig:
     dynamics_method: str = "auto"
     control_rate: float | None = None
     sensor_delay: int = 0
+    record_from_stage: bool = False
 
     @property
     def steps_per_period(self) -> int:
