@@ -203,7 +203,8 @@ class SimConfig:
       of evaluating the field once more per sample: one copy of the field in the compiled
       program (about a quarter less compile time), the same values to rounding. The
       recursive form always does. False (default): the Jacobian form's program that
-      Tables 5-7 were computed with; training rollouts (`tuning`) set it.
+      Tables 5-7 were computed with; training rollouts (`tuning`) set it. Refused with
+      `control_rate` (the digital loop records its held sample).
     """
 
     case: int = 4
@@ -278,7 +279,8 @@ def validate_config(cfg: SimConfig) -> SimConfig:
 
 
 def _validate_digital(cfg: SimConfig) -> None:
-    """The digital controller's fields (`control_rate`, `sensor_delay`), named with their ranges."""
+    """The digital controller's fields (`control_rate`, `sensor_delay`, and `record_from_stage`,
+    which only the continuous loop has), named with their ranges."""
     lo, hi = CONTROL_RATE_RANGE
     r = cfg.control_rate
     if r is not None and (isinstance(r, (bool, np.bool_)) or not isinstance(r, (int, float, np.integer, np.floating))
@@ -290,6 +292,9 @@ def _validate_digital(cfg: SimConfig) -> None:
     if k and r is None:
         raise ValueError(f"config.sensor_delay = {k!r}: a sensor delay needs config.control_rate (allowed range "
                          f"[{lo:g}, {hi:g}] Hz); the continuous loop allows only 0")
+    if cfg.record_from_stage is True and r is not None:
+        raise ValueError(f"config.record_from_stage = True: the digital loop (config.control_rate = {r!r} Hz) records its "
+                         "held sample; allowed values: False, or True with control_rate None (the continuous loop)")
 
 
 def validate_scenario(sc: Scenario, cfg: SimConfig | None = None) -> Scenario:
