@@ -81,6 +81,14 @@ CONFIGS = {
 MODELS = {**CONFIGS, "bluerov2_alpha5": preset_params("bluerov2-alpha5")}
 
 
+def assert_trees_close(a, b, rtol=1e-12, atol=1e-12):
+    """The same pytree structure and every leaf close (`numpy.testing.assert_allclose`),
+    a failing leaf named by its path."""
+    assert jax.tree_util.tree_structure(a) == jax.tree_util.tree_structure(b)
+    for (path, y), x in zip(jax.tree_util.tree_leaves_with_path(b), jax.tree_util.tree_leaves(a)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=atol, err_msg=jax.tree_util.keystr(path))
+
+
 def random_state(p, seed):
     """A reproducible (zeta, zeta_dot) for the model `p` (roll and pitch kept moderate)."""
     rng = np.random.default_rng(seed)

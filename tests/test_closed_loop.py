@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import uvms_jax as uv
+from conftest import assert_trees_close
 
 CFG = uv.SimConfig(case=4, duration=1.0, dt=0.01)
 
@@ -234,10 +235,7 @@ def test_record_from_stage_equals_the_evaluated_record(paper):
     ref = uv.simulate(CFG, sc, g, c)  # the rollout of test_every_case_runs[4]
     res = uv.simulate(staged, sc, g, c)
     assert not bool(res.diverged) and float(jnp.abs(res.record.tau_zeta[-1] - res.record.tau_zeta[0]).max()) > 1e-2
-    paths = jax.tree_util.tree_leaves_with_path(ref)
-    assert jax.tree_util.tree_structure(res) == jax.tree_util.tree_structure(ref)
-    for (path, b), a in zip(paths, jax.tree_util.tree_leaves(res)):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-9, err_msg=jax.tree_util.keystr(path))
+    assert_trees_close(res, ref, rtol=1e-9, atol=1e-9)
     text = {k: make_rollout(cfg).lower(sc, g, c).as_text() for k, cfg in (("default", CFG), ("staged", staged))}
     assert len(text["staged"]) < 0.75 * len(text["default"])
     mine = uv.ClosedLoop(controller=uv.paper_loop(CFG).controller, integrator=uv.Integrator("rk4, no aux", uv.RK4.step))

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import assert_trees_close
 from uvms_jax.control import (
     CASES,
     PER_COORDINATE_FIELDS,
@@ -118,14 +119,6 @@ def _inputs(rng):
     return ControlInputs(*(jnp.asarray(x) for x in (e1, *rest)))
 
 
-def _assert_trees_close(a, b, rtol=1e-12, atol=1e-12):
-    la, ta = jax.tree_util.tree_flatten(a)
-    lb, tb = jax.tree_util.tree_flatten(b)
-    assert ta == tb
-    for x, y in zip(la, lb):
-        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=atol)
-
-
 # ----------------------------------------------------------------------------- gains
 def test_paper_gains():
     g = validate_gains(paper_gains())
@@ -198,7 +191,7 @@ def test_gains_dict_round_trip():
     assert set(d) == set(PER_COORDINATE_FIELDS + SCALAR_FIELDS)
     d = json.loads(json.dumps(d))  # plain floats and lists
     assert isinstance(d["rho1"], float) and isinstance(d["c1"], list) and len(d["c1"]) == N
-    _assert_trees_close(gains_from_dict(d, N), g, rtol=0, atol=0)
+    assert_trees_close(gains_from_dict(d, N), g, rtol=0, atol=0)
     # partial dicts start from the paper gains (or `base`); scalars broadcast
     h = gains_from_dict({"c4": 2.5, "rho5": 1, "k1": [3.0] * N}, N)
     np.testing.assert_array_equal(h.c4, np.full(N, 2.5))
@@ -265,7 +258,7 @@ def test_dynamics_match_equations(case, sat_mode):
         u, st_dot, aux = dyn(g, st, inp)
         u_ref, st_ref, aux_ref = reference(case, g, st, inp, sat_mode)
         np.testing.assert_allclose(u, u_ref, rtol=1e-12, atol=1e-12)
-        _assert_trees_close(st_dot, st_ref)
+        assert_trees_close(st_dot, st_ref)
         for k in ("s", "z2", "z_tilde"):
             np.testing.assert_allclose(getattr(aux, k), aux_ref[k], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(aux.d_hat, st.eso.d_hat, rtol=0)
@@ -285,7 +278,7 @@ def test_smooth_mode_approaches_paper_law(case):
     # e1[3] = 0 exactly: the smooth and paper sig agree there (both 0)
     u_s, dot_s, _ = make_controller(case, smooth=True, delta=1e-12, width=1e-12).dynamics(g, st, inp)
     np.testing.assert_allclose(u_s, u_c, rtol=1e-8, atol=1e-8)
-    _assert_trees_close(dot_s, dot_c, rtol=1e-8, atol=1e-8)
+    assert_trees_close(dot_s, dot_c, rtol=1e-8, atol=1e-8)
     # with the default widths the surrogate is close, not equal
     u_d, _, _ = make_controller(case, smooth=True).dynamics(g, st, inp)
     assert 0 < np.max(np.abs(np.asarray(u_d) - np.asarray(u_c))) < 0.5
@@ -300,13 +293,13 @@ def test_jit_vmap_over_gains_and_switch_over_cases():
     for ctl in ctls:
         out = jax.jit(jax.vmap(ctl.dynamics, (0, None, None)))(batch, st, inp)
         for i, g in enumerate(gs):
-            _assert_trees_close(jax.tree_util.tree_map(lambda x: x[i], out), ctl.dynamics(g, st, inp))
+            assert_trees_close(jax.tree_util.tree_map(lambda x: x[i], out), ctl.dynamics(g, st, inp))
     # one state structure: lax.switch (and vmap over the case index) across the four cases
     switched = jax.jit(jax.vmap(
         lambda i: jax.lax.switch(i, [c.dynamics for c in ctls], gs[1], st, inp)
     ))(jnp.arange(4))
     for i, ctl in enumerate(ctls):
-        _assert_trees_close(jax.tree_util.tree_map(lambda x: x[i], switched), ctl.dynamics(gs[1], st, inp))
+        assert_trees_close(jax.tree_util.tree_map(lambda x: x[i], switched), ctl.dynamics(gs[1], st, inp))
 
 
 @pytest.mark.parametrize("smooth", [False, True])

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import CONFIGS
+from conftest import CONFIGS, assert_trees_close
 from conftest import random_state as _state
 from uvms_jax import _scalar as S
 from uvms_jax import dynamics as D
@@ -217,7 +217,4 @@ def test_recursive_rollout_calls_no_lapack_and_records_the_first_stage():
     assert not bool(res["recursive"].diverged) and rec.t.shape == (5,)
     assert float(jnp.abs(rec.zeta[-1] - rec.zeta[0]).max()) > 1e-4  # the loop moved
     assert float(jnp.abs(rec.tau_zeta[-1] - rec.tau_zeta[0]).max()) > 1e-2
-    assert jax.tree_util.tree_structure(res["recursive"]) == jax.tree_util.tree_structure(res["jacobian"])
-    paths = jax.tree_util.tree_leaves_with_path(res["jacobian"])
-    for (path, b), a in zip(paths, jax.tree_util.tree_leaves(res["recursive"])):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-9, err_msg=jax.tree_util.keystr(path))
+    assert_trees_close(res["recursive"], res["jacobian"], rtol=1e-9, atol=1e-9)
