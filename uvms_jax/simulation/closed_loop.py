@@ -461,12 +461,10 @@ def _simulate(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario,
     def record_interval(carry, _):
         y, i, alive = carry[0], carry[1], carry[2]
         t = i.astype(dtype) * h
+        aux = None if stage_aux else field(t, y, noise_at(i))[1]
+        carry, auxs = jax.lax.scan(guarded_step, carry, None, length=k_steps)
         if stage_aux:
-            carry, auxs = jax.lax.scan(guarded_step, carry, None, length=k_steps)
             aux = jax.tree_util.tree_map(lambda x: x[0], auxs)
-        else:
-            _, aux = field(t, y, noise_at(i))
-            carry, _ = jax.lax.scan(guarded_step, carry, None, length=k_steps)
         kin = forward_kinematics(scenario.plant_params, y.zeta)
         x_E = jnp.concatenate([kin.p_E, euler_from_rotation(kin.I_R_E)])
         x_d = desired_pose(scenario.trajectory, t)
