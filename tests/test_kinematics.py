@@ -130,6 +130,30 @@ def test_clik_acceleration_is_exact():
         np.testing.assert_allclose(zdd, fd, rtol=1e-6, atol=1e-8)
 
 
+def _count_primitive(jaxpr, name: str) -> int:
+    """Equations of primitive `name` in `jaxpr` and in every jaxpr nested in it."""
+    from jax.extend.core import jaxprs_in_params
+
+    n = 0
+    for e in jaxpr.eqns:
+        n += e.primitive.name == name
+        n += sum(_count_primitive(getattr(j, "jaxpr", j), name) for j in jaxprs_in_params(e.params))
+    return n
+
+
+@pytest.mark.parametrize("method", K.CLIK_METHODS)
+def test_clik_acceleration_evaluates_the_law_once(method):
+    """zeta_r_ddot comes from the linearisation of the one evaluation that gives zeta_r_dot:
+    the Gram matrix J J^T is factorised once (one LU; its tangent solves reuse the factors).
+    A second primal evaluation (a plain `jax.jvp` beside the law) would factorise it twice,
+    and XLA does not merge the two LAPACK calls, nor anything downstream of them."""
+    p = paper_params()
+    g, tr = K.paper_clik_gains(), K.paper_trajectory()
+    z = jnp.asarray(K.solve_ik(p, K.PAPER_X_E0, K.PAPER_Q0_GUESS))
+    closed = jax.make_jaxpr(lambda z, t: K.clik_acceleration(p, g, tr, z, t, method=method))(z, 3.0)
+    assert _count_primitive(closed.jaxpr, "lu") == 1
+
+
 def test_clik_rejects_unknown_method():
     p = paper_params()
     with pytest.raises(ValueError, match="method"):

@@ -279,8 +279,9 @@ def clik_acceleration(params: UVMSParams, gains: ClikGains, traj: TrajectoryPara
     """zeta_r_dot and its exact time derivative zeta_r_ddot along the CLIKA (Remark 1).
 
     zeta_r_ddot = d/dt f(zeta_r(t), t) with f the CLIKA law, computed by forward-mode
-    differentiation along (zeta_r_dot, 1), not by finite differences. `evaluation`: as in
-    `clik_velocity`.
+    differentiation along (zeta_r_dot, 1), not by finite differences: the law is evaluated
+    once (`jax.linearize`) and its linearisation applied to (zeta_r_dot, 1), so the Gram
+    matrix is factorised once. `evaluation`: as in `clik_velocity`.
 
     **Returns:** ``(zeta_r_dot, zeta_r_ddot, e)``.
     """
@@ -290,9 +291,9 @@ def clik_acceleration(params: UVMSParams, gains: ClikGains, traj: TrajectoryPara
         x_d, x_d_dot, _ = desired_rates(traj, s)
         return clik_velocity(params, gains, z, x_d, x_d_dot, method=method, evaluation=evaluation)
 
-    zr_dot, e = f(zeta_r, t)
+    (zr_dot, e), f_lin = jax.linearize(f, zeta_r, t)
     # the tangent in the reference's dtype (a float32 model runs in float32 with x64 enabled too)
-    _, zr_ddot = jax.jvp(lambda z, s: f(z, s)[0], (zeta_r, t), (jnp.asarray(zr_dot, zeta_r.dtype), jnp.ones_like(t)))
+    zr_ddot, _ = f_lin(jnp.asarray(zr_dot, zeta_r.dtype), jnp.ones_like(t))
     return zr_dot, zr_ddot, e
 
 
