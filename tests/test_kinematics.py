@@ -141,17 +141,27 @@ def _count_primitive(jaxpr, name: str) -> int:
     return n
 
 
+@pytest.mark.parametrize("evaluation, primal_op", [("jacobian", "lu"), ("recursive", "sqrt")])
 @pytest.mark.parametrize("method", K.CLIK_METHODS)
-def test_clik_acceleration_evaluates_the_law_once(method):
+def test_clik_acceleration_evaluates_the_law_once(method, evaluation, primal_op):
     """zeta_r_ddot comes from the linearisation of the one evaluation that gives zeta_r_dot:
-    the Gram matrix J J^T is factorised once (one LU; its tangent solves reuse the factors).
-    A second primal evaluation (a plain `jax.jvp` beside the law) would factorise it twice,
-    and XLA does not merge the two LAPACK calls, nor anything downstream of them."""
+    `clik_acceleration` holds as many of an operation that only the law's primal has as
+    `clik_velocity` does. In the Jacobian form that is the LU factorisation of the Gram
+    matrix J J^T (the tangent solves reuse its factors), in the recursive form the square
+    roots of the unrolled Cholesky factor and the quaternion (their tangents divide by the
+    root). A second primal evaluation (a plain `jax.jvp` beside the law) doubles them, and
+    XLA merges neither the two LAPACK calls nor the recursive form's materialised entries,
+    nor anything downstream of them."""
     p = paper_params()
     g, tr = K.paper_clik_gains(), K.paper_trajectory()
     z = jnp.asarray(K.solve_ik(p, K.PAPER_X_E0, K.PAPER_Q0_GUESS))
-    closed = jax.make_jaxpr(lambda z, t: K.clik_acceleration(p, g, tr, z, t, method=method))(z, 3.0)
-    assert _count_primitive(closed.jaxpr, "lu") == 1
+    acc = jax.make_jaxpr(lambda z, t: K.clik_acceleration(p, g, tr, z, t, method=method, evaluation=evaluation))(z, 3.0)
+    vel = jax.make_jaxpr(
+        lambda z, t: K.clik_velocity(p, g, z, *K.desired_rates(tr, t)[:2], method=method, evaluation=evaluation)
+    )(z, 3.0)
+    n = _count_primitive(vel.jaxpr, primal_op)
+    assert n > 0
+    assert _count_primitive(acc.jaxpr, primal_op) == n
 
 
 def test_clik_rejects_unknown_method():
