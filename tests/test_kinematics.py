@@ -156,9 +156,7 @@ def test_clik_acceleration_evaluates_the_law_once(method, evaluation, primal_op)
     g, tr = K.paper_clik_gains(), K.paper_trajectory()
     z = jnp.asarray(K.solve_ik(p, K.PAPER_X_E0, K.PAPER_Q0_GUESS))
     acc = jax.make_jaxpr(lambda z, t: K.clik_acceleration(p, g, tr, z, t, method=method, evaluation=evaluation))(z, 3.0)
-    vel = jax.make_jaxpr(
-        lambda z, t: K.clik_velocity(p, g, z, *K.desired_rates(tr, t)[:2], method=method, evaluation=evaluation)
-    )(z, 3.0)
+    vel = jax.make_jaxpr(lambda z, t: K.clik_velocity(p, g, z, *K.desired_rates(tr, t)[:2], method=method, evaluation=evaluation))(z, 3.0)
     n = _count_primitive(vel.jaxpr, primal_op)
     assert n > 0
     assert _count_primitive(acc.jaxpr, primal_op) == n
