@@ -437,8 +437,8 @@ def _simulate(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario,
     # The recursive form, and `cfg.record_from_stage`, take them from that stage
     # (`Integrator.has_aux`), which keeps one copy of the vector field in the program; by
     # default the Jacobian form evaluates the field once more per sample, the program
-    # Tables 5-7 were computed with (taking them from the stage changes its rounding: Table
-    # 5 moves by up to 1.8e-5 relative).
+    # Tables 5-7 were computed with (taking them from the stage changes its rounding: 97 of
+    # the tables' 104 entries move, by up to 2.3e-5 relative).
     stage_aux = (method == "recursive" or cfg.record_from_stage) and loop.integrator.has_aux
 
     def guarded_step(carry, _):
