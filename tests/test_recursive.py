@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import CONFIGS, assert_trees_close
+from conftest import CONFIGS, assert_trees_close, three_joint_arm
 from conftest import random_state as _state
 from uvms_jax import _scalar as S
 from uvms_jax import dynamics as D
@@ -191,30 +191,35 @@ def test_recursive_rollout_calls_no_lapack_and_records_the_first_stage():
     configuration, chained from the same initial state.
 
     - Batched LAPACK custom calls can deadlock when the CPU is split into several XLA
-      devices: the recursive rollout must contain none (the Jacobian form has LU and SVD),
-      so `method` reaches every part of it (init, steps, record).
+      devices: the paper model's recursive rollout must contain none (the Jacobian form has
+      LU and SVD), so `method` reaches every part of it (init, steps, record).
     - The recursive form takes the record's diagnostics from the integrator's first stage
       (`Integrator.has_aux`); the Jacobian form evaluates the field again at each recorded
       (t, state). Every recorded leaf (states, tau_zeta, d, zeta_r_dot, zeta_r_ddot, the
       CLIKA error, the controller's aux, body_input, sigma_min) agrees to 1e-9, so the
       steps agree and each recorded diagnostic is the field's at its own sample (a stage of
-      another time would differ by O(dt)).
+      another time would differ by O(dt)). Run on a three-joint arm: the same code for any
+      number of joints, half the compile time of the paper's six.
     """
     from uvms_jax.simulation import make_rollout
 
     sc, g, c = paper_scenario(), paper_gains(10), paper_clik_gains()
-    res = {}
     for m in ("jacobian", "recursive"):
         cfg = SimConfig(case=4, duration=0.2, dt=0.01, record_dt=0.05, dynamics_method=m)
-        lowered = make_rollout(cfg).lower(sc, g, c)
-        text = lowered.as_text()
+        text = make_rollout(cfg).lower(sc, g, c).as_text()
         if m == "jacobian":
             assert "lapack" in text
         else:
             assert "custom_call" not in text
-        res[m] = lowered.compile()(sc, g, c)
+    p = three_joint_arm(paper_params())
+    sc = paper_scenario(p, zeta0=np.r_[np.zeros(p.n_dof - 3), 0.3, 0.5, -0.4])
+    g = paper_gains(p.n_dof)
+    res = {}
+    for m in ("jacobian", "recursive"):
+        cfg = SimConfig(case=4, duration=0.2, dt=0.01, record_dt=0.05, dynamics_method=m)
+        res[m] = make_rollout(cfg)(sc, g, c)
     rec = res["recursive"].record
-    assert not bool(res["recursive"].diverged) and rec.t.shape == (5,)
+    assert not bool(res["recursive"].diverged) and rec.t.shape == (5,) and rec.zeta.shape == (5, 7)
     assert float(jnp.abs(rec.zeta[-1] - rec.zeta[0]).max()) > 1e-4  # the loop moved
     assert float(jnp.abs(rec.tau_zeta[-1] - rec.tau_zeta[0]).max()) > 1e-2
     assert_trees_close(res["recursive"], res["jacobian"], rtol=1e-9, atol=1e-9)
