@@ -162,6 +162,9 @@ def test_euler_against_hand_steps(hold_run, noisy, world):
 
 #: The convergence runs: 0.5 s, steps of 1 ms, the continuous loop and two rates a decade apart.
 RATES = (100.0, 1000.0)
+#: The continuous loop: the rollout of the lumped-disturbance check in `test_simulation.py`
+#: (1 s, the record every step; one compiled program for both), its first 0.5 s every 10 ms.
+CFG_CONTINUOUS = SimConfig(case=4, duration=1.0, dt=0.001, record_dt=0.001)
 
 
 def _cfg_rate(rate):
@@ -171,11 +174,14 @@ def _cfg_rate(rate):
 @pytest.fixture(scope="module")
 def rate_runs(world):
     sc, g, ck = world
-    runs = {}
-    for rate in (None,) + RATES:
+    res = simulate(CFG_CONTINUOUS, sc, g, ck)
+    assert not bool(res.diverged)
+    runs, t = {None: np.asarray(res.record.zeta)[:501:10]}, np.asarray(res.record.t)[:501:10]
+    for rate in RATES:
         res = simulate(_cfg_rate(rate), sc, g, ck)
         assert not bool(res.diverged)
         runs[rate] = np.asarray(res.record.zeta)
+        np.testing.assert_allclose(np.asarray(res.record.t), t, rtol=0, atol=1e-12)  # the same instants
     return runs
 
 
