@@ -292,7 +292,8 @@ def test_sim_preset_runs_thrusters_in_the_loop(tmp_path, capsys):
     from uvms_jax.files import load_npz
 
     out = tmp_path / "run"
-    rc = main(["--preset", NAME, "--duration", "0.5", "--out", str(out), "--quiet"])
+    # 0.5 s at 5 ms: the held-out evaluation of the preset in test_tuning.py, one compiled program
+    rc = main(["--preset", NAME, "--duration", "0.5", "--dt", "0.005", "--out", str(out), "--quiet"])
     assert rc == 0
     doc = json.loads((out / "tables.json").read_text())
     assert doc["preset"] == NAME and doc["paper"] is None and list(doc["table5"]) == ["case4"]
