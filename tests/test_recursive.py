@@ -203,21 +203,13 @@ def test_recursive_rollout_calls_no_lapack_and_records_the_first_stage():
     """
     from uvms_jax.simulation import make_rollout
 
+    cfgs = {m: SimConfig(case=4, duration=0.2, dt=0.01, record_dt=0.05, dynamics_method=m) for m in ("jacobian", "recursive")}
     sc, g, c = paper_scenario(), paper_gains(10), paper_clik_gains()
-    for m in ("jacobian", "recursive"):
-        cfg = SimConfig(case=4, duration=0.2, dt=0.01, record_dt=0.05, dynamics_method=m)
-        text = make_rollout(cfg).lower(sc, g, c).as_text()
-        if m == "jacobian":
-            assert "lapack" in text
-        else:
-            assert "custom_call" not in text
+    assert "lapack" in make_rollout(cfgs["jacobian"]).lower(sc, g, c).as_text()
+    assert "custom_call" not in make_rollout(cfgs["recursive"]).lower(sc, g, c).as_text()
     p = three_joint_arm(paper_params())
     sc = paper_scenario(p, zeta0=np.r_[np.zeros(p.n_dof - 3), 0.3, 0.5, -0.4])
-    g = paper_gains(p.n_dof)
-    res = {}
-    for m in ("jacobian", "recursive"):
-        cfg = SimConfig(case=4, duration=0.2, dt=0.01, record_dt=0.05, dynamics_method=m)
-        res[m] = make_rollout(cfg)(sc, g, c)
+    res = {m: make_rollout(cfg)(sc, paper_gains(p.n_dof), c) for m, cfg in cfgs.items()}
     rec = res["recursive"].record
     assert not bool(res["recursive"].diverged) and rec.t.shape == (5,) and rec.zeta.shape == (5, 7)
     assert float(jnp.abs(rec.zeta[-1] - rec.zeta[0]).max()) > 1e-4  # the loop moved
