@@ -89,18 +89,6 @@ def assert_trees_close(a, b, rtol=1e-12, atol=1e-12):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=atol, err_msg=jax.tree_util.keystr(path))
 
 
-def count_primitive(jaxpr, name: str, where=None) -> int:
-    """Equations of primitive `name` in `jaxpr` and in every jaxpr nested in it (those
-    for which ``where(eqn)`` is true, when given)."""
-    from jax.extend.core import jaxprs_in_params
-
-    n = 0
-    for e in jaxpr.eqns:
-        n += e.primitive.name == name and (where is None or bool(where(e)))
-        n += sum(count_primitive(getattr(j, "jaxpr", j), name, where) for j in jaxprs_in_params(e.params))
-    return n
-
-
 def random_state(p, seed):
     """A reproducible (zeta, zeta_dot) for the model `p` (roll and pitch kept moderate)."""
     rng = np.random.default_rng(seed)

@@ -7,7 +7,7 @@ import pytest
 
 from uvms_jax import kinematics as K
 from uvms_jax._params import paper_params
-from conftest import count_primitive, random_state
+from conftest import random_state
 
 
 @pytest.fixture(scope="module", params=[("x", "y", "z", "psi"), ("x", "y", "z", "phi", "theta", "psi")])
@@ -130,6 +130,17 @@ def test_clik_acceleration_is_exact():
         np.testing.assert_allclose(zdd, fd, rtol=1e-6, atol=1e-8)
 
 
+def _count_primitive(jaxpr, name: str) -> int:
+    """Equations of primitive `name` in `jaxpr` and in every jaxpr nested in it."""
+    from jax.extend.core import jaxprs_in_params
+
+    n = 0
+    for e in jaxpr.eqns:
+        n += e.primitive.name == name
+        n += sum(_count_primitive(getattr(j, "jaxpr", j), name) for j in jaxprs_in_params(e.params))
+    return n
+
+
 @pytest.mark.parametrize("evaluation, primal_op", [("jacobian", "lu"), ("recursive", "sqrt")])
 @pytest.mark.parametrize("method", K.CLIK_METHODS)
 def test_clik_acceleration_evaluates_the_law_once(method, evaluation, primal_op):
@@ -146,9 +157,9 @@ def test_clik_acceleration_evaluates_the_law_once(method, evaluation, primal_op)
     z = jnp.asarray(K.solve_ik(p, K.PAPER_X_E0, K.PAPER_Q0_GUESS))
     acc = jax.make_jaxpr(lambda z, t: K.clik_acceleration(p, g, tr, z, t, method=method, evaluation=evaluation))(z, 3.0)
     vel = jax.make_jaxpr(lambda z, t: K.clik_velocity(p, g, z, *K.desired_rates(tr, t)[:2], method=method, evaluation=evaluation))(z, 3.0)
-    n = count_primitive(vel.jaxpr, primal_op)
+    n = _count_primitive(vel.jaxpr, primal_op)
     assert n > 0
-    assert count_primitive(acc.jaxpr, primal_op) == n
+    assert _count_primitive(acc.jaxpr, primal_op) == n
 
 
 def test_clik_rejects_unknown_method():

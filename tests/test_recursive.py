@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import CONFIGS, assert_trees_close, count_primitive, three_joint_arm
+from conftest import CONFIGS, assert_trees_close, three_joint_arm
 from conftest import random_state as _state
 from uvms_jax import _scalar as S
 from uvms_jax import dynamics as D
@@ -20,7 +20,7 @@ from uvms_jax.kinematics import clik_acceleration, clik_velocity, ee_jacobian, f
 from uvms_jax.kinematics._entries import ee_entries
 from uvms_jax.simulation import SimConfig, paper_scenario, validate_config
 from uvms_jax.simulation import init_state, paper_loop
-from uvms_jax.simulation.closed_loop import _field, _field_terms
+from uvms_jax.simulation.closed_loop import _field
 
 
 def _rel(a, b):
@@ -107,35 +107,6 @@ def test_closed_loop_field_matches():
             assert _rel(a, b) < 1e-9
     # the noise reaches the controller
     assert _rel(refs["noisy"][1]["tau_zeta"], refs["exact"][1]["tau_zeta"]) > 1e-6
-
-
-def test_field_barriers_share_their_identities():
-    """The recursive closed-loop field builds the identities of its barriers once
-    (`_scalar.shared_identities`): two iotas per group size in all, against two per barrier
-    when each builds its own (over a thousand barriers), for the same values; a barrier
-    after the block, or of another dtype, builds its own again."""
-    sc, g, c = paper_scenario(), paper_gains(10), paper_clik_gains()
-    cfg = SimConfig(case=4, duration=1.0, dt=0.01)
-    y = init_state(cfg, sc, g)
-    loop = paper_loop(cfg)
-    field = lambda y: _field(loop, cfg, "recursive", sc, g, c, None, 0.7, y)
-    own = lambda y: _field_terms(loop, cfg, "recursive", sc, g, c, None, 0.7, y)
-    sizes = {(k, k) for k in range(1, S.BARRIER_GROUP + 1)}
-
-    def identities(f, *args):  # the iotas of barrier-sized identities
-        return count_primitive(jax.make_jaxpr(f)(*args).jaxpr, "iota", lambda e: tuple(e.params["shape"]) in sizes)
-
-    assert identities(field, y) == 2 * S.BARRIER_GROUP and identities(own, y) > 1000
-    a, b = jax.jit(field)(y), jax.jit(own)(y)
-    for x, z in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(z))
-    pair = (jnp.asarray(1.5), jnp.asarray(-2.0))
-    two = lambda: lambda u, v: S.barrier((u, v))  # a new function per trace (make_jaxpr caches by function)
-    with S.shared_identities(jnp.float64):
-        assert identities(two(), *pair) == 0
-        assert identities(two(), *(x.astype(jnp.float32) for x in pair)) == 2
-    assert identities(two(), *pair) == 2
-    assert [float(x) for x in S.barrier(pair)] == [1.5, -2.0]
 
 
 @pytest.mark.parametrize("name", CONFIGS)

@@ -12,9 +12,6 @@ Jacobian columns cost nothing.
 
 from __future__ import annotations
 
-import contextlib
-import contextvars
-
 import jax
 import jax.numpy as jnp
 
@@ -43,7 +40,6 @@ __all__ = [
     "cho_solve",
     "spd_solve",
     "barrier",
-    "shared_identities",
 ]
 
 
@@ -234,50 +230,20 @@ def barrier(tree):
     scalar computed once here and read by many later entries would be recomputed in all of
     them (the program, and its compile time, grow many-fold). ``optimization_barrier`` is
     removed before fusion on CPU; a product with the 2x2 identity matrix is not fused, so
-    it cuts the copying at the cost of one small library call per pair of entries. Inside
-    `shared_identities` the identities are those built there, else each call builds its
-    own.
+    it cuts the copying at the cost of one small library call per pair of entries.
     """
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     idx = [i for i, x in enumerate(leaves) if not _const(x)]
     if not idx:
         return tree
-    shared = _IDENTITIES.get()
     for start in range(0, len(idx), BARRIER_GROUP):
         group = idx[start : start + BARRIER_GROUP]
         vals = jnp.stack(jnp.broadcast_arrays(*[leaves[i] for i in group]), -1)
-        if shared is not None and shared[0] == vals.dtype:
-            eye = shared[1][len(group)]
-        else:
-            eye = jnp.eye(len(group), dtype=vals.dtype)
+        eye = jnp.eye(len(group), dtype=vals.dtype)
         vals = jax.lax.dot_general(vals, eye, (((vals.ndim - 1,), (0,)), ((), ())), precision=jax.lax.Precision.HIGHEST)
         for k, i in enumerate(group):
             leaves[i] = vals[..., k]
     return jax.tree_util.tree_unflatten(treedef, leaves)
-
-
-#: The identities of `shared_identities` while its block runs: (dtype, {size: identity}).
-_IDENTITIES: contextvars.ContextVar = contextvars.ContextVar("uvms_jax_barrier_identities", default=None)
-
-
-@contextlib.contextmanager
-def shared_identities(dtype):
-    """Within the block, every `barrier` of `dtype` entries multiplies by identities built
-    once, at the block's entry, instead of building its own.
-
-    The same values, and after XLA's common-subexpression elimination the same products:
-    the recursive closed-loop field traces 32 993 equations instead of 38 238 (each barrier
-    built its identity from two iotas, a compare and a convert) and its rollout compiles in
-    less time. Enter the block in the function whose trace holds every barrier of it
-    (nested transformations close over the identities); a barrier after the block builds
-    its own again. A function jitted and traced inside the block keeps the identities it
-    was traced with (JAX's trace cache does not see the block).
-    """
-    token = _IDENTITIES.set((jnp.dtype(dtype), {k: jnp.eye(k, dtype=dtype) for k in range(1, BARRIER_GROUP + 1)}))
-    try:
-        yield
-    finally:
-        _IDENTITIES.reset(token)
 
 
 #: Entries per identity product in `barrier`. Pairs: the cost grows with the group size

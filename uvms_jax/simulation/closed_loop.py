@@ -335,15 +335,7 @@ def init_state(cfg: SimConfig, scenario: Scenario, gains, actuator_params=None, 
 
 
 def _field(loop: ClosedLoop, cfg: SimConfig, method: str, scenario, gains, clik, actuator_params, t, y: SimState, noise=None):
-    """Time derivative of the closed-loop state and the diagnostics at (t, y) (the
-    recursive form's barriers share their identities: `uvms_jax._scalar.shared_identities`)."""
-    if method != "recursive":
-        return _field_terms(loop, cfg, method, scenario, gains, clik, actuator_params, t, y, noise)
-    with S.shared_identities(jnp.asarray(y.zeta).dtype):
-        return _field_terms(loop, cfg, method, scenario, gains, clik, actuator_params, t, y, noise)
-
-
-def _field_terms(loop: ClosedLoop, cfg: SimConfig, method: str, scenario, gains, clik, actuator_params, t, y: SimState, noise=None):
+    """Time derivative of the closed-loop state and the diagnostics at (t, y)."""
     p = scenario.params
     zr_dot, zr_ddot, e_clik = clik_acceleration(p, clik, scenario.trajectory, y.zeta_r, t, method=cfg.clik_method, evaluation=method)
     if noise is None:
