@@ -176,7 +176,10 @@ def rate_runs(world):
     sc, g, ck = world
     res = simulate(CFG_CONTINUOUS, sc, g, ck)
     assert not bool(res.diverged)
-    runs, t = {None: np.asarray(res.record.zeta)[:501:10]}, np.asarray(res.record.t)[:501:10]
+    coarse = _cfg_rate(None)  # the digital runs' record: every `stride` samples of the continuous one
+    stride = round(coarse.record_dt / CFG_CONTINUOUS.record_dt)
+    keep = slice(0, (coarse.n_records - 1) * stride + 1, stride)
+    runs, t = {None: np.asarray(res.record.zeta)[keep]}, np.asarray(res.record.t)[keep]
     for rate in RATES:
         res = simulate(_cfg_rate(rate), sc, g, ck)
         assert not bool(res.diverged)
