@@ -19,6 +19,7 @@ rollout at the default step, and the ``uvms-sim`` command from a cold and a warm
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -109,11 +110,22 @@ def run_batching(batch: int, duration: float = 2.0, *, min_time: float = 0.5) ->
     }
 
 
-def run_default_latency(duration: float = 50.0, *, min_reps: int = 3) -> dict:
-    """One case-4 rollout of `duration` s at the default step (`bench_closed_loop.run_latency`)."""
-    from .bench_closed_loop import run_latency
+def run_default_latency(duration: float = 50.0, *, min_reps: int = 3, fresh: bool = True) -> dict:
+    """One case-4 rollout of `duration` s at the default step (`bench_closed_loop.run_latency`).
 
-    return run_latency("float64", duration, min_reps=min_reps, step=None)
+    `fresh`: in a new Python process (no compilation cache), as a user's script meets its
+    first rollout; else in this process. After the earlier sections of `benchmarks.run`
+    the same lowering and compile take longer in the long-lived process (9.1-11.8 s against
+    5.5 s fresh for the 50 s rollout), so both are reported.
+    """
+    if not fresh:
+        from .bench_closed_loop import run_latency
+
+        return run_latency("float64", duration, min_reps=min_reps, step=None)
+    env = dict(os.environ, UVMS_JAX_NO_CACHE="1")
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.bench_defaults", "--latency", repr(float(duration)),
+                           "--min-reps", str(int(min_reps))], cwd=ROOT, env=env, check=True, capture_output=True, text=True)
+    return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 def _uvms_sim(out: Path, cache: Path, *extra) -> float:
@@ -138,3 +150,16 @@ def run_command() -> dict:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return {"cold_s": cold, "warm_s": warm, "one_device_first_s": one_device, "one_device_warm_s": one_device_warm}
+
+
+if __name__ == "__main__":  # the fresh process of `run_default_latency`
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_defaults",
+                                 description="One case-4 rollout at the default step, timed in this process (JSON on stdout).")
+    ap.add_argument("--latency", type=float, required=True, help="simulated duration, s")
+    ap.add_argument("--min-reps", type=int, default=3, help="timed runs after the first (default 3)")
+    a = ap.parse_args()
+    if not (a.latency > 0 and a.min_reps >= 1):
+        ap.error(f"--latency = {a.latency}, --min-reps = {a.min_reps}: allowed ranges are (0, inf) s and [1, inf)")
+    print(json.dumps(run_default_latency(a.latency, min_reps=a.min_reps, fresh=False)))

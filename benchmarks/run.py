@@ -12,6 +12,9 @@ Sections (each can be skipped with ``--skip``):
 - ``closed``: closed-loop throughput of the vmapped uvms_jax rollout and the NumPy
   baseline (`benchmarks.bench_closed_loop`);
 - ``latency``: one 50 s case-4 rollout: compile time, run time, memory;
+- ``defaults``: the default settings: `simulate_batch` against a loop of `simulate`, and one
+  50 s rollout at the default step in a fresh process (and in this one);
+- ``command``: ``uvms-sim`` with no options, from an empty and a warm compilation cache;
 - ``gradient``: ``jax.grad`` of a record scalar w.r.t. the gains against the forward pass;
 - ``profile``: XLA cost analysis and per-component timings (`benchmarks.profile_step`).
 
@@ -162,9 +165,11 @@ def section_defaults(cfg, log):
                f"{r['devices']} devices / one {r['devices_over_one']:.2f}x"))
         rows.append(r)
     lat = bd.run_default_latency(cfg["default_latency_duration"])
-    log(f"  {lat['duration_s']:g} s rollout at the default dt {lat['dt_s']:g} s: run {lat['run_best_s']:.3f} s, "
-        f"lower {lat['lower_s']:.1f} s, compile {lat['compile_s']:.1f} s")
-    return {"batching": rows, "latency": lat}
+    here = bd.run_default_latency(cfg["default_latency_duration"], fresh=False)
+    for where, r in (("a fresh process", lat), ("this process", here)):
+        log(f"  {r['duration_s']:g} s rollout at the default dt {r['dt_s']:g} s, {where}: run {r['run_best_s']:.3f} s, "
+            f"lower {r['lower_s']:.1f} s, compile {r['compile_s']:.1f} s")
+    return {"batching": rows, "latency": lat, "latency_in_process": here}
 
 
 def section_command(cfg, log):
@@ -257,14 +262,14 @@ def targets(res) -> list[dict]:
     if lat:
         comp = lat["lower_s"] + lat["compile_s"]
         out.append({
-            "target": "3. compile (lower + compile) of one rollout < 10 s (float64, default step)",
+            "target": "3. compile (lower + compile) of one rollout < 10 s (float64, default step, fresh process)",
             "measured": f"{comp:.1f} s", "met": comp < 10.0, "margin": f"{10.0 / comp:.2f} of target",
         })
         scale = 50.0 / lat["duration_s"]
         run = lat["run_best_s"] * scale
         note = "" if scale == 1 else f" (scaled from {lat['duration_s']:g} s)"
         out.append({
-            "target": f"4. one 50 s case-4 rollout at the default step ({lat['dt_s']:g} s) < 1 s after compiling",
+            "target": f"4. one 50 s case-4 rollout at the default step ({lat['dt_s']:g} s) < 1 s after compiling (fresh process)",
             "measured": f"{run:.3f} s{note}", "met": run < 1.0, "margin": f"{1.0 / run:.2f} of target",
         })
     cmd = res.get("command")
@@ -402,8 +407,14 @@ def markdown(res) -> str:
                            "compile single s", "compile batched s",
                            "max abs zeta difference"], body), ""]
         if lat:
-            out += [f"One {lat['duration_s']:g} s rollout at dt {lat['dt_s']:g} s ({lat['steps']} steps): run "
-                    f"{lat['run_best_s']:.3f} s (best), lower {lat['lower_s']:.1f} s, compile {lat['compile_s']:.1f} s.", ""]
+            out += [f"One {lat['duration_s']:g} s rollout at dt {lat['dt_s']:g} s ({lat['steps']} steps), in a fresh "
+                    f"process (the targets' figure): run {lat['run_best_s']:.3f} s (best), lower {lat['lower_s']:.1f} s, "
+                    f"compile {lat['compile_s']:.1f} s."]
+            here = d.get("latency_in_process")
+            if here:
+                out += [f"The same in this long-lived process, after the sections above: run {here['run_best_s']:.3f} s, "
+                        f"lower {here['lower_s']:.1f} s, compile {here['compile_s']:.1f} s."]
+            out += [""]
     if "command" in res:
         c = res["command"]
         out += ["## 3c. The `uvms-sim` command (no options: four cases, 50 s, tables and figures; a subprocess)", "",
