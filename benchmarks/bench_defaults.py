@@ -10,7 +10,8 @@ rollout at the default step, and the ``uvms-sim`` command from a cold and a warm
   (``devices=jax.devices()[:1]``) is timed too, as the baseline of the split. Where
   the batch runs member by member (`uvms_jax.dynamics.batch_mode` "map": the Jacobian form
   on a CPU), the same batch vectorised (``mode="vmap"``) is timed too, as its baseline.
-- Latency: one 50 s case-4 rollout at the default step (`SimConfig()`), after compiling.
+- Latency: one 50 s case-4 rollout at the default step (`SimConfig()`), after compiling, in a
+  fresh Python process (`run_default_latency`) and in the calling one.
 - Command: ``uvms-sim --out DIR`` (no other argument: the four cases, tables and figures) as
   a subprocess, first with an empty compilation cache folder, then again with the cache it
   filled; and the warm run once more with ``--cpu-devices 1`` (the cases one after another
@@ -124,7 +125,10 @@ def run_default_latency(duration: float = 50.0, *, min_reps: int = 3, fresh: boo
         return run_latency("float64", duration, min_reps=min_reps, step=None)
     env = dict(os.environ, UVMS_JAX_NO_CACHE="1")
     proc = subprocess.run([sys.executable, "-m", "benchmarks.bench_defaults", "--latency", repr(float(duration)),
-                           "--min-reps", str(int(min_reps))], cwd=ROOT, env=env, check=True, capture_output=True, text=True)
+                           "--min-reps", str(int(min_reps))], cwd=ROOT, env=env, capture_output=True, text=True)
+    if proc.returncode:
+        tail = "\n".join(proc.stderr.strip().splitlines()[-20:])
+        raise RuntimeError(f"the fresh-process rollout exited with status {proc.returncode}:\n{tail}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
