@@ -69,8 +69,9 @@ def _steps(cfg) -> int:
     return cfg.n_records * cfg.steps_per_record
 
 
-def run_throughput(batch: int, dtype: str, duration: float, *, min_time: float, method: str = "jacobian",
-                   shard: bool | None = None) -> dict:
+def run_throughput(
+    batch: int, dtype: str, duration: float, *, min_time: float, method: str = "jacobian", shard: bool | None = None
+) -> dict:
     """Compile and time the batched closed-loop rollout of `duration` s (`method`: the
     dynamics evaluation, ``SimConfig.dynamics_method``).
 
@@ -83,7 +84,6 @@ def run_throughput(batch: int, dtype: str, duration: float, *, min_time: float, 
     import jax
 
     import uvms_jax as U
-
     from uvms_jax.dynamics import batch_mode, calls_lapack
 
     from ._common import batch_sharding
@@ -146,8 +146,7 @@ def _memory(compiled) -> dict:
         ma = compiled.memory_analysis()
     except Exception:  # backend without memory analysis
         return {}
-    keys = ("argument_size_in_bytes", "output_size_in_bytes", "temp_size_in_bytes",
-            "generated_code_size_in_bytes", "peak_memory_in_bytes")
+    keys = ("argument_size_in_bytes", "output_size_in_bytes", "temp_size_in_bytes", "generated_code_size_in_bytes", "peak_memory_in_bytes")
     return {k.replace("_in_bytes", "_mib"): getattr(ma, k, 0) / 2**20 for k in keys if hasattr(ma, k)}
 
 
@@ -210,7 +209,7 @@ def run_gradient(duration: float, *, min_reps: int = 2) -> dict:
             compiled = f.lower(gains).compile()
             out[f"{name}_compile_s"] = time.perf_counter() - t0
             val = jax.block_until_ready(compiled(gains))
-            tm = time_call(lambda: jax.block_until_ready(compiled(gains)), min_time=0.0, min_reps=min_reps, warmup=False)
+            tm = time_call(lambda c=compiled: jax.block_until_ready(c(gains)), min_time=0.0, min_reps=min_reps, warmup=False)
             out[f"{name}_best_s"] = tm["best"]
             out[f"{name}_memory"] = _memory(compiled)
             if name == "grad":

@@ -65,17 +65,21 @@ def run_batching(batch: int, duration: float = 2.0, *, min_time: float = 0.5) ->
         t0 = time.perf_counter()
         res = jax.block_until_ready(U.simulate_batch(cfg, sc, gains, clik))
         batch_first_s = time.perf_counter() - t0
-        t_batch = time_call(lambda: jax.block_until_ready(U.simulate_batch(cfg, sc, gains, clik)),
-                            min_time=min_time, min_reps=2, warmup=False)
+        t_batch = time_call(
+            lambda: jax.block_until_ready(U.simulate_batch(cfg, sc, gains, clik)), min_time=min_time, min_reps=2, warmup=False
+        )
         singles = loop()
-        err = max(float(np.max(np.abs(np.asarray(res.record.zeta[i]) - np.asarray(singles[i].record.zeta))))
-                  for i in range(batch))
+        err = max(float(np.max(np.abs(np.asarray(res.record.zeta[i]) - np.asarray(singles[i].record.zeta)))) for i in range(batch))
         one_dev = None
         if len(jax.devices()) > 1:  # the same batch on one device: the baseline of the split over the devices
             one = jax.devices()[:1]
             jax.block_until_ready(U.simulate_batch(cfg, sc, gains, clik, devices=one))
-            one_dev = time_call(lambda: jax.block_until_ready(U.simulate_batch(cfg, sc, gains, clik, devices=one)),
-                                min_time=min_time, min_reps=2, warmup=False)
+            one_dev = time_call(
+                lambda: jax.block_until_ready(U.simulate_batch(cfg, sc, gains, clik, devices=one)),
+                min_time=min_time,
+                min_reps=2,
+                warmup=False,
+            )
         method = resolve_method(cfg.dynamics_method, batch)
         mode = batch_mode(method, batch)
         vec = None
@@ -84,8 +88,7 @@ def run_batching(batch: int, duration: float = 2.0, *, min_time: float = 0.5) ->
             t0 = time.perf_counter()
             jax.block_until_ready(f(sc, gains, clik, None))
             vec_first_s = time.perf_counter() - t0
-            vec = time_call(lambda: jax.block_until_ready(f(sc, gains, clik, None)), min_time=min_time, min_reps=2,
-                            warmup=False)
+            vec = time_call(lambda: jax.block_until_ready(f(sc, gains, clik, None)), min_time=min_time, min_reps=2, warmup=False)
     steps = _steps(cfg)
     return {
         "batch": batch,
@@ -124,8 +127,13 @@ def run_default_latency(duration: float = 50.0, *, min_reps: int = 3, fresh: boo
 
         return run_latency("float64", duration, min_reps=min_reps, step=None)
     env = dict(os.environ, UVMS_JAX_NO_CACHE="1")
-    proc = subprocess.run([sys.executable, "-m", "benchmarks.bench_defaults", "--latency", repr(float(duration)),
-                           "--min-reps", str(int(min_reps))], cwd=ROOT, env=env, capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "benchmarks.bench_defaults", "--latency", repr(float(duration)), "--min-reps", str(int(min_reps))],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     if proc.returncode:
         tail = "\n".join(proc.stderr.strip().splitlines()[-20:])
         raise RuntimeError(f"the fresh-process rollout exited with status {proc.returncode}:\n{tail}")
@@ -136,8 +144,14 @@ def _uvms_sim(out: Path, cache: Path, *extra) -> float:
     env = dict(os.environ, UVMS_JAX_CACHE_DIR=str(cache))
     env.pop("XLA_FLAGS", None)  # the command as a user starts it
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "uvms_jax.cli.sim", "--out", str(out), *extra], cwd=ROOT, env=env,
-                   check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(
+        [sys.executable, "-m", "uvms_jax.cli.sim", "--out", str(out), *extra],
+        cwd=ROOT,
+        env=env,
+        check=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     return time.perf_counter() - t0
 
 
@@ -159,8 +173,10 @@ def run_command() -> dict:
 if __name__ == "__main__":  # the fresh process of `run_default_latency`
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_defaults",
-                                 description="One case-4 rollout at the default step, timed in this process (JSON on stdout).")
+    ap = argparse.ArgumentParser(
+        prog="python -m benchmarks.bench_defaults",
+        description="One case-4 rollout at the default step, timed in this process (JSON on stdout).",
+    )
     ap.add_argument("--latency", type=float, required=True, help="simulated duration, s")
     ap.add_argument("--min-reps", type=int, default=3, help="timed runs after the first (default 3)")
     a = ap.parse_args()

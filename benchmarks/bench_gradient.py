@@ -70,8 +70,12 @@ def _setup(args):
 
     def make(checkpoint):
         cfg = SimConfig(
-            case=4, duration=args.duration, dt=args.dt, smooth=args.mode == "smooth",
-            sat_mode="continuous" if args.mode == "smooth" else "paper", checkpoint=checkpoint,
+            case=4,
+            duration=args.duration,
+            dt=args.dt,
+            smooth=args.mode == "smooth",
+            sat_mode="continuous" if args.mode == "smooth" else "paper",
+            checkpoint=checkpoint,
         )
         return lambda th: batch_loss(th, gains, clik, sc, ref, cfg=cfg, param=param, lc=lc)[0]
 
@@ -95,7 +99,7 @@ def measure(args, only=None) -> dict:
         compiled = lowered.compile()
         t2 = time.perf_counter()
         val = jax.block_until_ready(compiled(theta))
-        tm = time_call(lambda: jax.block_until_ready(compiled(theta)), min_time=0.0, min_reps=args.reps)
+        tm = time_call(lambda c=compiled: jax.block_until_ready(c(theta)), min_time=0.0, min_reps=args.reps)
         out[name] = dict(trace_lower_s=t1 - t0, compile_s=t2 - t1, best_s=tm["best"], median_s=tm["median"], memory=_memory(compiled))
         if name == "gradient":
             leaves = jax.tree_util.tree_leaves(val[1])
@@ -111,7 +115,18 @@ def measure(args, only=None) -> dict:
 
 def _child(args, only) -> dict:
     cmd = [sys.executable, "-m", "benchmarks.bench_gradient", "--only", only, "--json", "-"]
-    cmd += ["--duration", str(args.duration), "--dt", str(args.dt), "--batch", str(args.batch), "--mode", args.mode, "--reps", str(args.reps)]
+    cmd += [
+        "--duration",
+        str(args.duration),
+        "--dt",
+        str(args.dt),
+        "--batch",
+        str(args.batch),
+        "--mode",
+        args.mode,
+        "--reps",
+        str(args.reps),
+    ]
     if args.no_checkpoint and only == "gradient":
         cmd.append("--no-checkpoint")
     res = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -154,18 +169,28 @@ def main(argv=None) -> int:
         res["machine"] = machine_info()
         f, g = res["forward"], res["gradient"]
         res["ratio"] = g["best_s"] / f["best_s"]
-        print(f"full-horizon gradient vs forward: case 4, {args.duration:g} s at dt = {args.dt:g} s, {args.mode} functions, "
-              f"batch {args.batch}, {res['parameters']} tuned gains (float64)")
+        print(
+            f"full-horizon gradient vs forward: case 4, {args.duration:g} s at dt = {args.dt:g} s, {args.mode} functions, "
+            f"batch {args.batch}, {res['parameters']} tuned gains (float64)"
+        )
         print(f"  forward : {f['best_s']:.2f} s (trace+lower {f['trace_lower_s']:.1f} s, compile {f['compile_s']:.1f} s)")
-        print(f"  gradient: {g['best_s']:.2f} s (trace+lower {g['trace_lower_s']:.1f} s, compile {g['compile_s']:.1f} s), finite: {g['finite']}")
+        print(
+            f"  gradient: {g['best_s']:.2f} s (trace+lower {g['trace_lower_s']:.1f} s, compile {g['compile_s']:.1f} s), finite: {g['finite']}"
+        )
         print(f"  cost ratio gradient / forward: {res['ratio']:.2f}x (target <= 5x)")
-        print(f"  XLA memory, forward : temp {_mib(f['memory'].get('temp_size', 0))}, peak (temp + args + outputs) {_mib(f['memory'].get('peak_bytes', 0))}")
-        print(f"  XLA memory, gradient: temp {_mib(g['memory'].get('temp_size', 0))}, peak (temp + args + outputs) {_mib(g['memory'].get('peak_bytes', 0))}")
+        print(
+            f"  XLA memory, forward : temp {_mib(f['memory'].get('temp_size', 0))}, peak (temp + args + outputs) {_mib(f['memory'].get('peak_bytes', 0))}"
+        )
+        print(
+            f"  XLA memory, gradient: temp {_mib(g['memory'].get('temp_size', 0))}, peak (temp + args + outputs) {_mib(g['memory'].get('peak_bytes', 0))}"
+        )
         if "gradient_no_checkpoint" in res:
             m = res["gradient_no_checkpoint"]["memory"]
             print(f"  XLA memory, gradient without checkpointing: temp {_mib(m.get('temp_size', 0))}")
         if "forward_max_rss_mib" in res:
-            print(f"  peak RSS (own process, compilation included): forward {res['forward_max_rss_mib']:.0f} MiB, gradient {res['gradient_max_rss_mib']:.0f} MiB")
+            print(
+                f"  peak RSS (own process, compilation included): forward {res['forward_max_rss_mib']:.0f} MiB, gradient {res['gradient_max_rss_mib']:.0f} MiB"
+            )
         print(f"  load average at the end: {[round(x, 2) for x in os.getloadavg()]}")
     if args.json == "-":
         print(json.dumps(res))

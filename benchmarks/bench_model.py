@@ -64,8 +64,14 @@ def main(argv=None) -> int:
         cb = time.perf_counter() - t0
         t1 = _time(single, z[0], zd[0], tau[0], repeat=args.repeat)
         tb = _time(batched, z, zd, tau, repeat=max(args.repeat // 20, 5))
-        rows[name] = dict(compile_single_s=c1, single_us=t1 * 1e6, compile_batch_s=cb, batch_ms=tb * 1e3,
-                          per_state_us=tb / args.batch * 1e6, batch=args.batch)
+        rows[name] = dict(
+            compile_single_s=c1,
+            single_us=t1 * 1e6,
+            compile_batch_s=cb,
+            batch_ms=tb * 1e3,
+            per_state_us=tb / args.batch * 1e6,
+            batch=args.batch,
+        )
         print(f"{name:>18} {c1:>9.2f}s {t1 * 1e6:>9.1f}us {cb:>9.2f}s {tb * 1e3:>9.2f}ms {tb / args.batch * 1e6:>10.2f}us")
     args.out.write_text(json.dumps(rows, indent=1))
     return 0

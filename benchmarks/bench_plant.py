@@ -109,7 +109,15 @@ def initial_states(params, zeta_ref, batch: int, seed: int = 0):
 
 
 def run_jax(
-    params, zeta_ref, batch: int, dtype: str, n_steps: int, *, min_time: float, unrolled: bool = False, method: str = "jacobian",
+    params,
+    zeta_ref,
+    batch: int,
+    dtype: str,
+    n_steps: int,
+    *,
+    min_time: float,
+    unrolled: bool = False,
+    method: str = "jacobian",
     shard: bool | None = None,
 ) -> dict:
     """Compile and time the uvms_jax plant for one batch size and dtype. `shard` (default:

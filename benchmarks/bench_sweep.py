@@ -35,9 +35,13 @@ def main(argv=None) -> int:
     ap.add_argument("--budget", type=float, default=900.0, help="wall-time budget for the runs, s (default 900)")
     ap.add_argument("--fast-compile", action="store_true", help="XLA optimisation level 0 (shorter compile, slower run)")
     ap.add_argument("--precision", choices=("float64", "float32"), default="float64")
-    ap.add_argument("--cpu-devices", type=int, default=None,
-                    help="XLA host devices the batch is sharded over, as uvms-sweep does (default: the CPU cores; "
-                         "1: one device). The loop always runs on one device.")
+    ap.add_argument(
+        "--cpu-devices",
+        type=int,
+        default=None,
+        help="XLA host devices the batch is sharded over, as uvms-sweep does (default: the CPU cores; "
+        "1: one device). The loop always runs on one device.",
+    )
     args = ap.parse_args(argv)
     from uvms_jax.runtime import force_cpu_devices, usable_cores
 
@@ -50,11 +54,10 @@ def main(argv=None) -> int:
     from jax.sharding import NamedSharding, PartitionSpec
 
     import sweeps
-    from uvms_jax.simulation import SimConfig, compute_metrics, paper_scenario
-    from uvms_jax.dynamics import resolve_method
-    from uvms_jax.simulation import compiled_rollout, paper_loop
     from uvms_jax.control import paper_gains
+    from uvms_jax.dynamics import resolve_method
     from uvms_jax.kinematics import paper_clik_gains
+    from uvms_jax.simulation import SimConfig, compiled_rollout, compute_metrics, paper_loop, paper_scenario
 
     t_start = time.perf_counter()
     cfg = SimConfig(case=args.case, duration=args.duration, dt=args.dt)
@@ -67,9 +70,11 @@ def main(argv=None) -> int:
     mesh = sweeps.batch_mesh()
     n_dev = 1 if mesh is None else mesh.size
     steps = int(round(cfg.duration / cfg.dt))
-    print(f"bench_sweep: case {cfg.case}, duration {cfg.duration:g} s, dt {cfg.dt:g} s ({steps} RK4 steps per rollout), "
-          f"{args.precision}, {len(jax.devices())} {jax.devices()[0].platform} device(s), {os.cpu_count()} CPU cores, "
-          f"{platform.processor() or platform.machine()}, fast_compile={args.fast_compile}")
+    print(
+        f"bench_sweep: case {cfg.case}, duration {cfg.duration:g} s, dt {cfg.dt:g} s ({steps} RK4 steps per rollout), "
+        f"{args.precision}, {len(jax.devices())} {jax.devices()[0].platform} device(s), {os.cpu_count()} CPU cores, "
+        f"{platform.processor() or platform.machine()}, fast_compile={args.fast_compile}"
+    )
 
     # ---- baseline: Python loop over single jitted rollouts (metrics inside, as the batch does)
     rollout = compiled_rollout(cfg, paper_loop(cfg), resolve_method(cfg.dynamics_method))
@@ -84,8 +89,10 @@ def main(argv=None) -> int:
         jax.block_until_ready(single(one(i)))
     t_loop = time.perf_counter() - t0
     rate_loop = args.loop / t_loop
-    print(f"\nPython loop of {args.loop} single rollouts: compile {t_compile_single:.1f} s, "
-          f"{t_loop / args.loop:.3f} s per rollout, {rate_loop:.2f} scenarios/s")
+    print(
+        f"\nPython loop of {args.loop} single rollouts: compile {t_compile_single:.1f} s, "
+        f"{t_loop / args.loop:.3f} s per rollout, {rate_loop:.2f} scenarios/s"
+    )
 
     print(f"\n{'batch':>6} {'compile s':>10} {'run s':>9} {'scenarios/s':>12} {'x loop':>8}")
     rate = rate_loop
@@ -114,9 +121,11 @@ def main(argv=None) -> int:
         print(f"{b_eff:>6} {t_compile:>10.1f} {t_run:>9.2f} {rate:>12.2f} {rate / rate_loop:>8.2f}", flush=True)
     if rows:
         best = max(rows, key=lambda r: r[1])
-        print(f"\nbest: batch {best[0]}, {best[1]:.2f} scenarios/s = {best[1] / rate_loop:.1f} x the loop; "
-              f"a 50 s rollout costs about {cfg.duration and 50.0 / cfg.duration:.0f} x these times "
-              f"(dt {cfg.dt:g} s); total wall time {time.perf_counter() - t_start:.0f} s")
+        print(
+            f"\nbest: batch {best[0]}, {best[1]:.2f} scenarios/s = {best[1] / rate_loop:.1f} x the loop; "
+            f"a 50 s rollout costs about {cfg.duration and 50.0 / cfg.duration:.0f} x these times "
+            f"(dt {cfg.dt:g} s); total wall time {time.perf_counter() - t_start:.0f} s"
+        )
     return 0
 
 

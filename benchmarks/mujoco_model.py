@@ -149,9 +149,7 @@ def mjcf_from_params(params, *, timestep: float = 0.005, integrator: str = "RK4"
     damp_index = {"x": 0, "y": 1, "z": 2, "phi": 3, "theta": 4, "psi": 5}
     for name in _vehicle_joint_order(params.vehicle_dofs):
         kind = "slide" if name in _TRANSLATIONS else "hinge"
-        lines.append(
-            f'      <joint name="{name}" type="{kind}" axis="{_AXIS[name]}" damping="{-lin[damp_index[name]]:.17g}"/>'
-        )
+        lines.append(f'      <joint name="{name}" type="{kind}" axis="{_AXIS[name]}" damping="{-lin[damp_index[name]]:.17g}"/>')
     I_v = f(veh.inertia)
     lines.append(f'      <inertial pos="{_vec(f(veh.r_g))}" mass="{mass:.17g}" diaginertia="{_vec(I_v)}"/>')
     vol = mass / float(f(fl.density))
@@ -174,9 +172,7 @@ def mjcf_from_params(params, *, timestep: float = 0.005, integrator: str = "RK4"
         if i == 0:
             p_dh = f(arm.base_position) + R_base @ p_dh
             R_dh = R_base @ R_dh
-        lines.append(
-            f'{indent}<body name="link{i + 1}" pos="{_vec(p_dh)}" quat="{_vec(_quat(R_dh))}" gravcomp="{gravcomp_link:.17g}">'
-        )
+        lines.append(f'{indent}<body name="link{i + 1}" pos="{_vec(p_dh)}" quat="{_vec(_quat(R_dh))}" gravcomp="{gravcomp_link:.17g}">')
         indent += "  "
         lines.append(f'{indent}<joint name="q{i + 1}" type="hinge" axis="0 0 1"/>')
         if abs(d[i]) > 0:

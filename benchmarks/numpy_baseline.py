@@ -199,14 +199,12 @@ class NumpyUVMS:
         m_seg = f(arm.density) * area * length
         eeT = axis[..., :, None] * axis[..., None, :]
         eye = np.eye(3)
-        I_seg = (m_seg * (3 * r[:, None] ** 2 + length**2) / 12.0)[..., None, None] * (eye - eeT) + (
-            m_seg * r[:, None] ** 2 / 2.0
-        )[..., None, None] * eeT
+        I_seg = (m_seg * (3 * r[:, None] ** 2 + length**2) / 12.0)[..., None, None] * (eye - eeT) + (m_seg * r[:, None] ** 2 / 2.0)[
+            ..., None, None
+        ] * eeT
         S = smtrx(center)
         m6 = m_seg[..., None, None]
-        M_links = np.concatenate(
-            [np.concatenate([m6 * eye, -m6 * S], -1), np.concatenate([m6 * S, I_seg - m6 * S @ S], -1)], -2
-        ).sum(1)
+        M_links = np.concatenate([np.concatenate([m6 * eye, -m6 * S], -1), np.concatenate([m6 * S, I_seg - m6 * S @ S], -1)], -2).sum(1)
         m_link = m_seg.sum(1)
         vol_link = (area * length).sum(1)
         c_link = (m_seg[..., None] * center).sum(1) / np.maximum(m_link, 1e-300)[:, None]
@@ -228,9 +226,7 @@ class NumpyUVMS:
             Pn = (eye - eeT)[:, :, None]
             m_a = rho * f(fl.added_mass_coefficient) * area
             wq = (wa * m_a[..., None])[..., None, None]
-            added = np.concatenate(
-                [(-np.diag(f(veh.added_mass)))[None], (wq * np.swapaxes(G, -1, -2) @ Pn @ G).sum((1, 2))], 0
-            )
+            added = np.concatenate([(-np.diag(f(veh.added_mass)))[None], (wq * np.swapaxes(G, -1, -2) @ Pn @ G).sum((1, 2))], 0)
         else:
             added = np.zeros_like(rigid)
         self.Mb = rigid + added
@@ -392,8 +388,9 @@ class NumpyClosedLoop:
         self.plant = NumpyUVMS(scenario.plant_params)
         # One kinematics pass serves model and plant when they share the kinematic
         # parameters (as uvms_jax's `model_and_plant_terms` does).
-        same = lambda a, b: all(np.array_equal(getattr(a, k), getattr(b, k))
-                                for k in ("offset", "p_dh", "ca", "sa", "R_base", "base", "tool"))
+        same = lambda a, b: all(
+            np.array_equal(getattr(a, k), getattr(b, k)) for k in ("offset", "p_dh", "ca", "sa", "R_base", "base", "tool")
+        )
         self.shared_kinematics = same(self.nom, self.plant) and tuple(self.nom.veh_idx) == tuple(self.plant.veh_idx)
         N = self.N = self.nom.N
         tr, dist = scenario.trajectory, scenario.disturbance
@@ -401,13 +398,42 @@ class NumpyClosedLoop:
         self.dist = tuple(f(x) for x in (dist.amplitude, dist.omega, dist.phase))
         self.K = np.concatenate([f(clik.k_p), f(clik.k_o)])
         self.lam2 = float(f(clik.damping)) ** 2
-        self.g = {k: f(getattr(gains, k)) for k in (
-            "c1", "c2", "c3", "c4", "alpha2", "alpha3", "beta1", "eps1", "k1",
-            "rho1", "rho2", "rho3", "rho4", "rho5", "gamma1", "alpha4")}
+        self.g = {
+            k: f(getattr(gains, k))
+            for k in (
+                "c1",
+                "c2",
+                "c3",
+                "c4",
+                "alpha2",
+                "alpha3",
+                "beta1",
+                "eps1",
+                "k1",
+                "rho1",
+                "rho2",
+                "rho3",
+                "rho4",
+                "rho5",
+                "gamma1",
+                "alpha4",
+            )
+        }
         self.g["alpha1"] = self.g["alpha2"] / (2.0 - self.g["alpha2"])
-        sizes = [("zeta", N), ("zeta_dot", N), ("zeta_r", N), ("int_e1", N), ("int_z1", N),
-                 ("int_a3", N), ("int_b1", N), ("z_hat", N), ("d_hat", N), ("delta_hat", 1),
-                 ("chi_hat", 2 * N * N), ("int_phi", N)]
+        sizes = [
+            ("zeta", N),
+            ("zeta_dot", N),
+            ("zeta_r", N),
+            ("int_e1", N),
+            ("int_z1", N),
+            ("int_a3", N),
+            ("int_b1", N),
+            ("z_hat", N),
+            ("d_hat", N),
+            ("delta_hat", 1),
+            ("chi_hat", 2 * N * N),
+            ("int_phi", N),
+        ]
         self.slices, i = {}, 0
         for name, size in sizes:
             self.slices[name] = slice(i, i + size)
@@ -477,21 +503,30 @@ class NumpyClosedLoop:
         d_hat = y[S["d_hat"]]
         u = -(F - zr_ddot + z0_dot + g["c3"] * sig_a3 + g["c4"] * sig_b1) - d_hat - g["k1"] * s - chi.T @ phi
         z_tilde = z2 - y[S["z_hat"]]
-        z_hat_dot = (F - zr_ddot + z0_dot + u) + g["rho1"] * self._sig(z_tilde, 0.5) + g["rho2"] * self._sig(
-            z_tilde, g["gamma1"]
-        ) + d_hat
+        z_hat_dot = (F - zr_ddot + z0_dot + u) + g["rho1"] * self._sig(z_tilde, 0.5) + g["rho2"] * self._sig(z_tilde, g["gamma1"]) + d_hat
         sat = np.where(np.abs(z_tilde) <= g["eps1"], np.tanh(z_tilde / g["eps1"]), np.sign(z_tilde))
         tau_zeta = M_hat @ u
         M, b = self.plant.dynamics(zeta, zeta_dot, true_plant=True, kt=kt)
         amp, om, ph = self.dist
         rhs = tau_zeta + M_hat @ (amp * np.sin(om * t + ph)) - b  # tau_zeta,d = -M_hat d_zeta
         zeta_ddot = np.linalg.solve(M, rhs)
-        dy = np.concatenate([
-            zeta_dot, zeta_ddot, zr_dot, sig_e1, sig_z1, sig_a3, sig_b1, z_hat_dot, g["rho3"] * sat,
-            [g["rho4"] * np.sum(s * np.sign(s))], (g["rho5"] * np.outer(phi, s)).ravel(), self._sig(s, g["alpha4"]),
-        ])
-        aux = dict(zeta_r_dot=zr_dot, zeta_r_ddot=zr_ddot, tau_zeta=tau_zeta, d=zeta_ddot - F - u,
-                   d_hat=d_hat.copy(), s=s, z2=z2)
+        dy = np.concatenate(
+            [
+                zeta_dot,
+                zeta_ddot,
+                zr_dot,
+                sig_e1,
+                sig_z1,
+                sig_a3,
+                sig_b1,
+                z_hat_dot,
+                g["rho3"] * sat,
+                [g["rho4"] * np.sum(s * np.sign(s))],
+                (g["rho5"] * np.outer(phi, s)).ravel(),
+                self._sig(s, g["alpha4"]),
+            ]
+        )
+        aux = dict(zeta_r_dot=zr_dot, zeta_r_ddot=zr_ddot, tau_zeta=tau_zeta, d=zeta_ddot - F - u, d_hat=d_hat.copy(), s=s, z2=z2)
         return dy, aux
 
     def step(self, t, y, h):

@@ -40,14 +40,14 @@ def _opcode(line: str):
     m = re.match(r"\s*(?:ROOT\s+)?%[\w.\-]+\s*=\s*", line)
     if not m:
         return None
-    rest = line[m.end():]
+    rest = line[m.end() :]
     if rest.startswith("("):  # tuple type: skip to its matching parenthesis
         depth = 0
         for i, ch in enumerate(rest):
             depth += ch == "("
             depth -= ch == ")"
             if depth == 0:
-                rest = rest[i + 1:]
+                rest = rest[i + 1 :]
                 break
     else:
         rest = rest.split(" ", 1)[1] if " " in rest else ""
@@ -157,8 +157,7 @@ def cost_report(dtype: str = "float64", *, quick: bool = False, log=print) -> di
             ("closed-loop RK4 step (stage scan: counts ~1 stage)", cl_step, (ctx, t, y)),
             ("vector_field (one evaluation)", cl_rhs, (ctx, t, y)),
             ("plant-only RK4 step (stage scan: counts ~1 stage)", plant_step, (p, y.zeta, y.zeta_dot, tau)),
-            ("plant-only RK4 step (unrolled rk4_step: 4 stages)",
-             lambda *a: plant_step(*a, unrolled=True), (p, y.zeta, y.zeta_dot, tau)),
+            ("plant-only RK4 step (unrolled rk4_step: 4 stages)", lambda *a: plant_step(*a, unrolled=True), (p, y.zeta, y.zeta_dot, tau)),
             ("forward_dynamics (plant RHS, one evaluation)", plant_rhs, (p, y.zeta, y.zeta_dot, tau)),
         ]
         if quick:  # the two vector fields only
@@ -237,8 +236,9 @@ def _depends(params, x):
     return params.replace(arm=params.arm.replace(density=params.arm.density + 0.0 * x))
 
 
-def component_timings(dtype: str = "float64", *, batch: int = 256, n_iter: int = 100,
-                      min_time: float = 0.5, quick: bool = False, log=print) -> dict:
+def component_timings(
+    dtype: str = "float64", *, batch: int = 256, n_iter: int = 100, min_time: float = 0.5, quick: bool = False, log=print
+) -> dict:
     """Per-evaluation time of each part of the closed-loop vector field, single and batched.
 
     Besides the parts of the field: ``body_mass_matrices`` (constant, but recomputed from the
@@ -263,50 +263,67 @@ def component_timings(dtype: str = "float64", *, batch: int = 256, n_iter: int =
         M0 = U.mass_matrix(sc.params, y.zeta)
         inputs = ControlInputs(e1=y.zeta - y.zeta_r, z1=y.zeta_dot, zeta_r_ddot=0.1 * y.zeta, F=0.1 * y.zeta_dot)
         parts = {
-            "vector_field (whole vector field)": (
-                lambda t, y, c: vector_field(cfg, c[0], c[1], c[2])(t, y), (t, y), (sc, gains, clik)),
+            "vector_field (whole vector field)": (lambda t, y, c: vector_field(cfg, c[0], c[1], c[2])(t, y), (t, y), (sc, gains, clik)),
             "vector_field, dynamics_method='recursive'": (
-                lambda t, y, c: vector_field(cfg, c[0], c[1], c[2], method="recursive")(t, y), (t, y),
-                (sc, gains, clik)),
+                lambda t, y, c: vector_field(cfg, c[0], c[1], c[2], method="recursive")(t, y),
+                (t, y),
+                (sc, gains, clik),
+            ),
             "clik_acceleration evaluation='recursive'": (
                 lambda zr, t, c: U.clik_acceleration(c[0].params, c[1], c[0].trajectory, zr, t, evaluation="recursive"),
-                (y.zeta_r, t), (sc, clik)),
+                (y.zeta_r, t),
+                (sc, clik),
+            ),
             "model_and_plant_terms method='recursive'": (
-                lambda z, zd, c: model_and_plant_terms(c[0], c[1], z, zd, method="recursive"), (y.zeta, y.zeta_dot),
-                (sc.params, sc.plant_params)),
+                lambda z, zd, c: model_and_plant_terms(c[0], c[1], z, zd, method="recursive"),
+                (y.zeta, y.zeta_dot),
+                (sc.params, sc.plant_params),
+            ),
             "clik_acceleration (CLIKA + its jvp)": (
                 lambda zr, t, c: U.clik_acceleration(c[0].params, c[1], c[0].trajectory, zr, t),
-                (y.zeta_r, t), (sc, clik)),
+                (y.zeta_r, t),
+                (sc, clik),
+            ),
             "model_and_plant_terms (both, shared kinematics)": (
-                lambda z, zd, c: _model_and_plant(c[0], c[1], z, zd), (y.zeta, y.zeta_dot),
-                (sc.params, sc.plant_params)),
+                lambda z, zd, c: _model_and_plant(c[0], c[1], z, zd),
+                (y.zeta, y.zeta_dot),
+                (sc.params, sc.plant_params),
+            ),
             "plant_terms nominal (M_hat, bias)": (
-                lambda z, zd, p: plant_terms(p, z, zd, true_plant=False), (y.zeta, y.zeta_dot), sc.params),
+                lambda z, zd, p: plant_terms(p, z, zd, true_plant=False),
+                (y.zeta, y.zeta_dot),
+                sc.params,
+            ),
             "plant_terms true (M, bias, current)": (
-                lambda z, zd, p: plant_terms(p, z, zd, true_plant=True), (y.zeta, y.zeta_dot), sc.plant_params),
-            "2 linear solves (N x N)": (
-                lambda M, b, _: (jnp.linalg.solve(M, b), jnp.linalg.solve(1.1 * M, b)), (M0, y.zeta_dot), ()),
-            "controller case 4 + ESO": (
-                lambda st, inp, g: ctrl.dynamics(g, st, inp), (y.controller, inputs), gains),
-            "forward_kinematics + ee_jacobian": (
-                lambda z, p: U.ee_jacobian(p, z), (y.zeta_r,), sc.params),
-            "forward_kinematics + body_jacobians": (
-                lambda z, p: body_jacobians(p, U.forward_kinematics(p, z)), (y.zeta,), sc.params),
+                lambda z, zd, p: plant_terms(p, z, zd, true_plant=True),
+                (y.zeta, y.zeta_dot),
+                sc.plant_params,
+            ),
+            "2 linear solves (N x N)": (lambda M, b, _: (jnp.linalg.solve(M, b), jnp.linalg.solve(1.1 * M, b)), (M0, y.zeta_dot), ()),
+            "controller case 4 + ESO": (lambda st, inp, g: ctrl.dynamics(g, st, inp), (y.controller, inputs), gains),
+            "forward_kinematics + ee_jacobian": (lambda z, p: U.ee_jacobian(p, z), (y.zeta_r,), sc.params),
+            "forward_kinematics + body_jacobians": (lambda z, p: body_jacobians(p, U.forward_kinematics(p, z)), (y.zeta,), sc.params),
             "forward_dynamics (plant-only RHS)": (
-                lambda z, zd, p: U.forward_dynamics(p, z, zd, jnp.zeros_like(z)), (y.zeta, y.zeta_dot),
-                sc.plant_params),
+                lambda z, zd, p: U.forward_dynamics(p, z, zd, jnp.zeros_like(z)),
+                (y.zeta, y.zeta_dot),
+                sc.plant_params,
+            ),
         }
         from uvms_jax import dynamics as mbd
         from uvms_jax.dynamics import body_mass_matrices
 
         parts["body_mass_matrices x 2 (model, plant)"] = (
             lambda z, c: (body_mass_matrices(_depends(c[0], z[0])), body_mass_matrices(_depends(c[1], z[0]))),
-            (y.zeta,), (sc.params, sc.plant_params))
+            (y.zeta,),
+            (sc.params, sc.plant_params),
+        )
         if all(hasattr(mbd, k) for k in ("kinematic_terms", "terms_from_kinematics", "scale_terms")):
             bms = (body_mass_matrices(sc.params), body_mass_matrices(sc.plant_params))
             parts["what-if: model_and_plant_terms, masses precomputed"] = (
-                lambda z, zd, c: _model_and_plant_precomputed(*c, z, zd), (y.zeta, y.zeta_dot),
-                (sc.params, sc.plant_params) + bms)
+                lambda z, zd, c: _model_and_plant_precomputed(*c, z, zd),
+                (y.zeta, y.zeta_dot),
+                (sc.params, sc.plant_params) + bms,
+            )
         if quick:  # the whole field and its three main parts
             keep = ("vector_field", "clik_acceleration", "model_and_plant_terms", "controller")  # both forms
             parts = {k: v for k, v in parts.items() if k.startswith(keep)}

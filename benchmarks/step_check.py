@@ -46,8 +46,10 @@ def main(argv=None) -> int:
         }
         print(f"case {case}: " + ", ".join(f"E_{n} {100 * r:.2f} %" for n, r in zip(EE_NAMES, rel)))
     ok = worst < 0.05
-    print(f"largest change of a Table 5 entry when halving dt = {args.dt:g} s: {100 * worst:.2f} % -> "
-          + ("accepted (< 5 %)" if ok else "NOT accepted (>= 5 %)"))
+    print(
+        f"largest change of a Table 5 entry when halving dt = {args.dt:g} s: {100 * worst:.2f} % -> "
+        + ("accepted (< 5 %)" if ok else "NOT accepted (>= 5 %)")
+    )
     args.out.write_text(json.dumps({"dt": args.dt, "largest_rel_change": worst, "cases": out}, indent=1))
     return 0 if ok else 1
 

@@ -21,11 +21,21 @@ import numpy as np
 from jax.sharding import Mesh
 
 from uvms_jax.actuators import actuator_metric_columns, actuator_metrics
-from uvms_jax.simulation import SimConfig, compute_metrics, validate_config
 from uvms_jax.dynamics import batch_mesh, batch_mode, place_on_mesh, resolve_method, sharded_over_batch
-from uvms_jax.simulation import compiled_rollout, metrics_window, paper_loop
+from uvms_jax.simulation import SimConfig, compiled_rollout, compute_metrics, metrics_window, paper_loop, validate_config
 
-__all__ = ["SCENARIO_AXES", "Health", "batch_mesh", "batch_size", "batched_rollout", "chunk_batching", "compile_batched_rollout", "compiled_batched_rollout", "place_batch", "sweep_window"]
+__all__ = [
+    "SCENARIO_AXES",
+    "Health",
+    "batch_mesh",
+    "batch_size",
+    "batched_rollout",
+    "chunk_batching",
+    "compile_batched_rollout",
+    "compiled_batched_rollout",
+    "place_batch",
+    "sweep_window",
+]
 
 
 class Health(NamedTuple):
@@ -70,8 +80,15 @@ def _check_axes(in_axes) -> tuple:
     return in_axes
 
 
-def compiled_batched_rollout(cfg: SimConfig, window: tuple | None = None, mesh: Mesh | None = None, compiler_options=None,
-                             in_axes=SCENARIO_AXES, batch: int = 1, loop=None):
+def compiled_batched_rollout(
+    cfg: SimConfig,
+    window: tuple | None = None,
+    mesh: Mesh | None = None,
+    compiler_options=None,
+    in_axes=SCENARIO_AXES,
+    batch: int = 1,
+    loop=None,
+):
     """The jitted ``f(scenarios, gains, clik, actuator_params) -> (Metrics, Health,
     actuator metrics)`` (one
     per arguments; `compiler_options` are passed to XLA, e.g.
@@ -88,7 +105,7 @@ def compiled_batched_rollout(cfg: SimConfig, window: tuple | None = None, mesh: 
     return _jitted(cfg, window, mesh, opts, in_axes, resolve_method(cfg.dynamics_method, batch), loop)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _jitted(cfg, window, mesh, opts, in_axes, method, loop):
     rollout = compiled_rollout(cfg, loop, method)
 
@@ -98,15 +115,23 @@ def _jitted(cfg, window, mesh, opts, in_axes, method, loop):
         act = {k: v for k, (v, _) in act.items()}  # over the whole run; empty for ideal inputs
         return compute_metrics(res.record, window=window), Health(res.diverged, res.fail_time, res.fail_index), act
 
-    return sharded_over_batch(one, (*in_axes, None), chunk_batching(method, 1, mesh), mesh,
-                              None if opts is None else dict(opts))
+    return sharded_over_batch(one, (*in_axes, None), chunk_batching(method, 1, mesh), mesh, None if opts is None else dict(opts))
 
 
 _COMPILED = {}
 
 
-def compile_batched_rollout(cfg: SimConfig, args, *, in_axes=SCENARIO_AXES, mesh: Mesh | None = None, window=None,
-                            compiler_options=None, loop=None, actuator_params=None):
+def compile_batched_rollout(
+    cfg: SimConfig,
+    args,
+    *,
+    in_axes=SCENARIO_AXES,
+    mesh: Mesh | None = None,
+    window=None,
+    compiler_options=None,
+    loop=None,
+    actuator_params=None,
+):
     """The compiled (ahead of time) program of `compiled_batched_rollout` for arguments like
     `args` (``(scenarios, gains, clik)``, placed with `place_batch`) and `actuator_params`,
     cached per shapes: call it as ``exe(*args, actuator_params)``. The sweep runner compiles
@@ -127,7 +152,9 @@ def batch_size(args, in_axes=SCENARIO_AXES) -> int:
         if ax is not None:
             shapes = {np.shape(x)[0] if np.ndim(x) else None for x in jax.tree_util.tree_leaves(a)}
             if len(shapes) != 1 or None in shapes:
-                raise ValueError(f"{name}: every leaf of a batched argument needs the same leading batch axis, got lengths {sorted(map(str, shapes))}")
+                raise ValueError(
+                    f"{name}: every leaf of a batched argument needs the same leading batch axis, got lengths {sorted(map(str, shapes))}"
+                )
             sizes[name] = shapes.pop()
     if len(set(sizes.values())) > 1:
         raise ValueError(f"batched arguments of different lengths: {sizes}")
@@ -140,8 +167,19 @@ def place_batch(args, in_axes=SCENARIO_AXES, mesh: Mesh | None = None):
     return place_on_mesh(args, _check_axes(in_axes), mesh)
 
 
-def batched_rollout(cfg: SimConfig, scenarios, gains, clik, *, in_axes=SCENARIO_AXES, mesh: Mesh | None = None, window=None,
-                    compiler_options=None, loop=None, actuator_params=None):
+def batched_rollout(
+    cfg: SimConfig,
+    scenarios,
+    gains,
+    clik,
+    *,
+    in_axes=SCENARIO_AXES,
+    mesh: Mesh | None = None,
+    window=None,
+    compiler_options=None,
+    loop=None,
+    actuator_params=None,
+):
     """Simulate a batch of closed loops; return their metrics and health.
 
     **Arguments:**

@@ -27,9 +27,9 @@ import sys
 import time
 from pathlib import Path
 
+from uvms_jax.actuators import ALLOCATIONS
 from uvms_jax.presets import PRESETS
 from uvms_jax.runtime import PRECISIONS, check_cpu_devices, force_cpu_devices, usable_cores
-from uvms_jax.actuators import ALLOCATIONS
 
 EXIT_DIVERGED, EXIT_USAGE, EXIT_STOPPED = 1, 2, 3
 
@@ -39,53 +39,110 @@ class _Usage(ValueError):
 
 
 def build_parser():
-    ap = argparse.ArgumentParser(prog="uvms-sweep", description=__doc__.split("\n\n")[0].replace("`", ""),
-                                 epilog=__doc__.split("\n\n")[-1], formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--n", type=int, default=None,
-                    help="number of random scenarios (default 16; with --grid and no --n, every grid point runs on the nominal scenario only)")
+    ap = argparse.ArgumentParser(
+        prog="uvms-sweep",
+        description=__doc__.split("\n\n")[0].replace("`", ""),
+        epilog=__doc__.split("\n\n")[-1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument(
+        "--n",
+        type=int,
+        default=None,
+        help="number of random scenarios (default 16; with --grid and no --n, every grid point runs on the nominal scenario only)",
+    )
     ap.add_argument("--cases", type=int, nargs="+", default=None, help="controller cases (default 1 2 3 4; 4 with --preset)")
     ap.add_argument("--seed", type=int, default=0, help="PRNG seed of the scenarios, in [0, 2^32 - 1] (default 0)")
-    ap.add_argument("--chunk", type=int, default=None,
-                    help="members per compiled batch (default min(16, members), a multiple of the device count); "
-                         "with dynamics_method auto (the default), chunks of 64 or more run the recursive form vectorised: "
-                         "--chunk 256 on 2 cores ran 50 s "
-                         "members in 0.9 s each against 1.9 s with the default, after a 45 s compile per case, "
-                         "with 3 GB of memory and progress once per chunk")
+    ap.add_argument(
+        "--chunk",
+        type=int,
+        default=None,
+        help="members per compiled batch (default min(16, members), a multiple of the device count); "
+        "with dynamics_method auto (the default), chunks of 64 or more run the recursive form vectorised: "
+        "--chunk 256 on 2 cores ran 50 s "
+        "members in 0.9 s each against 1.9 s with the default, after a 45 s compile per case, "
+        "with 3 GB of memory and progress once per chunk",
+    )
     ap.add_argument("--duration", type=float, default=50.0, help="simulated time, s (default 50)")
     ap.add_argument("--dt", type=float, default=None, help="RK4 step, s (default 0.0025, as uvms-sim; must divide 0.05)")
-    ap.add_argument("--config", "--distributions", dest="config", type=Path, default=None,
-                    help="TOML with a [distributions] table overriding sweeps/default.toml and optionally a [grid] table")
+    ap.add_argument(
+        "--config",
+        "--distributions",
+        dest="config",
+        type=Path,
+        default=None,
+        help="TOML with a [distributions] table overriding sweeps/default.toml and optionally a [grid] table",
+    )
     ap.add_argument("--gains", type=Path, default=None, help="TOML with [gains] / [gains_caseK] tables (as uvms-sim --config reads)")
-    ap.add_argument("--grid", nargs="+", default=None, metavar="GAIN=SPEC",
-                    help="vary gains over every combination: GAIN=start:stop:count (lin-spaced), GAIN=log:start:stop:count "
-                         "or GAIN=v1,v2,...; GAIN a field of uvms_jax.control.Gains (rho1, c1, eps1, ...)")
-    ap.add_argument("--preset", choices=sorted(PRESETS), default=None,
-                    help="sweep a real vehicle instead of the paper's model: its parameters, thrusters, joint motors "
-                         "and task (as uvms-sim --preset; the random factors scale its plant)")
-    ap.add_argument("--allocation", choices=ALLOCATIONS, default=None,
-                    help="thrust allocation of a --preset (default box_lsq): clipped pseudo-inverse, "
-                         "redistributed pseudo-inverse or box-constrained least squares")
+    ap.add_argument(
+        "--grid",
+        nargs="+",
+        default=None,
+        metavar="GAIN=SPEC",
+        help="vary gains over every combination: GAIN=start:stop:count (lin-spaced), GAIN=log:start:stop:count "
+        "or GAIN=v1,v2,...; GAIN a field of uvms_jax.control.Gains (rho1, c1, eps1, ...)",
+    )
+    ap.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default=None,
+        help="sweep a real vehicle instead of the paper's model: its parameters, thrusters, joint motors "
+        "and task (as uvms-sim --preset; the random factors scale its plant)",
+    )
+    ap.add_argument(
+        "--allocation",
+        choices=ALLOCATIONS,
+        default=None,
+        help="thrust allocation of a --preset (default box_lsq): clipped pseudo-inverse, "
+        "redistributed pseudo-inverse or box-constrained least squares",
+    )
     ap.add_argument("--out", type=Path, default=Path("sweep_out"), help="output folder (default ./sweep_out)")
     ap.add_argument("--precision", choices=PRECISIONS, default="float64", help="floating-point precision (default float64)")
-    ap.add_argument("--window-start", type=float, default=None,
-                    help="metrics window start t0, s (default 10, or duration/5 for runs of 10 s or less)")
-    ap.add_argument("--fast-compile", action="store_true", help="lower XLA optimisation: 10-20%% less compile time, about 1.3x the run time (worth it for short sweeps)")
+    ap.add_argument(
+        "--window-start", type=float, default=None, help="metrics window start t0, s (default 10, or duration/5 for runs of 10 s or less)"
+    )
+    ap.add_argument(
+        "--fast-compile",
+        action="store_true",
+        help="lower XLA optimisation: 10-20%% less compile time, about 1.3x the run time (worth it for short sweeps)",
+    )
     ap.add_argument("--max-chunks", type=int, default=None, help="compute at most this many chunks, then stop (resume later)")
-    ap.add_argument("--shard", default=None, metavar="I/K",
-                    help="compute only part I of K (0 <= I < K) of the chunks, e.g. one array job of a scheduler; "
-                         "the outputs are written when every part is in --out (or join folders with --merge)")
-    ap.add_argument("--range", dest="member_range", default=None, metavar="START:STOP",
-                    help="compute only members START <= k < STOP (multiples of --chunk; the members of a case are "
-                         "grid point x scenario, k = g * N + i); like --shard, for schedulers that hand out index ranges")
-    ap.add_argument("--merge", nargs="+", type=Path, default=None, metavar="DIR",
-                    help="join the parts of one sweep computed into these folders and write the outputs into --out (no simulation)")
-    ap.add_argument("--force", action="store_true", help="recompute and replace results already in the output folder, even of other options")
+    ap.add_argument(
+        "--shard",
+        default=None,
+        metavar="I/K",
+        help="compute only part I of K (0 <= I < K) of the chunks, e.g. one array job of a scheduler; "
+        "the outputs are written when every part is in --out (or join folders with --merge)",
+    )
+    ap.add_argument(
+        "--range",
+        dest="member_range",
+        default=None,
+        metavar="START:STOP",
+        help="compute only members START <= k < STOP (multiples of --chunk; the members of a case are "
+        "grid point x scenario, k = g * N + i); like --shard, for schedulers that hand out index ranges",
+    )
+    ap.add_argument(
+        "--merge",
+        nargs="+",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="join the parts of one sweep computed into these folders and write the outputs into --out (no simulation)",
+    )
+    ap.add_argument(
+        "--force", action="store_true", help="recompute and replace results already in the output folder, even of other options"
+    )
     ap.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     ap.add_argument("--quiet", action="store_true", help="no progress bar or compile times on stderr")
     ap.add_argument("--no-cache", action="store_true", help="do not use JAX's persistent compilation cache (also: UVMS_JAX_NO_CACHE=1)")
-    ap.add_argument("--cpu-devices", type=int, default=None,
-                    help="split the host CPU into this many XLA devices so the batch is sharded over the cores "
-                         "(default: the number of usable cores; ignored when XLA_FLAGS already sets a device count)")
+    ap.add_argument(
+        "--cpu-devices",
+        type=int,
+        default=None,
+        help="split the host CPU into this many XLA devices so the batch is sharded over the cores "
+        "(default: the number of usable cores; ignored when XLA_FLAGS already sets a device count)",
+    )
     return ap
 
 
@@ -223,19 +280,32 @@ def main(argv=None) -> int:
             grid = "" if sweep.grid is None else f" x {sweep.n_grid} grid points"
             what = f"{sweep.n} scenarios" if sweep.sampled else "the nominal scenario"
             if not args.quiet:
-                print(f"uvms-sweep: {what}{grid} x cases {list(sweep.cases)}, {d['duration']:g} s at dt = {d['dt']:g} s, "
-                      f"chunks of {sweep.chunk} on {d['devices']} device(s), seed {sweep.seed} -> {args.out}/", file=sys.stderr)
-            res = run_sweep(sweep, args.out, force=args.force, stop_after=args.max_chunks, shard=part,
-                            figures=not args.no_figures, progress=not args.quiet)
+                print(
+                    f"uvms-sweep: {what}{grid} x cases {list(sweep.cases)}, {d['duration']:g} s at dt = {d['dt']:g} s, "
+                    f"chunks of {sweep.chunk} on {d['devices']} device(s), seed {sweep.seed} -> {args.out}/",
+                    file=sys.stderr,
+                )
+            res = run_sweep(
+                sweep,
+                args.out,
+                force=args.force,
+                stop_after=args.max_chunks,
+                shard=part,
+                figures=not args.no_figures,
+                progress=not args.quiet,
+            )
     except (ValueError, OSError) as e:  # ResultWriteError is an OSError naming the result
         err(e)
         return EXIT_USAGE
     wall = time.perf_counter() - t0
     if not res["complete"]:
         if res["missing"]:
-            print(f"uvms-sweep: part {args.shard or args.member_range} done ({len(res['computed'])} chunk(s) computed, {wall:.1f} s); "
-                  f"{len(res['missing'])} chunk(s) of other parts are not in {args.out}/ yet: the outputs are written "
-                  "when the last part finishes there, or with --merge", file=sys.stderr)
+            print(
+                f"uvms-sweep: part {args.shard or args.member_range} done ({len(res['computed'])} chunk(s) computed, {wall:.1f} s); "
+                f"{len(res['missing'])} chunk(s) of other parts are not in {args.out}/ yet: the outputs are written "
+                "when the last part finishes there, or with --merge",
+                file=sys.stderr,
+            )
             return 0
         print(f"uvms-sweep: stopped after {len(res['computed'])} new chunk(s) ({wall:.1f} s); run again to resume", file=sys.stderr)
         return EXIT_STOPPED

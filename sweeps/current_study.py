@@ -34,8 +34,17 @@ from uvms_jax.presets import PRESETS
 DEFAULT_CONFIG = Path(__file__).parent / "studies" / "current.toml"
 
 _STUDY_KEYS = {
-    "preset": str, "case": int, "speeds": list, "allocations": list, "n": int, "duration": float, "dt": float,
-    "seed": int, "chunk": int, "failure_position_rms": float, "gains": str,
+    "preset": str,
+    "case": int,
+    "speeds": list,
+    "allocations": list,
+    "n": int,
+    "duration": float,
+    "dt": float,
+    "seed": int,
+    "chunk": int,
+    "failure_position_rms": float,
+    "gains": str,
 }
 
 
@@ -53,15 +62,21 @@ def load_study(path=DEFAULT_CONFIG, option: str = "--config") -> dict:
         if k not in st:
             continue
         v = st[k]
-        ok = isinstance(v, kind) and not isinstance(v, bool) if kind is not float else (
-            isinstance(v, (int, float)) and not isinstance(v, bool))
+        ok = (
+            isinstance(v, kind) and not isinstance(v, bool)
+            if kind is not float
+            else (isinstance(v, (int, float)) and not isinstance(v, bool))
+        )
         if not ok:
             raise ValueError(f"[study] {k} = {v!r}: expected {kind.__name__ if kind is not list else 'a list'}")
     if st["preset"] not in PRESETS:
         raise ValueError(f"[study] preset = {st['preset']!r}: allowed values are {sorted(PRESETS)}")
     speeds = st["speeds"]
-    if not speeds or not all(isinstance(s, (int, float)) and not isinstance(s, bool) and math.isfinite(s) and 0 <= s <= 5
-                             for s in speeds) or len(set(speeds)) != len(speeds):
+    if (
+        not speeds
+        or not all(isinstance(s, (int, float)) and not isinstance(s, bool) and math.isfinite(s) and 0 <= s <= 5 for s in speeds)
+        or len(set(speeds)) != len(speeds)
+    ):
         raise ValueError(f"[study] speeds = {speeds!r}: expected distinct current speeds in [0, 5] m/s")
     allocs = st["allocations"]
     if not allocs or any(a not in ALLOCATIONS for a in allocs) or len(set(allocs)) != len(allocs):
@@ -100,9 +115,18 @@ def study_sweeps(spec: dict, out: Path):
         for v in st["speeds"]:
             dist = distributions_from_dict({**spec["distributions"], "current_speed": [float(v), float(v)]})
             kw = {"dt": float(st["dt"])} if "dt" in st else {}
-            sw = Sweep.from_args(int(st["n"]), cases=(int(st.get("case", 4)),), seed=int(st.get("seed", 0)),
-                                 chunk=st.get("chunk"), duration=float(st["duration"]), distributions=dist,
-                                 gains=st["gains"], preset=st["preset"], allocation=alloc, **kw)
+            sw = Sweep.from_args(
+                int(st["n"]),
+                cases=(int(st.get("case", 4)),),
+                seed=int(st.get("seed", 0)),
+                chunk=st.get("chunk"),
+                duration=float(st["duration"]),
+                distributions=dist,
+                gains=st["gains"],
+                preset=st["preset"],
+                allocation=alloc,
+                **kw,
+            )
             rows.append((alloc, float(v), sw, _folder(out, alloc, float(v))))
     return rows
 
@@ -128,47 +152,53 @@ def summarize_study(results, threshold: float) -> list[dict]:
     for alloc, speed, cols in results:
         fail = failed_members(cols, threshold)
         ok = ~fail
-        med = lambda k: float(np.median(cols[k][ok])) if ok.any() else None
+        med = lambda k, cols=cols, ok=ok: float(np.median(cols[k][ok])) if ok.any() else None
         sat = np.stack([v for k, v in cols.items() if k.startswith("thrusters.saturation_fraction.")], 1)
         werr = np.stack([v for k, v in cols.items() if k.startswith("thrusters.wrench_error_rms.")], 1)
         msat = np.stack([v for k, v in cols.items() if k.startswith("motors.saturation_fraction.")], 1)
-        rows.append({
-            "allocation": alloc,
-            "current_speed [m/s]": speed,
-            "n": int(len(fail)),
-            "n_failed": int(fail.sum()),
-            "failure_rate [1]": float(fail.mean()),
-            "n_diverged": int(np.asarray(cols["diverged"], bool).sum()),
-            "median E_pos [m]": None if not ok.any() else float(np.median(np.max(np.stack([cols[f"E_{k}"] for k in "xyz"], 1)[ok], 1))),
-            "median E_psi [rad]": med("E_psi"),
-            "mean thruster saturation fraction [1]": float(np.nanmean(sat)),
-            "mean wrench error rms [N or N m]": float(np.nanmean(werr)),
-            "mean joint motor saturation fraction [1]": float(np.nanmean(msat)),
-        })
+        rows.append(
+            {
+                "allocation": alloc,
+                "current_speed [m/s]": speed,
+                "n": int(len(fail)),
+                "n_failed": int(fail.sum()),
+                "failure_rate [1]": float(fail.mean()),
+                "n_diverged": int(np.asarray(cols["diverged"], bool).sum()),
+                "median E_pos [m]": None if not ok.any() else float(np.median(np.max(np.stack([cols[f"E_{k}"] for k in "xyz"], 1)[ok], 1))),
+                "median E_psi [rad]": med("E_psi"),
+                "mean thruster saturation fraction [1]": float(np.nanmean(sat)),
+                "mean wrench error rms [N or N m]": float(np.nanmean(werr)),
+                "mean joint motor saturation fraction [1]": float(np.nanmean(msat)),
+            }
+        )
     return rows
 
 
 def plot_study(rows: list[dict], path: Path, threshold: float) -> Path:
     """Failure rate and mean thruster saturation against current speed, per allocation."""
-    from uvms_jax.plotting import save_figure
     from matplotlib.figure import Figure
+
+    from uvms_jax.plotting import save_figure
 
     fig = Figure(figsize=(9.0, 3.6), layout="constrained")
     ax1, ax2 = fig.subplots(1, 2)
-    labels = {"clip": "clipped pseudo-inverse", "redistributed": "redistributed pseudo-inverse",
-              "box_lsq": "box-constrained least squares"}
+    labels = {"clip": "clipped pseudo-inverse", "redistributed": "redistributed pseudo-inverse", "box_lsq": "box-constrained least squares"}
     for alloc in dict.fromkeys(r["allocation"] for r in rows):
         rs = sorted((r for r in rows if r["allocation"] == alloc), key=lambda r: r["current_speed [m/s]"])
         v = [r["current_speed [m/s]"] for r in rs]
         ax1.plot(v, [r["failure_rate [1]"] for r in rs], "o-", label=labels.get(alloc, alloc))
-        line, = ax2.plot(v, [r["mean thruster saturation fraction [1]"] for r in rs], "o-", label=f"thrusters, {alloc}")
-        ax2.plot(v, [r["mean joint motor saturation fraction [1]"] for r in rs], "s--", color=line.get_color(),
-                 label=f"joint motors, {alloc}")
+        (line,) = ax2.plot(v, [r["mean thruster saturation fraction [1]"] for r in rs], "o-", label=f"thrusters, {alloc}")
+        ax2.plot(
+            v, [r["mean joint motor saturation fraction [1]"] for r in rs], "s--", color=line.get_color(), label=f"joint motors, {alloc}"
+        )
     n = rows[0]["n"]
-    ax1.set(xlabel="current speed [m/s]", ylabel="failure rate [1]", ylim=(-0.03, 1.03),
-            title=f"failed: diverged or RMS position error > {threshold:g} m ({n} scenarios each)")
-    ax2.set(xlabel="current speed [m/s]", ylabel="mean saturation fraction [1]",
-            title="time at a limit (members that did not diverge)")
+    ax1.set(
+        xlabel="current speed [m/s]",
+        ylabel="failure rate [1]",
+        ylim=(-0.03, 1.03),
+        title=f"failed: diverged or RMS position error > {threshold:g} m ({n} scenarios each)",
+    )
+    ax2.set(xlabel="current speed [m/s]", ylabel="mean saturation fraction [1]", title="time at a limit (members that did not diverge)")
     for ax in (ax1, ax2):
         ax.grid(True, lw=0.4, alpha=0.5)
         ax.title.set_fontsize(9)
@@ -198,20 +228,32 @@ def run_study(spec: dict, out, *, force: bool = False, quiet: bool = False) -> d
     thr = float(spec["study"].get("failure_position_rms", 0.05))
     rows = summarize_study(results, thr)
     head = list(rows[0])
-    csv = ",".join(head) + "\n" + "\n".join(",".join("" if r[k] is None else repr(r[k]) if isinstance(r[k], float) else str(r[k])
-                                                     for k in head) for r in rows) + "\n"
+    csv = (
+        ",".join(head)
+        + "\n"
+        + "\n".join(",".join("" if r[k] is None else repr(r[k]) if isinstance(r[k], float) else str(r[k]) for k in head) for r in rows)
+        + "\n"
+    )
     atomic_write(out / "current_study.csv", csv)
-    doc = {"rows": rows, "study": spec["study"], "distributions": spec["distributions"],
-           "failure_rule": f"diverged, or RMS position error over the window > {thr:g} m in x, y or z",
-           "window": list(plan[0][2].window)}
+    doc = {
+        "rows": rows,
+        "study": spec["study"],
+        "distributions": spec["distributions"],
+        "failure_rule": f"diverged, or RMS position error over the window > {thr:g} m in x, y or z",
+        "window": list(plan[0][2].window),
+    }
     atomic_write(out / "current_study.json", json.dumps(doc, indent=1))
     fig = plot_study(rows, out / "failure_rate.png", thr)
     return {"rows": rows, "files": [out / "current_study.csv", out / "current_study.json", fig]}
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sweeps.current_study", description=__doc__.split("\n\n")[0],
-                                 epilog=__doc__.split("\n\n")[-1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m sweeps.current_study",
+        description=__doc__.split("\n\n")[0],
+        epilog=__doc__.split("\n\n")[-1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help=f"study file (default {DEFAULT_CONFIG.name} in sweeps/studies)")
     ap.add_argument("--out", type=Path, default=Path("current_study_out"), help="output folder (default ./current_study_out)")
     ap.add_argument("--force", action="store_true", help="recompute and replace results made with other options")
@@ -240,8 +282,10 @@ def main(argv=None) -> int:
         print("current_study: error: " + " ".join(str(e).split()), file=sys.stderr)
         return 2
     for r in res["rows"]:
-        print(f"{r['allocation']:>14} {r['current_speed [m/s]']:>5.2f} m/s  failed {r['n_failed']:>3}/{r['n']:<3} "
-              f"saturated {r['mean thruster saturation fraction [1]']:.3f}")
+        print(
+            f"{r['allocation']:>14} {r['current_speed [m/s]']:>5.2f} m/s  failed {r['n_failed']:>3}/{r['n']:<3} "
+            f"saturated {r['mean thruster saturation fraction [1]']:.3f}"
+        )
     print("wrote " + ", ".join(str(p) for p in res["files"]))
     return 0
 

@@ -58,9 +58,18 @@ POINT_FORMAT = 1
 CONFIG_FILE = "study_config.json"
 _EE = ("x", "y", "z", "phi", "theta", "psi")
 _STUDY_KEYS = {
-    "cases": [1, 2, 3, 4], "duration": 50.0, "record_dt": 0.05, "eps1": "log:1e-4:0.02:7", "dt_max": 0.0025,
-    "dt_choices": [0.0025, 0.00125, 0.000625, 0.0003125, 0.00015625], "d_dot": 0.04, "safety": 1.0,
-    "halving_check": True, "step_tolerance": 0.05, "max_halvings": 2, "match_factor": 2.0,
+    "cases": [1, 2, 3, 4],
+    "duration": 50.0,
+    "record_dt": 0.05,
+    "eps1": "log:1e-4:0.02:7",
+    "dt_max": 0.0025,
+    "dt_choices": [0.0025, 0.00125, 0.000625, 0.0003125, 0.00015625],
+    "d_dot": 0.04,
+    "safety": 1.0,
+    "halving_check": True,
+    "step_tolerance": 0.05,
+    "max_halvings": 2,
+    "match_factor": 2.0,
 }
 
 
@@ -102,8 +111,10 @@ def step_for(eps1, rho1, rho3, d_dot, choices, dt_max, safety: float = 1.0) -> f
     bound = min(float(dt_max), float(resolving_step(floor_estimate(eps1, rho1, rho3, d_dot), rho1, safety)))
     ok = [h for h in choices if h <= bound * (1 + 1e-12)]
     if not ok:
-        raise ValueError(f"[study] eps1 = {eps1:g}: needs a step of at most {bound:.3g} s, below every dt_choices "
-                         f"value (smallest {min(choices):g} s); add a smaller one")
+        raise ValueError(
+            f"[study] eps1 = {eps1:g}: needs a step of at most {bound:.3g} s, below every dt_choices "
+            f"value (smallest {min(choices):g} s); add a smaller one"
+        )
     return float(max(ok))
 
 
@@ -119,9 +130,13 @@ class StudyConfig:
         self.mode_halving = mode_halving or {m: study["halving_check"] for m in sat_modes}
 
     def describe(self) -> dict:
-        return {"study": {**self.study, "eps1": self.eps1.tolist()}, "sat_modes": self.sat_modes,
-                "mode_eps1": {m: v.tolist() for m, v in self.mode_eps1.items()}, "mode_halving": self.mode_halving,
-                "format": POINT_FORMAT}
+        return {
+            "study": {**self.study, "eps1": self.eps1.tolist()},
+            "sat_modes": self.sat_modes,
+            "mode_eps1": {m: v.tolist() for m, v in self.mode_eps1.items()},
+            "mode_halving": self.mode_halving,
+            "format": POINT_FORMAT,
+        }
 
     def fingerprint(self) -> str:
         return hashlib.sha256(json.dumps(self.describe(), sort_keys=True).encode()).hexdigest()[:16]
@@ -211,8 +226,10 @@ def load_study(path=None) -> StudyConfig:
         if isinstance(entry, dict):  # {cases = [...], eps1 = [...], halving_check = bool}
             bad = set(entry) - {"cases", "eps1", "halving_check"}
             if bad or "cases" not in entry:
-                raise ValueError(f"[sat_modes] {name}: expected a list of cases or a table with cases and optionally "
-                                 f"eps1 and halving_check (got keys {sorted(entry)})")
+                raise ValueError(
+                    f"[sat_modes] {name}: expected a list of cases or a table with cases and optionally "
+                    f"eps1 and halving_check (got keys {sorted(entry)})"
+                )
             cases = entry["cases"]
         else:
             entry, cases = {}, entry
@@ -227,8 +244,7 @@ def load_study(path=None) -> StudyConfig:
             for v in vals:
                 hit = [e for e in eps1 if abs(e - v) <= 1e-9 * e]
                 if not hit:
-                    raise ValueError(f"[sat_modes] {name} eps1 = {v:g}: not one of [study] eps1 = "
-                                     f"{', '.join(f'{e:.6g}' for e in eps1)}")
+                    raise ValueError(f"[sat_modes] {name} eps1 = {v:g}: not one of [study] eps1 = {', '.join(f'{e:.6g}' for e in eps1)}")
                 sub.append(hit[0])
             sub = np.asarray(sorted(set(sub), reverse=True))
         mode_eps1[name] = sub
@@ -270,8 +286,15 @@ def _point_path(out: Path, b: dict) -> Path:
 
 
 def _point_key(cfg: StudyConfig, b: dict) -> str:
-    blob = {"format": POINT_FORMAT, "duration": cfg.study["duration"], "record_dt": cfg.study["record_dt"],
-            "case": b["case"], "sat_mode": b["sat_mode"], "dt": b["dt"], "eps1": b["eps1"]}
+    blob = {
+        "format": POINT_FORMAT,
+        "duration": cfg.study["duration"],
+        "record_dt": cfg.study["record_dt"],
+        "case": b["case"],
+        "sat_mode": b["sat_mode"],
+        "dt": b["dt"],
+        "eps1": b["eps1"],
+    }
     return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -300,8 +323,10 @@ def check_folder(cfg: StudyConfig, out, force: bool = False) -> Path:
         except (OSError, ValueError):
             raise ValueError(f"{f}: damaged; delete it or use --force") from None
         if old.get("fingerprint") != cfg.fingerprint():
-            raise ValueError(f"--out {out}: holds an eps1 study made with other options (config {old.get('source')}); "
-                             "use another --out, or --force to replace its results")
+            raise ValueError(
+                f"--out {out}: holds an eps1 study made with other options (config {old.get('source')}); "
+                "use another --out, or --force to replace its results"
+            )
     return out
 
 
@@ -317,8 +342,7 @@ def _run_batch(cfg: StudyConfig, job, b: dict, quiet: bool):
     gains, _ = gain_grid(job.gains[b["case"]], {"eps1": b["eps1"]})
     args = (job.scenario, gains, job.clik)
     in_axes = (None, 0, None)
-    with progress.compiling(f"case {b['case']}, sat {b['sat_mode']}, dt = {b['dt']:g} s, {len(b['eps1'])} eps1 value(s)",
-                            quiet=quiet):
+    with progress.compiling(f"case {b['case']}, sat {b['sat_mode']}, dt = {b['dt']:g} s, {len(b['eps1'])} eps1 value(s)", quiet=quiet):
         exe = compile_batched_rollout(sim, args, in_axes=in_axes, window=sweep_window(sim.duration))
     metrics, health, _ = jax.block_until_ready(exe(*args, None))  # the paper's ideal inputs: no actuator metrics
     return {
@@ -337,8 +361,9 @@ def _sim_config(cfg: StudyConfig, job, b: dict):
 
     from uvms_jax.simulation import validate_config
 
-    return validate_config(dataclasses.replace(job.configs[b["case"]], dt=b["dt"], sat_mode=b["sat_mode"],
-                                               record_dt=cfg.study["record_dt"]))
+    return validate_config(
+        dataclasses.replace(job.configs[b["case"]], dt=b["dt"], sat_mode=b["sat_mode"], record_dt=cfg.study["record_dt"])
+    )
 
 
 def _rel_change(a, b) -> np.ndarray:
@@ -363,15 +388,22 @@ def run_study(cfg: StudyConfig, out, *, force: bool = False, quiet: bool = False
     (out / "points").mkdir(exist_ok=True)
     s = cfg.study
     job = SimJob.from_args(cases=s["cases"], duration=s["duration"])
-    atomic_write(out / CONFIG_FILE, json.dumps({**cfg.describe(), "fingerprint": cfg.fingerprint(), "source": cfg.source},
-                                               indent=1, default=json_default))
+    atomic_write(
+        out / CONFIG_FILE,
+        json.dumps({**cfg.describe(), "fingerprint": cfg.fingerprint(), "source": cfg.source}, indent=1, default=json_default),
+    )
     batches = plan(cfg)
     results, computed, reused = [], 0, 0
     work = lambda b: len(b["eps1"]) * round(s["duration"] / b["dt"])
-    first_halvings = [{"eps1": [0.0], "dt": _step_of(batches, m, c, float(cfg.mode_eps1[m].min())) / 2}
-                      for m, cs in cfg.sat_modes.items() for c in cs if cfg.mode_halving[m]]
+    first_halvings = [
+        {"eps1": [0.0], "dt": _step_of(batches, m, c, float(cfg.mode_eps1[m].min())) / 2}
+        for m, cs in cfg.sat_modes.items()
+        for c in cs
+        if cfg.mode_halving[m]
+    ]
     total = sum(work(b) for b in batches + first_halvings)
     with progress.bar(total=total, desc="eps1 study (member steps)", unit="step", quiet=quiet) as bar:
+
         def do(b):
             nonlocal computed, reused
             path, key = _point_path(out, b), _point_key(cfg, b)
@@ -389,6 +421,7 @@ def run_study(cfg: StudyConfig, out, *, force: bool = False, quiet: bool = False
             return data
 
         halving = []
+
         def halve(mode, case):
             """The step-halving chain at the smallest eps1 (stops at the first halving that
             moves every entry by less than step_tolerance)."""
@@ -407,15 +440,28 @@ def run_study(cfg: StudyConfig, out, *, force: bool = False, quiet: bool = False
                 cur = {k: v[0] for k, v in do(b).items()}
                 ch5, ch7 = _rel_change(prev["E_ee"], cur["E_ee"]), _rel_change(prev["E_d"], cur["E_d"])
                 worst5, worst7 = int(np.argmax(ch5)), int(np.argmax(ch7))
-                halving.append({"sat_mode": mode, "case": case, "eps1": e_min, "dt": prev_h, "dt_half": h,
-                                "worst_table5": float(ch5[worst5]), "worst_table5_entry": f"E_{_EE[worst5]}",
-                                "worst_table7": float(ch7[worst7]), "worst_table7_entry": f"E_d{worst7 + 1}",
-                                "passed": bool(max(ch5.max(), ch7.max()) < s["step_tolerance"])})
+                halving.append(
+                    {
+                        "sat_mode": mode,
+                        "case": case,
+                        "eps1": e_min,
+                        "dt": prev_h,
+                        "dt_half": h,
+                        "worst_table5": float(ch5[worst5]),
+                        "worst_table5_entry": f"E_{_EE[worst5]}",
+                        "worst_table7": float(ch7[worst7]),
+                        "worst_table7_entry": f"E_d{worst7 + 1}",
+                        "passed": bool(max(ch5.max(), ch7.max()) < s["step_tolerance"]),
+                    }
+                )
                 if halving[-1]["passed"]:
                     return
-                progress.log(f"eps1 study: case {case}, {mode}: halving {prev_h:g} s moves {halving[-1]['worst_table5_entry']} "
-                             f"by {ch5.max():.1%}, {halving[-1]['worst_table7_entry']} by {ch7.max():.1%}"
-                             + ("; halving again" if n + 1 < s["max_halvings"] else "; max_halvings reached"), quiet=quiet)
+                progress.log(
+                    f"eps1 study: case {case}, {mode}: halving {prev_h:g} s moves {halving[-1]['worst_table5_entry']} "
+                    f"by {ch5.max():.1%}, {halving[-1]['worst_table7_entry']} by {ch7.max():.1%}"
+                    + ("; halving again" if n + 1 < s["max_halvings"] else "; max_halvings reached"),
+                    quiet=quiet,
+                )
                 prev_h, prev = h, cur
 
         for mode, cases in cfg.sat_modes.items():
@@ -428,8 +474,15 @@ def run_study(cfg: StudyConfig, out, *, force: bool = False, quiet: bool = False
     rows = _rows(cfg, job, results)
     files = write_outputs(cfg, out, rows, halving, figures=figures)
     diverged = [r for r in rows if r["diverged"]]
-    return {"rows": rows, "halving": halving, "match": match_table(cfg, rows), "files": files, "computed": computed,
-            "reused": reused, "diverged": diverged}
+    return {
+        "rows": rows,
+        "halving": halving,
+        "match": match_table(cfg, rows),
+        "files": files,
+        "computed": computed,
+        "reused": reused,
+        "diverged": diverged,
+    }
 
 
 def _step_of(batches, mode, case, eps1) -> float:
@@ -518,8 +571,10 @@ def match_table(cfg: StudyConfig, rows: list[dict]) -> list[dict]:
     out = []
     for mode, cases in cfg.sat_modes.items():
         for case in cases:
-            pts = sorted((r for r in rows if r["sat_mode"] == mode and r["case"] == case and r["finest"] and not r["diverged"]),
-                         key=lambda r: -r["eps1"])
+            pts = sorted(
+                (r for r in rows if r["sat_mode"] == mode and r["case"] == case and r["finest"] and not r["diverged"]),
+                key=lambda r: -r["eps1"],
+            )
             for table, entry in _entries():
                 paper = _paper_entry(table, case, entry)
                 if paper is None:
@@ -542,10 +597,22 @@ def match_table(cfg: StudyConfig, rows: list[dict]) -> list[dict]:
                     slope = math.log(v1 / v0) / math.log(e1 / e0)
                     if not ok and not cross and slope > 0.25 and paper < v0:
                         extra = e0 * (paper / v0) ** (1 / slope)
-                out.append({"sat_mode": mode, "case": case, "table": table, "entry": entry, "unit": units[entry],
-                            "paper": paper, "matching_eps1": ok, "best_eps1": best[0], "best_ratio": best[1],
-                            "crossing_eps1": cross,
-                            "slope": slope, "extrapolated_eps1": extra})
+                out.append(
+                    {
+                        "sat_mode": mode,
+                        "case": case,
+                        "table": table,
+                        "entry": entry,
+                        "unit": units[entry],
+                        "paper": paper,
+                        "matching_eps1": ok,
+                        "best_eps1": best[0],
+                        "best_ratio": best[1],
+                        "crossing_eps1": cross,
+                        "slope": slope,
+                        "extrapolated_eps1": extra,
+                    }
+                )
     return out
 
 
@@ -558,16 +625,19 @@ def match_markdown(cfg: StudyConfig, match: list[dict], halving: list[dict]) -> 
     paper within ``match_factor`` (ratio ours/paper at the best eps1 in brackets), the count
     of entries each eps1 matches, and the step-halving check."""
     f = cfg.study["match_factor"]
-    lines = [f"# eps1 matching each printed entry of Tables 5 and 7 within a factor of {f:g}", "",
-             f"Nominal scenario, {cfg.study['duration']:g} s; cell: eps1 values (m/s or rad/s) where ours/paper is in "
-             f"[{1 / f:g}, {f:g}], or none; in brackets the eps1 closest to the paper and ours/paper there, the eps1 where "
-             "ours equals the paper's value (log-log interpolation between neighbouring eps1), and for an entry "
-             "matched nowhere that still falls towards the paper's value at the smallest eps1, the eps1 where the "
-             "log-log line through the two smallest eps1 reaches it (an extrapolation, not a simulation).", ""]
+    lines = [
+        f"# eps1 matching each printed entry of Tables 5 and 7 within a factor of {f:g}",
+        "",
+        f"Nominal scenario, {cfg.study['duration']:g} s; cell: eps1 values (m/s or rad/s) where ours/paper is in "
+        f"[{1 / f:g}, {f:g}], or none; in brackets the eps1 closest to the paper and ours/paper there, the eps1 where "
+        "ours equals the paper's value (log-log interpolation between neighbouring eps1), and for an entry "
+        "matched nowhere that still falls towards the paper's value at the smallest eps1, the eps1 where the "
+        "log-log line through the two smallest eps1 reaches it (an extrapolation, not a simulation).",
+        "",
+    ]
     for mode, cases in cfg.sat_modes.items():
-        lines += [f"## sat = {mode}", "", "| entry | " + " | ".join(f"case {c}" for c in cases) + " |",
-                  "|---|" + "---|" * len(cases)]
-        for table, entry in _entries():
+        lines += [f"## sat = {mode}", "", "| entry | " + " | ".join(f"case {c}" for c in cases) + " |", "|---|" + "---|" * len(cases)]
+        for _table, entry in _entries():
             cells = []
             for c in cases:
                 m = next((x for x in match if x["sat_mode"] == mode and x["case"] == c and x["entry"] == entry), None)
@@ -587,13 +657,18 @@ def match_markdown(cfg: StudyConfig, match: list[dict], halving: list[dict]) -> 
             lines.append(f"- eps1 = {e:.3g}: {n} of {len(mm)} (Table 5: {n5}, Table 7: {n7})")
         lines.append("")
     if halving:
-        lines += ["## Step-halving check at the smallest eps1", "",
-                  "| sat | case | eps1 | dt [s] | dt/2 [s] | worst Table 5 change | worst Table 7 change | below tolerance |",
-                  "|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "## Step-halving check at the smallest eps1",
+            "",
+            "| sat | case | eps1 | dt [s] | dt/2 [s] | worst Table 5 change | worst Table 7 change | below tolerance |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
         for h in halving:
-            lines.append(f"| {h['sat_mode']} | {h['case']} | {h['eps1']:.3g} | {h['dt']:g} | {h['dt_half']:g} | "
-                         f"{h['worst_table5']:.2%} ({h['worst_table5_entry']}) | {h['worst_table7']:.2%} ({h['worst_table7_entry']}) | "
-                         f"{'yes' if h['passed'] else 'no'} |")
+            lines.append(
+                f"| {h['sat_mode']} | {h['case']} | {h['eps1']:.3g} | {h['dt']:g} | {h['dt_half']:g} | "
+                f"{h['worst_table5']:.2%} ({h['worst_table5_entry']}) | {h['worst_table7']:.2%} ({h['worst_table7_entry']}) | "
+                f"{'yes' if h['passed'] else 'no'} |"
+            )
         lines.append("")
     return "\n".join(lines)
 
@@ -610,17 +685,48 @@ def write_outputs(cfg: StudyConfig, out: Path, rows, halving, *, figures: bool =
     arrays["role"] = np.asarray([r["role"] for r in rows])
     labels = {c: {"dims": ["point"], "units": units.get(c)} for c in arrays}
     save_npz(out / "eps1_study.npz", arrays, labels, meta={**cfg.describe(), "window": [10.0, min(50.0, cfg.study["duration"])]})
-    hunits = {"sat_mode": None, "case": None, "eps1": "m/s or rad/s", "dt": "s", "dt_half": "s", "worst_table5": "-",
-              "worst_table5_entry": None, "worst_table7": "-", "worst_table7_entry": None, "passed": None}
+    hunits = {
+        "sat_mode": None,
+        "case": None,
+        "eps1": "m/s or rad/s",
+        "dt": "s",
+        "dt_half": "s",
+        "worst_table5": "-",
+        "worst_table5_entry": None,
+        "worst_table7": "-",
+        "worst_table7_entry": None,
+        "passed": None,
+    }
     atomic_write(out / "step_halving.csv", _csv(halving, hunits))
     match = match_table(cfg, rows)
-    mrows = [{**m, "matching_eps1": ";".join(f"{e:.6g}" for e in m["matching_eps1"]) or "none",
-              "crossing_eps1": ";".join(f"{e:.6g}" for e in m["crossing_eps1"]) or "none"} for m in match]
-    atomic_write(out / "match.csv", _csv(mrows, {"sat_mode": None, "case": None, "table": None, "entry": None, "unit": None,
-                                                 "paper": "unit", "matching_eps1": "m/s or rad/s",
-                                                 "best_eps1": "m/s or rad/s", "best_ratio": "-",
-                                                 "crossing_eps1": "m/s or rad/s", "slope": "-",
-                                                 "extrapolated_eps1": "m/s or rad/s"}))
+    mrows = [
+        {
+            **m,
+            "matching_eps1": ";".join(f"{e:.6g}" for e in m["matching_eps1"]) or "none",
+            "crossing_eps1": ";".join(f"{e:.6g}" for e in m["crossing_eps1"]) or "none",
+        }
+        for m in match
+    ]
+    atomic_write(
+        out / "match.csv",
+        _csv(
+            mrows,
+            {
+                "sat_mode": None,
+                "case": None,
+                "table": None,
+                "entry": None,
+                "unit": None,
+                "paper": "unit",
+                "matching_eps1": "m/s or rad/s",
+                "best_eps1": "m/s or rad/s",
+                "best_ratio": "-",
+                "crossing_eps1": "m/s or rad/s",
+                "slope": "-",
+                "extrapolated_eps1": "m/s or rad/s",
+            },
+        ),
+    )
     atomic_write(out / "match.md", match_markdown(cfg, match, halving))
     files = ["eps1_study.csv", "eps1_study.npz", "step_halving.csv", "match.csv", "match.md"]
     if figures and rows:
@@ -641,9 +747,11 @@ def figure(cfg: StudyConfig, rows):
     fig = Figure(figsize=(4.2 * len(cases), 10), layout="constrained")
     FigureCanvasAgg(fig)
     axes = np.asarray(fig.subplots(3, len(cases), squeeze=False))
-    groups = [("Table 5 position: mean of E_x, E_y, E_z (m)", "table5", [f"E_{k}" for k in _EE[:3]]),
-              ("Table 5 orientation: mean of E_phi, E_theta, E_psi (rad)", "table5", [f"E_{k}" for k in _EE[3:]]),
-              ("Table 7: mean of E_d1..E_d10 (m/s^2, rad/s^2)", "table7", [f"E_d{i}" for i in range(1, 11)])]
+    groups = [
+        ("Table 5 position: mean of E_x, E_y, E_z (m)", "table5", [f"E_{k}" for k in _EE[:3]]),
+        ("Table 5 orientation: mean of E_phi, E_theta, E_psi (rad)", "table5", [f"E_{k}" for k in _EE[3:]]),
+        ("Table 7: mean of E_d1..E_d10 (m/s^2, rad/s^2)", "table7", [f"E_d{i}" for i in range(1, 11)]),
+    ]
     styles = {"paper": ("-", "o"), "continuous": ("--", "s")}
     eps = np.sort(cfg.eps1)
     g = _paper_rho()
@@ -666,8 +774,13 @@ def figure(cfg: StudyConfig, rows):
             ax.axhline(np.mean(vals), color="k", lw=1.5, label="paper (mean)")
             ax.axhspan(min(vals), max(vals), color="k", alpha=0.07, label="paper (range of entries)")
             if table == "table7":
-                ax.plot(eps, floor_estimate(eps, g["rho1"], g["rho3"], cfg.study["d_dot"]), "g:", lw=2,
-                        label=f"floor rho1 sqrt(eps1 |d_dot| / rho3), |d_dot| = {cfg.study['d_dot']:g}")
+                ax.plot(
+                    eps,
+                    floor_estimate(eps, g["rho1"], g["rho3"], cfg.study["d_dot"]),
+                    "g:",
+                    lw=2,
+                    label=f"floor rho1 sqrt(eps1 |d_dot| / rho3), |d_dot| = {cfg.study['d_dot']:g}",
+                )
             ax.set_xscale("log")
             ax.set_yscale("log")
             ax.set_xlabel("ESO boundary-layer width eps1 (m/s, rad/s)")
@@ -681,8 +794,12 @@ def figure(cfg: StudyConfig, rows):
 
 # ------------------------------------------------------------------------------ command line
 def build_parser():
-    ap = argparse.ArgumentParser(prog="python -m sweeps.eps1_study", description=__doc__.split("\n\n")[0],
-                                 epilog=__doc__.split("\n\n")[-1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m sweeps.eps1_study",
+        description=__doc__.split("\n\n")[0],
+        epilog=__doc__.split("\n\n")[-1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="study TOML (default sweeps/studies/eps1.toml)")
     ap.add_argument("--out", type=Path, default=Path("eps1_out"), help="output folder (default ./eps1_out)")
     ap.add_argument("--force", action="store_true", help="recompute and replace results already in --out, even of other options")
@@ -696,7 +813,9 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     err = lambda msg: print(f"eps1-study: error: {msg}", file=sys.stderr)
     if not args.config.is_file():
-        err(f"--config {args.config}: no such file" if not args.config.exists() else f"--config {args.config}: is a folder, not a TOML file")
+        err(
+            f"--config {args.config}: no such file" if not args.config.exists() else f"--config {args.config}: is a folder, not a TOML file"
+        )
         return EXIT_USAGE
     from uvms_jax import runtime
 
@@ -711,8 +830,10 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     if not args.quiet:
         n = sum(len(b["eps1"]) for b in plan(cfg))
-        print(f"eps1-study: {n} points (case x sat x eps1) in {len(plan(cfg))} batches, {cfg.study['duration']:g} s each -> {args.out}/",
-              file=sys.stderr)
+        print(
+            f"eps1-study: {n} points (case x sat x eps1) in {len(plan(cfg))} batches, {cfg.study['duration']:g} s each -> {args.out}/",
+            file=sys.stderr,
+        )
     try:
         res = run_study(cfg, args.out, force=args.force, quiet=args.quiet, figures=not args.no_figures)
     except (ValueError, OSError) as e:
@@ -723,8 +844,11 @@ def main(argv=None) -> int:
     print(f"{res['computed']} batch(es) computed, {res['reused']} reused, {wall:.1f} s; wrote {', '.join(res['files'])} into {args.out}/")
     if res["diverged"]:
         for r in res["diverged"]:
-            print(f"eps1-study: case {r['case']}, sat {r['sat_mode']}, eps1 = {r['eps1']:.3g}, dt = {r['dt']:g} s diverged at "
-                  f"t = {r['fail_time']:.4g} s ({r['fail_state']})", file=sys.stderr)
+            print(
+                f"eps1-study: case {r['case']}, sat {r['sat_mode']}, eps1 = {r['eps1']:.3g}, dt = {r['dt']:g} s diverged at "
+                f"t = {r['fail_time']:.4g} s ({r['fail_state']})",
+                file=sys.stderr,
+            )
         return EXIT_DIVERGED
     return 0
 

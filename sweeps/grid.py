@@ -176,4 +176,3 @@ def gain_grid(base: Gains, values: dict, *, validate: bool = True) -> tuple[Gain
                 except ValueError as e:
                     raise ValueError(f"grid {name} = {v:g}: {str(e).rsplit(': ', 1)[-1]}") from None
     return Gains(**leaves), table
-

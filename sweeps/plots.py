@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-
 __all__ = ["fig_ee_errors", "fig_error_cdf", "fig_failure_rate", "fig_grid_heatmap", "fig_grid_lines", "plot_sweep"]
 
 _COLORS = {1: "tab:blue", 2: "tab:orange", 3: "tab:green", 4: "tab:red"}
@@ -94,7 +93,13 @@ def fig_failure_rate(per_scenario: dict, n_bins: int | None = None):
     ):
         for case, c in per_scenario.items():
             centers, rate, count, _ = _bin_rate(c[col], np.asarray(c["diverged"], float), n_bins)
-            ax.plot(centers, 100 * rate, "o-", color=_COLORS.get(case, None), label=f"case {case} ({100 * np.mean(c['diverged']):.1f} % overall)")
+            ax.plot(
+                centers,
+                100 * rate,
+                "o-",
+                color=_COLORS.get(case, None),
+                label=f"case {case} ({100 * np.mean(c['diverged']):.1f} % overall)",
+            )
             for x, y, k in zip(centers, rate, count):
                 if k:
                     ax.annotate(f"n={k}", (x, 100 * y), textcoords="offset points", xytext=(0, 6), ha="center", fontsize=7)
@@ -123,7 +128,13 @@ def fig_error_cdf(per_scenario: dict, window=None):
             if not len(v):
                 continue
             v = np.sort(v)
-            ax.step(np.r_[v[0], v], np.r_[0.0, np.arange(1, len(v) + 1) / len(v)], where="post", color=_COLORS.get(case, None), label=f"case {case} (n = {len(v)})")
+            ax.step(
+                np.r_[v[0], v],
+                np.r_[0.0, np.arange(1, len(v) + 1) / len(v)],
+                where="post",
+                color=_COLORS.get(case, None),
+                label=f"case {case} (n = {len(v)})",
+            )
         ax.set_xlabel(label)
         ax.set_ylabel("fraction of scenarios (-)")
         if ax.has_data() and all(np.all(line.get_xdata() > 0) for line in ax.get_lines()):

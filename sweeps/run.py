@@ -205,8 +205,16 @@ class Sweep:
         win = sweep_window(float(duration)) if window is None else tuple(float(w) for w in window)
         if len(win) != 2 or not (0 <= win[0] < win[1] <= duration):
             raise ValueError(f"window = {window!r}: expected (t0, t1) with 0 <= t0 < t1 <= duration")
-        job = SimJob.from_args(cases=cases, duration=float(duration), dt=float(dt), precision=precision, config=gains,
-                               config_option="--gains", preset=preset, allocation=allocation)
+        job = SimJob.from_args(
+            cases=cases,
+            duration=float(duration),
+            dt=float(dt),
+            precision=precision,
+            config=gains,
+            config_option="--gains",
+            preset=preset,
+            allocation=allocation,
+        )
         table = None
         if axes:
             for case in job.cases:  # every case's grid must be valid (the base gains may differ per case)
@@ -219,8 +227,19 @@ class Sweep:
         if chunk % n_dev:
             raise ValueError(f"chunk = {chunk}: must be a multiple of the {n_dev} devices the batch is sharded over")
         opts = dict(FAST_COMPILE_OPTIONS) if fast_compile else None
-        return cls(int(n), int(seed), int(chunk), job, dist, win, mesh, opts, table, sampled,
-                   {k: np.asarray(v, float) for k, v in axes.items()} or None)
+        return cls(
+            int(n),
+            int(seed),
+            int(chunk),
+            job,
+            dist,
+            win,
+            mesh,
+            opts,
+            table,
+            sampled,
+            {k: np.asarray(v, float) for k, v in axes.items()} or None,
+        )
 
     @property
     def cases(self) -> tuple:
@@ -282,8 +301,9 @@ class Sweep:
             "distributions": self.dist.to_dict(),
             "job": self.job.raw,
             "dof_names": list(p.dof_names),
-            "state_names": loop_state_names(cfg, self.job.scenario, self.job.gains[cfg.case], self.job.actuator_params,
-                                            loop=self.job.loop(cfg.case)),
+            "state_names": loop_state_names(
+                cfg, self.job.scenario, self.job.gains[cfg.case], self.job.actuator_params, loop=self.job.loop(cfg.case)
+            ),
             "actuator_units": self.actuator_units(),
         }
 
@@ -295,9 +315,11 @@ class Sweep:
 
         p, ap = self.job.scenario.params, self.job.actuator_params
         m, k, nj = np.shape(ap.thrusters.thrust_max)[0], p.n_vehicle, p.n_joints
-        zeros = {"thrusters": ThrusterMetrics(np.zeros(m), np.zeros(m), np.zeros(k), 0.0),
-                 "motors": MotorMetrics(np.zeros(nj), np.zeros(nj), np.zeros(nj))}
-        cols = actuator_metric_columns(zeros, p.vehicle_dofs, p.dof_names[p.n_vehicle:])
+        zeros = {
+            "thrusters": ThrusterMetrics(np.zeros(m), np.zeros(m), np.zeros(k), 0.0),
+            "motors": MotorMetrics(np.zeros(nj), np.zeros(nj), np.zeros(nj)),
+        }
+        cols = actuator_metric_columns(zeros, p.vehicle_dofs, p.dof_names[p.n_vehicle :])
         return {name: unit for name, (_, unit) in cols.items()}
 
     def meta(self) -> dict:
@@ -412,6 +434,7 @@ def _read_chunk(path: Path, key: str):
 
 def _differences(old: dict, new: dict) -> list[str]:
     keys = [k for k in new if k not in ("job", "state_names", "dof_names", "fingerprint", "chunk_keys", "n_chunks", "grid_points")]
+
     def short(v):
         text = json.dumps(v, default=json_default)
         return text if len(text) <= 60 else text[:57] + "..."
@@ -426,8 +449,10 @@ def _differences(old: dict, new: dict) -> list[str]:
 
 
 # Temporary files of this package's results (``NAME.tmpPID...``, `uvms_jax.files`); no other file is touched.
-_TMP = re.compile(r"^(?:case\d+_chunk\d+\.npz|per_scenario\.(?:csv|npz)|summary\.(?:csv|json)|sweep_config\.json"
-                  r"|sweep_[a-z0-9_]+\.png|\.write_check)\.tmp(\d+)")
+_TMP = re.compile(
+    r"^(?:case\d+_chunk\d+\.npz|per_scenario\.(?:csv|npz)|summary\.(?:csv|json)|sweep_config\.json"
+    r"|sweep_[a-z0-9_]+\.png|\.write_check)\.tmp(\d+)"
+)
 
 
 def _remove_stale_temporaries(folder: Path) -> None:
@@ -594,8 +619,9 @@ def run_sweep(
         ckey = sw.chunk_key(case)
         todo = [i for i in mine if (case, i) not in done]
         exe = None
-        with progress_report.bar(total=len(mine), desc=f"case {case}", unit="chunk", quiet=not progress,
-                           initial=len(mine) - len(todo)) as bar:
+        with progress_report.bar(
+            total=len(mine), desc=f"case {case}", unit="chunk", quiet=not progress, initial=len(mine) - len(todo)
+        ) as bar:
             for i in mine:
                 path = chunk_path(out, case, i)
                 if (case, i) in done:
@@ -610,13 +636,19 @@ def run_sweep(
                 if exe is None:
                     bar.clear()
                     with progress_report.compiling(f"case {case} ({CASE_NAMES[case]}), chunks of {sw.chunk}", quiet=not progress):
-                        exe = compile_batched_rollout(cfg, args, in_axes=in_axes, mesh=sw.mesh, window=sw.window,
-                                                      compiler_options=sw.compiler_options, loop=sw.job.loop(case),
-                                                      actuator_params=sw.job.actuator_params)
+                        exe = compile_batched_rollout(
+                            cfg,
+                            args,
+                            in_axes=in_axes,
+                            mesh=sw.mesh,
+                            window=sw.window,
+                            compiler_options=sw.compiler_options,
+                            loop=sw.job.loop(case),
+                            actuator_params=sw.job.actuator_params,
+                        )
                     bar.refresh()
                 metrics, health, act = exe(*args, sw.job.actuator_params)
-                data = chunk_data(s_idx, metrics, health, fac, valid, grid_index=g_idx if sw.grid is not None else None,
-                                  actuators=act)
+                data = chunk_data(s_idx, metrics, health, fac, valid, grid_index=g_idx if sw.grid is not None else None, actuators=act)
                 atomic_savez(path, _key=np.asarray(ckey), **data)
                 done[(case, i)] = data
                 computed.append((case, i))
@@ -689,7 +721,7 @@ def per_scenario_columns(sw, results: dict) -> dict:
             cols[col] = np.where(div, np.nan, v)  # a diverged member's metrics are meaningless
         for k in sorted(r):
             if k.startswith("actuator_"):
-                cols[k[len("actuator_"):]] = np.where(div, np.nan, r[k].astype(float))
+                cols[k[len("actuator_") :]] = np.where(div, np.nan, r[k].astype(float))
         cols["diverged"] = div
         cols["fail_time"] = r["health_fail_time"].astype(float)
         cols["fail_state"] = np.asarray([names[k] if d else "" for k, d in zip(r["health_fail_index"], div)], dtype=object)
@@ -708,13 +740,15 @@ def diverged_members(per_scenario: dict) -> list[dict]:
     rows = []
     for case, c in per_scenario.items():
         for r in np.flatnonzero(c["diverged"]):
-            rows.append({
-                "case": int(case),
-                "index": int(c["index"][r]),
-                "grid_point": int(c["grid_point"][r]) if "grid_point" in c else None,
-                "time": float(c["fail_time"][r]),
-                "state": str(c["fail_state"][r]),
-            })
+            rows.append(
+                {
+                    "case": int(case),
+                    "index": int(c["index"][r]),
+                    "grid_point": int(c["grid_point"][r]) if "grid_point" in c else None,
+                    "time": float(c["fail_time"][r]),
+                    "state": str(c["fail_state"][r]),
+                }
+            )
     return rows
 
 
@@ -824,16 +858,45 @@ def write_outputs(sw, out, results: dict, *, figures: bool = True) -> dict:
     save_npz(out / "per_scenario.npz", arrays, labels, npz_meta)
     w0, w1 = meta["window"]
     gnames = list(meta["grid_points"] or {})
-    head = ["case", *(["grid_point", *gnames] if gnames else []), "metric", "unit", "n", "n_failed", "failure_rate",
-            "median", "p5", "p95", "window_t0 [s]", "window_t1 [s]"]
+    head = [
+        "case",
+        *(["grid_point", *gnames] if gnames else []),
+        "metric",
+        "unit",
+        "n",
+        "n_failed",
+        "failure_rate",
+        "median",
+        "p5",
+        "p95",
+        "window_t0 [s]",
+        "window_t1 [s]",
+    ]
     rows = [head]
     fmt = lambda x: "" if x is None else repr(float(x))
-    groups = [(cs, []) for cs in summary["cases"].values()] if not gnames else [
-        (p, [p["grid_point"], *(p["gains"][g] for g in gnames)]) for pts in summary["grid"].values() for p in pts]
+    groups = (
+        [(cs, []) for cs in summary["cases"].values()]
+        if not gnames
+        else [(p, [p["grid_point"], *(p["gains"][g] for g in gnames)]) for pts in summary["grid"].values() for p in pts]
+    )
     for s, extra in groups:
         for name, st in s["metrics"].items():
-            rows.append([s["case"], *extra, name, st["unit"], s["n"], s["n_failed"], repr(s["failure_rate"]),
-                         fmt(st["median"]), fmt(st["p5"]), fmt(st["p95"]), repr(float(w0)), repr(float(w1))])
+            rows.append(
+                [
+                    s["case"],
+                    *extra,
+                    name,
+                    st["unit"],
+                    s["n"],
+                    s["n_failed"],
+                    repr(s["failure_rate"]),
+                    fmt(st["median"]),
+                    fmt(st["p5"]),
+                    fmt(st["p95"]),
+                    repr(float(w0)),
+                    repr(float(w1)),
+                ]
+            )
     atomic_write(out / "summary.csv", _csv(rows))
     atomic_write(out / "summary.json", json.dumps(_clean(summary), indent=1, allow_nan=False, default=json_default))
     files = [out / "per_scenario.csv", out / "per_scenario.npz", out / "summary.csv", out / "summary.json"]

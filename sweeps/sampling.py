@@ -199,7 +199,7 @@ def load_sweep_file(path=None, option: str | None = "--config") -> tuple[SweepDi
         d = load_toml(path, option)
         dist = distributions_from_dict(_table(d, path), base=dist)
         if not isinstance(d.get("grid", {}), dict):
-            raise ValueError(f"{path}: grid must be a table ([grid] with gain = \"start:stop:count\" lines)")
+            raise ValueError(f'{path}: grid must be a table ([grid] with gain = "start:stop:count" lines)')
         grid = grid_from_dict(d.get("grid", {}))
     return dist, grid
 
@@ -326,26 +326,29 @@ def apply_factors(base_scenario: Scenario, factors: ScenarioFactors, dist: Sweep
         d = sc.disturbance
         zeta0 = sc.zeta0 + f.zeta0_offset
         ones = jnp.ones_like(sc.zeta0)
-        return tree_replace(sc, {
-            "plant_params.vehicle.added_mass": v.added_mass * f.added_mass_scale[:6],
-            "plant_params.vehicle.linear_damping": v.linear_damping * f.drag_scale[:6],
-            "plant_params.vehicle.quadratic_damping": v.quadratic_damping * f.drag_scale[6:12],
-            "plant_params.fluid_params.current": cur.astype(jnp.asarray(fp.current).dtype),
-            "plant_params.fluid_params.added_mass_coefficient": fp.added_mass_coefficient * f.added_mass_scale[6],
-            "plant_params.fluid_params.drag_coefficient": fp.drag_coefficient * f.drag_scale[12],
-            "plant_params.uncertainty.mass": f.uncertainty[0],
-            "plant_params.uncertainty.coriolis": f.uncertainty[1],
-            "plant_params.uncertainty.damping": f.uncertainty[2],
-            "plant_params.uncertainty.restoring": f.uncertainty[3],
-            "disturbance.amplitude": d.amplitude * f.amplitude_scale,
-            "disturbance.omega": d.omega * f.omega_scale,
-            "disturbance.phase": d.phase + f.phase_offset,
-            "zeta0": zeta0,
-            "zeta_r0": zeta0 if dist.zeta_r0 == "initial" else sc.zeta_r0,
-            "noise_zeta": dist.noise_zeta * ones,
-            "noise_zeta_dot": dist.noise_zeta_dot * ones,
-            "noise_seed": f.noise_seed,
-        })
+        return tree_replace(
+            sc,
+            {
+                "plant_params.vehicle.added_mass": v.added_mass * f.added_mass_scale[:6],
+                "plant_params.vehicle.linear_damping": v.linear_damping * f.drag_scale[:6],
+                "plant_params.vehicle.quadratic_damping": v.quadratic_damping * f.drag_scale[6:12],
+                "plant_params.fluid_params.current": cur.astype(jnp.asarray(fp.current).dtype),
+                "plant_params.fluid_params.added_mass_coefficient": fp.added_mass_coefficient * f.added_mass_scale[6],
+                "plant_params.fluid_params.drag_coefficient": fp.drag_coefficient * f.drag_scale[12],
+                "plant_params.uncertainty.mass": f.uncertainty[0],
+                "plant_params.uncertainty.coriolis": f.uncertainty[1],
+                "plant_params.uncertainty.damping": f.uncertainty[2],
+                "plant_params.uncertainty.restoring": f.uncertainty[3],
+                "disturbance.amplitude": d.amplitude * f.amplitude_scale,
+                "disturbance.omega": d.omega * f.omega_scale,
+                "disturbance.phase": d.phase + f.phase_offset,
+                "zeta0": zeta0,
+                "zeta_r0": zeta0 if dist.zeta_r0 == "initial" else sc.zeta_r0,
+                "noise_zeta": dist.noise_zeta * ones,
+                "noise_zeta_dot": dist.noise_zeta_dot * ones,
+                "noise_seed": f.noise_seed,
+            },
+        )
 
     return jax.vmap(one)(factors)
 

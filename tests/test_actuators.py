@@ -364,7 +364,9 @@ def test_metrics_match_numpy():
     # Constant thrusts on a uniform grid: E = sum |u_i|^1.5 * duration exactly.
     tt = jnp.linspace(0.0, 2.0, 11)
     uc = jnp.broadcast_to(jnp.asarray([10.0, -4.0, 0, 0, 0, 0, 0, 1.0]), (11, 8))
-    mc = thruster_metrics(aux._replace(thrust=uc, saturated=jnp.ones((11, 8)), wrench_requested=jnp.zeros((11, 6)), wrench_delivered=jnp.zeros((11, 6))), tt)
+    mc = thruster_metrics(
+        aux._replace(thrust=uc, saturated=jnp.ones((11, 8)), wrench_requested=jnp.zeros((11, 6)), wrench_delivered=jnp.zeros((11, 6))), tt
+    )
     np.testing.assert_allclose(float(mc.energy_proxy), 2.0 * (10**1.5 + 4**1.5 + 1.0), rtol=1e-13)
     np.testing.assert_allclose(np.asarray(mc.saturation_fraction), 1.0, rtol=1e-13)
     maux = MotorAux(jnp.asarray(wr), jnp.asarray(wd), jnp.asarray(wd), jnp.asarray(sat[:, :6]))
@@ -386,8 +388,14 @@ GOOD_D = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0], [1.0, 1.0, 0]])
     "kw,match",
     [
         ({"directions": np.r_[GOOD_D[:3], [[0.0, 0.0, 0.0]]]}, r"^thrusters\.directions\[3\]: zero length"),
-        ({"thrust_min": [-1.0, -1.0, 2.0, -1.0], "thrust_max": 2.0}, r"^thrusters\.thrust_min\[2\] = 2\.0 >= thrusters\.thrust_max\[2\] = 2\.0"),
-        ({"thrust_min": -1.0, "thrust_max": [1.0, -3.0, 1.0, 1.0]}, r"^thrusters\.thrust_min\[1\] = -1\.0 >= thrusters\.thrust_max\[1\] = -3\.0"),
+        (
+            {"thrust_min": [-1.0, -1.0, 2.0, -1.0], "thrust_max": 2.0},
+            r"^thrusters\.thrust_min\[2\] = 2\.0 >= thrusters\.thrust_max\[2\] = 2\.0",
+        ),
+        (
+            {"thrust_min": -1.0, "thrust_max": [1.0, -3.0, 1.0, 1.0]},
+            r"^thrusters\.thrust_min\[1\] = -1\.0 >= thrusters\.thrust_max\[1\] = -3\.0",
+        ),
         ({"time_constant": [0.01, -0.02, 0.01, 0.01]}, r"^thrusters\.time_constant\[1\] = -0\.02: allowed range is \(0, inf\) s"),
         ({"time_constant": 0.0}, r"^thrusters\.time_constant\[0\] = 0\.0: allowed range is \(0, inf\) s"),
         ({"directions": GOOD_D[:3]}, r"^thrusters\.directions has shape \(3, 3\), expected \(4, 3\)"),
@@ -402,25 +410,36 @@ def test_bad_thruster_input(kw, match):
     args = {"positions": GOOD_R, "directions": GOOD_D, "thrust_min": -1.0, "thrust_max": 1.0, "time_constant": 0.01}
     args.update(kw)
     with pytest.raises(ValueError, match=match) as e:
-        thruster_params(args.pop("positions"), args.pop("directions"), args.pop("thrust_min"), args.pop("thrust_max"), args.pop("time_constant"), **args)
+        thruster_params(
+            args.pop("positions"), args.pop("directions"), args.pop("thrust_min"), args.pop("thrust_max"), args.pop("time_constant"), **args
+        )
     assert "\n" not in str(e.value)
 
 
 def test_rank_below_free_dofs_is_refused(model4, model6):
     # Four thrusters in a plane: rank 4 at most, below the six free dofs.
-    with pytest.raises(ValueError, match=r"^thrusters: the configuration matrix T has rank 4 on the free vehicle dofs \['x', 'y', 'z', 'phi', 'theta', 'psi'\], needs 6"):
+    with pytest.raises(
+        ValueError,
+        match=r"^thrusters: the configuration matrix T has rank 4 on the free vehicle dofs \['x', 'y', 'z', 'phi', 'theta', 'psi'\], needs 6",
+    ):
         thruster_params(GOOD_R, GOOD_D, -1.0, 1.0, model_params=model6)
     # Enough for the paper's four dofs (X, Y, Z, N rows).
     thruster_params(GOOD_R, GOOD_D, -1.0, 1.0, model_params=model4)
     # Parallel thrusters: rank 2 on (x, y, z, psi).
-    with pytest.raises(ValueError, match=r"^thrusters: the configuration matrix T has rank 2 on the free vehicle dofs \['x', 'y', 'z', 'psi'\], needs 4"):
+    with pytest.raises(
+        ValueError, match=r"^thrusters: the configuration matrix T has rank 2 on the free vehicle dofs \['x', 'y', 'z', 'psi'\], needs 4"
+    ):
         thruster_params(GOOD_R, np.tile([1.0, 0, 0], (4, 1)), -1.0, 1.0, model_params=model4)
 
 
 @pytest.mark.parametrize(
     "args,kw,match",
     [
-        (([1.0, 2.0, 3.0, 4.0, 5.0, 6.0], [-1.0, 2.0, -1.0, -1.0, -1.0, -1.0]), {}, r"^motors\.torque_min\[1\] = 2\.0 >= motors\.torque_max\[1\] = 2\.0: min must be below max"),
+        (
+            ([1.0, 2.0, 3.0, 4.0, 5.0, 6.0], [-1.0, 2.0, -1.0, -1.0, -1.0, -1.0]),
+            {},
+            r"^motors\.torque_min\[1\] = 2\.0 >= motors\.torque_max\[1\] = 2\.0: min must be below max",
+        ),
         ((1.0, None, [0.1, 0.1, -0.1, 0.1, 0.1, 0.1]), {}, r"^motors\.time_constant\[2\] = -0\.1: allowed range is \(0, inf\) s"),
         (([1.0, 2.0, 3.0],), {}, r"^motors\.torque_min has shape \(3,\), expected \(6,\)"),
         ((-1.0,), {}, r"^motors\.torque_min\[0\] = 1\.0 >= motors\.torque_max\[0\] = -1\.0"),

@@ -9,9 +9,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import assert_trees_close
 
 import uvms_jax as uv
-from conftest import assert_trees_close
 
 CFG = uv.SimConfig(case=4, duration=1.0, dt=0.01)
 
@@ -98,7 +98,11 @@ def test_simulate_batch_axes_and_auto(paper):
     assert uv.dynamics.resolve_method("auto", uv.dynamics.AUTO_BATCH) == "recursive"
     bm = uv.dynamics.batch_mode
     assert (bm("auto", 2, "cpu"), bm("jacobian", 256, "cpu"), bm("auto", 64, "cpu"), bm("jacobian", 2, "gpu")) == (
-        "map", "map", "vmap", "vmap")
+        "map",
+        "map",
+        "vmap",
+        "vmap",
+    )
     with pytest.raises(ValueError, match="leading size"):
         uv.simulate_batch(CFG, sc, PDGains(kps, gains.kd[:1]), clik, loop=PD, in_axes=(None, 0, None, None))
 
@@ -113,7 +117,7 @@ def test_split_batch_gradient_matches_central_difference(paper):
         kps = s * jnp.asarray([2.0, 4.0, 3.0])[:, None] * jnp.ones(n)
         g = PDGains(kp=kps, kd=jnp.full((3, n), 4.0))
         rec = uv.simulate_batch(CFG, sc, g, clik, loop=PD, in_axes=(None, 0, None, None), devices=jax.devices()[:2]).record
-        return jnp.mean(rec.e_E ** 2)
+        return jnp.mean(rec.e_E**2)
 
     g = float(jax.grad(loss)(1.0))
     h = 1e-4
@@ -159,8 +163,7 @@ def test_integrators_orders_and_tableau():
         step = jax.jit(lambda t, y, h, integ=integ: integ.step(f, t, y, h))  # one small program per method
         ratio = err(step, 0.02) / err(step, 0.01)
         assert abs(np.log2(ratio) - order) < 0.2, (integ.name, ratio)
-    tab = uv.integrators.ButcherTableau(a=((), (0.5,), (0.0, 0.5), (0.0, 0.0, 1.0)), b=(1 / 6, 1 / 3, 1 / 3, 1 / 6),
-                                        c=(0.0, 0.5, 0.5, 1.0))
+    tab = uv.integrators.ButcherTableau(a=((), (0.5,), (0.0, 0.5), (0.0, 0.0, 1.0)), b=(1 / 6, 1 / 3, 1 / 3, 1 / 6), c=(0.0, 0.5, 0.5, 1.0))
     rk4_tab = uv.integrators.explicit_rk("rk4-tableau", tab)
     y = {"a": jnp.asarray(0.3)}
     np.testing.assert_allclose(rk4_tab.step(f, 0.1, y, 0.05)["a"], uv.RK4.step(f, 0.1, y, 0.05)["a"], rtol=1e-14)

@@ -10,8 +10,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from conftest import assert_trees_close
+
 from uvms_jax.control import (
     CASES,
     PER_COORDINATE_FIELDS,
@@ -58,8 +58,14 @@ def reference(case, g, st, inp, sat_mode="paper"):
     Z2 = z1 + Z0
     Z0d = g["c1"] * np_sig(e1, a1) + g["c2"] * np_sig(z1, g["alpha2"])
     S = Z2 + g["c3"] * I3 + g["c4"] * I4
-    out = dict(int_sig_e1=np_sig(e1, a1), int_sig_z1=np_sig(z1, g["alpha2"]), int_sig_z2_a3=zero_n,
-               int_sig_z2_b1=zero_n, chi_hat=zero_chi, int_sig_phi=zero_n)
+    out = dict(
+        int_sig_e1=np_sig(e1, a1),
+        int_sig_z1=np_sig(z1, g["alpha2"]),
+        int_sig_z2_a3=zero_n,
+        int_sig_z2_b1=zero_n,
+        chi_hat=zero_chi,
+        int_sig_phi=zero_n,
+    )
     if case == 1:  # Eqs. (43)-(46)
         u = -F + zr - g["kd1"] * z1 - g["kp1"] * e1 - d_hat - delta * np.sign(z1)
         out.update(int_sig_e1=zero_n, int_sig_z1=zero_n, delta_hat=g["rho4"] * np.abs(z1).sum())
@@ -71,16 +77,18 @@ def reference(case, g, st, inp, sat_mode="paper"):
     elif case == 3:  # Eqs. (49)-(51), (48)
         phi = np.concatenate([Z2, Iphi])
         u = -(F - zr + Z0d) - g["k1"] * Z2 - d_hat - chi.T @ phi
-        out.update(delta_hat=g["rho4"] * np.abs(Z2).sum(), chi_hat=g["rho5"] * np.outer(phi, Z2),
-                   int_sig_phi=np_sig(Z2, g["alpha4"]))
+        out.update(delta_hat=g["rho4"] * np.abs(Z2).sum(), chi_hat=g["rho5"] * np.outer(phi, Z2), int_sig_phi=np_sig(Z2, g["alpha4"]))
         z_obs, nominal = z1, F - zr + u
     else:  # Theorem 2: Eqs. (29), (31), (36)-(37), ESO (26)-(27) on z2
         phi = np.concatenate([S, Iphi])
-        u = (-(F - zr + Z0d + g["c3"] * np_sig(Z2, g["alpha3"]) + g["c4"] * np_sig(Z2, g["beta1"]))
-             - d_hat - g["k1"] * S - chi.T @ phi)
-        out.update(delta_hat=g["rho4"] * np.abs(S).sum(), chi_hat=g["rho5"] * np.outer(phi, S),
-                   int_sig_phi=np_sig(S, g["alpha4"]), int_sig_z2_a3=np_sig(Z2, g["alpha3"]),
-                   int_sig_z2_b1=np_sig(Z2, g["beta1"]))
+        u = -(F - zr + Z0d + g["c3"] * np_sig(Z2, g["alpha3"]) + g["c4"] * np_sig(Z2, g["beta1"])) - d_hat - g["k1"] * S - chi.T @ phi
+        out.update(
+            delta_hat=g["rho4"] * np.abs(S).sum(),
+            chi_hat=g["rho5"] * np.outer(phi, S),
+            int_sig_phi=np_sig(S, g["alpha4"]),
+            int_sig_z2_a3=np_sig(Z2, g["alpha3"]),
+            int_sig_z2_b1=np_sig(Z2, g["beta1"]),
+        )
         z_obs, nominal = Z2, F - zr + Z0d + u
     zt = z_obs - z_hat
     out["eso"] = ESOState(
@@ -104,7 +112,10 @@ def _random_gains(rng):
 def _hand_state(rng, scale=0.3):
     v = lambda: jnp.asarray(rng.normal(0, scale, N))  # noqa: E731
     return ControllerState(
-        int_sig_e1=v(), int_sig_z1=v(), int_sig_z2_a3=v(), int_sig_z2_b1=v(),
+        int_sig_e1=v(),
+        int_sig_z1=v(),
+        int_sig_z2_a3=v(),
+        int_sig_z2_b1=v(),
         eso=ESOState(z_hat=v(), d_hat=v()),
         delta_hat=jnp.asarray(0.37),
         chi_hat=jnp.asarray(rng.normal(0, 0.5, (2 * N, N))),
@@ -127,8 +138,26 @@ def test_paper_gains():
         assert getattr(g, k).shape == (N,)
     for k in SCALAR_FIELDS:
         assert getattr(g, k).shape == ()
-    expect = dict(c1=1, c2=2, c3=3, c4=4, alpha2=0.95, alpha3=0.9, beta1=1.1, eps1=0.02, kd1=2, kp1=1, k1=2,
-                  rho1=5, rho2=8, rho3=6, rho4=0.01, rho5=5, gamma1=1.5, alpha4=0.9)
+    expect = dict(
+        c1=1,
+        c2=2,
+        c3=3,
+        c4=4,
+        alpha2=0.95,
+        alpha3=0.9,
+        beta1=1.1,
+        eps1=0.02,
+        kd1=2,
+        kp1=1,
+        k1=2,
+        rho1=5,
+        rho2=8,
+        rho3=6,
+        rho4=0.01,
+        rho5=5,
+        gamma1=1.5,
+        alpha4=0.9,
+    )
     for k, v in expect.items():
         np.testing.assert_allclose(getattr(g, k), v, rtol=0)
     np.testing.assert_allclose(g.alpha1, 0.95 / 1.05, rtol=1e-15)
@@ -180,8 +209,9 @@ def test_validate_gains_edges():
         validate_gains({"c1": 1.0})
     # batched gains (a leading batch axis) pass, tracers are skipped
     batch = jax.tree_util.tree_map(lambda x: jnp.stack([x, 2 * x]), g)
-    validate_gains(batch.replace(alpha2=jnp.stack([g.alpha2, g.alpha2]), alpha3=jnp.stack([g.alpha3] * 2),
-                                 alpha4=jnp.stack([g.alpha4] * 2)))
+    validate_gains(
+        batch.replace(alpha2=jnp.stack([g.alpha2, g.alpha2]), alpha3=jnp.stack([g.alpha3] * 2), alpha4=jnp.stack([g.alpha4] * 2))
+    )
     assert float(jax.jit(lambda gg: validate_gains(gg).c1.sum())(g)) == N
 
 
@@ -221,8 +251,9 @@ def test_surfaces():
     np.testing.assert_allclose(Z2, z1 + c1 * i1 + c2 * i2, rtol=1e-14)
     np.testing.assert_allclose(s(Z2, c3, c4, i3, i4), Z2 + c3 * i3 + c4 * i4, rtol=1e-14)
     np.testing.assert_allclose(z0_dot(c1, c2, e1, z1, a1, a2), c1 * np_sig(e1, a1) + c2 * np_sig(z1, a2), rtol=1e-14)
-    np.testing.assert_allclose(z0_dot(c1, c2, e1, z1, a1, a2, smooth=True, delta=1e-12),
-                               c1 * np_sig(e1, a1) + c2 * np_sig(z1, a2), rtol=1e-9)
+    np.testing.assert_allclose(
+        z0_dot(c1, c2, e1, z1, a1, a2, smooth=True, delta=1e-12), c1 * np_sig(e1, a1) + c2 * np_sig(z1, a2), rtol=1e-9
+    )
 
 
 # ----------------------------------------------------------------------------- controllers
@@ -293,13 +324,11 @@ def test_jit_vmap_over_gains_and_switch_over_cases():
     for ctl in ctls:
         out = jax.jit(jax.vmap(ctl.dynamics, (0, None, None)))(batch, st, inp)
         for i, g in enumerate(gs):
-            assert_trees_close(jax.tree_util.tree_map(lambda x: x[i], out), ctl.dynamics(g, st, inp))
+            assert_trees_close(jax.tree_util.tree_map(lambda x, i=i: x[i], out), ctl.dynamics(g, st, inp))
     # one state structure: lax.switch (and vmap over the case index) across the four cases
-    switched = jax.jit(jax.vmap(
-        lambda i: jax.lax.switch(i, [c.dynamics for c in ctls], gs[1], st, inp)
-    ))(jnp.arange(4))
+    switched = jax.jit(jax.vmap(lambda i: jax.lax.switch(i, [c.dynamics for c in ctls], gs[1], st, inp)))(jnp.arange(4))
     for i, ctl in enumerate(ctls):
-        assert_trees_close(jax.tree_util.tree_map(lambda x: x[i], switched), ctl.dynamics(gs[1], st, inp))
+        assert_trees_close(jax.tree_util.tree_map(lambda x, i=i: x[i], switched), ctl.dynamics(gs[1], st, inp))
 
 
 @pytest.mark.parametrize("smooth", [False, True])
@@ -308,8 +337,7 @@ def test_gradients_finite_on_the_surface(smooth):
     rng = np.random.default_rng(3)
     g = paper_gains()
     zero = jnp.zeros(N)
-    inp = ControlInputs(e1=zero, z1=zero, zeta_r_ddot=jnp.asarray(rng.normal(size=N)),
-                        F=jnp.asarray(rng.normal(size=N)))
+    inp = ControlInputs(e1=zero, z1=zero, zeta_r_ddot=jnp.asarray(rng.normal(size=N)), F=jnp.asarray(rng.normal(size=N)))
     ctls = [make_controller(c, smooth=smooth) for c in CASES]
     w = jnp.asarray(rng.normal(size=N))
 

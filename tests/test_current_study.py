@@ -18,19 +18,25 @@ def _write(tmp_path, text):
 GOOD = '[study]\npreset = "bluerov2-alpha5"\nspeeds = [0.0, 0.4]\nallocations = ["clip"]\nn = 2\nduration = 0.5\n'
 
 
-@pytest.mark.parametrize("text, needle", [
-    (GOOD.replace('"bluerov2-alpha5"', '"rov"'), "[study] preset = 'rov': allowed values are ['bluerov2-alpha5']"),
-    (GOOD.replace("[0.0, 0.4]", "[0.0, -0.1]"), "[study] speeds = [0.0, -0.1]: expected distinct current speeds in [0, 5] m/s"),
-    (GOOD.replace("[0.0, 0.4]", "[0.2, 0.2]"), "expected distinct current speeds"),
-    (GOOD.replace('["clip"]', '["qp"]'), "[study] allocations = ['qp']: expected distinct names from ['clip', 'redistributed', 'box_lsq']"),
-    (GOOD.replace("n = 2", "n = 0"), "[study] n = 0: allowed range is [1, inf)"),
-    (GOOD.replace("n = 2", "n = 2.5"), "[study] n = 2.5: expected int"),
-    (GOOD.replace("duration = 0.5", "duration = -1.0"), "[study] duration = -1.0: allowed range is (0, inf)"),
-    (GOOD + "speed = 1.0\n", "[study] unknown key(s) ['speed']"),
-    (GOOD + 'gains = "missing.toml"\n', "[study] gains = 'missing.toml': no such file"),
-    (GOOD + "[grid]\nrho1 = 1.0\n", "unknown table(s) ['grid']"),
-    (GOOD + "[distributions]\ncurrent_speeds = [0.0, 1.0]\n", "[distributions] unknown key(s) ['current_speeds']"),
-])
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        (GOOD.replace('"bluerov2-alpha5"', '"rov"'), "[study] preset = 'rov': allowed values are ['bluerov2-alpha5']"),
+        (GOOD.replace("[0.0, 0.4]", "[0.0, -0.1]"), "[study] speeds = [0.0, -0.1]: expected distinct current speeds in [0, 5] m/s"),
+        (GOOD.replace("[0.0, 0.4]", "[0.2, 0.2]"), "expected distinct current speeds"),
+        (
+            GOOD.replace('["clip"]', '["qp"]'),
+            "[study] allocations = ['qp']: expected distinct names from ['clip', 'redistributed', 'box_lsq']",
+        ),
+        (GOOD.replace("n = 2", "n = 0"), "[study] n = 0: allowed range is [1, inf)"),
+        (GOOD.replace("n = 2", "n = 2.5"), "[study] n = 2.5: expected int"),
+        (GOOD.replace("duration = 0.5", "duration = -1.0"), "[study] duration = -1.0: allowed range is (0, inf)"),
+        (GOOD + "speed = 1.0\n", "[study] unknown key(s) ['speed']"),
+        (GOOD + 'gains = "missing.toml"\n', "[study] gains = 'missing.toml': no such file"),
+        (GOOD + "[grid]\nrho1 = 1.0\n", "unknown table(s) ['grid']"),
+        (GOOD + "[distributions]\ncurrent_speeds = [0.0, 1.0]\n", "[distributions] unknown key(s) ['current_speeds']"),
+    ],
+)
 def test_bad_study_file_exit_2_before_compiling(tmp_path, capsys, monkeypatch, text, needle):
     import sweeps.run as run_mod
 
@@ -42,8 +48,12 @@ def test_bad_study_file_exit_2_before_compiling(tmp_path, capsys, monkeypatch, t
 
 
 def test_failure_rule():
-    cols = {"E_x": np.array([0.01, 0.2, np.nan, 0.01]), "E_y": np.array([0.01, 0.0, np.nan, 0.06]),
-            "E_z": np.array([0.0, 0.0, np.nan, 0.0]), "diverged": np.array([False, False, True, False])}
+    cols = {
+        "E_x": np.array([0.01, 0.2, np.nan, 0.01]),
+        "E_y": np.array([0.01, 0.0, np.nan, 0.06]),
+        "E_z": np.array([0.0, 0.0, np.nan, 0.0]),
+        "diverged": np.array([False, False, True, False]),
+    }
     np.testing.assert_array_equal(cs.failed_members(cols, 0.05), [False, True, True, True])
     np.testing.assert_array_equal(cs.failed_members(cols, 0.5), [False, False, True, False])
 

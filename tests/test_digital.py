@@ -17,6 +17,7 @@ from uvms_jax.simulation import (
     ClosedLoop,
     DigitalState,
     SimConfig,
+    closed_loop,
     control_period,
     init_state,
     loop_state_names,
@@ -25,7 +26,6 @@ from uvms_jax.simulation import (
     simulate_batch,
     validate_config,
 )
-from uvms_jax.simulation import closed_loop
 
 PAPER4 = make_controller(4, smooth=True)
 
@@ -41,8 +41,9 @@ PROBE = ClosedLoop(controller=Controller(PAPER4.init, _probe_dynamics))
 K_DELAY = 2
 #: 100 Hz with 2.5 ms steps: 4 steps per period, the record every step, 2 periods of delay,
 #: measurement noise, smooth mode (one compiled program serves tests a, b, c and e).
-CFG_HOLD = SimConfig(case=4, duration=0.2, dt=0.0025, record_dt=0.0025, control_rate=100.0, sensor_delay=K_DELAY,
-                     measurement_noise=True, smooth=True)
+CFG_HOLD = SimConfig(
+    case=4, duration=0.2, dt=0.0025, record_dt=0.0025, control_rate=100.0, sensor_delay=K_DELAY, measurement_noise=True, smooth=True
+)
 N_SUB = 4
 SIGMA_ZETA, SIGMA_ZETA_DOT = 1e-4, 1e-3
 
@@ -58,8 +59,9 @@ def world():
 def noisy(world):
     sc, g, ck = world
     n = sc.params.n_dof
-    return sc.replace(noise_zeta=jnp.full((n,), SIGMA_ZETA), noise_zeta_dot=jnp.full((n,), SIGMA_ZETA_DOT),
-                      noise_seed=jnp.asarray(7, jnp.uint32))
+    return sc.replace(
+        noise_zeta=jnp.full((n,), SIGMA_ZETA), noise_zeta_dot=jnp.full((n,), SIGMA_ZETA_DOT), noise_seed=jnp.asarray(7, jnp.uint32)
+    )
 
 
 @pytest.fixture(scope="module")
@@ -110,8 +112,7 @@ def _sample_noise(sc, j):
     """The measurement noise of control sample j, drawn as documented (per sample, from the seed)."""
     k1, k2 = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(sc.noise_seed), j))
     n = sc.params.n_dof
-    return (np.asarray(sc.noise_zeta * jax.random.normal(k1, (n,))),
-            np.asarray(sc.noise_zeta_dot * jax.random.normal(k2, (n,))))
+    return (np.asarray(sc.noise_zeta * jax.random.normal(k1, (n,))), np.asarray(sc.noise_zeta_dot * jax.random.normal(k2, (n,))))
 
 
 def test_sensor_delay_and_noise(hold_run, noisy):
@@ -150,8 +151,7 @@ def test_euler_against_hand_steps(hold_run, noisy, world):
         zr_dot, zr_ddot, _ = jax.jit(clik_acceleration)(p, ck, noisy.trajectory, jnp.asarray(zeta_r), k * T)
         np.testing.assert_allclose(inputs.zeta_r_dot, zr_dot, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(inputs.zeta_r_ddot, zr_ddot, rtol=1e-12, atol=1e-10)
-        F = jax.jit(forward_dynamics, static_argnames="true_plant")(p, inputs.zeta, inputs.zeta_dot, jnp.zeros(p.n_dof),
-                                                                     true_plant=False)
+        F = jax.jit(forward_dynamics, static_argnames="true_plant")(p, inputs.zeta, inputs.zeta_dot, jnp.zeros(p.n_dof), true_plant=False)
         np.testing.assert_allclose(inputs.F, F, rtol=1e-10, atol=1e-10)
         u, x_dot, _ = jax.jit(PAPER4.dynamics)(g, x, inputs)
         np.testing.assert_allclose(rec.aux["u"][i], u, rtol=1e-12, atol=1e-10)
@@ -215,8 +215,10 @@ def test_control_period_matches_rollout(world, noisy, hold_run):
     assert not any(n.startswith("hold") for n in names)
     with pytest.raises(ValueError, match="needs clik"):
         init_state(CFG_HOLD, noisy, g, loop=PROBE)
-    for call in (lambda: closed_loop.step(CFG_HOLD, noisy, g, ck, 0.0, y, loop=PROBE),
-                 lambda: closed_loop.vector_field(CFG_HOLD, noisy, g, ck, loop=PROBE)):
+    for call in (
+        lambda: closed_loop.step(CFG_HOLD, noisy, g, ck, 0.0, y, loop=PROBE),
+        lambda: closed_loop.vector_field(CFG_HOLD, noisy, g, ck, loop=PROBE),
+    ):
         with pytest.raises(ValueError, match="config.control_rate = 100.0 makes the controller digital"):
             call()
 
@@ -304,8 +306,12 @@ def test_bad_config_refused_by_name(kw, field, allowed, world, no_compile):
 
 
 def test_good_configs_pass():
-    for kw in (dict(control_rate=100.0), dict(control_rate=1000, dt=0.001), dict(control_rate=400.0, dt=0.0025, sensor_delay=3),
-               dict(control_rate=250.0, dt=0.0005)):
+    for kw in (
+        dict(control_rate=100.0),
+        dict(control_rate=1000, dt=0.001),
+        dict(control_rate=400.0, dt=0.0025, sensor_delay=3),
+        dict(control_rate=250.0, dt=0.0005),
+    ):
         validate_config(SimConfig(**kw))
     assert SimConfig(control_rate=400.0, dt=0.0025).steps_per_period == 1
     assert SimConfig().steps_per_period == 0 and SimConfig().control_rate is None
@@ -336,12 +342,15 @@ def test_cli_bad_input(args, expect, tmp_path, capsys, no_compile):
     assert not out.exists()
 
 
-@pytest.mark.parametrize("table,expect", [
-    ("control_rate = 5000", "[simulation] control_rate = 5000: allowed range is [100, 1000] Hz"),
-    ("control_rate = true", "[simulation] control_rate = True: allowed range is [100, 1000] Hz"),
-    ("control_rate = 100\nsensor_delay = 0.5", "[simulation] sensor_delay = 0.5: allowed range is the whole numbers"),
-    ("sensor_delay = 2", "config.sensor_delay = 2: a sensor delay needs config.control_rate"),
-])
+@pytest.mark.parametrize(
+    "table,expect",
+    [
+        ("control_rate = 5000", "[simulation] control_rate = 5000: allowed range is [100, 1000] Hz"),
+        ("control_rate = true", "[simulation] control_rate = True: allowed range is [100, 1000] Hz"),
+        ("control_rate = 100\nsensor_delay = 0.5", "[simulation] sensor_delay = 0.5: allowed range is the whole numbers"),
+        ("sensor_delay = 2", "config.sensor_delay = 2: a sensor delay needs config.control_rate"),
+    ],
+)
 def test_cli_toml_keys(table, expect, tmp_path, capsys, no_compile):
     """(f) the same keys in the [simulation] table of --config, checked the same way."""
     cfg = tmp_path / "c.toml"

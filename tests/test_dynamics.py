@@ -6,13 +6,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import CONFIGS, MODELS, SIX, three_joint_arm
+from conftest import random_state as _state
 
 from uvms_jax import dynamics as D
 from uvms_jax import kinematics as K
 from uvms_jax._params import paper_params
 
-from conftest import CONFIGS, MODELS, SIX, three_joint_arm
-from conftest import random_state as _state
 
 @pytest.mark.parametrize("name", MODELS)
 def test_mass_matrix_is_kinetic_energy_hessian(name):
@@ -38,6 +38,7 @@ def test_mass_matrix_is_kinetic_energy_hessian(name):
 def test_power_balance(name):
     """zeta_dot^T (M_dot - 2 C) zeta_dot = 0 for rigid body plus added mass (Eq. 13)."""
     p = MODELS[name]
+
     @jax.jit
     def f(z, zd):
         c = D.bias_forces(p, z, zd).coriolis

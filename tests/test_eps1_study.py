@@ -36,8 +36,8 @@ def _write(tmp_path, text, name="s.toml"):
 @pytest.mark.parametrize(
     "line, field",
     [
-        ('eps1 = [0.02, -0.001]', "eps1"),
-        ('eps1 = [0.0]', "eps1"),
+        ("eps1 = [0.02, -0.001]", "eps1"),
+        ("eps1 = [0.0]", "eps1"),
         ('eps1 = "0:0.02:3"', "eps1"),
         ("dt_choices = [0.0025, 0.003]", "dt_choices"),
         ("dt_max = 0.0007", "dt_max"),
@@ -108,8 +108,7 @@ def test_default_study_plan():
     for b in batches:
         k = 0.05 / b["dt"]
         assert abs(k - round(k)) < 1e-9 and b["dt"] <= 0.0025
-        assert all(es.step_for(e, 5.0, 6.0, 0.04, cfg.study["dt_choices"], 0.0025, cfg.study["safety"]) == b["dt"]
-                   for e in b["eps1"])
+        assert all(es.step_for(e, 5.0, 6.0, 0.04, cfg.study["dt_choices"], 0.0025, cfg.study["safety"]) == b["dt"] for e in b["eps1"])
 
 
 @pytest.fixture(scope="module")
@@ -133,8 +132,16 @@ def test_tiny_study_outputs_and_single_rollout(tiny_run):
     with open(out / "eps1_study.csv") as fh:
         rows = list(csv.DictReader(fh))
     head = list(rows[0])
-    for col in ("eps1 [m/s or rad/s]", "dt [s]", "E_x [m]", "E_psi [rad]", "E_d1 [m/s^2]", "E_d4 [rad/s^2]",
-                "E_d10 [rad/s^2]", "floor [m/s^2 or rad/s^2]"):
+    for col in (
+        "eps1 [m/s or rad/s]",
+        "dt [s]",
+        "E_x [m]",
+        "E_psi [rad]",
+        "E_d1 [m/s^2]",
+        "E_d4 [rad/s^2]",
+        "E_d10 [rad/s^2]",
+        "floor [m/s^2 or rad/s^2]",
+    ):
         assert col in head, head
     assert [float(r["eps1 [m/s or rad/s]"]) for r in rows] == [0.02, 0.001]
     assert {r["dt [s]"] for r in rows} == {"0.01"}

@@ -4,10 +4,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import random_state
 
 from uvms_jax import kinematics as K
 from uvms_jax._params import paper_params
-from conftest import random_state
 
 
 @pytest.fixture(scope="module", params=[("x", "y", "z", "psi"), ("x", "y", "z", "phi", "theta", "psi")])

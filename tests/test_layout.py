@@ -53,12 +53,22 @@ def test_the_checker_sees_a_private_import(tmp_path):
     assert ("uvms_jax.simulation._hidden", ["f"]) in found and ("uvms_jax", ["_scalar"]) in found
 
 
-def test_ruff_is_clean():
-    """The lint configured in pyproject.toml ([tool.ruff]) passes on the whole tree."""
+def _ruff(*args):
     import shutil
     import subprocess
     import sys
 
     exe = shutil.which("ruff") or str(Path(sys.executable).with_name("ruff"))
-    out = subprocess.run([exe, "check", "--no-cache", str(ROOT)], capture_output=True, text=True, cwd=ROOT)
+    return subprocess.run([exe, *args, "--no-cache", str(ROOT)], capture_output=True, text=True, cwd=ROOT)
+
+
+def test_ruff_is_clean():
+    """The lint configured in pyproject.toml ([tool.ruff]) passes on the whole tree."""
+    out = _ruff("check")
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_ruff_format_is_clean():
+    """Every Python file is as `ruff format` writes it (the line length of [tool.ruff])."""
+    out = _ruff("format", "--check")
     assert out.returncode == 0, out.stdout + out.stderr

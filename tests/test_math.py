@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from uvms_jax.integrators import rk4_step
 from uvms_jax._math import SIGN_WIDTH, SMOOTH_DELTA, norm1, sat, sig, sign
+from uvms_jax.integrators import rk4_step
 
 X = np.array([-3.0, -0.7, -1e-3, -1e-9, 0.0, 1e-12, 2e-4, 0.05, 1.0, 4.2])
 # Exactly zero, tiny (down to subnormal), moderate and large inputs.

@@ -23,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from jax.flatten_util import ravel_pytree
 
 import uvms_jax as U

@@ -19,8 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from uvms_jax.integrators import rk4_step
 from uvms_jax.control import paper_gains
+from uvms_jax.integrators import rk4_step
 from uvms_jax.observer import ESOState, eso_dynamics, eso_init
 
 H = 1e-3
@@ -134,7 +134,7 @@ def test_sinusoidal_disturbance_floor():
     ]
     for amp, w, steps in cases:
         d_tilde, _ = jax.vmap(_run, (0, None, None))(gb, jnp.array([0.0, amp, w]), steps)
-        last = np.asarray(d_tilde)[:, -int(2 * np.pi / w / H):]  # the last period
+        last = np.asarray(d_tilde)[:, -int(2 * np.pi / w / H) :]  # the last period
         peaks = np.abs(last).max(axis=1)
         for j, e in enumerate(eps):
             first_order, refined = _floor_formula(g, amp, w, e)

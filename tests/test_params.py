@@ -26,7 +26,10 @@ def test_paper_values():
     [
         (lambda p: p.replace(vehicle=p.vehicle.replace(mass=jnp.asarray(-1.0))), r"params\.vehicle\.mass.*\(0, inf\)"),
         (lambda p: p.replace(arm=p.arm.replace(link_radius=jnp.full(6, -0.01))), r"params\.arm\.link_radius.*\(0, inf\)"),
-        (lambda p: p.replace(fluid_params=p.fluid_params.replace(density=jnp.asarray(float("nan")))), r"params\.fluid_params\.density.*finite"),
+        (
+            lambda p: p.replace(fluid_params=p.fluid_params.replace(density=jnp.asarray(float("nan")))),
+            r"params\.fluid_params\.density.*finite",
+        ),
         (lambda p: p.replace(arm=p.arm.replace(d=jnp.zeros(5))), r"params\.arm\.d.*one row per joint"),
         (lambda p: p.replace(vehicle=p.vehicle.replace(linear_damping=jnp.ones(6))), r"linear_damping.*\(-inf, 0\]"),
         (lambda p: p.replace(vehicle=p.vehicle.replace(inertia=jnp.ones(2))), r"params\.vehicle\.inertia has shape"),
@@ -59,8 +62,9 @@ def test_toml_round_trip(tmp_path):
     np.testing.assert_allclose(q.arm.link_radius, 0.05)
     np.testing.assert_allclose(q.arm.d, p.arm.d)
     # a shorter DH table changes the joint count
-    q3 = params_from_dict({"arm": {"alpha": [0, 1.5, 0], "a": [0, 0, 1], "d": [0.2, 0, 0.1],
-                                   "theta_offset": [0, 0, 0], "link_radius": [0.04] * 3}})
+    q3 = params_from_dict(
+        {"arm": {"alpha": [0, 1.5, 0], "a": [0, 0, 1], "d": [0.2, 0, 0.1], "theta_offset": [0, 0, 0], "link_radius": [0.04] * 3}}
+    )
     assert q3.n_joints == 3 and q3.n_dof == 7
 
 

@@ -84,7 +84,9 @@ def test_thruster_configuration_has_rank_six():
     # equal forward thrust on the four horizontal thrusters' forward components gives no yaw.
     np.testing.assert_allclose(T[2, :4], 0, atol=1e-15)
     np.testing.assert_allclose(T[:2, 4:], 0, atol=1e-15)
-    np.testing.assert_allclose(T[:, :4] @ np.array([1.0, 1.0, -1.0, -1.0]), [4 * 0.7071067811865476, 0, 0, 0, 4 * 0.085 * 0.7071067811865476, 0], atol=1e-12)
+    np.testing.assert_allclose(
+        T[:, :4] @ np.array([1.0, 1.0, -1.0, -1.0]), [4 * 0.7071067811865476, 0, 0, 0, 4 * 0.085 * 0.7071067811865476, 0], atol=1e-12
+    )
     np.testing.assert_array_equal(np.asarray(p.thrust_max), 50.0)
     np.testing.assert_array_equal(np.asarray(p.thrust_min), -40.2)
     np.testing.assert_array_equal(np.asarray(p.time_constant), 0.029)
@@ -135,7 +137,9 @@ def test_urdf_chain_random_chain_and_known_cases():
     j2 = urdf_joints([[0, 0, 0], [0.7, 0, 0]], [[0, 0, 0], [0, 0, 0]], [[0, 0, 1], [0, 0, 1]], [0.4, 0, 0])
     q1, q2 = 0.3, -1.1
     p = np.asarray(urdf_chain(j2, jnp.asarray([q1, q2]))[-1][1])
-    np.testing.assert_allclose(p, [0.7 * math.cos(q1) + 0.4 * math.cos(q1 + q2), 0.7 * math.sin(q1) + 0.4 * math.sin(q1 + q2), 0], atol=1e-15)
+    np.testing.assert_allclose(
+        p, [0.7 * math.cos(q1) + 0.4 * math.cos(q1 + q2), 0.7 * math.sin(q1) + 0.4 * math.sin(q1 + q2), 0], atol=1e-15
+    )
 
 
 def test_urdf_chain_gradient_matches_finite_differences():
@@ -191,9 +195,18 @@ def _dh_arm(dh):
 
     n = len(dh.d)
     f = jnp.asarray
-    return ArmParams(alpha=f(dh.alpha), a=f(dh.a), d=f(dh.d), theta_offset=f(dh.theta_offset),
-                     base_position=f(dh.base_position), base_rpy=f(dh.base_rpy), tool_offset=f(dh.tool_offset),
-                     link_radius=f(np.full(n, 0.02)), density=f(1000.0), n_joints=n)
+    return ArmParams(
+        alpha=f(dh.alpha),
+        a=f(dh.a),
+        d=f(dh.d),
+        theta_offset=f(dh.theta_offset),
+        base_position=f(dh.base_position),
+        base_rpy=f(dh.base_rpy),
+        tool_offset=f(dh.tool_offset),
+        link_radius=f(np.full(n, 0.02)),
+        density=f(1000.0),
+        n_joints=n,
+    )
 
 
 def _chains():
@@ -217,8 +230,9 @@ def _chains():
             rpy[2] = 0.0
             axis[2] = axis[1]
             xyz[2] = -0.2 * axis[1] / np.linalg.norm(axis[1])
-        out.append((xyz, rpy, axis, rng.normal(size=3) * 0.1, rng.uniform(-1, 1, 3),
-                    _H(_rpy_np(*rng.uniform(-1, 1, 3)), rng.normal(size=3) * 0.1)))
+        out.append(
+            (xyz, rpy, axis, rng.normal(size=3) * 0.1, rng.uniform(-1, 1, 3), _H(_rpy_np(*rng.uniform(-1, 1, 3)), rng.normal(size=3) * 0.1))
+        )
     return out
 
 
@@ -327,5 +341,6 @@ def test_preset_model_in_float32():
         p32 = preset_params(NAME)
         assert p32.arm.d.dtype == jnp.float32 and p32.vehicle.mass.dtype == jnp.float32
         for name in ("alpha", "a", "d", "theta_offset", "base_position", "link_radius", "density"):
-            np.testing.assert_allclose(np.asarray(getattr(p32.arm, name), float), np.asarray(getattr(p64.arm, name)),
-                                       rtol=1e-6, atol=1e-7, err_msg=name)
+            np.testing.assert_allclose(
+                np.asarray(getattr(p32.arm, name), float), np.asarray(getattr(p64.arm, name)), rtol=1e-6, atol=1e-7, err_msg=name
+            )

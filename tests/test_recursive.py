@@ -9,17 +9,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from conftest import CONFIGS, assert_trees_close, three_joint_arm
 from conftest import random_state as _state
+
 from uvms_jax import _scalar as S
 from uvms_jax import dynamics as D
 from uvms_jax._params import paper_params
 from uvms_jax.control import paper_gains
 from uvms_jax.kinematics import clik_acceleration, clik_velocity, ee_jacobian, forward_kinematics, paper_clik_gains, paper_trajectory
 from uvms_jax.kinematics._entries import ee_entries
-from uvms_jax.simulation import SimConfig, paper_scenario, validate_config
-from uvms_jax.simulation import init_state, paper_loop
+from uvms_jax.simulation import SimConfig, init_state, paper_loop, paper_scenario, validate_config
 from uvms_jax.simulation.closed_loop import _field
 
 

@@ -88,13 +88,14 @@ def test_load_results_names_units_shapes(run):
     }
     required = set(expect)
     # controller states and diagnostics a record may also carry in its sub-records
-    expect.update({
-        "z_hat": (("t", "dof"), [u + "/s" for u in LIN], (T, 10)),
-        "z_tilde": (("t", "dof"), [u + "/s" for u in LIN], (T, 10)),
-        "u_r": (("t", "dof"), [u + "/s^2" for u in LIN], (T, 10)),
-        **{k: (("t", "dof"), "mixed", (T, 10))
-           for k in ("int_sig_e1", "int_sig_z1", "int_sig_z2_a3", "int_sig_z2_b1", "int_sig_phi")},
-    })
+    expect.update(
+        {
+            "z_hat": (("t", "dof"), [u + "/s" for u in LIN], (T, 10)),
+            "z_tilde": (("t", "dof"), [u + "/s" for u in LIN], (T, 10)),
+            "u_r": (("t", "dof"), [u + "/s^2" for u in LIN], (T, 10)),
+            **{k: (("t", "dof"), "mixed", (T, 10)) for k in ("int_sig_e1", "int_sig_z1", "int_sig_z2_a3", "int_sig_z2_b1", "int_sig_phi")},
+        }
+    )
     # every array of the file, flat or in the aux / controller sub-records, is labelled
     base = {k: k.rsplit(".", 1)[-1] for k in case}
     assert required <= set(base.values()), sorted(required - set(base.values()))
@@ -190,8 +191,12 @@ def test_legacy_case_file_resumes(run, no_rollout, tmp_path):
     arrays, meta = load_npz(out / "timeseries_case4.npz")
     legacy = tmp_path / "legacy"
     legacy.mkdir()
-    np.savez(legacy / "timeseries_case4.npz", _key=np.asarray(meta["key"]), _health=np.asarray(json.dumps(meta["health"])),
-             **{k.rsplit(".", 1)[-1]: v.data for k, v in arrays.items()})
+    np.savez(
+        legacy / "timeseries_case4.npz",
+        _key=np.asarray(meta["key"]),
+        _health=np.asarray(json.dumps(meta["health"])),
+        **{k.rsplit(".", 1)[-1]: v.data for k, v in arrays.items()},
+    )
     rc, _, stderr = _main([*ARGS, "--out", str(legacy), "--quiet"])
     assert rc == 0, stderr
     a = json.loads((legacy / "tables.json").read_text())
@@ -227,8 +232,19 @@ def test_write_config_round_trip(run, tmp_path):
     rc, stdout, _ = _main(["--cases", "4", "--duration", "1", "--dt", "0.01", "--write-config", str(full), "--no-cache"])
     assert rc == 0 and stdout.strip() == f"wrote {full}"
     d = uv.load_toml(full)
-    assert {"model", "vehicle", "arm", "fluid", "uncertainty", "gains", "clik", "trajectory", "disturbance",
-            "initial", "simulation"} <= set(d)
+    assert {
+        "model",
+        "vehicle",
+        "arm",
+        "fluid",
+        "uncertainty",
+        "gains",
+        "clik",
+        "trajectory",
+        "disturbance",
+        "initial",
+        "simulation",
+    } <= set(d)
     job = SimJob.from_args(config=full)
     out, _, _ = run
     # the written file reproduces the run's job exactly (same identity as its tables.json)
@@ -238,8 +254,14 @@ def test_write_config_round_trip(run, tmp_path):
 def test_precision_float32(run, tmp_path):
     out32 = tmp_path / "o32"
     env = dict(os.environ, PYTHONPATH=os.getcwd())
-    p = subprocess.run([sys.executable, "-m", "uvms_jax.cli.sim", *ARGS, "--precision", "float32", "--quiet",
-                        "--out", str(out32)], capture_output=True, text=True, env=env, timeout=600, check=False)
+    p = subprocess.run(
+        [sys.executable, "-m", "uvms_jax.cli.sim", *ARGS, "--precision", "float32", "--quiet", "--out", str(out32)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+        check=False,
+    )
     assert p.returncode == 0, p.stderr
     assert p.stderr == ""
     arrays, _ = load_npz(out32 / "timeseries_case4.npz")
@@ -259,10 +281,18 @@ def test_load_results_generic_csv_and_npz(tmp_path):
     from uvms_jax.files import save_npz
 
     (tmp_path / "per_scenario.csv").write_text("member,case,E_x [m],E_psi [rad],note\n0,4,0.001,0.002,ok\n1,4,0.003,,late\n")
-    save_npz(tmp_path / "metrics.npz", {"E_ee": np.ones((2, 6))},
-             {"E_ee": {"dims": ["member", "ee"], "coords": [None, ["x", "y", "z", "phi", "theta", "psi"]],
-                       "units": ["m", "m", "m", "rad", "rad", "rad"]}},
-             meta={"config": {"seed": 3}})
+    save_npz(
+        tmp_path / "metrics.npz",
+        {"E_ee": np.ones((2, 6))},
+        {
+            "E_ee": {
+                "dims": ["member", "ee"],
+                "coords": [None, ["x", "y", "z", "phi", "theta", "psi"]],
+                "units": ["m", "m", "m", "rad", "rad", "rad"],
+            }
+        },
+        meta={"config": {"seed": 3}},
+    )
     np.savez(tmp_path / "old.npz", a=np.zeros(2))
     (tmp_path / "sweep_config.json").write_text(json.dumps({"window": [0.2, 1.0]}))
     res = uv.load_results(tmp_path)
@@ -290,8 +320,12 @@ def test_folder_of_an_earlier_version_resumes(run, no_rollout, tmp_path):
     arrays, meta = load_npz(out / "timeseries_case4.npz")
     old = tmp_path / "old"
     old.mkdir()
-    np.savez(old / "timeseries_case4.npz", _key=np.asarray(meta["key"]), _health=np.asarray(json.dumps(meta["health"])),
-             **{k.rsplit(".", 1)[-1]: v.data for k, v in arrays.items()})
+    np.savez(
+        old / "timeseries_case4.npz",
+        _key=np.asarray(meta["key"]),
+        _health=np.asarray(json.dumps(meta["health"])),
+        **{k.rsplit(".", 1)[-1]: v.data for k, v in arrays.items()},
+    )
     doc = json.loads((out / "tables.json").read_text())
     doc.pop("job_key")
     (old / "tables.json").write_text(json.dumps(doc))
@@ -309,8 +343,7 @@ def test_cases_side_by_side_equal_their_rollouts_alone(run, tmp_path, cpu_device
     the second device): every array of case 4's record equals that of the one-case job
     (`run`: case 4 alone, on the first device), bitwise."""
     out = tmp_path / "two"
-    rc, _, stderr = _main(["--cases", "1", "4", "--duration", "1", "--dt", "0.01", "--no-figures", "--quiet",
-                           "--out", str(out)])
+    rc, _, stderr = _main(["--cases", "1", "4", "--duration", "1", "--dt", "0.01", "--no-figures", "--quiet", "--out", str(out)])
     assert rc == 0, stderr
     alone, _ = load_npz(run[0] / "timeseries_case4.npz")
     second, _ = load_npz(out / "timeseries_case4.npz")

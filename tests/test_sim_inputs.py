@@ -182,7 +182,6 @@ def test_rms_window_is_eq54():
 # ---------------------------------------------------------------- library: types and shapes
 
 
-
 @pytest.mark.parametrize(
     "kw, match",
     [
@@ -476,18 +475,16 @@ def test_argparse_errors_exit_2(tmp_path):
 
 
 def test_files_and_folders(sim, tmp_path):
-    _assert_usage_error(sim("--config", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")),
-                        "--config", "missing.toml: no such file")
+    _assert_usage_error(
+        sim("--config", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")), "--config", "missing.toml: no such file"
+    )
     (tmp_path / "adir").mkdir()
     _assert_usage_error(sim("--config", str(tmp_path / "adir"), "--out", str(tmp_path / "o")), "is a folder")
     afile = tmp_path / "afile"
     afile.write_text("mine")
-    _assert_usage_error(sim("--duration", "1", "--dt", "0.01", "--cases", "4", "--out", str(afile)),
-                        f"--out {afile}: is a file")
-    _assert_usage_error(sim("--duration", "1", "--dt", "0.01", "--cases", "4", "--out", str(afile / "sub")),
-                        "--out", "cannot be created")
-    _assert_usage_error(sim("--write-config", str(tmp_path / "nofolder" / "x.toml")),
-                        "--write-config", "does not exist")
+    _assert_usage_error(sim("--duration", "1", "--dt", "0.01", "--cases", "4", "--out", str(afile)), f"--out {afile}: is a file")
+    _assert_usage_error(sim("--duration", "1", "--dt", "0.01", "--cases", "4", "--out", str(afile / "sub")), "--out", "cannot be created")
+    _assert_usage_error(sim("--write-config", str(tmp_path / "nofolder" / "x.toml")), "--write-config", "does not exist")
     _assert_usage_error(sim("--write-config", str(afile)), "--write-config", "exists; pass --force")
     assert afile.read_text() == "mine"
 
@@ -506,8 +503,9 @@ def test_unwritable_out(sim, tmp_path, monkeypatch):
     monkeypatch.setattr(pathlib.Path, "write_bytes", refuse)
     out = tmp_path / "ro"
     out.mkdir()
-    _assert_usage_error(sim("--duration", "1", "--dt", "0.01", "--cases", "4", "--out", str(out)),
-                        f"--out {out}: cannot be written (Permission denied)")
+    _assert_usage_error(
+        sim("--duration", "1", "--dt", "0.01", "--cases", "4", "--out", str(out)), f"--out {out}: cannot be written (Permission denied)"
+    )
 
 
 def test_other_options_refused_without_force(sim, tmp_path):
@@ -517,8 +515,12 @@ def test_other_options_refused_without_force(sim, tmp_path):
     out.mkdir()
     (out / "tables.json").write_text(json.dumps({"job_key": "0123456789abcdef", "table5": {}}))
     (out / "tables.md").write_text("earlier tables")
-    save_npz(out / "timeseries_case4.npz", {"t": np.zeros(3)}, {"t": {"dims": ["t"], "units": "s"}},
-             meta={"key": "another-key", "health": {"diverged": False}})
+    save_npz(
+        out / "timeseries_case4.npz",
+        {"t": np.zeros(3)},
+        {"t": {"dims": ["t"], "units": "s"}},
+        meta={"key": "another-key", "health": {"diverged": False}},
+    )
     (out / "timeseries_case2.npz").write_bytes(b"PK\x03\x04 truncated")
     _assert_usage_error(
         sim("--cases", "4", "2", "--duration", "1", "--dt", "0.01", "--out", str(out)),

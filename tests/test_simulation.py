@@ -4,20 +4,20 @@ import json
 import math
 
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from uvms_jax.simulation import (
     SimConfig,
-    make_rollout,
     init_state,
+    make_rollout,
     rollout,
     state_names,
     step,
     validate_config,
 )
-import jax.flatten_util
 from uvms_jax.simulation.metrics import chattering_index, rms_window, settling_time
 
 CFG = SimConfig(case=4, duration=1.0, dt=0.01)
@@ -81,8 +81,8 @@ def test_vmap_equals_python_loop(setup):
     res_b = make_rollout(CFG, batch=True)(batch, gb, cb)
     single = make_rollout(CFG)
     for i in range(3):
-        sc_i = jax.tree_util.tree_map(lambda x: x[i], batch)
-        g_i = jax.tree_util.tree_map(lambda x: x[i], gb)
+        sc_i = jax.tree_util.tree_map(lambda x, i=i: x[i], batch)
+        g_i = jax.tree_util.tree_map(lambda x, i=i: x[i], gb)
         res_i = single(sc_i, g_i, c)
         # on a CPU the Jacobian form runs member by member: the same program, bitwise
         for a, b in zip(jax.tree_util.tree_leaves(res_i), jax.tree_util.tree_leaves(res_b)):

@@ -59,7 +59,10 @@ BAD = [
     (["--chunk", "6"], ["chunk = 6", "multiple of the 4 devices"]),
     (["--seed", str(2**32)], ["--seed = 4294967296", "[0, 4294967295]"]),
     (["--seed", "-1"], ["--seed = -1"]),
-    (["--cpu-devices", str(usable_cores() + 1)], [f"--cpu-devices = {usable_cores() + 1}", f"this machine has {usable_cores()} usable cores"]),
+    (
+        ["--cpu-devices", str(usable_cores() + 1)],
+        [f"--cpu-devices = {usable_cores() + 1}", f"this machine has {usable_cores()} usable cores"],
+    ),
     (["--cases", "7"], ["7 is not a case"]),
     (["--range", "4:8"], ["--range 4:8", "multiples of the chunk size 8"]),
     (["--range", "0:16"], ["--range 0:16", "STOP <= 8"]),

@@ -40,8 +40,27 @@ def test_gain_grid_and_stack():
 @pytest.fixture(scope="module")
 def grid_sweep(tmp_path_factory):
     out = tmp_path_factory.mktemp("grid")
-    assert sweep_main(["--cases", "4", "--duration", "1", "--dt", "0.01", "--grid", "rho1=4:6:2", "c1=0.8,1.0,1.5",
-                       "--chunk", "8", "--quiet", "--out", str(out)]) == 0
+    assert (
+        sweep_main(
+            [
+                "--cases",
+                "4",
+                "--duration",
+                "1",
+                "--dt",
+                "0.01",
+                "--grid",
+                "rho1=4:6:2",
+                "c1=0.8,1.0,1.5",
+                "--chunk",
+                "8",
+                "--quiet",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -73,10 +92,17 @@ def test_in_axes_scenarios_and_gains(grid_sweep):
     _, sc = sweeps.sample_with_factors(jax.random.key(0), np.arange(2), sw.job.scenario, sw.dist)
     stacked, _ = gain_grid(sw.job.gains[4], {"rho1": [5.0]})
     gains4 = jax.tree_util.tree_map(lambda x: jnp.repeat(x, 2, 0), stacked)
-    both, _, _ = sweeps.batched_rollout(sw.job.configs[4], sc, gains4, sw.job.clik, in_axes=(0, 0, None),
-                                     window=sw.window, compiler_options=sw.compiler_options)
-    shared, _, _ = sweeps.batched_rollout(sw.job.configs[4], sc, jax.tree_util.tree_map(lambda x: x[0], stacked), sw.job.clik,
-                                       window=sw.window, compiler_options=sw.compiler_options)
+    both, _, _ = sweeps.batched_rollout(
+        sw.job.configs[4], sc, gains4, sw.job.clik, in_axes=(0, 0, None), window=sw.window, compiler_options=sw.compiler_options
+    )
+    shared, _, _ = sweeps.batched_rollout(
+        sw.job.configs[4],
+        sc,
+        jax.tree_util.tree_map(lambda x: x[0], stacked),
+        sw.job.clik,
+        window=sw.window,
+        compiler_options=sw.compiler_options,
+    )
     np.testing.assert_allclose(np.asarray(both.E_ee), np.asarray(shared.E_ee), rtol=1e-12)
     with pytest.raises(ValueError, match="in_axes"):
         sweeps.batched_rollout(sw.job.configs[4], sc, gains4, sw.job.clik, in_axes=(0, 0, 0))
@@ -88,9 +114,25 @@ def test_load_sweep_names_units_shapes(grid_sweep):
     r = load_sweep(grid_sweep)
     assert r.window == (0.2, 1.0) and r.config["grid"] == {"rho1": RHO1, "c1": C1}
     cols = r.per_scenario[4]
-    expect_units = {"E_x": "m", "E_psi": "rad", "E_tau1": "N", "E_tau4": "N m", "E_d1": "m/s^2", "E_d4": "rad/s^2",
-                    "t_settle_x": "s", "TV_tau1": "N/s", "fail_time": "s", "window_t0": "s", "window_t1": "s",
-                    "rho1": None, "c1": None, "grid_point": None, "index": None, "diverged": None, "fail_state": None}
+    expect_units = {
+        "E_x": "m",
+        "E_psi": "rad",
+        "E_tau1": "N",
+        "E_tau4": "N m",
+        "E_d1": "m/s^2",
+        "E_d4": "rad/s^2",
+        "t_settle_x": "s",
+        "TV_tau1": "N/s",
+        "fail_time": "s",
+        "window_t0": "s",
+        "window_t1": "s",
+        "rho1": None,
+        "c1": None,
+        "grid_point": None,
+        "index": None,
+        "diverged": None,
+        "fail_state": None,
+    }
     for name, unit in expect_units.items():
         assert cols[name].units == unit, name
     for name, lab in cols.items():

@@ -15,8 +15,23 @@ from sweeps import load_sweep, run_sweep
 from sweeps.cli import main as sweep_main
 
 ROOT = Path(__file__).resolve().parents[1]
-ARGS = ["--n", "24", "--chunk", "8", "--cases", "4", "--duration", "1", "--dt", "0.01", "--seed", "3", "--fast-compile",
-        "--no-figures", "--quiet"]
+ARGS = [
+    "--n",
+    "24",
+    "--chunk",
+    "8",
+    "--cases",
+    "4",
+    "--duration",
+    "1",
+    "--dt",
+    "0.01",
+    "--seed",
+    "3",
+    "--fast-compile",
+    "--no-figures",
+    "--quiet",
+]
 
 pytestmark = pytest.mark.usefixtures("cpu_devices")
 
@@ -24,8 +39,9 @@ pytestmark = pytest.mark.usefixtures("cpu_devices")
 def _spawn(*extra):
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     # XLA_FLAGS (4 host devices, set by conftest.py) is inherited: the parts shard as this process does
-    return subprocess.Popen([sys.executable, "-m", "sweeps.cli", *ARGS, *extra], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "sweeps.cli", *ARGS, *extra], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
 
 
 def _same(a, b):
@@ -36,8 +52,9 @@ def _same(a, b):
 
 
 def test_two_processes_equal_one(tmp_path, capsys):
-    one = run_sweep(out=tmp_path / "one", n=24, chunk=8, seed=3, cases=(4,), duration=1.0, dt=0.01, fast_compile=True,
-                    figures=False, progress=False)
+    one = run_sweep(
+        out=tmp_path / "one", n=24, chunk=8, seed=3, cases=(4,), duration=1.0, dt=0.01, fast_compile=True, figures=False, progress=False
+    )
     assert one["complete"] and len(one["computed"]) == 3
     procs = [_spawn("--shard", f"{i}/2", "--out", str(tmp_path / f"part{i}")) for i in range(2)]
     for p in procs:
@@ -47,7 +64,12 @@ def test_two_processes_equal_one(tmp_path, capsys):
     chunks = [sorted(q.name for q in (tmp_path / f"part{i}" / "chunks").iterdir()) for i in range(2)]
     assert chunks == [["case4_chunk0000.npz"], ["case4_chunk0001.npz", "case4_chunk0002.npz"]]
     assert not (tmp_path / "part0" / "per_scenario.npz").exists()
-    assert sweep_main(["--merge", str(tmp_path / "part0"), str(tmp_path / "part1"), "--out", str(tmp_path / "merged"), "--quiet", "--no-figures"]) == 0
+    assert (
+        sweep_main(
+            ["--merge", str(tmp_path / "part0"), str(tmp_path / "part1"), "--out", str(tmp_path / "merged"), "--quiet", "--no-figures"]
+        )
+        == 0
+    )
     a, b = load_sweep(tmp_path / "one"), load_sweep(tmp_path / "merged")
     _same(a.per_scenario[4], b.per_scenario[4])
     assert a.summary["cases"] == b.summary["cases"]
@@ -61,8 +83,17 @@ def test_two_processes_equal_one(tmp_path, capsys):
     assert sweep_main(["--merge", str(tmp_path / "part0"), str(tmp_path / "part1"), "--out", str(tmp_path / "m3"), "--quiet"]) == 2
     assert "made with other options" in capsys.readouterr().err and not (tmp_path / "m3").exists()
     # the parts into one folder (here in this process, one after the other): the last completes it
-    common = {"n": 24, "chunk": 8, "seed": 3, "cases": (4,), "duration": 1.0, "dt": 0.01, "fast_compile": True,
-              "figures": False, "progress": False}
+    common = {
+        "n": 24,
+        "chunk": 8,
+        "seed": 3,
+        "cases": (4,),
+        "duration": 1.0,
+        "dt": 0.01,
+        "fast_compile": True,
+        "figures": False,
+        "progress": False,
+    }
     first = run_sweep(out=tmp_path / "shared", shard=(1, 2), **common)
     assert not first["complete"] and first["missing"] == [(4, 0)] and first["computed"] == [(4, 1), (4, 2)]
     last = run_sweep(out=tmp_path / "shared", shard=(0, 2), **common)

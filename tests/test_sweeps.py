@@ -148,7 +148,9 @@ def test_diverging_member_does_not_poison_the_others(reference):
     fac, sc = sweeps.sample_with_factors(jax.random.key(sw.seed), np.arange(CHUNK), sw.job.scenario, sw.dist)
     pp = sc.plant_params
     bad = sc.replace(plant_params=pp.replace(uncertainty=pp.uncertainty.replace(mass=pp.uncertainty.mass.at[2].set(0.05))))
-    run = lambda s: sweeps.batched_rollout(cfg, s, sw.job.gains[4], sw.job.clik, mesh=sw.mesh, window=sw.window, compiler_options=sw.compiler_options)
+    run = lambda s: sweeps.batched_rollout(
+        cfg, s, sw.job.gains[4], sw.job.clik, mesh=sw.mesh, window=sw.window, compiler_options=sw.compiler_options
+    )
     m0, h0, a0 = run(sc)
     m1, h1, _ = run(bad)
     assert a0 == {}  # the paper's ideal inputs have no actuator metrics
@@ -198,8 +200,16 @@ def test_resume_recomputes_only_missing_chunks(reference, tmp_path):
     stale.write_bytes(b"partial")
     t0 = os.stat(chunk_path(tmp_path, 4, 0)).st_mtime_ns
     seen = []
-    second = run_sweep(out=tmp_path, n=N, chunk=CHUNK, seed=7, figures=False, progress=False,
-                       on_chunk=lambda c, i, p, computed: seen.append((i, computed)), **COMMON)
+    second = run_sweep(
+        out=tmp_path,
+        n=N,
+        chunk=CHUNK,
+        seed=7,
+        figures=False,
+        progress=False,
+        on_chunk=lambda c, i, p, computed: seen.append((i, computed)),
+        **COMMON,
+    )
     assert second["complete"] and second["computed"] == [(4, 1), (4, 2)] and second["reused"] == [(4, 0)]
     assert seen == [(0, False), (1, True), (2, True)]
     assert not stale.exists() and os.stat(chunk_path(tmp_path, 4, 0)).st_mtime_ns == t0
@@ -245,17 +255,54 @@ def test_cli_writes_all_outputs(reference, tmp_path, capsys):
     table; progress (with the compile time) goes to stderr, the table to stdout; a second
     run resumes without computing."""
     out = tmp_path / "cli"
-    argv = ["--n", "12", "--chunk", "8", "--cases", "4", "--duration", "1", "--dt", "0.01", "--seed", "7", "--fast-compile", "--out", str(out)]
+    argv = [
+        "--n",
+        "12",
+        "--chunk",
+        "8",
+        "--cases",
+        "4",
+        "--duration",
+        "1",
+        "--dt",
+        "0.01",
+        "--seed",
+        "7",
+        "--fast-compile",
+        "--out",
+        str(out),
+    ]
     assert sweep_main(argv) == 0
     cap = capsys.readouterr()
     assert "2/2" in cap.err and "compiling case 4" in cap.err and "chunk" in cap.err
     assert "compiling" not in cap.out and "E_x [m] median" in cap.out
-    for name in ("per_scenario.csv", "per_scenario.npz", "summary.csv", "summary.json", "sweep_ee_errors.png", "sweep_failure_rate.png", "sweep_error_cdf.png"):
+    for name in (
+        "per_scenario.csv",
+        "per_scenario.npz",
+        "summary.csv",
+        "summary.json",
+        "sweep_ee_errors.png",
+        "sweep_failure_rate.png",
+        "sweep_error_cdf.png",
+    ):
         assert (out / name).stat().st_size > 0, name
     rows = list(csv.DictReader((out / "per_scenario.csv").open()))
     assert len(rows) == 12
-    assert {"E_x [m]", "E_psi [rad]", "E_tau1 [N]", "E_tau10 [N m]", "E_d10 [rad/s^2]", "t_settle_psi [s]", "TV_tau1 [N/s]",
-            "diverged", "fail_time [s]", "fail_state", "current_speed [m/s]", "window_t0 [s]", "window_t1 [s]"} <= set(rows[0])
+    assert {
+        "E_x [m]",
+        "E_psi [rad]",
+        "E_tau1 [N]",
+        "E_tau10 [N m]",
+        "E_d10 [rad/s^2]",
+        "t_settle_psi [s]",
+        "TV_tau1 [N/s]",
+        "diverged",
+        "fail_time [s]",
+        "fail_state",
+        "current_speed [m/s]",
+        "window_t0 [s]",
+        "window_t1 [s]",
+    } <= set(rows[0])
     assert {(r["window_t0 [s]"], r["window_t1 [s]"]) for r in rows} == {("0.2", "1.0")}
     # scenario i is the same whatever N and chunking: the first 12 equal the reference's
     np.testing.assert_array_equal([float(r["E_x [m]"]) for r in rows], _columns(reference)["E_x"][:12])
@@ -279,8 +326,25 @@ def test_cli_diverged_members_exit_1(tmp_path, capsys):
     dist = tmp_path / "light.toml"
     dist.write_text("[distributions]\nuncertainty_mass = [0.05, 0.05]\n")
     out = tmp_path / "div"
-    argv = ["--n", "3", "--chunk", "8", "--cases", "4", "--duration", "1", "--dt", "0.01", "--fast-compile", "--no-figures",
-            "--quiet", "--config", str(dist), "--out", str(out)]
+    argv = [
+        "--n",
+        "3",
+        "--chunk",
+        "8",
+        "--cases",
+        "4",
+        "--duration",
+        "1",
+        "--dt",
+        "0.01",
+        "--fast-compile",
+        "--no-figures",
+        "--quiet",
+        "--config",
+        str(dist),
+        "--out",
+        str(out),
+    ]
     assert sweep_main(argv) == 1
     err = capsys.readouterr().err
     rows = list(csv.DictReader((out / "per_scenario.csv").open()))

@@ -68,8 +68,16 @@ def earlier(tmp_path):
     theta = {"k1": np.zeros(())}
     ref = Terms(pos=np.ones(2), ori=np.ones(2), effort=np.ones((2, 10)), chatter=np.ones((2, 10)), diverged=np.zeros(2, bool))
     save_checkpoint(
-        out / "case4" / "checkpoint.npz", key=SHORT_CONFIG.training_key(), step=2, theta=theta, best=theta, opt_state=(np.zeros(()),),
-        rng=np.zeros(2, np.uint32), ref=ref, meta={"history": [], "best_loss": 1.0, "best_step": 0}, options=SHORT_CONFIG.training_options(),
+        out / "case4" / "checkpoint.npz",
+        key=SHORT_CONFIG.training_key(),
+        step=2,
+        theta=theta,
+        best=theta,
+        opt_state=(np.zeros(()),),
+        rng=np.zeros(2, np.uint32),
+        ref=ref,
+        meta={"history": [], "best_loss": 1.0, "best_step": 0},
+        options=SHORT_CONFIG.training_options(),
     )
     return out
 
@@ -145,7 +153,9 @@ def test_bad_option_is_refused_before_compiling(argv, flag, allowed, earlier, ca
 def test_bad_distributions_file(tmp_path, earlier, capsys):
     f = tmp_path / "d.toml"
     f.write_text("[distributions]\ncurrent_speed = [0.5, 0.1]\n")
-    _refused(["--distributions", str(f), "--out", str(earlier)], capsys, earlier, f"--distributions {f}", "current_speed", "low must be <= high")
+    _refused(
+        ["--distributions", str(f), "--out", str(earlier)], capsys, earlier, f"--distributions {f}", "current_speed", "low must be <= high"
+    )
     f.write_text("[distributions]\ncurrent_sped = [0.1, 0.5]\n")
     _refused(["--distributions", str(f), "--out", str(earlier)], capsys, earlier, f"--distributions {f}", "unknown key")
 
@@ -206,9 +216,23 @@ def test_out_read_only(tmp_path, capsys, monkeypatch):
 
 
 def test_checkpoint_of_other_options_is_refused(earlier, capsys):
-    line = _refused(SHORT + ["--lr", "0.1", "--out", str(earlier)], capsys, earlier, "checkpoint.npz", "made with other options", "--lr 0.05 there, 0.1 now", "--fresh")
+    line = _refused(
+        SHORT + ["--lr", "0.1", "--out", str(earlier)],
+        capsys,
+        earlier,
+        "checkpoint.npz",
+        "made with other options",
+        "--lr 0.05 there, 0.1 now",
+        "--fresh",
+    )
     assert "--seed" not in line  # only what differs is named
-    _refused(SHORT + ["--seed", "4", "--w-effort", "0.2", "--out", str(earlier)], capsys, earlier, "--seed 0 there, 4 now", "--w-effort 0.1 there, 0.2 now")
+    _refused(
+        SHORT + ["--seed", "4", "--w-effort", "0.2", "--out", str(earlier)],
+        capsys,
+        earlier,
+        "--seed 0 there, 4 now",
+        "--w-effort 0.1 there, 0.2 now",
+    )
 
 
 def test_checkpoint_of_the_same_options_is_resumed(earlier, capsys):
@@ -246,12 +270,21 @@ def test_fresh_and_force_pass_a_mismatched_checkpoint(flag, earlier, capsys):
     assert (earlier / "tuned_gains.toml").read_text() == "[gains_case2]\nk1 = 3.0\n"  # other cases' results stay
 
 
-@pytest.mark.parametrize("argv, needle", [(["--case", "5"], "--case '5'"), (["--w-effort", "-1"], "--w-effort -1.0"),
-                                         (["--preset", "nope"], "--preset 'nope'")])
+@pytest.mark.parametrize(
+    "argv, needle", [(["--case", "5"], "--case '5'"), (["--w-effort", "-1"], "--w-effort -1.0"), (["--preset", "nope"], "--preset 'nope'")]
+)
 def test_the_command_exits_2(argv, needle, tmp_path):
     """The process itself (``python -m tuning.cli``), not only `main`'s return value."""
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    p = subprocess.run([sys.executable, "-m", "tuning.cli", *argv, "--out", str(tmp_path / "o")], check=False, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-m", "tuning.cli", *argv, "--out", str(tmp_path / "o")],
+        check=False,
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        timeout=120,
+    )
     assert p.returncode == 2
     assert p.stdout == ""
     assert p.stderr.strip().splitlines() == [p.stderr.strip()] and p.stderr.startswith("uvms-tune: error: ") and needle in p.stderr
@@ -314,18 +347,36 @@ def test_preset_in_the_config_file(tmp_path):
 def test_checkpoint_without_the_preset_is_refused(earlier, capsys):
     """The case-4 checkpoint of `earlier` was made on the paper's model: --preset names
     what differs; --fresh (or --force) passes it."""
-    _refused(SHORT + PRESET + ["--out", str(earlier)], capsys, earlier, "checkpoint.npz", "made with other options",
-             "--preset None there, 'bluerov2-alpha5' now", "--allocation None there, 'box_lsq' now", "--fresh")
+    _refused(
+        SHORT + PRESET + ["--out", str(earlier)],
+        capsys,
+        earlier,
+        "checkpoint.npz",
+        "made with other options",
+        "--preset None there, 'bluerov2-alpha5' now",
+        "--allocation None there, 'box_lsq' now",
+        "--fresh",
+    )
     with pytest.raises(AssertionError, match="tune_case was reached"):
         main(SHORT + PRESET + ["--fresh", "--out", str(earlier)])
 
 
-@pytest.mark.parametrize("held, run, needles", [
-    ('[model]\npreset = "bluerov2-alpha5"\n\n[actuators]\nallocation = "box_lsq"\n\n[gains_case4]\nk1 = 3.0\n', [],
-     ("tuned on preset 'bluerov2-alpha5' with 'box_lsq' allocation", "this run tunes on the paper's model")),
-    ("[gains_case2]\nk1 = 3.0\n", PRESET, ("tuned on the paper's model", "this run tunes on preset 'bluerov2-alpha5'")),
-    ('[model]\npreset = "bluerov2-alpha5"\n\n[actuators]\nallocation = "clip"\n', PRESET, ("with 'clip' allocation", "with 'box_lsq' allocation")),
-])
+@pytest.mark.parametrize(
+    "held, run, needles",
+    [
+        (
+            '[model]\npreset = "bluerov2-alpha5"\n\n[actuators]\nallocation = "box_lsq"\n\n[gains_case4]\nk1 = 3.0\n',
+            [],
+            ("tuned on preset 'bluerov2-alpha5' with 'box_lsq' allocation", "this run tunes on the paper's model"),
+        ),
+        ("[gains_case2]\nk1 = 3.0\n", PRESET, ("tuned on the paper's model", "this run tunes on preset 'bluerov2-alpha5'")),
+        (
+            '[model]\npreset = "bluerov2-alpha5"\n\n[actuators]\nallocation = "clip"\n',
+            PRESET,
+            ("with 'clip' allocation", "with 'box_lsq' allocation"),
+        ),
+    ],
+)
 def test_results_of_another_model_are_not_merged(held, run, needles, tmp_path, capsys):
     """tuned_gains.toml holds gains of one model (the preset, its allocation, or the
     paper's): a run on another is refused, naming both, unless --force replaces them."""

@@ -8,8 +8,8 @@ static configuration and the CLI builds the same one) and one compiled evaluatio
 
 import dataclasses
 import json
-import re
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -62,13 +62,44 @@ N = 10
 CASE4_ALL = ("default", "exponents", "eps1", "clik")
 #: The CLI options of the shared short configuration (must match `SHORT` below).
 CLI_ARGS = [
-    "--case", "4", "--steps", "4", "--batch", "2", "--train-duration", "0.5", "--train-dt", "0.01",
-    "--train-window-start", "0.1", "--eval-batch", "2", "--eval-duration", "0.5", "--checkpoint-every", "2",
-    "--tune", *CASE4_ALL, "--per-coordinate", "--no-cache", "--seed", "3",
+    "--case",
+    "4",
+    "--steps",
+    "4",
+    "--batch",
+    "2",
+    "--train-duration",
+    "0.5",
+    "--train-dt",
+    "0.01",
+    "--train-window-start",
+    "0.1",
+    "--eval-batch",
+    "2",
+    "--eval-duration",
+    "0.5",
+    "--checkpoint-every",
+    "2",
+    "--tune",
+    *CASE4_ALL,
+    "--per-coordinate",
+    "--no-cache",
+    "--seed",
+    "3",
 ]
 SHORT = TuneConfig(
-    case=4, steps=4, batch=2, train_duration=0.5, train_dt=0.01, train_window_start=0.1, eval_batch=2,
-    eval_duration=0.5, checkpoint_every=2, tune=CASE4_ALL, seed=3, per_coordinate=True,
+    case=4,
+    steps=4,
+    batch=2,
+    train_duration=0.5,
+    train_dt=0.01,
+    train_window_start=0.1,
+    eval_batch=2,
+    eval_duration=0.5,
+    checkpoint_every=2,
+    tune=CASE4_ALL,
+    seed=3,
+    per_coordinate=True,
 )
 
 
@@ -205,7 +236,16 @@ def test_checkpoint_file_round_trip(tmp_path):
     ref = unit_reference(2, N)
     path = tmp_path / "ck.npz"
     save_checkpoint(
-        path, key="abc", step=3, theta=theta, best=theta, opt_state=state, rng=jax.random.PRNGKey(5), ref=ref, meta={"x": 1}, options={"lr": 0.1}
+        path,
+        key="abc",
+        step=3,
+        theta=theta,
+        best=theta,
+        opt_state=state,
+        rng=jax.random.PRNGKey(5),
+        ref=ref,
+        meta={"x": 1},
+        options={"lr": 0.1},
     )
     with pytest.raises(CheckpointError, match=r"made with other options \(--lr 0.1 there, 0.2 now\)"):
         load_checkpoint(path, key="other", opt_state_template=opt.init(theta), ref_type=Terms, options={"lr": 0.2})
@@ -256,10 +296,15 @@ def _numpy_terms(cfg, scenarios, gains, clik, window, loop=None, actuator_params
         m = (t > window[0] + 1e-9) & (t <= window[1] + 1e-9)
         ms = np.mean(e[m] ** 2, axis=0)
         pair = m[1:] & m[:-1]
-        out.append({
-            "pos": np.sqrt(ms[:3].sum()), "ori": np.sqrt(ms[3:].sum()), "effort": np.sqrt(np.mean(tau[m] ** 2, axis=0)),
-            "chatter": np.abs(np.diff(tau, axis=0))[pair].sum(0) / (window[1] - window[0]), "diverged": bool(res.diverged),
-        })
+        out.append(
+            {
+                "pos": np.sqrt(ms[:3].sum()),
+                "ori": np.sqrt(ms[3:].sum()),
+                "effort": np.sqrt(np.mean(tau[m] ** 2, axis=0)),
+                "chatter": np.abs(np.diff(tau, axis=0))[pair].sum(0) / (window[1] - window[0]),
+                "diverged": bool(res.diverged),
+            }
+        )
     return Terms(**{k: np.stack([o[k] for o in out]) for k in Terms._fields})
 
 
@@ -369,11 +414,32 @@ def test_non_smooth_gradient_is_finite():
 PRESET = "bluerov2-alpha5"
 #: The preset's short configuration; `PRESET_CLI` gives the same options to the command.
 PRESET_SHORT = TuneConfig(
-    case=4, steps=1, batch=2, train_duration=0.5, train_window_start=0.1, eval_batch=2, eval_duration=0.5, preset=PRESET,
+    case=4,
+    steps=1,
+    batch=2,
+    train_duration=0.5,
+    train_window_start=0.1,
+    eval_batch=2,
+    eval_duration=0.5,
+    preset=PRESET,
 )
 PRESET_CLI = [
-    "--preset", PRESET, "--case", "4", "--steps", "1", "--batch", "2", "--train-duration", "0.5", "--train-window-start", "0.1",
-    "--eval-batch", "2", "--eval-duration", "0.5",
+    "--preset",
+    PRESET,
+    "--case",
+    "4",
+    "--steps",
+    "1",
+    "--batch",
+    "2",
+    "--train-duration",
+    "0.5",
+    "--train-window-start",
+    "0.1",
+    "--eval-batch",
+    "2",
+    "--eval-duration",
+    "0.5",
 ]
 
 
@@ -494,7 +560,10 @@ def test_preset_tuned_gains_run_in_uvms_sim(preset_cli_run, capsys):
         np.testing.assert_allclose(ps[f"pos_{when}"], t.pos, rtol=1e-9)
         np.testing.assert_allclose(ps[f"ori_{when}"], t.ori, rtol=1e-9)
     # a rerun on another model or allocation is refused (its checkpoint was made with the preset's)
-    for other, needle in (([], "--preset 'bluerov2-alpha5' there, None now"), (["--allocation", "clip"], "--allocation 'box_lsq' there, 'clip' now")):
+    for other, needle in (
+        ([], "--preset 'bluerov2-alpha5' there, None now"),
+        (["--allocation", "clip"], "--allocation 'box_lsq' there, 'clip' now"),
+    ):
         argv = [a for a in PRESET_CLI if a not in ("--preset", PRESET)] if not other else PRESET_CLI + other
         capsys.readouterr()
         assert tune_main(argv + ["--quiet", "--out", str(out)]) == 2
@@ -596,7 +665,14 @@ def test_progress_on_stderr_tables_on_stdout(cli_runs):
 
 def test_cli_outputs(cli_runs):
     a, _, _ = cli_runs
-    for f in ("tuned_gains.toml", "loss_curve_case4.png", "before_after.json", "before_after.csv", "case4/history.json", "case4/checkpoint.npz"):
+    for f in (
+        "tuned_gains.toml",
+        "loss_curve_case4.png",
+        "before_after.json",
+        "before_after.csv",
+        "case4/history.json",
+        "case4/checkpoint.npz",
+    ):
         assert (a / f).is_file(), f
     assert not [p for p in a.rglob("*") if ".tmp" in p.name]
     # the gains file is accepted by uvms-sim's job loader and holds the tuned gains

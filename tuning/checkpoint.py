@@ -63,7 +63,9 @@ def _dims(a) -> list:
     return ["coordinate"] if np.ndim(a) == 1 else [f"axis{i}" for i in range(np.ndim(a))]
 
 
-def save_checkpoint(path, *, key: str, step: int, theta: dict, best: dict, opt_state, rng, ref, meta: dict, options: dict | None = None) -> None:
+def save_checkpoint(
+    path, *, key: str, step: int, theta: dict, best: dict, opt_state, rng, ref, meta: dict, options: dict | None = None
+) -> None:
     """Write a checkpoint atomically (see the module docstring).
 
     **Arguments:** `key`: the configuration hash; `step`: optimiser steps taken; `theta`,
@@ -141,7 +143,9 @@ def check_checkpoint(path, *, key: str, options: dict) -> dict | None:
     if meta is None:
         return None
     if meta["key"] != key:
-        raise CheckpointError(f"{path}: made with other options ({_differences(meta['options'], options)}); {_REMEDY}, or rerun with its options to resume")
+        raise CheckpointError(
+            f"{path}: made with other options ({_differences(meta['options'], options)}); {_REMEDY}, or rerun with its options to resume"
+        )
     return meta
 
 
@@ -166,8 +170,8 @@ def load_checkpoint(path, *, key: str, opt_state_template, ref_type, options: di
         return None
     z, header = _read(path)
     files = set(z)
-    theta = {k[len("theta/"):]: z[k] for k in files if k.startswith("theta/")}
-    best = {k[len("best/"):]: z[k] for k in files if k.startswith("best/")}
+    theta = {k[len("theta/") :]: z[k] for k in files if k.startswith("theta/")}
+    best = {k[len("best/") :]: z[k] for k in files if k.startswith("best/")}
     leaves_t, treedef = jax.tree_util.tree_flatten(opt_state_template)
     bad = f"opt/{len(leaves_t)}" in files or any(f"opt/{i}" not in files for i in range(len(leaves_t)))
     if bad or any(np.shape(z[f"opt/{i}"]) != np.shape(b) for i, b in enumerate(leaves_t)):
@@ -176,8 +180,18 @@ def load_checkpoint(path, *, key: str, opt_state_template, ref_type, options: di
         ref = ref_type(**{name: jnp.asarray(z[f"ref/{name}"]) for name in ref_type._fields})
     except KeyError as e:
         raise CheckpointError(f"{path}: damaged checkpoint, {e} missing; {_REMEDY}") from None
-    opt_state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(z[f"opt/{i}"], dtype=jnp.asarray(b).dtype) for i, b in enumerate(leaves_t)])
+    opt_state = jax.tree_util.tree_unflatten(
+        treedef, [jnp.asarray(z[f"opt/{i}"], dtype=jnp.asarray(b).dtype) for i, b in enumerate(leaves_t)]
+    )
     meta = dict(header["meta"])
     meta["best_loss"] = math.inf if meta.get("best_loss") is None else meta["best_loss"]
     meta["history"] = [{k: (math.nan if v is None else v) for k, v in h.items()} for h in meta.get("history", [])]
-    return {"step": int(header["step"]), "theta": theta, "best": best, "opt_state": opt_state, "rng": np.asarray(z["rng"]), "ref": ref, "meta": meta}
+    return {
+        "step": int(header["step"]),
+        "theta": theta,
+        "best": best,
+        "opt_state": opt_state,
+        "rng": np.asarray(z["rng"]),
+        "ref": ref,
+        "meta": meta,
+    }

@@ -91,36 +91,60 @@ def build_parser():
     ap.add_argument("--train-duration", type=float, default=_D.train_duration, help="training horizon, s")
     ap.add_argument("--train-dt", type=float, default=_D.train_dt, help="training RK4 step, s (must divide 0.05)")
     ap.add_argument("--train-window-start", type=float, default=_D.train_window_start, help="loss window (t0, train-duration], s")
-    ap.add_argument("--train-mode", choices=("smooth", "paper", "paper-sat"), default=_D.train_mode,
-                    help="training functions: smooth surrogates, the paper's (continuous sat) or all as printed")
+    ap.add_argument(
+        "--train-mode",
+        choices=("smooth", "paper", "paper-sat"),
+        default=_D.train_mode,
+        help="training functions: smooth surrogates, the paper's (continuous sat) or all as printed",
+    )
     ap.add_argument("--eval-duration", type=float, default=_D.eval_duration, help="evaluation horizon, s (the paper's)")
     ap.add_argument("--eval-dt", type=float, default=_D.eval_dt, help="evaluation RK4 step, s")
     ap.add_argument("--seed", type=int, default=_D.seed, help="seed of the training and held-out batches (0 .. 2^32 - 1)")
     ap.add_argument(
-        "--tune", nargs="+", default=list(_D.tune),
+        "--tune",
+        nargs="+",
+        default=list(_D.tune),
         help="gains to tune: names (c1 ... alpha4, clik_k_p, clik_k_o) that the case uses, or groups: default (the case's "
         "law gains and the ESO rates), exponents, eso, clik (a group gives the members the case uses)",
     )
-    ap.add_argument("--per-coordinate", action=argparse.BooleanOptionalAction, default=_D.per_coordinate,
-                    help="tune per-coordinate gains coordinate by coordinate, or one value per gain for all coordinates")
+    ap.add_argument(
+        "--per-coordinate",
+        action=argparse.BooleanOptionalAction,
+        default=_D.per_coordinate,
+        help="tune per-coordinate gains coordinate by coordinate, or one value per gain for all coordinates",
+    )
     ap.add_argument("--alpha2-low", type=float, default=_D.alpha2_low, help="alpha2 is tuned in (alpha2-low, 1) (Lemma 1)")
     ap.add_argument("--w-orientation", type=float, default=_D.w_orientation, help="weight of the orientation error vs position")
     ap.add_argument("--w-effort", type=float, default=_D.w_effort, help="w_u, weight of the normalised RMS control effort")
     ap.add_argument("--w-chatter", type=float, default=_D.w_chatter, help="w_c, weight of the normalised chattering")
     ap.add_argument("--checkpoint-every", type=int, default=_D.checkpoint_every, help="steps between checkpoints")
-    ap.add_argument("--distributions", type=Path, default=None, help="TOML file whose [distributions] table overrides those of sweeps/default.toml")
-    ap.add_argument("--preset", default=_D.preset,
-                    help="tune on this vehicle (uvms_jax.presets: bluerov2-alpha5) with its thrusters and joint motors; default: the paper's model")
-    ap.add_argument("--allocation", default=_D.allocation,
-                    help="thrust allocation of the preset: clip, redistributed or box_lsq (default box_lsq; only with --preset)")
+    ap.add_argument(
+        "--distributions", type=Path, default=None, help="TOML file whose [distributions] table overrides those of sweeps/default.toml"
+    )
+    ap.add_argument(
+        "--preset",
+        default=_D.preset,
+        help="tune on this vehicle (uvms_jax.presets: bluerov2-alpha5) with its thrusters and joint motors; default: the paper's model",
+    )
+    ap.add_argument(
+        "--allocation",
+        default=_D.allocation,
+        help="thrust allocation of the preset: clip, redistributed or box_lsq (default box_lsq; only with --preset)",
+    )
     ap.add_argument("--out", type=Path, default=Path("tune_out"), help="output folder")
-    ap.add_argument("--fresh", "--force", dest="fresh", action="store_true",
-                    help="discard the checkpoints of the cases run (also those made with other options) and start over; "
-                    "results in OUT tuned on another model (preset, allocation) are replaced, not merged")
+    ap.add_argument(
+        "--fresh",
+        "--force",
+        dest="fresh",
+        action="store_true",
+        help="discard the checkpoints of the cases run (also those made with other options) and start over; "
+        "results in OUT tuned on another model (preset, allocation) are replaced, not merged",
+    )
     ap.add_argument("--no-plot", action="store_true", help="skip the loss-curve PNG")
     ap.add_argument("--quiet", action="store_true", help="no progress on standard error (errors and warnings still)")
-    ap.add_argument("--no-cache", action="store_true",
-                    help="do not use JAX's persistent compilation cache (also: environment UVMS_JAX_NO_CACHE=1)")
+    ap.add_argument(
+        "--no-cache", action="store_true", help="do not use JAX's persistent compilation cache (also: environment UVMS_JAX_NO_CACHE=1)"
+    )
     return ap
 
 
@@ -324,21 +348,41 @@ def _run(args, plan: Plan, callback) -> int:
             clik_cases.append(tc.case)
             toml["clik"] = {f.name: _plain(getattr(res["clik"], f.name)) for f in dataclasses.fields(res["clik"])}
         history = {
-            "units": {"loss": "-", "track": "-", "pos": "- (of the initial)", "ori": "- (of the initial)", "effort": "- (of the initial)",
-                      "chatter": "- (of the initial)", "grad_norm": "-", "diverged": "fraction", "time_s": "s"},
+            "units": {
+                "loss": "-",
+                "track": "-",
+                "pos": "- (of the initial)",
+                "ori": "- (of the initial)",
+                "effort": "- (of the initial)",
+                "chatter": "- (of the initial)",
+                "grad_norm": "-",
+                "diverged": "fraction",
+                "time_s": "s",
+            },
             "window": list(tc.loss_config().window),
-            "history": res["history"], "best_step": res["best_step"], "best_loss": res["best_loss"], "tuned": list(res["tuned"]),
-            "options": tc.training_options(), "timing": res["timing"],
+            "history": res["history"],
+            "best_step": res["best_step"],
+            "best_loss": res["best_loss"],
+            "tuned": list(res["tuned"]),
+            "options": tc.training_options(),
+            "timing": res["timing"],
         }
         atomic_write(case_dir / "history.json", json.dumps(history, indent=1, allow_nan=True, default=json_default))
         if not args.no_plot and res["history"]:
             from .plots import plot_loss_curve
 
-            plot_loss_curve(res["history"], out / f"loss_curve_case{tc.case}.png", f"uvms-tune case {tc.case}{'' if tc.preset is None else ' on ' + tc.preset}: training loss")
+            plot_loss_curve(
+                res["history"],
+                out / f"loss_curve_case{tc.case}.png",
+                f"uvms-tune case {tc.case}{'' if tc.preset is None else ' on ' + tc.preset}: training loss",
+            )
         if res["summary"] is not None:
             table[f"case{tc.case}"] = {
-                **res["summary"], "window": list(res["window"]), "best_step": res["best_step"],
-                "options": {**dataclasses.asdict(tc), "tune": list(tc.tune)}, "timing": res["timing"],
+                **res["summary"],
+                "window": list(res["window"]),
+                "best_step": res["best_step"],
+                "options": {**dataclasses.asdict(tc), "tune": list(tc.tune)},
+                "timing": res["timing"],
             }
             done.append((tc.case, res))
         # Written after every case, so finished cases survive an interruption of a later one.
@@ -347,10 +391,16 @@ def _run(args, plan: Plan, callback) -> int:
             files = write_table(out / "before_after", table, extra)
     if len(clik_cases) > 1:
         log(f"uvms-tune: note: the CLIKA gains are shared by all cases in uvms-sim; [clik] holds case {clik_cases[-1]}'s")
-    log(f"wrote {out / 'tuned_gains.toml'}" + (f", {', '.join(str(f) for f in files)}" if table else "") + f"; total {time.perf_counter() - t0:.0f} s")
+    log(
+        f"wrote {out / 'tuned_gains.toml'}"
+        + (f", {', '.join(str(f) for f in files)}" if table else "")
+        + f"; total {time.perf_counter() - t0:.0f} s"
+    )
     for case, res in done:
         w = res["window"]
-        print(format_table(res["summary"], f"case {case}: held-out batch, before (Table 4 gains) / after (tuned, step {res['best_step']})", w))
+        print(
+            format_table(res["summary"], f"case {case}: held-out batch, before (Table 4 gains) / after (tuned, step {res['best_step']})", w)
+        )
         print()
     print(f"tuned gains: {out / 'tuned_gains.toml'}")
     return 0

@@ -48,8 +48,14 @@ METRICS = (
 UNITS = {**{key: unit for key, _, unit in METRICS}, "window": "s"}
 #: Units of the per-scenario lists of `compare`.
 PER_SCENARIO_UNITS = {
-    "pos_before": "m", "pos_after": "m", "ori_before": "rad", "ori_after": "rad",
-    "effort_ratio": "-", "chatter_ratio": "-", "diverged_before": "bool", "diverged_after": "bool",
+    "pos_before": "m",
+    "pos_after": "m",
+    "ori_before": "rad",
+    "ori_after": "rad",
+    "effort_ratio": "-",
+    "chatter_ratio": "-",
+    "diverged_before": "bool",
+    "diverged_after": "bool",
 }
 
 
@@ -124,7 +130,9 @@ def format_table(summary: dict, title: str = "", window=None) -> str:
         else:
             lines.append(f"{label + ' (' + unit + ')':<50} {r['before']:>12.4g} {r['after']:>12.4g} {r['change']:>+9.1%}")
     where = f"window ({window[0]:g}, {window[1]:g}] s; " if window is not None else ""
-    lines.append(f"({where}means over the {summary['n_compared']} of {summary['n_scenarios']} held-out scenarios on which neither diverged)")
+    lines.append(
+        f"({where}means over the {summary['n_compared']} of {summary['n_scenarios']} held-out scenarios on which neither diverged)"
+    )
     return "\n".join(lines)
 
 

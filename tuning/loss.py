@@ -30,11 +30,10 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from uvms_jax.simulation import SimConfig
-from uvms_jax.simulation.metrics import chattering_index
-from uvms_jax.dynamics import batch_mode, over_batch, resolve_method
 from uvms_jax import safe_sqrt
-from uvms_jax.simulation import compiled_rollout, paper_loop, window_mask
+from uvms_jax.dynamics import batch_mode, over_batch, resolve_method
+from uvms_jax.simulation import SimConfig, compiled_rollout, paper_loop, window_mask
+from uvms_jax.simulation.metrics import chattering_index
 
 from .errors import OptionError
 from .parameterisation import Parameterisation
@@ -129,7 +128,13 @@ def rollout_terms(cfg: SimConfig, scenario, gains, clik, window, loop=None, actu
 def unit_reference(n_batch: int, n_dof: int, dtype=jnp.float64) -> Terms:
     """A reference of ones (the loss is then in raw units); shapes of a batch of `Terms`."""
     one = jnp.ones((n_batch,), dtype)
-    return Terms(pos=one, ori=one, effort=jnp.ones((n_batch, n_dof), dtype), chatter=jnp.ones((n_batch, n_dof), dtype), diverged=jnp.zeros((n_batch,), bool))
+    return Terms(
+        pos=one,
+        ori=one,
+        effort=jnp.ones((n_batch, n_dof), dtype),
+        chatter=jnp.ones((n_batch, n_dof), dtype),
+        diverged=jnp.zeros((n_batch,), bool),
+    )
 
 
 def scenario_loss(terms: Terms, ref: Terms, lc: LossConfig):
@@ -150,8 +155,19 @@ def scenario_loss(terms: Terms, ref: Terms, lc: LossConfig):
     return loss, {"track": track, "pos": pos, "ori": ori, "effort": effort, "chatter": chatter, "diverged": div}
 
 
-def batch_loss(theta, base_gains, base_clik, scenarios, ref: Terms, actuator_params=None, *, cfg: SimConfig, param: Parameterisation,
-               lc: LossConfig, loop=None):
+def batch_loss(
+    theta,
+    base_gains,
+    base_clik,
+    scenarios,
+    ref: Terms,
+    actuator_params=None,
+    *,
+    cfg: SimConfig,
+    param: Parameterisation,
+    lc: LossConfig,
+    loop=None,
+):
     """Mean of `scenario_loss` over a batch of scenarios (leading axis), gains shared.
 
     **Arguments:**

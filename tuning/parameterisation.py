@@ -155,7 +155,8 @@ def resolve_tuned(names, case: int) -> tuple[str, ...]:
             out.add(name)
         else:
             raise OptionError(
-                "tune", f"{name!r}: unknown gain; allowed for case {case}: {', '.join(used)} and the groups {', '.join(('default',) + tuple(GROUPS))}"
+                "tune",
+                f"{name!r}: unknown gain; allowed for case {case}: {', '.join(used)} and the groups {', '.join(('default',) + tuple(GROUPS))}",
             )
     if not out:
         raise OptionError("tune", f"{list(names)}: no gain of case {case} to tune; case {case} uses {', '.join(used)}")
@@ -272,7 +273,7 @@ class Parameterisation:
         for name in self.tuned:
             v = self._forward(name, jnp.asarray(theta[name], dtype))
             if name in CLIK_NAMES:
-                ck[name[len("clik_"):]] = v
+                ck[name[len("clik_") :]] = v
             elif name in PER_COORDINATE_FIELDS:
                 kw[name] = jnp.broadcast_to(v, (self.n,))
             else:
@@ -291,7 +292,7 @@ class Parameterisation:
         clik = paper_clik_gains() if clik is None else clik
         out = {}
         for name in self.tuned:
-            g = getattr(clik, name[len("clik_"):]) if name in CLIK_NAMES else getattr(gains, name)
+            g = getattr(clik, name[len("clik_") :]) if name in CLIK_NAMES else getattr(gains, name)
             g = np.asarray(g, np.float64)
             if self.shared and name in PER_COORDINATE_FIELDS and g.ndim:
                 if not np.all(g == g.flat[0]):

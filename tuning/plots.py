@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 
-
 __all__ = ["plot_loss_curve"]
 
 

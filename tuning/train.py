@@ -44,11 +44,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from uvms_jax.simulation import metrics_window
 from uvms_jax import progress
 from uvms_jax.control import CASES, gains_to_dict, paper_gains, validate_gains
 from uvms_jax.kinematics import paper_clik_gains
-from uvms_jax.simulation import SimConfig, actuated_loop, paper_scenario, validate_config
+from uvms_jax.simulation import SimConfig, actuated_loop, metrics_window, paper_scenario, validate_config
 
 from .checkpoint import config_key, load_checkpoint, save_checkpoint
 from .errors import CheckpointError, OptionError
@@ -172,9 +171,15 @@ class TuneConfig:
         self.parameterisation(N_DOF)  # alpha2_low in [0, 1)
         a2 = TABLE4_ALPHA2
         if "alpha2" in tuned and not self.alpha2_low < a2:
-            raise OptionError("alpha2_low", f"{self.alpha2_low!r}: allowed range is [0, {a2}) when alpha2 is tuned (below the initial alpha2 = {a2} of Table 4)")
+            raise OptionError(
+                "alpha2_low",
+                f"{self.alpha2_low!r}: allowed range is [0, {a2}) when alpha2 is tuned (below the initial alpha2 = {a2} of Table 4)",
+            )
         self.loss_config()  # the weights
-        for field, build in (("train", lambda: train_sim_config(self)), ("eval", lambda: eval_config(self.case, self.eval_duration, self.eval_dt))):
+        for field, build in (
+            ("train", lambda: train_sim_config(self)),
+            ("eval", lambda: eval_config(self.case, self.eval_duration, self.eval_dt)),
+        ):
             try:
                 validate_config(build())
             except ValueError as e:
@@ -200,8 +205,10 @@ class TuneConfig:
                 object.__setattr__(self, "allocation", DEFAULT_ALLOCATION)
             return
         if self.preset is None:
-            raise OptionError("allocation", f"{self.allocation!r}: thrusters exist only with a vehicle preset; give --preset too "
-                              f"({', '.join(sorted(PRESETS))})")
+            raise OptionError(
+                "allocation",
+                f"{self.allocation!r}: thrusters exist only with a vehicle preset; give --preset too ({', '.join(sorted(PRESETS))})",
+            )
         if not isinstance(self.allocation, str) or self.allocation not in ALLOCATIONS:
             raise OptionError("allocation", f"{self.allocation!r}: allowed values are {', '.join(ALLOCATIONS)}")
 
@@ -213,7 +220,10 @@ class TuneConfig:
     def loss_config(self) -> LossConfig:
         """The training `LossConfig`: window (train_window_start, train_duration] and weights."""
         return LossConfig(
-            window=(self.train_window_start, self.train_duration), w_orientation=self.w_orientation, w_effort=self.w_effort, w_chatter=self.w_chatter
+            window=(self.train_window_start, self.train_duration),
+            w_orientation=self.w_orientation,
+            w_effort=self.w_effort,
+            w_chatter=self.w_chatter,
         )
 
     def training_options(self) -> dict:
@@ -248,8 +258,12 @@ def train_sim_config(tc: TuneConfig) -> SimConfig:
     diagnostics from the integrator's first stage, `SimConfig.record_from_stage`)."""
     return validate_config(
         SimConfig(
-            case=tc.case, duration=float(tc.train_duration), dt=float(tc.train_dt), smooth=tc.train_mode == "smooth",
-            sat_mode="paper" if tc.train_mode == "paper-sat" else "continuous", checkpoint=True,
+            case=tc.case,
+            duration=float(tc.train_duration),
+            dt=float(tc.train_dt),
+            smooth=tc.train_mode == "smooth",
+            sat_mode="paper" if tc.train_mode == "paper-sat" else "continuous",
+            checkpoint=True,
             record_from_stage=True,
         )
     )
@@ -371,8 +385,12 @@ def tune_case(tc: TuneConfig, out_dir, *, log: Callable | None = None, callback:
         theta = {k: jnp.asarray(v, dtype) for k, v in ck["theta"].items()}
         best = {k: jnp.asarray(v, dtype) for k, v in ck["best"].items()}
         opt_state, ref, meta = ck["opt_state"], ck["ref"], ck["meta"]
-        if not np.array_equal(np.asarray(ck["rng"]), np.asarray(jax.random.key_data(root) if jnp.issubdtype(root.dtype, jax.dtypes.prng_key) else root)):
-            raise CheckpointError(f"{ck_path}: its RNG state does not match --seed {tc.seed}; delete it or rerun with --fresh to start over")
+        if not np.array_equal(
+            np.asarray(ck["rng"]), np.asarray(jax.random.key_data(root) if jnp.issubdtype(root.dtype, jax.dtypes.prng_key) else root)
+        ):
+            raise CheckpointError(
+                f"{ck_path}: its RNG state does not match --seed {tc.seed}; delete it or rerun with --fresh to start over"
+            )
         history, best_loss, best_step = meta["history"], meta["best_loss"], meta["best_step"]
         log(f"[case {tc.case}] resuming from {ck_path} at step {step}")
         if step <= tc.steps:
@@ -429,7 +447,15 @@ def tune_case(tc: TuneConfig, out_dir, *, log: Callable | None = None, callback:
             if step % tc.checkpoint_every == 0 or step == tc.steps:
                 meta = {"history": history, "best_loss": best_loss, "best_step": best_step}
                 save_checkpoint(
-                    ck_path, key=key, step=step, theta=_np_dict(theta), best=_np_dict(best), opt_state=opt_state, rng=root, ref=ref, meta=meta,
+                    ck_path,
+                    key=key,
+                    step=step,
+                    theta=_np_dict(theta),
+                    best=_np_dict(best),
+                    opt_state=opt_state,
+                    rng=root,
+                    ref=ref,
+                    meta=meta,
                     options=tc.training_options(),
                 )
             if callback is not None:

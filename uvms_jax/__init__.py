@@ -10,6 +10,7 @@ tests, see `uvms_jax.enable_precision`) and does not import matplotlib.
 """
 
 from ._config import load_toml, params_from_dict, params_to_dict, pytree_from_dict, pytree_to_dict, write_toml
+from ._math import safe_sqrt
 from ._params import (
     ArmParams,
     FluidParams,
@@ -46,6 +47,7 @@ from .dynamics import (
     plant_terms,
     potential_energy,
 )
+from .integrators import EULER, HEUN, RK4, Integrator
 from .kinematics import (
     ClikGains,
     TrajectoryParams,
@@ -64,33 +66,31 @@ from .kinematics import (
     solve_ik,
 )
 from .observer import ESOState, Observer, eso_dynamics, eso_init, fixed_time_eso
-from .integrators import EULER, HEUN, RK4, Integrator
-from ._math import safe_sqrt
 from .results import load_results
 from .runtime import enable_precision
 from .simulation import (
     Actuator,
     ActuatorRequest,
     ClosedLoop,
-    SimState,
-    identity_actuator,
-    init_state,
-    paper_loop,
-    simulate,
-    simulate_batch,
-    state_names,
-    step,
-    vector_field,
     DisturbanceParams,
     Metrics,
     Record,
     RolloutResult,
     Scenario,
     SimConfig,
+    SimState,
     compute_metrics,
+    identity_actuator,
+    init_state,
     make_rollout,
+    paper_loop,
     paper_scenario,
     rollout,
+    simulate,
+    simulate_batch,
+    state_names,
+    step,
+    vector_field,
 )
 from .simulation.labels import flatten_record, record_columns, record_labels
 from .simulation.metrics import metrics_window, record_field

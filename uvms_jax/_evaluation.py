@@ -33,8 +33,20 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-__all__ = ["DYNAMICS_METHODS", "AUTO_BATCH", "BATCH_MODES", "check_method", "resolve_method", "calls_lapack",
-           "batch_mode", "over_batch", "batch_mesh", "sharded_over_batch", "place_on_mesh", "batched_like"]
+__all__ = [
+    "DYNAMICS_METHODS",
+    "AUTO_BATCH",
+    "BATCH_MODES",
+    "check_method",
+    "resolve_method",
+    "calls_lapack",
+    "batch_mode",
+    "over_batch",
+    "batch_mesh",
+    "sharded_over_batch",
+    "place_on_mesh",
+    "batched_like",
+]
 
 #: The two evaluations of Eq. (13) and of the CLIKA.
 DYNAMICS_METHODS = ("jacobian", "recursive")

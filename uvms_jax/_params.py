@@ -339,12 +339,8 @@ def check_float_dtype(dtype, what: str = "dtype"):
 
 
 def _check_structure(vehicle_dofs, fluid, n_quad, prefix: str) -> None:
-    if isinstance(vehicle_dofs, str) or not isinstance(vehicle_dofs, (tuple, list)) or not all(
-        isinstance(d, str) for d in vehicle_dofs
-    ):
-        raise ValueError(
-            f"{prefix}vehicle_dofs = {vehicle_dofs!r}: expected a sequence of names from {VEHICLE_DOF_NAMES}"
-        )
+    if isinstance(vehicle_dofs, str) or not isinstance(vehicle_dofs, (tuple, list)) or not all(isinstance(d, str) for d in vehicle_dofs):
+        raise ValueError(f"{prefix}vehicle_dofs = {vehicle_dofs!r}: expected a sequence of names from {VEHICLE_DOF_NAMES}")
     if not isinstance(fluid, (bool, np.bool_)):
         raise ValueError(f"{prefix}fluid = {fluid!r}: expected true or false (a bool)")  # noqa: TRY004 (bad input is a ValueError everywhere)
     if isinstance(n_quad, (bool, np.bool_)) or not isinstance(n_quad, (int, np.integer)):
@@ -488,9 +484,7 @@ def _check_common_batch(batches: dict) -> None:
     for what, (b, shape) in batches.items():
         if b != common:
             expect = shape if common == () else common + shape
-            raise ValueError(
-                f"{what} has shape {b + shape}, expected {expect} (a leading batch axis must be shared by every leaf)"
-            )
+            raise ValueError(f"{what} has shape {b + shape}, expected {expect} (a leading batch axis must be shared by every leaf)")
 
 
 def validate_params(p: UVMSParams) -> UVMSParams:
@@ -511,9 +505,7 @@ def validate_params(p: UVMSParams) -> UVMSParams:
     _check_structure(p.vehicle_dofs, p.fluid, p.n_quad, "params.")
     dofs = tuple(p.vehicle_dofs)
     if len(dofs) == 0 or any(d not in VEHICLE_DOF_NAMES for d in dofs) or len(set(dofs)) != len(dofs):
-        raise ValueError(
-            f"params.vehicle_dofs = {dofs!r}: must be a non-empty subsequence without repeats of {VEHICLE_DOF_NAMES}"
-        )
+        raise ValueError(f"params.vehicle_dofs = {dofs!r}: must be a non-empty subsequence without repeats of {VEHICLE_DOF_NAMES}")
     if list(dofs) != [d for d in VEHICLE_DOF_NAMES if d in dofs]:
         raise ValueError(f"params.vehicle_dofs = {dofs!r}: must be in the order {VEHICLE_DOF_NAMES}")
     if not (1 <= p.n_quad <= 32):
@@ -535,11 +527,10 @@ def validate_params(p: UVMSParams) -> UVMSParams:
             continue
         x = np.asarray(x)
         what = f"params.{group}.{field}"
-        if x.shape[x.ndim - len(shape):] != shape or x.ndim < len(shape):
+        if x.shape[x.ndim - len(shape) :] != shape or x.ndim < len(shape):
             if group == "arm" and len(shape) == 1 and shape[0] == n:
                 raise ValueError(
-                    f"{what} has shape {x.shape}: the DH table must have one row per joint "
-                    f"(n_joints = {n}), expected shape ({n},)"
+                    f"{what} has shape {x.shape}: the DH table must have one row per joint (n_joints = {n}), expected shape ({n},)"
                 )
             raise ValueError(f"{what} has shape {x.shape}, expected {shape}")
         if not (np.issubdtype(x.dtype, np.floating)):

@@ -13,7 +13,8 @@ from a Butcher tableau (diffrax's ``ButcherTableau`` in miniature); `RK4` (the d
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp

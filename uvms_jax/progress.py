@@ -24,8 +24,9 @@ def bar(iterable=None, *, total=None, desc: str = "", unit: str = "it", quiet: b
     """A tqdm bar with rate and ETA on standard error (disabled when `quiet`)."""
     from tqdm.auto import tqdm
 
-    return tqdm(iterable, total=total, desc=desc, unit=unit, disable=quiet, file=sys.stderr, initial=initial,
-                dynamic_ncols=True, leave=True)
+    return tqdm(
+        iterable, total=total, desc=desc, unit=unit, disable=quiet, file=sys.stderr, initial=initial, dynamic_ncols=True, leave=True
+    )
 
 
 @contextlib.contextmanager

@@ -125,4 +125,3 @@ def load_results(folder) -> Results:
     if not (arrays or tables or docs):
         raise ValueError(f"load_results: {folder} holds no labelled result (NPZ, CSV or JSON)")
     return Results(arrays, meta, tables, docs, config, unlabelled)
-

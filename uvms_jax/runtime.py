@@ -14,7 +14,12 @@ import os
 from pathlib import Path
 
 __all__ = [
-    "PRECISIONS", "enable_precision", "enable_compilation_cache", "cache_dir", "usable_cores", "check_cpu_devices",
+    "PRECISIONS",
+    "enable_precision",
+    "enable_compilation_cache",
+    "cache_dir",
+    "usable_cores",
+    "check_cpu_devices",
     "force_cpu_devices",
 ]
 

@@ -35,11 +35,11 @@ from .joint_motors import (
     validate_motors,
 )
 from .metrics import (
-    METRIC_UNITS,
-    actuator_metric_columns,
     ENERGY_EXPONENT,
+    METRIC_UNITS,
     MotorMetrics,
     ThrusterMetrics,
+    actuator_metric_columns,
     actuator_metrics,
     energy_proxy,
     motor_metrics,

@@ -61,7 +61,7 @@ def _identity_dynamics(act_params, state, request, model_params):
     return request.tau_zeta, (), ()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def identity_actuator() -> Actuator:
     """The paper's ideal actuator: the plant receives exactly the requested force.
 
@@ -108,9 +108,7 @@ def check_limits_and_lags(where: str, lo, hi, lo_name: str, hi_name: str, unit: 
     naming the first bad entry."""
     for i in range(len(lo)):
         if not lo[i] < hi[i]:
-            raise validation_error(
-                f"{where}.{lo_name}[{i}] = {lo[i]} >= {where}.{hi_name}[{i}] = {hi[i]}: min must be below max ({unit})"
-            )
+            raise validation_error(f"{where}.{lo_name}[{i}] = {lo[i]} >= {where}.{hi_name}[{i}] = {hi[i]}: min must be below max ({unit})")
     for i in range(len(tc)):
         if tc[i] < 0 or (lag and tc[i] <= 0):
             rng = "(0, inf) s" if lag else "[0, inf) s"

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-
 from typing import Any, NamedTuple
 
 import jax.numpy as jnp
@@ -51,7 +50,7 @@ def validate_actuators(p: UVMSActuatorParams, model_params=None) -> UVMSActuator
     return p
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def thrusters_and_motors() -> Actuator:
     """Thrusters (allocation, limits, lag) on the vehicle coordinates and joint motors
     (limits, optional lag) on the joints.

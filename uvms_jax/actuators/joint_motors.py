@@ -9,7 +9,6 @@ follows ``tau_dot = (tau_cmd - tau) / tau_lag``.
 from __future__ import annotations
 
 import functools
-
 from typing import Any, NamedTuple
 
 import jax
@@ -128,8 +127,7 @@ def validate_motors(p: MotorParams, model_params=None, where: str = "motors") ->
     for name, x in vals.items():
         if not np.all(np.isfinite(x)):
             raise validation_error(f"{where}.{name} = {x.tolist()}: must be finite")
-    check_limits_and_lags(where, vals["torque_min"], vals["torque_max"], "torque_min", "torque_max", "N m",
-                          vals["time_constant"], p.lag)
+    check_limits_and_lags(where, vals["torque_min"], vals["torque_max"], "torque_min", "torque_max", "N m", vals["time_constant"], p.lag)
     if vals["sharpness"].shape != () or not vals["sharpness"] > 0:
         raise validation_error(f"{where}.sharpness = {vals['sharpness'].tolist()}: allowed range is (0, inf) 1/(N m), a scalar")
     return p
@@ -159,7 +157,7 @@ def motor_stage(p: MotorParams, state, request, model_params):
     return tau, state_dot, MotorAux(tau_q, cmd, tau, sat)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def joint_motors() -> Actuator:
     """Joint motors on the joint coordinates; the vehicle force passes unchanged.
 

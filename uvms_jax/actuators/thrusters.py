@@ -15,7 +15,6 @@ constraint, so the allocation neither asks for them nor cancels them.
 from __future__ import annotations
 
 import functools
-
 from typing import Any, NamedTuple
 
 import jax
@@ -205,8 +204,7 @@ def validate_thrusters(p: ThrusterParams, model_params=None, where: str = "thrus
     for i in range(m):
         if length[i] <= 1e-12:
             raise validation_error(f"{where}.directions[{i}]: zero length (a thrust direction must be a non-zero vector)")
-    check_limits_and_lags(where, vals["thrust_min"], vals["thrust_max"], "thrust_min", "thrust_max", "N",
-                          vals["time_constant"], p.lag)
+    check_limits_and_lags(where, vals["thrust_min"], vals["thrust_max"], "thrust_min", "thrust_max", "N", vals["time_constant"], p.lag)
     if not vals["sharpness"] > 0:
         raise validation_error(f"{where}.sharpness = {float(vals['sharpness'])}: allowed range is (0, inf) 1/N")
     if model_params is not None:
@@ -255,7 +253,7 @@ def thruster_stage(p: ThrusterParams, state, request, model_params):
     return J.T @ w_del, state_dot, aux
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def thrusters() -> Actuator:
     """Thrusters on the vehicle coordinates; the joint torques pass unchanged.
 
@@ -274,4 +272,3 @@ def thrusters() -> Actuator:
         return tau, state_dot, aux
 
     return Actuator(init, dynamics)
-

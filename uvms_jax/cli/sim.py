@@ -18,8 +18,8 @@ import sys
 from pathlib import Path
 
 from .. import runtime
-from ..files import ResultWriteError, check_output_dir
 from ..actuators import ALLOCATIONS
+from ..files import ResultWriteError, check_output_dir
 from ..presets import PRESETS
 
 PRECISIONS = runtime.PRECISIONS
@@ -39,48 +39,91 @@ def build_parser():
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    ap.add_argument("--cases", type=int, nargs="+", default=None, metavar="K",
-                    help="controller cases to run, from 1-4 (default: [simulation] cases of --config, else 1 2 3 4)")
-    ap.add_argument("--duration", type=float, default=None, metavar="S",
-                    help="simulated time in s (default 50)")
-    ap.add_argument("--dt", type=float, default=None, metavar="S",
-                    help="RK4 step in s; must divide the 0.05 s sampling (default 0.0025)")
-    ap.add_argument("--precision", choices=PRECISIONS, default="float64",
-                    help="floating-point precision of the whole run (default float64)")
-    ap.add_argument("--config", type=Path, default=None, metavar="FILE.toml",
-                    help="TOML file overriding parameters, gains, CLIKA gains, trajectory, disturbance, "
-                         "initial state and [simulation] settings (see --write-config for every key)")
-    ap.add_argument("--out", type=Path, default=Path("uvms_out"), metavar="DIR",
-                    help="output folder, created if needed (default ./uvms_out)")
-    ap.add_argument("--clik", choices=("quaternion", "euler"), default=None,
-                    help="CLIKA law: quaternion (Eq. 10) or euler (Eq. 9) (default quaternion)")
-    ap.add_argument("--sat", choices=("paper", "continuous"), default=None,
-                    help="the ESO's sat: as printed in Eq. (27), or continuous (default paper)")
-    ap.add_argument("--preset", choices=sorted(PRESETS), default=None,
-                    help="simulate a real vehicle instead of the paper's model: its parameters, thrusters, "
-                         "joint motors and a task scaled to it (default: [model] preset of --config, else "
-                         "the paper's model); runs case 4 unless --cases is given")
-    ap.add_argument("--allocation", choices=ALLOCATIONS, default=None,
-                    help="thrust allocation of a --preset: clipped pseudo-inverse, redistributed "
-                         "pseudo-inverse or box-constrained least squares (default box_lsq)")
+    ap.add_argument(
+        "--cases",
+        type=int,
+        nargs="+",
+        default=None,
+        metavar="K",
+        help="controller cases to run, from 1-4 (default: [simulation] cases of --config, else 1 2 3 4)",
+    )
+    ap.add_argument("--duration", type=float, default=None, metavar="S", help="simulated time in s (default 50)")
+    ap.add_argument("--dt", type=float, default=None, metavar="S", help="RK4 step in s; must divide the 0.05 s sampling (default 0.0025)")
+    ap.add_argument(
+        "--precision", choices=PRECISIONS, default="float64", help="floating-point precision of the whole run (default float64)"
+    )
+    ap.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE.toml",
+        help="TOML file overriding parameters, gains, CLIKA gains, trajectory, disturbance, "
+        "initial state and [simulation] settings (see --write-config for every key)",
+    )
+    ap.add_argument(
+        "--out", type=Path, default=Path("uvms_out"), metavar="DIR", help="output folder, created if needed (default ./uvms_out)"
+    )
+    ap.add_argument(
+        "--clik", choices=("quaternion", "euler"), default=None, help="CLIKA law: quaternion (Eq. 10) or euler (Eq. 9) (default quaternion)"
+    )
+    ap.add_argument(
+        "--sat", choices=("paper", "continuous"), default=None, help="the ESO's sat: as printed in Eq. (27), or continuous (default paper)"
+    )
+    ap.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default=None,
+        help="simulate a real vehicle instead of the paper's model: its parameters, thrusters, "
+        "joint motors and a task scaled to it (default: [model] preset of --config, else "
+        "the paper's model); runs case 4 unless --cases is given",
+    )
+    ap.add_argument(
+        "--allocation",
+        choices=ALLOCATIONS,
+        default=None,
+        help="thrust allocation of a --preset: clipped pseudo-inverse, redistributed "
+        "pseudo-inverse or box-constrained least squares (default box_lsq)",
+    )
     ap.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
-    ap.add_argument("--control-rate", type=float, default=None, metavar="HZ",
-                    help="run the controller digitally at this rate, 100-1000 Hz, with a zero-order hold; "
-                         "1/HZ must be a whole number of --dt steps (default: continuous)")
-    ap.add_argument("--sensor-delay", type=int, default=None, metavar="K",
-                    help="the controller sees the samples K control periods late, K = 0, 1, 2, ... "
-                         "(needs --control-rate; default 0)")
-    ap.add_argument("--force", action="store_true",
-                    help="recompute finished cases, and replace results in --out (or the --write-config "
-                         "file) made with other options")
-    ap.add_argument("--write-config", type=Path, default=None, metavar="FILE.toml",
-                    help="write the full effective configuration as TOML and exit without simulating")
+    ap.add_argument(
+        "--control-rate",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="run the controller digitally at this rate, 100-1000 Hz, with a zero-order hold; "
+        "1/HZ must be a whole number of --dt steps (default: continuous)",
+    )
+    ap.add_argument(
+        "--sensor-delay",
+        type=int,
+        default=None,
+        metavar="K",
+        help="the controller sees the samples K control periods late, K = 0, 1, 2, ... (needs --control-rate; default 0)",
+    )
+    ap.add_argument(
+        "--force",
+        action="store_true",
+        help="recompute finished cases, and replace results in --out (or the --write-config file) made with other options",
+    )
+    ap.add_argument(
+        "--write-config",
+        type=Path,
+        default=None,
+        metavar="FILE.toml",
+        help="write the full effective configuration as TOML and exit without simulating",
+    )
     ap.add_argument("--quiet", action="store_true", help="no progress on standard error")
-    ap.add_argument("--no-cache", action="store_true",
-                    help="do not use JAX's persistent compilation cache (UVMS_JAX_NO_CACHE=1 does the same)")
-    ap.add_argument("--cpu-devices", type=int, default=None, metavar="K",
-                    help="split the host CPU into K XLA devices and run the cases side by side, the i-th case on device "
-                         "i mod K (default: min(2, usable cores); ignored when XLA_FLAGS already sets a device count)")
+    ap.add_argument(
+        "--no-cache", action="store_true", help="do not use JAX's persistent compilation cache (UVMS_JAX_NO_CACHE=1 does the same)"
+    )
+    ap.add_argument(
+        "--cpu-devices",
+        type=int,
+        default=None,
+        metavar="K",
+        help="split the host CPU into K XLA devices and run the cases side by side, the i-th case on device "
+        "i mod K (default: min(2, usable cores); ignored when XLA_FLAGS already sets a device count)",
+    )
     return ap
 
 
@@ -182,10 +225,15 @@ def main(argv=None) -> int:
         for name, e in table.items():
             print(f"{name:>40} {e['value']:>10.4g} {e['unit']}")
     for c, info in result["diverged"].items():
-        print(f"\n{c} DIVERGED at t = {info['time']:.3f} s: {info['state']} left the finite range "
-              f"(|x| <= {info['threshold']:g}); its table entries are omitted.")
-    print(f"\nwrote {args.out / 'tables.json'}, {args.out / 'timeseries.npz'}"
-          + ("" if args.no_figures else f" and {len(result['figures'])} figures") + f" into {args.out}/")
+        print(
+            f"\n{c} DIVERGED at t = {info['time']:.3f} s: {info['state']} left the finite range "
+            f"(|x| <= {info['threshold']:g}); its table entries are omitted."
+        )
+    print(
+        f"\nwrote {args.out / 'tables.json'}, {args.out / 'timeseries.npz'}"
+        + ("" if args.no_figures else f" and {len(result['figures'])} figures")
+        + f" into {args.out}/"
+    )
     return 1 if result["diverged"] else 0
 
 

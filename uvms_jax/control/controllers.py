@@ -21,7 +21,8 @@ tuning. The default (``smooth=False``) is the paper's law, with finite gradients
 from __future__ import annotations
 
 import functools
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
@@ -166,7 +167,7 @@ def _init(gains, n: int, dtype, observer) -> ControllerState:
     )
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def make_controller(
     case: int,
     *,
@@ -279,12 +280,7 @@ def make_controller(
             s_var = surfaces.s(z2, gains.c3, gains.c4, state.int_sig_z2_a3, state.int_sig_z2_b1)
             phi = jnp.concatenate([s_var, state.int_sig_phi])
             u_r = state.chi_hat.T @ phi
-            u = (
-                -(F - zeta_r_ddot + z0_dot + gains.c3 * sig_z2_a3 + gains.c4 * sig_z2_b1)
-                - d_hat
-                - gains.k1 * s_var
-                - u_r
-            )
+            u = -(F - zeta_r_ddot + z0_dot + gains.c3 * sig_z2_a3 + gains.c4 * sig_z2_b1) - d_hat - gains.k1 * s_var - u_r
             d_int3, d_int4 = sig_z2_a3, sig_z2_b1
             d_phi = _sig(s_var, gains.alpha4)
             d_chi = gains.rho5 * jnp.outer(phi, s_var)
@@ -305,8 +301,12 @@ def make_controller(
             int_sig_phi=d_phi,
         )
         aux = ControllerAux(
-            s=s_var, z2=z2, d_hat=d_hat, z_tilde=z_obs - state.eso.z_hat,
-            delta_hat=state.delta_hat, u_r=u_r,
+            s=s_var,
+            z2=z2,
+            d_hat=d_hat,
+            z_tilde=z_obs - state.eso.z_hat,
+            delta_hat=state.delta_hat,
+            u_r=u_r,
         )
         return u, state_dot, aux
 

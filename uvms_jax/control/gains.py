@@ -87,9 +87,7 @@ class Gains:
         return dataclasses.replace(self, **kw)
 
 
-jax.tree_util.register_dataclass(
-    Gains, data_fields=[f.name for f in dataclasses.fields(Gains)], meta_fields=[]
-)
+jax.tree_util.register_dataclass(Gains, data_fields=[f.name for f in dataclasses.fields(Gains)], meta_fields=[])
 
 _PAPER_VALUES = {
     "c1": 1.0,
@@ -163,11 +161,7 @@ def validate_gains(g: Gains, n: int | None = None) -> Gains:
     """
     if not isinstance(g, Gains):
         raise TypeError(f"gains must be a Gains, got {type(g).__name__}")
-    concrete = {
-        f.name: np.asarray(getattr(g, f.name))
-        for f in dataclasses.fields(Gains)
-        if _is_concrete(getattr(g, f.name))
-    }
+    concrete = {f.name: np.asarray(getattr(g, f.name)) for f in dataclasses.fields(Gains) if _is_concrete(getattr(g, f.name))}
     if n is None and "c1" in concrete and concrete["c1"].ndim >= 1:
         n = concrete["c1"].shape[-1]
     batches = {}
@@ -176,9 +170,7 @@ def validate_gains(g: Gains, n: int | None = None) -> Gains:
             continue
         x = concrete[name]
         if x.ndim < 1 or (n is not None and x.shape[-1] != n):
-            raise ValueError(
-                f"gains.{name} has shape {x.shape}: per-coordinate gains must have length n = {n}"
-            )
+            raise ValueError(f"gains.{name} has shape {x.shape}: per-coordinate gains must have length n = {n}")
         batches[name] = x.shape[:-1]
     for name in SCALAR_FIELDS:
         if name in concrete:
@@ -194,9 +186,7 @@ def validate_gains(g: Gains, n: int | None = None) -> Gains:
             want = common + ((n,) if per else ())
             what = f"per-coordinate gains have shape {want}" if per else f"must be a scalar (shape {want})"
             shape = concrete[name].shape
-            raise ValueError(
-                f"gains.{name} has shape {shape}: {what} (a leading batch axis must be shared by every gain)"
-            )
+            raise ValueError(f"gains.{name} has shape {shape}: {what} (a leading batch axis must be shared by every gain)")
     for name, x in concrete.items():
         if not np.issubdtype(x.dtype, np.number) or np.issubdtype(x.dtype, np.complexfloating):
             raise ValueError(f"gains.{name} has dtype {x.dtype}: must be real")
@@ -238,8 +228,7 @@ def gains_from_dict(d: dict, n: int, base: Gains | None = None) -> Gains:
     for key, value in d.items():
         if key == "alpha1":
             raise ValueError(
-                "gains key 'alpha1' is not a field: it is derived, alpha1 = alpha2 / (2 - alpha2) "
-                "(Lemma 1); set 'alpha2' instead"
+                "gains key 'alpha1' is not a field: it is derived, alpha1 = alpha2 / (2 - alpha2) (Lemma 1); set 'alpha2' instead"
             )
         if key not in names:
             raise ValueError(f"unknown gains key {key!r}: allowed keys are {names}")

@@ -5,8 +5,19 @@ forces, current, uncertainty scaling) are written once (`_wrenches`); `_multibod
 them in array form, `_recursive` entry by entry (`uvms_jax._evaluation`).
 """
 
-from .._evaluation import (AUTO_BATCH, BATCH_MODES, DYNAMICS_METHODS, batch_mesh, batch_mode, batched_like, calls_lapack,
-                           over_batch, place_on_mesh, resolve_method, sharded_over_batch)
+from .._evaluation import (
+    AUTO_BATCH,
+    BATCH_MODES,
+    DYNAMICS_METHODS,
+    batch_mesh,
+    batch_mode,
+    batched_like,
+    calls_lapack,
+    over_batch,
+    place_on_mesh,
+    resolve_method,
+    sharded_over_batch,
+)
 from ._bodies import SEGMENT_AXES, BodyMasses, LinkGeometry, body_mass_matrices, link_geometry, rigid_body_mass
 from ._multibody import (
     BiasForces,

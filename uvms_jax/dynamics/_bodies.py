@@ -129,9 +129,7 @@ def body_mass_matrices(params: UVMSParams) -> BodyMasses:
     e = geom.axis
     eeT = e[..., :, None] * e[..., None, :]
     eye = jnp.eye(3, dtype=dtype)
-    I_seg = (m_seg * (3 * r**2 + geom.length**2) / 12.0)[..., None, None] * (eye - eeT) + (
-        m_seg * r**2 / 2.0
-    )[..., None, None] * eeT
+    I_seg = (m_seg * (3 * r**2 + geom.length**2) / 12.0)[..., None, None] * (eye - eeT) + (m_seg * r**2 / 2.0)[..., None, None] * eeT
     S = smtrx(geom.center)
     m6 = m_seg[..., None, None]
     top = jnp.concatenate([m6 * eye, -m6 * S], -1)

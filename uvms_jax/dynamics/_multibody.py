@@ -41,13 +41,13 @@ import jax
 import jax.numpy as jnp
 
 from .. import _scalar as S
+from .._evaluation import DYNAMICS_METHODS, check_method
 from .._linalg import einsum, mv
 from .._params import UVMSParams, check_state
+from .._vec import ARRAY
 from ..kinematics._forward import body_jacobians, forward_kinematics
 from . import _wrenches as wr
-from .._vec import ARRAY
 from ._bodies import BodyMasses, body_mass_matrices, link_geometry, segment_points
-from .._evaluation import DYNAMICS_METHODS, check_method
 from ._recursive import BodyTerms, model_and_plant_body_terms, recursive_terms
 from ._wrenches import current_entries
 
@@ -72,7 +72,8 @@ __all__ = [
     "model_and_plant_ops",
 ]
 
-def _to_arrays(bt: BodyTerms, like) -> "DynamicsTerms":
+
+def _to_arrays(bt: BodyTerms, like) -> DynamicsTerms:
     """`DynamicsTerms` arrays from the entries of a `BodyTerms`."""
     e = like[0]
     return DynamicsTerms(
@@ -345,8 +346,7 @@ class ModelOps(NamedTuple):
     accel: Any
 
 
-def model_and_plant_ops(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot, zeta_m=None, zeta_dot_m=None, *,
-                        method: str = "jacobian"):
+def model_and_plant_ops(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot, zeta_m=None, zeta_dot_m=None, *, method: str = "jacobian"):
     """The controller's nominal model at the measured state (`zeta_m`, `zeta_dot_m`; the
     true state when None) and the true plant (Eq. 17: current, uncertainty scales) at the
     true state, as `ModelOps`. This is the one place where the evaluation is chosen:

@@ -27,10 +27,13 @@ import numpy as np
 
 from .. import _scalar as S
 from .._params import VEHICLE_DOF_NAMES, UVMSParams
-from ..kinematics._entries import cs as _cs, dh_entries, j2_entries, rzyx_entries as _rzyx, vehicle_entries as _vehicle_entries
+from ..kinematics._entries import cs as _cs
+from ..kinematics._entries import dh_entries, j2_entries
+from ..kinematics._entries import rzyx_entries as _rzyx
+from ..kinematics._entries import vehicle_entries as _vehicle_entries
 from . import _wrenches as wr
-from ._wrenches import current_entries
 from ._bodies import SEGMENT_AXES, body_mass_matrices, link_geometry
+from ._wrenches import current_entries
 
 __all__ = [
     "Frames",

@@ -107,6 +107,7 @@ def scale_terms(uncertainty, mass, coriolis, damping, restoring):
 
     **Returns:** ``(mass, coriolis, damping, restoring)`` scaled.
     """
+
     def scale(s, x):
         return jax.tree_util.tree_map(lambda e: S.mul(s, e), x)
 

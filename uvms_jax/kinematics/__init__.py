@@ -1,6 +1,23 @@
 """Kinematics of the UVMS: rotations (Eqs. 3, 4, A7, A12), forward kinematics and Jacobians
 (Appendix A), and the closed-loop inverse kinematics (Eqs. 8-11)."""
 
+from ._clik import (
+    CLIK_METHODS,
+    PAPER_Q0_GUESS,
+    PAPER_X_E0,
+    ClikGains,
+    TrajectoryParams,
+    clik_acceleration,
+    clik_velocity,
+    damped_pinv,
+    desired_pose,
+    desired_rates,
+    paper_clik_gains,
+    paper_trajectory,
+    solve_ik,
+    validate_clik_gains,
+    validate_trajectory,
+)
 from ._forward import (
     ArmKinematics,
     UVMSKinematics,
@@ -25,21 +42,4 @@ from ._rotations import (
     rzyx,
     smtrx,
     tzyx,
-)
-from ._clik import (
-    CLIK_METHODS,
-    PAPER_Q0_GUESS,
-    PAPER_X_E0,
-    ClikGains,
-    TrajectoryParams,
-    clik_acceleration,
-    clik_velocity,
-    damped_pinv,
-    desired_pose,
-    desired_rates,
-    paper_clik_gains,
-    paper_trajectory,
-    solve_ik,
-    validate_clik_gains,
-    validate_trajectory,
 )

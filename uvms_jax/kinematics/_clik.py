@@ -116,7 +116,7 @@ def _check_leaves(obj, where: str, shapes: dict, positive=(), nonnegative=()):
         if not _is_concrete(x):
             continue
         a = np.asarray(x)
-        if a.shape[-len(shape):] != shape if shape else False:
+        if a.shape[-len(shape) :] != shape if shape else False:
             raise ValueError(f"{where}.{name}: expected shape {shape}, got {a.shape}")
         if not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.bool_):
             raise ValueError(f"{where}.{name}: expected real numbers, got dtype {a.dtype}")
@@ -244,8 +244,7 @@ def clik_law(kin, ev, K, damping, x_d, x_d_dot, method: str):
     return ops.mtv(J, y), e
 
 
-def clik_velocity(params: UVMSParams, gains: ClikGains, zeta_r, x_d, x_d_dot, *, method: str = "quaternion",
-                  evaluation: str = "jacobian"):
+def clik_velocity(params: UVMSParams, gains: ClikGains, zeta_r, x_d, x_d_dot, *, method: str = "quaternion", evaluation: str = "jacobian"):
     """Reference velocity zeta_r_dot of the CLIKA (`clik_law`, Eqs. 9-11).
 
     - ``method="quaternion"`` (Eq. 10): zeta_r_dot = J_E^+ (s_E,d_dot - K_E e_bar_E) with
@@ -274,8 +273,9 @@ def clik_velocity(params: UVMSParams, gains: ClikGains, zeta_r, x_d, x_d_dot, *,
     return zr_dot, e
 
 
-def clik_acceleration(params: UVMSParams, gains: ClikGains, traj: TrajectoryParams, zeta_r, t, *, method: str = "quaternion",
-                      evaluation: str = "jacobian"):
+def clik_acceleration(
+    params: UVMSParams, gains: ClikGains, traj: TrajectoryParams, zeta_r, t, *, method: str = "quaternion", evaluation: str = "jacobian"
+):
     """zeta_r_dot and its exact time derivative zeta_r_ddot along the CLIKA (Remark 1).
 
     zeta_r_ddot = d/dt f(zeta_r(t), t) with f the CLIKA law, computed by forward-mode

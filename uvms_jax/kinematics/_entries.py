@@ -15,9 +15,21 @@ import jax.numpy as jnp
 from .. import _scalar as S
 from .._params import VEHICLE_DOF_NAMES, UVMSParams
 
-__all__ = ["CLIK_METHODS", "cs", "rzyx_entries", "j2_entries", "j3_entries", "vehicle_entries", "dh_rows", "dh_entries", "ee_entries",
-           "quat_from_rotation_entries", "quat_from_euler_entries", "euler_from_rotation_entries",
-           "quaternion_error_entries"]
+__all__ = [
+    "CLIK_METHODS",
+    "cs",
+    "rzyx_entries",
+    "j2_entries",
+    "j3_entries",
+    "vehicle_entries",
+    "dh_rows",
+    "dh_entries",
+    "ee_entries",
+    "quat_from_rotation_entries",
+    "quat_from_euler_entries",
+    "euler_from_rotation_entries",
+    "quaternion_error_entries",
+]
 
 #: The CLIKA laws: Eq. (10) ("quaternion") and Eq. (9) ("euler").
 CLIK_METHODS = ("quaternion", "euler")

@@ -16,9 +16,9 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from .._params import VEHICLE_DOF_NAMES, ArmParams, UVMSParams, check_state
-from .._linalg import einsum, mm, mv
 from .. import _scalar as S
+from .._linalg import einsum, mm, mv
+from .._params import VEHICLE_DOF_NAMES, ArmParams, UVMSParams, check_state
 from ._entries import dh_rows
 from ._rotations import euler_from_rotation, j3, rzyx, smtrx
 
@@ -243,7 +243,5 @@ def body_jacobians(params: UVMSParams, kin: UVMSKinematics):
     pts = jnp.concatenate([jnp.zeros((1, 3), kin.arm.p.dtype), kin.arm.p], 0)
     J_v, J_w = _full_jacobians(kin, pts, np.arange(-1, n))
     I_R_b = jnp.concatenate([kin.I_R_v[None], kin.I_R_i], 0)
-    J = jnp.concatenate(
-        [einsum("kba,kbn->kan", I_R_b, J_v), einsum("kba,kbn->kan", I_R_b, J_w)], 1
-    )
+    J = jnp.concatenate([einsum("kba,kbn->kan", I_R_b, J_v), einsum("kba,kbn->kan", I_R_b, J_w)], 1)
     return I_R_b, select_columns(params, J)

@@ -13,10 +13,10 @@ from ._entries import (
     euler_from_rotation_entries,
     j2_entries,
     j3_entries,
-    rzyx_entries,
     quat_from_euler_entries,
     quat_from_rotation_entries,
     quaternion_error_entries,
+    rzyx_entries,
 )
 
 __all__ = [

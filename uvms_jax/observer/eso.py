@@ -96,10 +96,7 @@ def eso_dynamics(
     mode = "continuous" if smooth else sat_mode
     z_tilde = z - state.z_hat
     z_hat_dot = (
-        nominal_rate
-        + gains.rho1 * sig(z_tilde, 0.5, smooth, delta)
-        + gains.rho2 * sig(z_tilde, gains.gamma1, smooth, delta)
-        + state.d_hat
+        nominal_rate + gains.rho1 * sig(z_tilde, 0.5, smooth, delta) + gains.rho2 * sig(z_tilde, gains.gamma1, smooth, delta) + state.d_hat
     )
     d_hat_dot = gains.rho3 * sat(z_tilde, gains.eps1, mode)
     return ESOState(z_hat=z_hat_dot, d_hat=d_hat_dot)
@@ -118,7 +115,7 @@ class Observer(NamedTuple):
     dynamics: Any
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def fixed_time_eso(*, sat_mode: str = "paper", smooth: bool = False, delta: float = SMOOTH_DELTA) -> Observer:
     """The fixed-time ESO of Eqs. (26)-(27) as an `Observer` (`eso_init`, `eso_dynamics`
     with these options). The same options give the same object, so a closed loop built

@@ -6,9 +6,6 @@ matplotlib, which ``import uvms_jax`` never does.
 
 from .figures import (
     ACTUATOR_FIGURE_FILES,
-    fig_motor_torque,
-    fig_thrust,
-    plot_actuators,
     CASE_COLORS,
     CASE_LABELS,
     FIGURE_FILES,
@@ -20,10 +17,13 @@ from .figures import (
     fig_ee_pose,
     fig_joint_error,
     fig_joint_torque,
+    fig_motor_torque,
     fig_sigma_min,
+    fig_thrust,
     fig_vehicle_error,
     fig_vehicle_input,
     fig_vehicle_pose,
+    plot_actuators,
     plot_all,
     save_figure,
 )

@@ -410,9 +410,7 @@ def fig_ee_pose(records: Mapping[int, Any]) -> Figure:
     return fig
 
 
-def fig_ee_error(
-    records: Mapping[int, Any], *, band: float | None = BAND, t_window: tuple[float, float] | None = None
-) -> Figure:
+def fig_ee_error(records: Mapping[int, Any], *, band: float | None = BAND, t_window: tuple[float, float] | None = None) -> Figure:
     """Figures 12-17: end-effector pose errors ``e_E = x_E - x_d`` (angles wrapped).
 
     **Arguments:**
@@ -487,9 +485,7 @@ def fig_vehicle_error(
     names = [dof_names[i] for i in idx]
     labels = [f"${_sym(n)} - {_sym(n, 'r')}$ [{_unit(n)}]" for n in names]
     title = r"Figs. 22-25 - Vehicle tracking errors $\zeta - \zeta_r$"
-    return _error_grid(
-        recs, lambda c: _tracking_error(recs, c, idx, dof_names), names, labels, title, band=band, t_window=t_window
-    )
+    return _error_grid(recs, lambda c: _tracking_error(recs, c, idx, dof_names), names, labels, title, band=band, t_window=t_window)
 
 
 def fig_joint_error(
@@ -516,9 +512,7 @@ def fig_joint_error(
     names = [dof_names[i] for i in idx]
     labels = [f"${_sym(n)} - {_sym(n, 'r')}$ [{_unit(n)}]" for n in names]
     title = r"Figs. S15-S20 - Joint tracking errors $q - q_r$"
-    return _error_grid(
-        recs, lambda c: _tracking_error(recs, c, idx, dof_names), names, labels, title, band=band, t_window=t_window
-    )
+    return _error_grid(recs, lambda c: _tracking_error(recs, c, idx, dof_names), names, labels, title, band=band, t_window=t_window)
 
 
 def _input_grid(recs, idx: Sequence[int], dof_names: Sequence[str], title: str, labels: Sequence[str]) -> Figure:
@@ -599,9 +593,7 @@ def fig_disturbance(records: Mapping[int, Any], *, dof_names: Sequence[str], cas
     return fig
 
 
-def fig_disturbance_error(
-    records: Mapping[int, Any], *, dof_names: Sequence[str], t_window: tuple[float, float] | None = None
-) -> Figure:
+def fig_disturbance_error(records: Mapping[int, Any], *, dof_names: Sequence[str], t_window: tuple[float, float] | None = None) -> Figure:
     """Disturbance estimation errors ``d - d_hat`` of all cases (Table 7's signal).
 
     **Arguments:**
@@ -614,9 +606,7 @@ def fig_disturbance_error(
     _check_width(recs, "d", len(dof_names))
     labels = [f"$d_{{{k + 1}}} - \\hat{{d}}_{{{k + 1}}}$ ({n}) [{_accel_unit(n)}]" for k, n in enumerate(dof_names)]
     title = r"Disturbance estimation errors $d - \hat{d}$ (cf. Table 7)"
-    return _error_grid(
-        recs, lambda c: _get(recs, c, "d") - _get(recs, c, "d_hat"), dof_names, labels, title, band=None, t_window=t_window
-    )
+    return _error_grid(recs, lambda c: _get(recs, c, "d") - _get(recs, c, "d_hat"), dof_names, labels, title, band=None, t_window=t_window)
 
 
 def fig_adaptive(records: Mapping[int, Any]) -> Figure:
@@ -789,20 +779,32 @@ def _series_with_limits(recs, key: str, lo, hi, title: str, ylabel, limit_label:
 
 def fig_thrust(records: Mapping[int, Any], thrust_min, thrust_max) -> Figure:
     """Thrust of each thruster over time with its forward and reverse limits (N)."""
-    return _series_with_limits(_normalise(records), "actuator.thrusters.thrust", thrust_min, thrust_max,
-                               "Thrust of each thruster, with its limits", lambda i: f"$u_{{{i + 1}}}$ [N]", "thrust limits")
+    return _series_with_limits(
+        _normalise(records),
+        "actuator.thrusters.thrust",
+        thrust_min,
+        thrust_max,
+        "Thrust of each thruster, with its limits",
+        lambda i: f"$u_{{{i + 1}}}$ [N]",
+        "thrust limits",
+    )
 
 
 def fig_motor_torque(records: Mapping[int, Any], torque_min, torque_max, *, dof_names: Sequence[str]) -> Figure:
     """Delivered joint torque of each motor over time with its limits (N m)."""
     _, joints = _split(tuple(dof_names))
-    return _series_with_limits(_normalise(records), "actuator.motors.torque", torque_min, torque_max,
-                               "Joint motor torques, with their limits",
-                               lambda i: f"{_tex(dof_names[joints[i]])} torque [N m]", "torque limits")
+    return _series_with_limits(
+        _normalise(records),
+        "actuator.motors.torque",
+        torque_min,
+        torque_max,
+        "Joint motor torques, with their limits",
+        lambda i: f"{_tex(dof_names[joints[i]])} torque [N m]",
+        "torque limits",
+    )
 
 
-def plot_actuators(records: Mapping[int, Any], actuator_params, out_dir, *, dof_names: Sequence[str],
-                   dpi: int = 120) -> list[pathlib.Path]:
+def plot_actuators(records: Mapping[int, Any], actuator_params, out_dir, *, dof_names: Sequence[str], dpi: int = 120) -> list[pathlib.Path]:
     """Write the actuator figures (`ACTUATOR_FIGURE_FILES`): thrusts and joint-motor
     torques over time with their limits, for records of `uvms_jax.actuators.thrusters_and_motors`.
 
@@ -816,6 +818,5 @@ def plot_actuators(records: Mapping[int, Any], actuator_params, out_dir, *, dof_
     th, mo = actuator_params.thrusters, actuator_params.motors
     return [
         save_figure(fig_thrust(records, th.thrust_min, th.thrust_max), out / ACTUATOR_FIGURE_FILES[0], dpi=dpi),
-        save_figure(fig_motor_torque(records, mo.torque_min, mo.torque_max, dof_names=dof_names),
-                    out / ACTUATOR_FIGURE_FILES[1], dpi=dpi),
+        save_figure(fig_motor_torque(records, mo.torque_min, mo.torque_max, dof_names=dof_names), out / ACTUATOR_FIGURE_FILES[1], dpi=dpi),
     ]

@@ -24,14 +24,12 @@ The functions here turn the tables into the package's pytrees::
 
 from __future__ import annotations
 
+import math
 import os
 from importlib import resources
 
 import jax
 import jax.numpy as jnp
-
-import math
-
 import numpy as np
 
 from .._config import load_toml, pytree_from_dict
@@ -180,15 +178,29 @@ def preset_params(name: str = "bluerov2-alpha5", dtype=None) -> UVMSParams:
     buoyancy = float(veh.buoyancy_ratio) * m_v + fl["density"] * V[0]  # kg of water displaced
     vehicle = jax.tree_util.tree_map(f, veh.replace(mass=m_v + m[0], buoyancy_ratio=buoyancy / (m_v + m[0])))
     arm = ArmParams(
-        alpha=f(dh.alpha), a=f(dh.a), d=f(dh.d), theta_offset=f(dh.theta_offset),
-        base_position=f(dh.base_position), base_rpy=f(dh.base_rpy), tool_offset=f(dh.tool_offset),
-        link_radius=f(radius), density=f(m[1:] / V[1:]), n_joints=n,
+        alpha=f(dh.alpha),
+        a=f(dh.a),
+        d=f(dh.d),
+        theta_offset=f(dh.theta_offset),
+        base_position=f(dh.base_position),
+        base_rpy=f(dh.base_rpy),
+        tool_offset=f(dh.tool_offset),
+        link_radius=f(radius),
+        density=f(m[1:] / V[1:]),
+        n_joints=n,
     )
     fluid = FluidParams(**{k: f(fl[k]) for k in ("density", "drag_coefficient", "added_mass_coefficient", "current", "gravity")})
     unc = UncertaintyParams(**{k: f(v) for k, v in d["uncertainty"].items()})
     model = d["model"]
-    p = UVMSParams(vehicle=vehicle, arm=arm, fluid_params=fluid, uncertainty=unc,
-                   vehicle_dofs=tuple(model["vehicle_dofs"]), fluid=bool(model["fluid"]), n_quad=int(model.get("n_quad", 6)))
+    p = UVMSParams(
+        vehicle=vehicle,
+        arm=arm,
+        fluid_params=fluid,
+        uncertainty=unc,
+        vehicle_dofs=tuple(model["vehicle_dofs"]),
+        fluid=bool(model["fluid"]),
+        n_quad=int(model.get("n_quad", 6)),
+    )
     return validate_params(p)
 
 
@@ -209,8 +221,9 @@ def preset_scenario(name: str = "bluerov2-alpha5", params: UVMSParams | None = N
     return sc.replace(trajectory=pytree_from_dict(paper_trajectory(dtype), d["trajectory"], "trajectory"))
 
 
-def preset_actuators(name: str = "bluerov2-alpha5", *, allocation: str = "box_lsq", smooth: bool = False,
-                     model_params: UVMSParams | None = None, dtype=None) -> UVMSActuatorParams:
+def preset_actuators(
+    name: str = "bluerov2-alpha5", *, allocation: str = "box_lsq", smooth: bool = False, model_params: UVMSParams | None = None, dtype=None
+) -> UVMSActuatorParams:
     """The preset's thrusters (`preset_thrusters`, with lag) and joint motors
     (`preset_motors`) for `uvms_jax.actuators.thrusters_and_motors`.
 

@@ -13,8 +13,8 @@ This general placement covers tables that a (modified) DH table cannot write dir
 
 from __future__ import annotations
 
-import xml.etree.ElementTree as ET
 import math
+import xml.etree.ElementTree as ET
 from typing import Any, NamedTuple
 
 import jax
@@ -26,7 +26,16 @@ from ..actuators._base import validation_error
 from ..kinematics import euler_from_rotation, rzyx, smtrx
 from ..kinematics._entries import dh_rows
 
-__all__ = ["DHArm", "URDFJoints", "dh_from_urdf", "axis_rotation", "urdf_chain", "urdf_joints", "urdf_joints_from_xml", "validate_urdf_joints"]
+__all__ = [
+    "DHArm",
+    "URDFJoints",
+    "dh_from_urdf",
+    "axis_rotation",
+    "urdf_chain",
+    "urdf_joints",
+    "urdf_joints_from_xml",
+    "validate_urdf_joints",
+]
 
 
 @_pytree
@@ -287,6 +296,12 @@ def _dh_from_urdf(joints: URDFJoints, base, tol: float) -> DHArm:
         raise ValueError("dh_from_urdf: DH frame 0 is at pitch +-pi/2 in the base frame (no roll-pitch-yaw)")
     Rn = Hs[-1][:3, :3]
     return DHArm(
-        alpha=alpha, a=a, d=d, theta_offset=theta, base_position=O0, base_rpy=rpy0,
-        tool_offset=Rn.T @ off, tool_rotation=Rn.T @ R_tool,
+        alpha=alpha,
+        a=a,
+        d=d,
+        theta_offset=theta,
+        base_position=O0,
+        base_rpy=rpy0,
+        tool_offset=Rn.T @ off,
+        tool_rotation=Rn.T @ R_tool,
     )

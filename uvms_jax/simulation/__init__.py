@@ -1,7 +1,6 @@
 """The closed-loop simulation: the loop assembled from pieces, scenario pytrees, metrics."""
 
 from .closed_loop import (
-    actuated_loop,
     Actuator,
     ActuatorRequest,
     ClosedLoop,
@@ -11,6 +10,7 @@ from .closed_loop import (
     RolloutResult,
     SensorBuffer,
     SimState,
+    actuated_loop,
     body_input,
     compiled_rollout,
     control_period,
@@ -28,17 +28,6 @@ from .closed_loop import (
     step,
     vector_field,
 )
-from .scenario import (
-    CONTROL_RATE_RANGE,
-    DisturbanceParams,
-    Scenario,
-    SimConfig,
-    external_disturbance,
-    paper_disturbance,
-    paper_scenario,
-    validate_config,
-    validate_scenario,
-)
 from .metrics import (
     EE_NAMES,
     TABLE_WINDOW,
@@ -51,4 +40,15 @@ from .metrics import (
     rms_window,
     settling_time,
     window_mask,
+)
+from .scenario import (
+    CONTROL_RATE_RANGE,
+    DisturbanceParams,
+    Scenario,
+    SimConfig,
+    external_disturbance,
+    paper_disturbance,
+    paper_scenario,
+    validate_config,
+    validate_scenario,
 )

@@ -49,14 +49,25 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from .. import _scalar as S
-from ..actuators._base import Actuator, ActuatorRequest, identity_actuator
 from .._evaluation import batch_mesh, batch_mode, batched_like, calls_lapack, place_on_mesh, resolve_method, sharded_over_batch
 from .._linalg import eigvalsh_jacobi, mm, mv
+from ..actuators._base import Actuator, ActuatorRequest, identity_actuator
 from ..control import ControlInputs, Controller, make_controller, validate_gains
 from ..dynamics import model_and_plant_ops
 from ..integrators import RK4, Integrator
-from ..kinematics import ClikGains, clik_acceleration, desired_pose, ee_jacobian, euler_from_rotation, forward_kinematics, j1, j2
-from ..kinematics import selection_matrix, validate_clik_gains, validate_trajectory
+from ..kinematics import (
+    ClikGains,
+    clik_acceleration,
+    desired_pose,
+    ee_jacobian,
+    euler_from_rotation,
+    forward_kinematics,
+    j1,
+    j2,
+    selection_matrix,
+    validate_clik_gains,
+    validate_trajectory,
+)
 from .labels import path_name
 from .scenario import Scenario, SimConfig, external_disturbance, validate_config, validate_scenario
 
@@ -116,8 +127,7 @@ def actuated_loop(cfg: SimConfig) -> ClosedLoop:
     `UVMSActuatorParams` are the rollout's ``actuator_params``."""
     from ..actuators import thrusters_and_motors
 
-    return ClosedLoop(controller=make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth),
-                      actuator=thrusters_and_motors())
+    return ClosedLoop(controller=make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth), actuator=thrusters_and_motors())
 
 
 class SimState(NamedTuple):
@@ -267,8 +277,9 @@ def loop_state_names(cfg: SimConfig, scenario: Scenario, gains, actuator_params=
         shapes = jax.eval_shape(lambda: init_state(cfg, scenario, gains, actuator_params, loop=loop))
     else:  # the digital loop's guarded state (`DigitalState` without its hold)
         method = resolve_method(cfg.dynamics_method)
-        shapes = jax.eval_shape(lambda: _checked(_digital_init(cfg, loop or paper_loop(cfg), method, scenario, gains, None,
-                                                               actuator_params)))
+        shapes = jax.eval_shape(
+            lambda: _checked(_digital_init(cfg, loop or paper_loop(cfg), method, scenario, gains, None, actuator_params))
+        )
     return state_names(shapes, scenario.params.dof_names)
 
 
@@ -313,8 +324,9 @@ def ee_error(x_E, x_d):
     return jnp.concatenate([e[..., :3], _wrap(e[..., 3:])], -1)
 
 
-def init_state(cfg: SimConfig, scenario: Scenario, gains, actuator_params=None, *, loop: ClosedLoop | None = None,
-               clik: ClikGains | None = None) -> SimState:
+def init_state(
+    cfg: SimConfig, scenario: Scenario, gains, actuator_params=None, *, loop: ClosedLoop | None = None, clik: ClikGains | None = None
+) -> SimState:
     """The closed loop's initial state: the scenario's zeta0, zeta_dot0, zeta_r0, the
     controller's and the actuator's initial states (a `SimState`). With a control rate,
     the `DigitalState` holding the first sample, taken at t = 0 (it needs `clik`)."""
@@ -345,21 +357,39 @@ def _field(loop: ClosedLoop, cfg: SimConfig, method: str, scenario, gains, clik,
         measured = (zeta_m, zeta_dot_m)
     nom, tru = model_and_plant_ops(p, scenario.plant_params, y.zeta, y.zeta_dot, *measured, method=method)
     F = nom.accel(None)
-    inputs = ControlInputs(e1=zeta_m - y.zeta_r, z1=zeta_dot_m - zr_dot, zeta_r_ddot=zr_ddot, F=F, t=t, zeta=zeta_m,
-                           zeta_dot=zeta_dot_m, zeta_r=y.zeta_r, zeta_r_dot=zr_dot)
+    inputs = ControlInputs(
+        e1=zeta_m - y.zeta_r,
+        z1=zeta_dot_m - zr_dot,
+        zeta_r_ddot=zr_ddot,
+        F=F,
+        t=t,
+        zeta=zeta_m,
+        zeta_dot=zeta_dot_m,
+        zeta_r=y.zeta_r,
+        zeta_r_dot=zr_dot,
+    )
     u, c_dot, c_aux = loop.controller.dynamics(gains, y.controller, inputs)
     request = ActuatorRequest(t=t, zeta=y.zeta, zeta_dot=y.zeta_dot, tau_zeta=nom.mul(u))
     tau_zeta, a_dot, a_aux = loop.actuator.dynamics(actuator_params, y.actuator, request, p)
     d_zeta = external_disturbance(scenario.disturbance, t)
     zeta_ddot = tru.accel(tau_zeta + nom.mul(d_zeta))  # tau_zeta,d = -M_hat d_zeta
     y_dot = SimState(zeta=y.zeta_dot, zeta_dot=zeta_ddot, zeta_r=zr_dot, controller=c_dot, actuator=a_dot)
-    aux = dict(zeta_r_dot=zr_dot, zeta_r_ddot=zr_ddot, tau_zeta=tau_zeta, d=zeta_ddot - F - u, clik_error=e_clik,
-               aux=c_aux, actuator=a_aux)  # d: Eq. (18)
+    aux = dict(
+        zeta_r_dot=zr_dot, zeta_r_ddot=zr_ddot, tau_zeta=tau_zeta, d=zeta_ddot - F - u, clik_error=e_clik, aux=c_aux, actuator=a_aux
+    )  # d: Eq. (18)
     return y_dot, aux
 
 
-def vector_field(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains, actuator_params=None, *,
-                 loop: ClosedLoop | None = None, method: str | None = None):
+def vector_field(
+    cfg: SimConfig,
+    scenario: Scenario,
+    gains,
+    clik: ClikGains,
+    actuator_params=None,
+    *,
+    loop: ClosedLoop | None = None,
+    method: str | None = None,
+):
     """The closed loop's vector field ``f(t, y) -> y_dot`` on `SimState` (measured state
     exact), for any ODE solver: with diffrax,
     ``diffrax.diffeqsolve(diffrax.ODETerm(lambda t, y, args: f(t, y)), ...)`` from
@@ -375,8 +405,19 @@ def vector_field(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains, act
     return f
 
 
-def step(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains, t, y: SimState, actuator_params=None, *,
-         loop: ClosedLoop | None = None, method: str | None = None, noise=None) -> SimState:
+def step(
+    cfg: SimConfig,
+    scenario: Scenario,
+    gains,
+    clik: ClikGains,
+    t,
+    y: SimState,
+    actuator_params=None,
+    *,
+    loop: ClosedLoop | None = None,
+    method: str | None = None,
+    noise=None,
+) -> SimState:
     """One step of ``cfg.dt`` of the loop's integrator from (t, y); `noise`: the
     measurement noise held over the step (``(noise_zeta, noise_zeta_dot)`` or None)."""
     loop = paper_loop(cfg) if loop is None else loop
@@ -396,8 +437,13 @@ def _scan_records(cfg: SimConfig, record_interval, y0, bad0, k_steps: int, h, dt
     step, alive, failing step, failing component); `bad0` flags `y0`'s bad components."""
     alive0 = ~jnp.any(bad0)
     body = jax.checkpoint(record_interval) if cfg.checkpoint else record_interval
-    carry0 = (y0, jnp.asarray(0, jnp.int32), alive0, jnp.where(alive0, -1, 0).astype(jnp.int32),
-              jnp.where(alive0, -1, jnp.argmax(bad0)).astype(jnp.int32))
+    carry0 = (
+        y0,
+        jnp.asarray(0, jnp.int32),
+        alive0,
+        jnp.where(alive0, -1, 0).astype(jnp.int32),
+        jnp.where(alive0, -1, jnp.argmax(bad0)).astype(jnp.int32),
+    )
     carry, rec = jax.lax.scan(body, carry0, None, length=cfg.n_records)
     _, _, alive, fail_step, fail_idx = carry
     # A failure after the last sample is not part of the rollout.
@@ -407,8 +453,9 @@ def _scan_records(cfg: SimConfig, record_interval, y0, bad0, k_steps: int, h, dt
     return RolloutResult(rec, diverged, fail_time, jnp.where(diverged, fail_idx, -1))
 
 
-def _simulate(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario, gains, clik: ClikGains,
-              actuator_params=None) -> RolloutResult:
+def _simulate(
+    cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario, gains, clik: ClikGains, actuator_params=None
+) -> RolloutResult:
     p = scenario.params
     # Batched under vmap as soon as any input is (`batched_like`): one batching round of the scans.
     y0 = batched_like(init_state(cfg, scenario, gains, actuator_params, loop=loop), scenario, gains, clik, actuator_params)
@@ -423,8 +470,7 @@ def _simulate(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario,
             return None
         k1, k2 = jax.random.split(jax.random.fold_in(key, i))
         n = p.n_dof
-        return (scenario.noise_zeta * jax.random.normal(k1, (n,), dtype),
-                scenario.noise_zeta_dot * jax.random.normal(k2, (n,), dtype))
+        return (scenario.noise_zeta * jax.random.normal(k1, (n,), dtype), scenario.noise_zeta_dot * jax.random.normal(k2, (n,), dtype))
 
     def field(t, y, noise):
         return _field(loop, cfg, method, scenario, gains, clik, actuator_params, t, y, noise)
@@ -469,11 +515,23 @@ def _simulate(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario,
         x_E = jnp.concatenate([kin.p_E, euler_from_rotation(kin.I_R_E)])
         x_d = desired_pose(scenario.trajectory, t)
         rec = Record(
-            t=t, x_d=x_d, x_E=x_E, e_E=ee_error(x_E, x_d), zeta=y.zeta, zeta_dot=y.zeta_dot, zeta_r=y.zeta_r,
-            zeta_r_dot=aux["zeta_r_dot"], zeta_r_ddot=aux["zeta_r_ddot"], tau_zeta=aux["tau_zeta"],
-            tau=body_input(p, y.zeta, aux["tau_zeta"], method=method), d=aux["d"],
-            sigma_min=sigma_min(p, y.zeta_r, method=method), clik_error=aux["clik_error"],
-            controller=y.controller, aux=aux["aux"], actuator=aux["actuator"],
+            t=t,
+            x_d=x_d,
+            x_E=x_E,
+            e_E=ee_error(x_E, x_d),
+            zeta=y.zeta,
+            zeta_dot=y.zeta_dot,
+            zeta_r=y.zeta_r,
+            zeta_r_dot=aux["zeta_r_dot"],
+            zeta_r_ddot=aux["zeta_r_ddot"],
+            tau_zeta=aux["tau_zeta"],
+            tau=body_input(p, y.zeta, aux["tau_zeta"], method=method),
+            d=aux["d"],
+            sigma_min=sigma_min(p, y.zeta_r, method=method),
+            clik_error=aux["clik_error"],
+            controller=y.controller,
+            aux=aux["aux"],
+            actuator=aux["actuator"],
         )
         # A state that was never finite (bad initial values) records zeros, not NaN.
         rec = jax.tree_util.tree_map(lambda x: jnp.where(alive | (i > 0), x, jnp.zeros_like(x)), rec)
@@ -487,8 +545,10 @@ def _simulate(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario,
 
 def _continuous_only(cfg: SimConfig, name: str):
     if cfg.control_rate is not None:
-        raise ValueError(f"{name}: config.control_rate = {cfg.control_rate!r} makes the controller digital; its loop "
-                         "has no continuous vector field: use control_period or simulate")
+        raise ValueError(
+            f"{name}: config.control_rate = {cfg.control_rate!r} makes the controller digital; its loop "
+            "has no continuous vector field: use control_period or simulate"
+        )
 
 
 def _checked(y: DigitalState) -> DigitalState:
@@ -504,8 +564,7 @@ def _sample_noise(cfg: SimConfig, scenario: Scenario, k, dtype):
     key = jax.random.fold_in(jax.random.PRNGKey(scenario.noise_seed), k)
     k1, k2 = jax.random.split(key)
     n = scenario.params.n_dof
-    return (scenario.noise_zeta * jax.random.normal(k1, (n,), dtype),
-            scenario.noise_zeta_dot * jax.random.normal(k2, (n,), dtype))
+    return (scenario.noise_zeta * jax.random.normal(k1, (n,), dtype), scenario.noise_zeta_dot * jax.random.normal(k2, (n,), dtype))
 
 
 def _sample(loop: ClosedLoop, cfg: SimConfig, method: str, scenario: Scenario, gains, clik, t, y: DigitalState, noise):
@@ -523,11 +582,29 @@ def _sample(loop: ClosedLoop, cfg: SimConfig, method: str, scenario: Scenario, g
     zr_dot, zr_ddot, e_clik = clik_acceleration(p, clik, scenario.trajectory, y.zeta_r, t, method=cfg.clik_method, evaluation=method)
     nom = model_and_plant_ops(p, p, zeta_m, zeta_dot_m, method=method)[0]  # the model at the measurement
     F = nom.accel(None)
-    inputs = ControlInputs(e1=zeta_m - y.zeta_r, z1=zeta_dot_m - zr_dot, zeta_r_ddot=zr_ddot, F=F, t=t, zeta=zeta_m,
-                           zeta_dot=zeta_dot_m, zeta_r=y.zeta_r, zeta_r_dot=zr_dot)
+    inputs = ControlInputs(
+        e1=zeta_m - y.zeta_r,
+        z1=zeta_dot_m - zr_dot,
+        zeta_r_ddot=zr_ddot,
+        F=F,
+        t=t,
+        zeta=zeta_m,
+        zeta_dot=zeta_dot_m,
+        zeta_r=y.zeta_r,
+        zeta_r_dot=zr_dot,
+    )
     u, c_dot, c_aux = loop.controller.dynamics(gains, y.controller, inputs)
-    hold = Hold(tau_zeta=nom.mul(u), u=u, zeta_r_dot=zr_dot, zeta_r_ddot=zr_ddot, clik_error=e_clik, controller_dot=c_dot,
-                zeta_m=zeta_m, zeta_dot_m=zeta_dot_m, aux=c_aux)
+    hold = Hold(
+        tau_zeta=nom.mul(u),
+        u=u,
+        zeta_r_dot=zr_dot,
+        zeta_r_ddot=zr_ddot,
+        clik_error=e_clik,
+        controller_dot=c_dot,
+        zeta_m=zeta_m,
+        zeta_dot_m=zeta_dot_m,
+        aux=c_aux,
+    )
     return y._replace(hold=hold, sensor=sensor)
 
 
@@ -550,9 +627,13 @@ def _digital_init(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scena
     # Before the first sample the delay line holds it: the controller sees sample max(k - K, 0).
     sensor = SensorBuffer(jnp.broadcast_to(z_s, (K,) + z_s.shape), jnp.broadcast_to(zd_s, (K,) + zd_s.shape)) if K else ()
     y = DigitalState(
-        zeta=zeta0, zeta_dot=zeta_dot0, zeta_r=jnp.asarray(scenario.zeta_r0),
+        zeta=zeta0,
+        zeta_dot=zeta_dot0,
+        zeta_r=jnp.asarray(scenario.zeta_r0),
         controller=loop.controller.init(gains, scenario.params.n_dof, dtype),
-        actuator=loop.actuator.init(actuator_params, scenario.params, dtype), hold=(), sensor=sensor,
+        actuator=loop.actuator.init(actuator_params, scenario.params, dtype),
+        hold=(),
+        sensor=sensor,
     )
     if clik is None:
         return y
@@ -577,13 +658,24 @@ def _plant_field(loop: ClosedLoop, method: str, scenario: Scenario, actuator_par
 
 
 def _plant_step(loop, method, scenario, actuator_params, t, y: DigitalState, h) -> DigitalState:
-    x = loop.integrator.step(lambda s, x: _plant_field(loop, method, scenario, actuator_params, y.hold, s, x)[0],
-                             t, (y.zeta, y.zeta_dot, y.actuator), h)
+    x = loop.integrator.step(
+        lambda s, x: _plant_field(loop, method, scenario, actuator_params, y.hold, s, x)[0], t, (y.zeta, y.zeta_dot, y.actuator), h
+    )
     return y._replace(zeta=x[0], zeta_dot=x[1], actuator=x[2])
 
 
-def control_period(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains, k, y: DigitalState, actuator_params=None, *,
-                   loop: ClosedLoop | None = None, method: str | None = None) -> DigitalState:
+def control_period(
+    cfg: SimConfig,
+    scenario: Scenario,
+    gains,
+    clik: ClikGains,
+    k,
+    y: DigitalState,
+    actuator_params=None,
+    *,
+    loop: ClosedLoop | None = None,
+    method: str | None = None,
+) -> DigitalState:
     """One control period [t_k, t_k+1) of the digital loop, T = 1 / ``cfg.control_rate``:
     the plant and the actuators are integrated over ``T / cfg.dt`` steps under the held
     command of ``y.hold``; at t_k+1 the reference and the controller's state take their
@@ -612,14 +704,16 @@ def control_period(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains, k
     return _sample(loop, cfg, method, scenario, gains, clik, t1, y, _sample_noise(cfg, scenario, jnp.asarray(k, jnp.int32) + 1, dtype))
 
 
-def _simulate_digital(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario, gains, clik: ClikGains,
-                      actuator_params=None) -> RolloutResult:
+def _simulate_digital(
+    cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario, gains, clik: ClikGains, actuator_params=None
+) -> RolloutResult:
     """`_simulate` with the digital controller: per integration step the plant under the
     held command; after the step that ends a control period the Euler step of the
     controller and the next sample (`control_period`), all in one scan over steps."""
     p = scenario.params
-    y0 = batched_like(_digital_init(cfg, loop, method, scenario, gains, clik, actuator_params),
-                      scenario, gains, clik, actuator_params)  # as in `_simulate`
+    y0 = batched_like(
+        _digital_init(cfg, loop, method, scenario, gains, clik, actuator_params), scenario, gains, clik, actuator_params
+    )  # as in `_simulate`
     dtype = y0.zeta.dtype
     h = jnp.asarray(cfg.dt, dtype)
     n_sub = cfg.steps_per_period
@@ -661,11 +755,23 @@ def _simulate_digital(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: S
         x_d = desired_pose(scenario.trajectory, t)
         hold = y.hold
         rec = Record(
-            t=t, x_d=x_d, x_E=x_E, e_E=ee_error(x_E, x_d), zeta=y.zeta, zeta_dot=y.zeta_dot, zeta_r=y.zeta_r,
-            zeta_r_dot=hold.zeta_r_dot, zeta_r_ddot=hold.zeta_r_ddot, tau_zeta=aux["tau_zeta"],
-            tau=body_input(p, y.zeta, aux["tau_zeta"], method=method), d=aux["d"],
-            sigma_min=sigma_min(p, y.zeta_r, method=method), clik_error=hold.clik_error,
-            controller=y.controller, aux=hold.aux, actuator=aux["actuator"],
+            t=t,
+            x_d=x_d,
+            x_E=x_E,
+            e_E=ee_error(x_E, x_d),
+            zeta=y.zeta,
+            zeta_dot=y.zeta_dot,
+            zeta_r=y.zeta_r,
+            zeta_r_dot=hold.zeta_r_dot,
+            zeta_r_ddot=hold.zeta_r_ddot,
+            tau_zeta=aux["tau_zeta"],
+            tau=body_input(p, y.zeta, aux["tau_zeta"], method=method),
+            d=aux["d"],
+            sigma_min=sigma_min(p, y.zeta_r, method=method),
+            clik_error=hold.clik_error,
+            controller=y.controller,
+            aux=hold.aux,
+            actuator=aux["actuator"],
         )
         rec = jax.tree_util.tree_map(lambda x: jnp.where(alive | (i > 0), x, jnp.zeros_like(x)), rec)
         return carry, rec
@@ -673,9 +779,8 @@ def _simulate_digital(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: S
     return _scan_records(cfg, record_interval, y0, bad_components(y0), k_steps, h, dtype)
 
 
-@functools.lru_cache(maxsize=None)
-def compiled_rollout(cfg: SimConfig, loop: ClosedLoop, method: str, in_axes: tuple | None = None,
-                     mode: str | None = None, mesh=None):
+@functools.cache
+def compiled_rollout(cfg: SimConfig, loop: ClosedLoop, method: str, in_axes: tuple | None = None, mode: str | None = None, mesh=None):
     """The one compiled rollout per static configuration: ``jit(f)`` of ``f(scenario,
     gains, clik, actuator_params=None) -> RolloutResult`` for the resolved evaluation
     `method`; with `in_axes`, ``jit`` of `f` over the batch (`uvms_jax._evaluation.over_batch`:
@@ -703,8 +808,10 @@ def _check_precision(tree):
     want = jnp.result_type(float)
     for name, dt in floats:
         if dt != want:
-            raise ValueError(f"{name}: dtype {dt} while JAX computes in {want} (jax_enable_x64 = {bool(jax.config.jax_enable_x64)}); "
-                             f"give every input in {want}, or call uvms_jax.enable_precision('{dt}') before building them")
+            raise ValueError(
+                f"{name}: dtype {dt} while JAX computes in {want} (jax_enable_x64 = {bool(jax.config.jax_enable_x64)}); "
+                f"give every input in {want}, or call uvms_jax.enable_precision('{dt}') before building them"
+            )
 
 
 def _validate(cfg, loop, scenario, gains, clik):
@@ -719,8 +826,9 @@ def _validate(cfg, loop, scenario, gains, clik):
         validate_gains(gains, scenario.params.n_dof)
 
 
-def simulate(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains, actuator_params=None, *,
-             loop: ClosedLoop | None = None) -> RolloutResult:
+def simulate(
+    cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains, actuator_params=None, *, loop: ClosedLoop | None = None
+) -> RolloutResult:
     """Simulate the closed loop for one scenario: ``cfg.duration`` s, steps of ``cfg.dt``,
     the record every ``cfg.record_dt`` (jit-compiled once per static configuration).
 
@@ -748,8 +856,17 @@ def _batch_size(args, in_axes) -> int:
     return sizes.pop()
 
 
-def simulate_batch(cfg: SimConfig, scenarios, gains, clik, actuator_params=None, *, loop: ClosedLoop | None = None,
-                   in_axes=(0, None, None, None), devices=None) -> RolloutResult:
+def simulate_batch(
+    cfg: SimConfig,
+    scenarios,
+    gains,
+    clik,
+    actuator_params=None,
+    *,
+    loop: ClosedLoop | None = None,
+    in_axes=(0, None, None, None),
+    devices=None,
+) -> RolloutResult:
     """`simulate` over a batch: `in_axes` says which of (scenarios, gains, clik,
     actuator_params) carry a leading batch axis (0) and which are shared (None), as in
     ``jax.vmap``. ``dynamics_method = "auto"`` picks the evaluation by the batch size
@@ -774,8 +891,10 @@ def simulate_batch(cfg: SimConfig, scenarios, gains, clik, actuator_params=None,
     args = (scenarios, gains, clik, actuator_params)
     validate_config(cfg)
     if len(in_axes) != len(args) or any(ax not in (0, None) for ax in in_axes):
-        raise ValueError(f"simulate_batch: in_axes = {in_axes!r}: expected four entries, each 0 (batched) or None (shared), "
-                         "for (scenarios, gains, clik, actuator_params)")
+        raise ValueError(
+            f"simulate_batch: in_axes = {in_axes!r}: expected four entries, each 0 (batched) or None (shared), "
+            "for (scenarios, gains, clik, actuator_params)"
+        )
     b = _batch_size(args, in_axes)
     method = resolve_method(cfg.dynamics_method, b)
     devices = jax.devices() if devices is None else list(devices)
@@ -789,8 +908,10 @@ def simulate_batch(cfg: SimConfig, scenarios, gains, clik, actuator_params=None,
         return compiled_rollout(cfg, loop, method, in_axes, mode)(*args)
     pad = -b % mesh.size
     if pad:
-        args = tuple(a if ax is None else jax.tree_util.tree_map(
-            lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]), a) for a, ax in zip(args, in_axes))
+        args = tuple(
+            a if ax is None else jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]), a)
+            for a, ax in zip(args, in_axes)
+        )
     res = compiled_rollout(cfg, loop, method, in_axes, mode, mesh)(*place_on_mesh(args, in_axes, mesh))
     return jax.tree_util.tree_map(lambda x: x[:b], res) if pad else res
 

@@ -54,6 +54,7 @@ from .._config import (
     write_toml,
 )
 from .._params import _is_real_numbers, check_field_types
+from ..actuators import ALLOCATIONS
 from ..control import (
     CASE_NAMES,
     CASES,
@@ -62,7 +63,6 @@ from ..control import (
     paper_gains,
     validate_gains,
 )
-from ..actuators import ALLOCATIONS
 from ..files import LABELS_KEY, atomic_write, json_default, load_npz, save_npz
 from ..kinematics._clik import (
     PAPER_Q0_GUESS,
@@ -72,9 +72,9 @@ from ..kinematics._clik import (
     solve_ik,
 )
 from ..runtime import PRECISIONS
+from .closed_loop import actuated_loop, loop_state_names, make_rollout, paper_loop
 from .labels import flatten_record, record_labels
 from .metrics import EE_NAMES, compute_metrics, metrics_window
-from .closed_loop import actuated_loop, loop_state_names, make_rollout, paper_loop
 from .scenario import (
     SimConfig,
     paper_disturbance,
@@ -236,8 +236,21 @@ class SimJob:
         return paper_loop(cfg) if self.actuator_params is None else actuated_loop(cfg)
 
     @classmethod
-    def from_args(cls, cases=None, duration=None, dt=None, precision="float64", config=None, clik=None, sat=None,
-                  config_option="--config", preset=None, allocation=None, control_rate=None, sensor_delay=None):
+    def from_args(
+        cls,
+        cases=None,
+        duration=None,
+        dt=None,
+        precision="float64",
+        config=None,
+        clik=None,
+        sat=None,
+        config_option="--config",
+        preset=None,
+        allocation=None,
+        control_rate=None,
+        sensor_delay=None,
+    ):
         """Build and validate a job (nothing is compiled).
 
         **Arguments:** `cases` (default: ``[simulation] cases`` of the file, else 1-4; 4
@@ -392,9 +405,9 @@ class SimJob:
     def _legacy_job_key(self, prev: dict):
         # tables.json of an earlier version (no job_key): the same job when it holds the same
         # configuration and the same cases.
-        same = json.loads(json.dumps(self.raw, default=json_default)) == prev.get("config") and set(
-            prev.get("table5", {})
-        ) == {f"case{c}" for c in self.cases}
+        same = json.loads(json.dumps(self.raw, default=json_default)) == prev.get("config") and set(prev.get("table5", {})) == {
+            f"case{c}" for c in self.cases
+        }
         return self.job_key() if same else None
 
     def conflicts(self, out_dir) -> list:
@@ -543,8 +556,14 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
                     stored[case] = (_read_case(path), health)
 
         def save(case, rec, health):
-            meta = {"key": job.case_key(case), "health": health, "case": case, "format": CASE_FILE_FORMAT,
-                    "window": list(window), "dof_names": list(params.dof_names)}
+            meta = {
+                "key": job.case_key(case),
+                "health": health,
+                "case": case,
+                "format": CASE_FILE_FORMAT,
+                "window": list(window),
+                "dof_names": list(params.dof_names),
+            }
             save_npz(out / f"timeseries_case{case}.npz", rec, record_labels(rec, params), meta=meta)
 
         fresh = _run_cases(job, [c for c in job.cases if c not in stored], quiet, bar, save)
@@ -560,8 +579,7 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
             bar.update(1)
             records[case] = rec
             if health["diverged"]:
-                names = loop_state_names(job.configs[case], job.scenario, job.gains[case], job.actuator_params,
-                                         loop=job.loop(case))
+                names = loop_state_names(job.configs[case], job.scenario, job.gains[case], job.actuator_params, loop=job.loop(case))
                 diverged[f"case{case}"] = {
                     "time": health["fail_time"],
                     "state": names[health["fail_index"]],
@@ -596,7 +614,9 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
         settling_time=extra["settling_time"],
         chattering=extra["chattering"],
         actuators=extra.get("actuators"),
-        actuators_rule="over the whole run, trapezoidal in time; saturation fractions of the time (1)" if job.actuator_params is not None else None,
+        actuators_rule="over the whole run, trapezoidal in time; saturation fractions of the time (1)"
+        if job.actuator_params is not None
+        else None,
         diverged=diverged,
         paper=PAPER_TABLES if job.preset is None else None,
         preset=job.preset,
@@ -608,8 +628,12 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
     )
     atomic_write(out / "tables.json", json.dumps(doc, indent=1, allow_nan=False, default=json_default))
     flat = {f"case{c}/{k}": v for c, r in records.items() for k, v in r.items()}
-    save_npz(out / "timeseries.npz", flat, record_labels(flat, params),
-             meta={"cases": list(records), "window": list(window), "config": job.raw, "job_key": job.job_key()})
+    save_npz(
+        out / "timeseries.npz",
+        flat,
+        record_labels(flat, params),
+        meta={"cases": list(records), "window": list(window), "config": job.raw, "job_key": job.job_key()},
+    )
     atomic_write(out / "tables.md", tables_markdown(tables, paper, job.cases, window))
     figs = []
     if figures:
@@ -619,39 +643,36 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
         figs = plot_all(records, out, dof_names=params.dof_names, window=window)
         if job.actuator_params is not None:
             figs += plot_actuators(records, job.actuator_params, out, dof_names=params.dof_names)
-    return {"tables": tables, "diverged": diverged, "figures": figs, "records": records, "doc": doc, "window": window,
-            "paper": paper}
+    return {"tables": tables, "diverged": diverged, "figures": figs, "records": records, "doc": doc, "window": window, "paper": paper}
 
 
 def _actuator_table(rec: dict, params) -> dict:
     """The actuator metrics of a flat record of `thrusters_and_motors` over the whole run:
     ``{column: {"value", "unit"}}`` (`uvms_jax.actuators.actuator_metric_columns`)."""
-    from ..actuators import MotorAux, ThrusterAux, actuator_metric_columns, actuator_metrics
-    from ..actuators import UVMSActuatorAux
+    from ..actuators import MotorAux, ThrusterAux, UVMSActuatorAux, actuator_metric_columns, actuator_metrics
 
     aux = UVMSActuatorAux(
         ThrusterAux(**{f: jnp.asarray(rec[f"actuator.thrusters.{f}"]) for f in ThrusterAux._fields}),
         MotorAux(**{f: jnp.asarray(rec[f"actuator.motors.{f}"]) for f in MotorAux._fields}),
     )
-    cols = actuator_metric_columns(actuator_metrics(aux, jnp.asarray(rec["t"])), params.vehicle_dofs,
-                                   params.dof_names[params.n_vehicle:])
+    cols = actuator_metric_columns(actuator_metrics(aux, jnp.asarray(rec["t"])), params.vehicle_dofs, params.dof_names[params.n_vehicle :])
     return {k: {"value": float(v), "unit": u} for k, (v, u) in cols.items()}
 
 
 def conflict_message(out: Path, clash: list) -> str:
     """One line saying which files of `out` another job made and how to proceed."""
     files = ", ".join(f"{name} ({why})" for name, why in clash)
-    return (
-        f"--out {out} holds results this run would replace: {files}; "
-        "pass --force to replace them or choose another --out"
-    )
+    return f"--out {out} holds results this run would replace: {files}; pass --force to replace them or choose another --out"
 
 
 def no_paper_values(n_dof: int, cases) -> dict:
     """Tables of the paper's layout with every value None: what ours stand beside for a
     model that is not the paper's (a preset), printed as "-"."""
-    names = {"table5": [f"E_{k}" for k in EE_NAMES], "table6": [f"E_tau{j + 1}" for j in range(n_dof)],
-             "table7": [f"E_d{j + 1}" for j in range(n_dof)]}
+    names = {
+        "table5": [f"E_{k}" for k in EE_NAMES],
+        "table6": [f"E_tau{j + 1}" for j in range(n_dof)],
+        "table7": [f"E_d{j + 1}" for j in range(n_dof)],
+    }
     return {k: {f"case{c}": dict.fromkeys(v) for c in (1, *cases)} for k, v in names.items()}
 
 

@@ -120,15 +120,10 @@ def check_window(t, window) -> tuple:
     first, last = float(tt.min()), float(tt.max())
     slack = _EPS * max(1.0, abs(last))
     if t0 < first - slack or t1 > last + slack:
-        raise ValueError(
-            f"window = ({t0:g}, {t1:g}]: outside the record; allowed range is {first:g} <= t0 < t1 <= {last:g} s"
-        )
+        raise ValueError(f"window = ({t0:g}, {t1:g}]: outside the record; allowed range is {first:g} <= t0 < t1 <= {last:g} s")
     inside = (tt > t0 + _EPS) & (tt <= t1 + _EPS)
     if not np.all(np.any(inside, axis=-1)):
-        raise ValueError(
-            f"window = ({t0:g}, {t1:g}]: holds no sample of the record (samples {first:g} ... {last:g} s); "
-            "widen it"
-        )
+        raise ValueError(f"window = ({t0:g}, {t1:g}]: holds no sample of the record (samples {first:g} ... {last:g} s); widen it")
     return (t0, t1)
 
 

@@ -36,10 +36,7 @@ _T7 = {  # 1e-3 m/s^2, rad/s^2
 
 
 def _table(src, scale):
-    return {
-        f"case{k + 1}": {name: (None if v[k] is None else v[k] * scale) for name, v in src.items()}
-        for k in range(4)
-    }
+    return {f"case{k + 1}": {name: (None if v[k] is None else v[k] * scale) for name, v in src.items()} for k in range(4)}
 
 
 #: {"table5": {"case1": {"E_x": ...}}, "table6": ..., "table7": ...} in SI units.

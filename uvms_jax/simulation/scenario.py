@@ -49,9 +49,16 @@ class DisturbanceParams:
 #: Section 4's external disturbance accelerations by coordinate name: (amplitude, phase) of
 #: amplitude sin(pi t / 15 + phase) (m/s^2, rad/s^2; the cosines have phase pi / 2).
 PAPER_DISTURBANCE = {
-    "x": (0.2, 0.0), "y": (0.15, math.pi / 2), "z": (0.2, 0.0), "psi": (0.15, math.pi / 2),
-    "q1": (0.1, 0.0), "q2": (0.12, math.pi / 2), "q3": (0.12, 0.0), "q4": (0.11, math.pi / 2),
-    "q5": (0.1, 0.0), "q6": (0.1, math.pi / 2),
+    "x": (0.2, 0.0),
+    "y": (0.15, math.pi / 2),
+    "z": (0.2, 0.0),
+    "psi": (0.15, math.pi / 2),
+    "q1": (0.1, 0.0),
+    "q2": (0.12, math.pi / 2),
+    "q3": (0.12, 0.0),
+    "q4": (0.11, math.pi / 2),
+    "q5": (0.1, 0.0),
+    "q6": (0.1, math.pi / 2),
 }
 #: Coordinates the paper holds fixed (roll and pitch, Section 4): no external disturbance.
 PAPER_UNDISTURBED = ("phi", "theta")
@@ -69,8 +76,10 @@ def paper_disturbance(params: UVMSParams | None = None, dtype=None) -> Disturban
     f = lambda x: jnp.asarray(x, dtype=dtype if dtype is not None else jnp.result_type(float))
     unknown = [n for n in p.dof_names if n not in PAPER_DISTURBANCE and n not in PAPER_UNDISTURBED]
     if unknown:
-        raise ValueError(f"paper_disturbance: Section 4 gives no disturbance for coordinate(s) {unknown}; "
-                         "pass disturbance=DisturbanceParams(amplitude, omega, phase) for this model")
+        raise ValueError(
+            f"paper_disturbance: Section 4 gives no disturbance for coordinate(s) {unknown}; "
+            "pass disturbance=DisturbanceParams(amplitude, omega, phase) for this model"
+        )
     amp = [PAPER_DISTURBANCE.get(n, (0.0, 0.0))[0] for n in p.dof_names]
     ph = [PAPER_DISTURBANCE.get(n, (0.0, 0.0))[1] for n in p.dof_names]
     return DisturbanceParams(amplitude=f(amp), omega=f(np.full(p.n_dof, math.pi / 15)), phase=f(ph))
@@ -114,8 +123,9 @@ class Scenario:
     noise_seed: Any
 
 
-def paper_scenario(params: UVMSParams | None = None, dtype=None, *, zeta0=None, x_E0=PAPER_X_E0, q_guess=None,
-                   disturbance: DisturbanceParams | None = None) -> Scenario:
+def paper_scenario(
+    params: UVMSParams | None = None, dtype=None, *, zeta0=None, x_E0=PAPER_X_E0, q_guess=None, disturbance: DisturbanceParams | None = None
+) -> Scenario:
     """Section 4: Eq. (42), d_zeta by coordinate name (`paper_disturbance`), zeta(0) from
     the inverse kinematics of the initial pose (-0.09, 0.4, -1.19 m, 0, 0, 0) with the
     vehicle at the origin (NOTES.md).
@@ -137,8 +147,10 @@ def paper_scenario(params: UVMSParams | None = None, dtype=None, *, zeta0=None, 
         try:
             z0 = solve_ik(p, x_E0, q_guess)
         except ValueError as e:
-            raise ValueError(f"paper_scenario: the initial end-effector pose {tuple(x_E0)} is not reached from "
-                             f"q_guess {tuple(np.round(q_guess, 4))} ({e}); pass zeta0=({n},) or a reachable x_E0 / q_guess") from None
+            raise ValueError(
+                f"paper_scenario: the initial end-effector pose {tuple(x_E0)} is not reached from "
+                f"q_guess {tuple(np.round(q_guess, 4))} ({e}); pass zeta0=({n},) or a reachable x_E0 / q_guess"
+            ) from None
     else:
         z0 = np.asarray(zeta0, float)
         if z0.shape != (n,):
@@ -273,8 +285,10 @@ def validate_config(cfg: SimConfig) -> SimConfig:
     if cfg.control_rate is not None:
         k = 1.0 / (cfg.control_rate * cfg.dt)
         if abs(k - round(k)) > 1e-9 * k or round(k) < 1:
-            raise ValueError(f"config.control_rate = {cfg.control_rate!r} Hz: its period {1.0 / cfg.control_rate:.6g} s must be a "
-                             f"whole number of steps config.dt = {cfg.dt!r} s")
+            raise ValueError(
+                f"config.control_rate = {cfg.control_rate!r} Hz: its period {1.0 / cfg.control_rate:.6g} s must be a "
+                f"whole number of steps config.dt = {cfg.dt!r} s"
+            )
     return cfg
 
 
@@ -283,18 +297,25 @@ def _validate_digital(cfg: SimConfig) -> None:
     which only the continuous loop has), named with their ranges."""
     lo, hi = CONTROL_RATE_RANGE
     r = cfg.control_rate
-    if r is not None and (isinstance(r, (bool, np.bool_)) or not isinstance(r, (int, float, np.integer, np.floating))
-                          or not (math.isfinite(r) and lo <= r <= hi)):
+    if r is not None and (
+        isinstance(r, (bool, np.bool_))
+        or not isinstance(r, (int, float, np.integer, np.floating))
+        or not (math.isfinite(r) and lo <= r <= hi)
+    ):
         raise ValueError(f"config.control_rate = {r!r}: allowed range is [{lo:g}, {hi:g}] Hz, or None for the continuous loop")
     k = cfg.sensor_delay
     if isinstance(k, (bool, np.bool_)) or not isinstance(k, (int, np.integer)) or k < 0:
         raise ValueError(f"config.sensor_delay = {k!r}: allowed range is the whole numbers 0, 1, 2, ... (control periods)")
     if k and r is None:
-        raise ValueError(f"config.sensor_delay = {k!r}: a sensor delay needs config.control_rate (allowed range "
-                         f"[{lo:g}, {hi:g}] Hz); the continuous loop allows only 0")
+        raise ValueError(
+            f"config.sensor_delay = {k!r}: a sensor delay needs config.control_rate (allowed range "
+            f"[{lo:g}, {hi:g}] Hz); the continuous loop allows only 0"
+        )
     if cfg.record_from_stage is True and r is not None:
-        raise ValueError(f"config.record_from_stage = True: the digital loop (config.control_rate = {r!r} Hz) records its "
-                         "held sample; allowed values: False, or True with control_rate None (the continuous loop)")
+        raise ValueError(
+            f"config.record_from_stage = True: the digital loop (config.control_rate = {r!r} Hz) records its "
+            "held sample; allowed values: False, or True with control_rate None (the continuous loop)"
+        )
 
 
 def validate_scenario(sc: Scenario, cfg: SimConfig | None = None) -> Scenario:
