@@ -66,7 +66,9 @@ def test_initial_configuration_matches_notes():
     np.testing.assert_allclose(K.ee_pose(p, z0), K.PAPER_X_E0, atol=1e-10)
     np.testing.assert_allclose(z0[4:], K.PAPER_Q0_GUESS, atol=1e-3)
     smin = np.linalg.svd(np.asarray(K.ee_jacobian(p, z0)), compute_uv=False)[-1]
-    assert abs(smin - 0.84) < 0.01
+    # The README's sigma_min(J_E) = 0.842 at its printed precision (the IK's residual, below
+    # 1e-10, moves the singular value by far less than the 5e-4 of the last printed digit).
+    assert abs(smin - 0.842) < 5e-4, smin
 
 
 def test_rank_deficient_at_zero():
@@ -176,11 +178,12 @@ def test_damped_pinv_reduces_to_pinv():
 
 @pytest.mark.parametrize("method", K.CLIK_METHODS)
 def test_clik_converges_along_eq42(method):
-    """CLIKA alone: reference error < 1e-3 within 15 s and kept over the 50 s of Section 4.
+    """CLIKA alone: starting 0.1 m or more away, the reference's error is below 1e-3 (m in
+    position, rad in orientation) from 15 s on, over the 50 s of Section 4.
 
     RK4 at 25 ms (2000 steps): the CLIKA's error dynamics have a 1 s time constant and the
-    trajectory periods are 50 and 60 s, so the step is far from limiting; the errors after
-    15 s (at most 4.3e-7 m, 1.0e-4 rad) equal those at 5 ms to 1e-9 m and 1e-11 rad.
+    trajectory periods are 50 and 60 s, so the step's truncation error (O(h^4) of the 1 s
+    dynamics, about 1e-7 relative) is far below the 1e-3 asserted.
     """
     p = paper_params()
     g, tr = K.paper_clik_gains(), K.paper_trajectory()

@@ -16,7 +16,15 @@ from uvms_jax import _scalar as S
 from uvms_jax import dynamics as D
 from uvms_jax._params import paper_params
 from uvms_jax.control import paper_gains
-from uvms_jax.kinematics import clik_acceleration, clik_velocity, ee_jacobian, forward_kinematics, paper_clik_gains, paper_trajectory
+from uvms_jax.kinematics import (
+    clik_acceleration,
+    clik_velocity,
+    ee_jacobian,
+    ee_jacobian_euler,
+    forward_kinematics,
+    paper_clik_gains,
+    paper_trajectory,
+)
 from uvms_jax.kinematics._entries import ee_entries
 from uvms_jax.simulation import SimConfig, init_state, paper_loop, paper_scenario, validate_config
 from uvms_jax.simulation.closed_loop import _field
@@ -118,13 +126,22 @@ def test_entrywise_kinematics_and_clik_match(name):
     assert _rel(S.stack(R_E, z[0]), kin.I_R_E) < 1e-14
     assert _rel(S.stack(J, z[0]), ee_jacobian(p, z)) < 1e-14
     traj = paper_trajectory()
+    # Both forms solve (J J^T + lambda^2 I) x = b with the law's Jacobian J (geometric for the
+    # quaternion law, analytic for the Euler one) by backward-stable factorisations (LU, or
+    # the unrolled Cholesky): their results differ by at most a small multiple c(6) of
+    # cond(J J^T + lambda^2 I) * eps relative, and the linearisation that gives zeta_r_ddot
+    # adds the same order. 100 covers c(6) and that second term.
+    jac = {"quaternion": ee_jacobian, "euler": ee_jacobian_euler}
+    eps = float(np.finfo(np.float64).eps)
     for method in ("quaternion", "euler"):
         for damping in (0.0, 0.2):
             g = paper_clik_gains().replace(k_o=jnp.asarray([0.5, 1.0, 2.0]), damping=jnp.asarray(damping))
+            J = np.asarray(jac[method](p, z))
+            bound = 100.0 * np.linalg.cond(J @ J.T + damping**2 * np.eye(6)) * eps
             ref = clik_acceleration(p, g, traj, z, 3.1, method=method)
             ent = clik_acceleration(p, g, traj, z, 3.1, method=method, evaluation="recursive")
             for a, b in zip(ent, ref):
-                assert _rel(a, b) < 1e-10, (method, damping)
+                assert _rel(a, b) < bound, (method, damping, _rel(a, b), bound)
     with pytest.raises(ValueError, match="method = 'rpy'"):
         clik_velocity(p, paper_clik_gains(), z, jnp.zeros(6), jnp.zeros(6), method="rpy", evaluation="recursive")
 
@@ -181,8 +198,17 @@ def test_lapack_free_record_terms_match():
     rng = np.random.default_rng(6)
     z = jnp.asarray(rng.normal(size=10) * 0.4)
     tau_zeta = jnp.asarray(rng.normal(size=10) * 50.0)
-    assert _rel(body_input(p, z, tau_zeta, method="recursive"), body_input(p, z, tau_zeta)) < 1e-12
-    assert _rel(sigma_min(p, z, method="recursive"), sigma_min(p, z)) < 1e-10
+    # The LAPACK-free forms work on squares: (J J^T) tau = J tau_zeta by Cholesky, and
+    # sigma_min = sqrt(lambda_min(J_E J_E^T)) by Jacobi rotations. A backward-stable method on
+    # the square is accurate to a small multiple of cond(J)^2 eps relative (for the square
+    # root of the smallest eigenvalue: eps lambda_max / (2 lambda_min)); 100 covers the
+    # multiple (n <= 10) and the forming of the square.
+    eps = float(np.finfo(np.float64).eps)
+    s_E = np.linalg.svd(np.asarray(ee_jacobian(p, z)), compute_uv=False)
+    J_inv_T = np.asarray(jax.jacfwd(lambda t: body_input(p, z, t))(tau_zeta))  # tau = J^-T tau_zeta is linear
+    cond_J = np.linalg.cond(J_inv_T)
+    assert _rel(body_input(p, z, tau_zeta, method="recursive"), body_input(p, z, tau_zeta)) < 100.0 * cond_J**2 * eps
+    assert _rel(sigma_min(p, z, method="recursive"), sigma_min(p, z)) < 100.0 * (s_E[0] / s_E[-1]) ** 2 * eps
 
 
 def test_recursive_rollout_calls_no_lapack_and_records_the_first_stage():
