@@ -1,9 +1,10 @@
 """The paper's closed loop written plainly in NumPy, one scenario at a time: the baseline.
 
-Same model and same equations as uvms_jax (Section 4, case 4, quaternion CLIKA, RK4 at
-0.005 s), written the way a careful researcher would write them in NumPy: float64 arrays,
-vectorised over the bodies and the quadrature points where that is natural, a Python loop
-down the DH chain, constants (DH terms, body mass matrices, quadrature points) computed once.
+Same model and same equations as uvms_jax (Section 4, the four controllers, quaternion
+CLIKA, RK4 at 0.005 s), written the way a careful researcher would write them in NumPy:
+float64 arrays, vectorised over the bodies and the quadrature points where that is natural,
+a Python loop down the DH chain, constants (DH terms, body mass matrices, quadrature points)
+computed once.
 
 - forward kinematics of the modified DH chain (Eqs. A1-A3) and the geometric Jacobians of
   the end effector (A11) and of every body frame;
@@ -15,8 +16,12 @@ down the DH chain, constants (DH terms, body mass matrices, quadrature points) c
   kinematics pass per stage serves the model and the plant (as in uvms_jax);
 - the quaternion CLIKA of Eq. (10) with ``zeta_r_ddot`` as its time derivative along the
   CLIKA (Remark 1);
-- the fixed-time ESO (Eqs. 26-27, the paper's ``sat``) and the case-4 controller
-  (Theorem 2), the external disturbance ``tau_zeta,d = -M_hat d_zeta(t)``.
+- the four controllers of Section 4, each commanding an acceleration u with
+  ``tau_zeta = M_hat u``: case 1, PID-ESO (Eqs. 43-46); case 2, PID-type SMC-ESO
+  (Eqs. 47-48); case 3, PID-type SMC-ESO with the fractional PI robust term (Eqs. 49-51,
+  48); case 4, the adaptive NFTSMC-ESO of Theorem 2 (Eqs. 20-21, 29, 31, 36-37);
+- the fixed-time ESO with the paper's ``sat`` (Eqs. 26-27 on z2 for case 4, Eqs. 45-46 on
+  z1 for cases 1-3), the external disturbance ``tau_zeta,d = -M_hat d_zeta(t)``.
 
 Derivatives. uvms_jax takes two derivatives by forward-mode AD: ``J_b_dot zeta_dot`` (the
 Coriolis term) and ``zeta_r_ddot``. Here both are taken by the *complex-step* method,
@@ -28,8 +33,8 @@ so the baseline is compared with uvms_jax at a tolerance near machine precision
 what one extra real evaluation costs here (NumPy is call-overhead bound at these sizes),
 i.e. no more than a central finite difference's two evaluations.
 
-Only what the benchmark needs is here: case 4, ``sat_mode="paper"``, no measurement noise,
-no divergence guard.
+Only what the benchmark and its tests need is here: ``sat_mode="paper"``, no measurement
+noise, no divergence guard.
 """
 
 from __future__ import annotations
@@ -371,18 +376,25 @@ class NumpyUVMS:
 
 
 class NumpyClosedLoop:
-    """The case-4 closed loop of Section 4 on one scenario, integrated by RK4.
+    """The closed loop of Section 4 with one of its four controllers on one scenario,
+    integrated by RK4.
 
     State vector y (flat, float64): zeta, zeta_dot, zeta_r (N each), the controller's
     int sig(e1)^a1, int sig(z1)^a2, int sig(z2)^a3, int sig(z2)^b1, the ESO's z_hat and d_hat
-    (N each), delta_hat (1), chi_hat (2N x N), int sig(s)^a4 (N); all controller states start
-    at zero.
+    (N each), delta_hat (1), chi_hat (2N x N), int sig(.)^a4 (N: of z2 for case 3, of s for
+    case 4); all controller states start at zero. One layout for every case: the states a case
+    does not use keep a zero derivative.
 
     **Arguments:** `scenario`: a `uvms_jax.Scenario` (unbatched); `gains`: `Gains`;
-    `clik`: `ClikGains`.
+    `clik`: `ClikGains`; `case`: the controller, 1, 2, 3 or 4 (Section 4).
     """
 
-    def __init__(self, scenario, gains, clik):
+    CASES = (1, 2, 3, 4)
+
+    def __init__(self, scenario, gains, clik, case: int = 4):
+        if isinstance(case, bool) or case not in self.CASES:
+            raise ValueError(f"case = {case!r}: allowed values are {self.CASES}")
+        self.case = int(case)
         f = lambda x: np.array(x, dtype=np.float64)
         self.nom = NumpyUVMS(scenario.params)
         self.plant = NumpyUVMS(scenario.plant_params)
@@ -409,6 +421,8 @@ class NumpyClosedLoop:
                 "alpha3",
                 "beta1",
                 "eps1",
+                "kd1",
+                "kp1",
                 "k1",
                 "rho1",
                 "rho2",
@@ -439,6 +453,10 @@ class NumpyClosedLoop:
             self.slices[name] = slice(i, i + size)
             i += size
         self.size = i
+        # The controller's part of y (every state after zeta_r), as recorded by `simulate`.
+        self.slices["controller"] = slice(self.slices["int_e1"].start, i)
+        self._zero = np.zeros(N)
+        self._zero_chi = np.zeros(2 * N * N)
         self.y0 = np.zeros(i)
         self.y0[self.slices["zeta"]] = f(scenario.zeta0)
         self.y0[self.slices["zeta_dot"]] = f(scenario.zeta_dot0)
@@ -477,56 +495,105 @@ class NumpyClosedLoop:
     def _sig(x, a):
         return np.abs(x) ** a * np.sign(x)
 
+    def _control(self, y, e1, z1, zr_ddot, F):
+        """The controller of `case`: the commanded acceleration u, the time derivative of
+        the controller's part of y (as a list of pieces, in the order of y), and the
+        diagnostics s, z2, z_tilde, u_r.
+
+        Each case, with ``z0_dot = C1 sig(e1)^a1 + C2 sig(z1)^a2`` (Eq. 24) and
+        ``z2 = z1 + C1 int sig(e1)^a1 + C2 int sig(z1)^a2`` (Eq. 20):
+
+        - 1 (Eqs. 43-46): no surface; ``u = zeta_r_ddot - F - Kd1 z1 - Kp1 e1 - d_hat -
+          delta_hat sign(z1)``, ``delta_hat_dot = rho4 ||z1||_1``; s = z2 = z1;
+        - 2 (Eqs. 47-48): ``u = -(F - zeta_r_ddot + z0_dot) - K1 z2 - d_hat - delta_hat
+          sign(z2)``, ``delta_hat_dot = rho4 ||z2||_1``; s = z2;
+        - 3 (Eqs. 49-51, 48): as 2 with the robust term ``chi_hat^T phi``,
+          ``phi = [z2; int sig(z2)^a4]``, ``chi_hat_dot = rho5 phi z2^T``; delta_hat as 2
+          (it does not enter u);
+        - 4 (Theorem 2): ``s = z2 + C3 int sig(z2)^a3 + C4 int sig(z2)^b1`` (Eq. 21),
+          ``u = -(F - zeta_r_ddot + z0_dot + C3 sig(z2)^a3 + C4 sig(z2)^b1) - d_hat - K1 s -
+          chi_hat^T phi`` (Eqs. 29, 36), ``phi = [s; int sig(s)^a4]``,
+          ``chi_hat_dot = rho5 phi s^T`` (Eq. 37), ``delta_hat_dot = rho4 ||s||_1`` (Eq. 31).
+
+        The ESO (Eqs. 26-27 / 45-46) observes z2 with the nominal rate
+        ``F - zeta_r_ddot + z0_dot + u`` in case 4, z1 with ``F - zeta_r_ddot + u`` in cases
+        1-3: ``z_hat_dot = nominal + rho1 sig(z~)^(1/2) + rho2 sig(z~)^gamma1 + d_hat``,
+        ``d_hat_dot = rho3 sat(z~)``, ``z~ = z - z_hat``.
+        """
+        S, g, N, case = self.slices, self.g, self.N, self.case
+        d_hat = y[S["d_hat"]]
+        zero, zero_chi = self._zero, self._zero_chi
+        if case == 1:
+            z2 = s = z1
+            u_r = y[S["delta_hat"]][0] * np.sign(z1)
+            u = zr_ddot - F - g["kd1"] * z1 - g["kp1"] * e1 - d_hat - u_r
+            d_int = (zero, zero, zero, zero)
+            d_chi, d_phi = zero_chi, zero
+        else:
+            sig_e1 = self._sig(e1, g["alpha1"])
+            sig_z1 = self._sig(z1, g["alpha2"])
+            z2 = z1 + g["c1"] * y[S["int_e1"]] + g["c2"] * y[S["int_z1"]]
+            z0_dot = g["c1"] * sig_e1 + g["c2"] * sig_z1
+            if case == 4:
+                sig_a3 = self._sig(z2, g["alpha3"])
+                sig_b1 = self._sig(z2, g["beta1"])
+                s = z2 + g["c3"] * y[S["int_a3"]] + g["c4"] * y[S["int_b1"]]
+                phi = np.concatenate([s, y[S["int_phi"]]])
+                u_r = y[S["chi_hat"]].reshape(2 * N, N).T @ phi
+                u = -(F - zr_ddot + z0_dot + g["c3"] * sig_a3 + g["c4"] * sig_b1) - d_hat - g["k1"] * s - u_r
+                d_int = (sig_e1, sig_z1, sig_a3, sig_b1)
+                d_chi, d_phi = (g["rho5"] * np.outer(phi, s)).ravel(), self._sig(s, g["alpha4"])
+            else:
+                s = z2
+                if case == 2:
+                    u_r = y[S["delta_hat"]][0] * np.sign(z2)
+                    d_chi, d_phi = zero_chi, zero
+                else:
+                    phi = np.concatenate([z2, y[S["int_phi"]]])
+                    u_r = y[S["chi_hat"]].reshape(2 * N, N).T @ phi
+                    d_chi, d_phi = (g["rho5"] * np.outer(phi, z2)).ravel(), self._sig(z2, g["alpha4"])
+                u = -(F - zr_ddot + z0_dot) - g["k1"] * z2 - d_hat - u_r
+                d_int = (sig_e1, sig_z1, zero, zero)
+        if case == 4:
+            z_tilde, nominal = z2 - y[S["z_hat"]], F - zr_ddot + z0_dot + u
+        else:
+            z_tilde, nominal = z1 - y[S["z_hat"]], F - zr_ddot + u
+        z_hat_dot = nominal + g["rho1"] * self._sig(z_tilde, 0.5) + g["rho2"] * self._sig(z_tilde, g["gamma1"]) + d_hat
+        sat = np.where(np.abs(z_tilde) <= g["eps1"], np.tanh(z_tilde / g["eps1"]), np.sign(z_tilde))
+        dc = [*d_int, z_hat_dot, g["rho3"] * sat, [g["rho4"] * np.sum(s * np.sign(s))], d_chi, d_phi]
+        return u, dc, dict(s=s, z2=z2, z_tilde=z_tilde, u_r=u_r)
+
     def rhs(self, t, y):
         """Time derivative of the closed-loop state and the diagnostics at (t, y).
 
         **Returns:** ``(y_dot, aux)``, aux a dict of the `uvms_jax.Record` fields zeta_r_dot,
-        zeta_r_ddot, tau_zeta, d (Eq. 18), d_hat, s, z2.
+        zeta_r_ddot, tau_zeta, d (Eq. 18), clik_error, and of its controller diagnostics
+        d_hat, s, z2, z_tilde, u_r, delta_hat; and the plant's acceleration zeta_ddot.
         """
-        S, g, N = self.slices, self.g, self.N
+        S = self.slices
         zeta, zeta_dot, zeta_r = y[S["zeta"]], y[S["zeta_dot"]], y[S["zeta_r"]]
-        zr_dot, zr_ddot, _ = self.clik_acceleration(zeta_r, t)
+        zr_dot, zr_ddot, e_clik = self.clik_acceleration(zeta_r, t)
         kt = self.nom.kinematic_terms(zeta, zeta_dot) if self.shared_kinematics else None
         M_hat, b_hat = self.nom.dynamics(zeta, zeta_dot, true_plant=False, kt=kt)
         F = -np.linalg.solve(M_hat, b_hat)  # Eq. (19), nominal model
-        # Case 4 (Theorem 2): surfaces (20)-(21), control (29), (36), ESO (26)-(27).
-        e1, z1 = zeta - zeta_r, zeta_dot - zr_dot
-        sig_e1 = self._sig(e1, g["alpha1"])
-        sig_z1 = self._sig(z1, g["alpha2"])
-        z2 = z1 + g["c1"] * y[S["int_e1"]] + g["c2"] * y[S["int_z1"]]
-        z0_dot = g["c1"] * sig_e1 + g["c2"] * sig_z1
-        sig_a3 = self._sig(z2, g["alpha3"])
-        sig_b1 = self._sig(z2, g["beta1"])
-        s = z2 + g["c3"] * y[S["int_a3"]] + g["c4"] * y[S["int_b1"]]
-        chi = y[S["chi_hat"]].reshape(2 * N, N)
-        phi = np.concatenate([s, y[S["int_phi"]]])
-        d_hat = y[S["d_hat"]]
-        u = -(F - zr_ddot + z0_dot + g["c3"] * sig_a3 + g["c4"] * sig_b1) - d_hat - g["k1"] * s - chi.T @ phi
-        z_tilde = z2 - y[S["z_hat"]]
-        z_hat_dot = (F - zr_ddot + z0_dot + u) + g["rho1"] * self._sig(z_tilde, 0.5) + g["rho2"] * self._sig(z_tilde, g["gamma1"]) + d_hat
-        sat = np.where(np.abs(z_tilde) <= g["eps1"], np.tanh(z_tilde / g["eps1"]), np.sign(z_tilde))
+        u, dc, caux = self._control(y, zeta - zeta_r, zeta_dot - zr_dot, zr_ddot, F)
         tau_zeta = M_hat @ u
         M, b = self.plant.dynamics(zeta, zeta_dot, true_plant=True, kt=kt)
         amp, om, ph = self.dist
         rhs = tau_zeta + M_hat @ (amp * np.sin(om * t + ph)) - b  # tau_zeta,d = -M_hat d_zeta
         zeta_ddot = np.linalg.solve(M, rhs)
-        dy = np.concatenate(
-            [
-                zeta_dot,
-                zeta_ddot,
-                zr_dot,
-                sig_e1,
-                sig_z1,
-                sig_a3,
-                sig_b1,
-                z_hat_dot,
-                g["rho3"] * sat,
-                [g["rho4"] * np.sum(s * np.sign(s))],
-                (g["rho5"] * np.outer(phi, s)).ravel(),
-                self._sig(s, g["alpha4"]),
-            ]
+        dy = np.concatenate([zeta_dot, zeta_ddot, zr_dot, *dc])
+        aux = dict(
+            zeta_r_dot=zr_dot,
+            zeta_r_ddot=zr_ddot,
+            tau_zeta=tau_zeta,
+            zeta_ddot=zeta_ddot,
+            d=zeta_ddot - F - u,
+            clik_error=e_clik,
+            d_hat=y[S["d_hat"]].copy(),
+            delta_hat=y[S["delta_hat"]][0],
+            **caux,
         )
-        aux = dict(zeta_r_dot=zr_dot, zeta_r_ddot=zr_ddot, tau_zeta=tau_zeta, d=zeta_ddot - F - u, d_hat=d_hat.copy(), s=s, z2=z2)
         return dy, aux
 
     def step(self, t, y, h):
@@ -537,12 +604,17 @@ class NumpyClosedLoop:
         k4, _ = self.rhs(t + h, y + h * k3)
         return y + h * (k1 / 6.0 + k2 / 3.0 + k3 / 3.0 + k4 / 6.0), aux
 
-    def simulate(self, duration: float, dt: float = 0.005, record_dt: float = 0.05) -> dict:
+    def simulate(self, duration: float, dt: float = 0.005, record_dt: float = 0.05, *, inject=None) -> dict:
         """Integrate from t = 0 and record every `record_dt` (as uvms_jax's `Record`).
 
+        `inject`: None, or an array of the state's size added to y after every step (a
+        probe of how the loop carries a difference that enters at every step, as rounding
+        does).
+
         **Returns:** a dict of arrays with a leading axis of ``round(duration / record_dt) + 1``
-        samples: "t", "zeta", "zeta_dot", "zeta_r" (the state at t) and the diagnostics of
-        `rhs` at (t, y(t)).
+        samples: "t", "zeta", "zeta_dot", "zeta_r", "controller" (the state at t; "controller"
+        the controller's part of y, in the order of ``ravel_pytree`` of uvms_jax's
+        `ControllerState`) and the diagnostics of `rhs` at (t, y(t)).
         """
         k = int(round(record_dt / dt))
         n_rec = int(round(duration / record_dt)) + 1
@@ -554,10 +626,10 @@ class NumpyClosedLoop:
                 t = (r * k + j) * dt
                 y_new, aux = self.step(t, y, dt)
                 if j == 0:
-                    aux = dict(t=t, **{key: y[S[key]].copy() for key in ("zeta", "zeta_dot", "zeta_r")}, **aux)
+                    aux = dict(t=t, **{key: y[S[key]].copy() for key in ("zeta", "zeta_dot", "zeta_r", "controller")}, **aux)
                     for key, v in aux.items():
                         rec.setdefault(key, []).append(v)
-                y = y_new
+                y = y_new if inject is None else y_new + inject
         return {key: np.asarray(v) for key, v in rec.items()}
 
     def steps_per_second(self, n_steps: int, dt: float = 0.005) -> float:
