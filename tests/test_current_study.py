@@ -58,7 +58,7 @@ def test_failure_rule():
     np.testing.assert_array_equal(cs.failed_members(cols, 0.5), [False, False, True, False])
 
 
-def test_short_study_rows_equal_its_sweeps_and_resume(tmp_path):
+def test_short_study_rows_equal_its_sweeps_and_resume(tmp_path, monkeypatch):
     """Two speeds, one allocation, two scenarios each: each row is the failure count of its
     sweep folder's per-scenario table; the scenarios are the same at both speeds except for
     the current's speed (common random numbers); a second run computes nothing."""
@@ -87,9 +87,54 @@ def test_short_study_rows_equal_its_sweeps_and_resume(tmp_path):
 
     calls = []
     orig = run_mod.run_sweep
-    run_mod.run_sweep = lambda *a, **k: calls.append(orig(*a, **k)) or calls[-1]
-    try:
-        assert cs.main(["--config", str(cfg), "--out", str(out), "--quiet"]) == 0
-    finally:
-        run_mod.run_sweep = orig
-    assert calls and all(c["computed"] == [] for c in calls)
+    monkeypatch.setattr(run_mod, "run_sweep", lambda *a, **k: calls.append(orig(*a, **k)) or calls[-1])
+    assert cs.main(["--config", str(cfg), "--out", str(out), "--quiet"]) == 0
+    assert len(calls) == len(rows) and all(c["computed"] == [] for c in calls)
+
+
+def test_figure_draws_the_rows(tmp_path, monkeypatch):
+    """The study's figure, drawn from the committed study's rows: per allocation, the failure
+    rate against the current speed (left) and the mean thruster and joint-motor saturation
+    fractions (right, the motors dashed in the thrusters' colour); the labels name the
+    quantities with their units and the failure rule's threshold."""
+    from pathlib import Path
+
+    import uvms_jax.plotting
+
+    rows = json.loads((Path(__file__).resolve().parents[1] / "sweeps/studies/results/current/current_study.json").read_text())["rows"]
+    drawn = []
+    real = uvms_jax.plotting.save_figure
+
+    def keep(fig, path, **kw):  # the lines as drawn, before save_figure clears the figure
+        drawn.append(
+            [
+                [
+                    (np.asarray(line.get_xdata()), np.asarray(line.get_ydata()), line.get_label(), line.get_color(), line.get_linestyle())
+                    for line in ax.get_lines()
+                ]
+                for ax in fig.axes
+            ]
+        )
+        drawn.append([(ax.get_xlabel(), ax.get_ylabel(), ax.get_title()) for ax in fig.axes])
+        return real(fig, path, **kw)
+
+    monkeypatch.setattr(uvms_jax.plotting, "save_figure", keep)
+    path = cs.plot_study(rows, tmp_path / "f.png", 0.05)
+    assert path.is_file()
+    (left, right), labels = drawn
+    names = {"clip": "clipped pseudo-inverse", "box_lsq": "box-constrained least squares"}
+    assert [line[2] for line in left] == [names[a] for a in ("clip", "box_lsq")]
+    for k, alloc in enumerate(("clip", "box_lsq")):
+        rs = sorted((r for r in rows if r["allocation"] == alloc), key=lambda r: r["current_speed [m/s]"])
+        v = [r["current_speed [m/s]"] for r in rs]
+        assert v == [0.0, 0.1, 0.2, 0.3, 0.4, 0.5]
+        np.testing.assert_array_equal(left[k][0], v)
+        np.testing.assert_array_equal(left[k][1], [r["n_failed"] / r["n"] for r in rs])
+        thr, mot = right[2 * k], right[2 * k + 1]
+        np.testing.assert_array_equal(thr[1], [r["mean thruster saturation fraction [1]"] for r in rs])
+        np.testing.assert_array_equal(mot[1], [r["mean joint motor saturation fraction [1]"] for r in rs])
+        assert (thr[2], mot[2]) == (f"thrusters, {alloc}", f"joint motors, {alloc}") and mot[3] == thr[3] and mot[4] == "--"
+    assert (
+        labels[0][:2] == ("current speed [m/s]", "failure rate [1]") and "RMS position error > 0.05 m (16 scenarios each)" in labels[0][2]
+    )
+    assert labels[1][:2] == ("current speed [m/s]", "mean saturation fraction [1]")

@@ -97,9 +97,13 @@ def test_step_rule_by_hand():
 
 def test_default_study_plan():
     cfg = es.load_study()
-    assert len(cfg.eps1) >= 7 and cfg.eps1.max() == pytest.approx(0.02) and cfg.eps1.min() == pytest.approx(1e-4)
+    # eps1.toml: 7 values log-spaced from 1e-4 to Table 4's 0.02; the continuous sat at three
+    # of them, case 4 only, without the halving check
+    np.testing.assert_allclose(np.sort(cfg.eps1), 1e-4 * 200.0 ** (np.arange(7) / 6), rtol=1e-13)
     batches = es.plan(cfg)
-    assert cfg.sat_modes["paper"] == [1, 2, 3, 4] and "continuous" in cfg.sat_modes
+    assert cfg.sat_modes == {"paper": [1, 2, 3, 4], "continuous": [4]}
+    np.testing.assert_allclose(cfg.mode_eps1["continuous"], [0.02, math.sqrt(2) * 1e-3, 1e-4], rtol=1e-15)
+    assert cfg.mode_halving == {"paper": True, "continuous": False}
     for mode, cases in cfg.sat_modes.items():
         for case in cases:
             got = sorted(e for b in batches if b["sat_mode"] == mode and b["case"] == case for e in b["eps1"])
@@ -189,3 +193,54 @@ def test_rerun_resumes_and_force(tiny_run, monkeypatch, capsys):
     assert es.main(["--config", str(other), "--out", str(out), "--quiet", "--force"]) == 0
     assert calls == [1]  # --force recomputes
     assert "1 batch(es) computed, 0 reused" in capsys.readouterr().out
+
+
+def test_figure_draws_the_committed_study():
+    """The study's figure, drawn from the committed results (``eps1_study.npz``): per case
+    (columns) and group (rows: Table 5 position, Table 5 orientation, Table 7), the mean of the
+    group's entries at each eps1 (finest step) per sat variant, the paper's mean as a
+    horizontal line, and on the Table 7 row the band of our entries and the floor
+    rho1 sqrt(eps1 |d_dot| / rho3) (rho1 = 5, rho3 = 6, Table 4); log-log axes with units."""
+    from pathlib import Path
+
+    from uvms_jax.files import load_npz
+    from uvms_jax.simulation.paper_values import PAPER_TABLES
+
+    arrays, _ = load_npz(Path(__file__).resolve().parents[1] / "sweeps/studies/results/eps1_study.npz")
+    cols = {k: v.data for k, v in arrays.items()}
+    rows = [{k: (v[i].item() if hasattr(v[i], "item") else v[i]) for k, v in cols.items()} for i in range(len(cols["case"]))]
+    cfg = es.load_study()
+    fig = es.figure(cfg, rows)
+    axes = np.asarray(fig.axes).reshape(3, 4)
+    groups = [
+        ("table5", ["E_x", "E_y", "E_z"], "(m)"),
+        ("table5", ["E_phi", "E_theta", "E_psi"], "(rad)"),
+        ("table7", [f"E_d{i}" for i in range(1, 11)], "(m/s^2, rad/s^2)"),
+    ]
+    for j, case in enumerate((1, 2, 3, 4)):
+        modes = [m for m in ("paper", "continuous") if case in cfg.sat_modes[m]]
+        for i, (table, entries, unit) in enumerate(groups):
+            ax = axes[i, j]
+            assert ax.get_xscale() == ax.get_yscale() == "log" and ax.get_ylabel().endswith(unit)
+            assert ax.get_xlabel() == "ESO boundary-layer width eps1 (m/s, rad/s)"
+            lines = ax.get_lines()
+            for line, mode in zip(lines, modes):
+                pts = sorted((r for r in rows if r["case"] == case and r["sat_mode"] == mode and r["finest"]), key=lambda r: r["eps1"])
+                assert len(pts) == len(cfg.mode_eps1[mode]) and line.get_label() == f"ours, sat {mode}"
+                np.testing.assert_array_equal(line.get_xdata(), [r["eps1"] for r in pts])
+                np.testing.assert_allclose(line.get_ydata(), [np.mean([r[e] for e in entries]) for r in pts], rtol=1e-15)
+            paper = [v for e in entries if (v := PAPER_TABLES[table][f"case{case}"].get(e)) is not None]
+            mean_line = lines[len(modes)]
+            assert mean_line.get_label() == "paper (mean)"
+            np.testing.assert_allclose(mean_line.get_ydata(), [np.mean(paper)] * 2, rtol=1e-15)
+            if table == "table7":
+                floor = lines[len(modes) + 1]
+                eps = np.sort(cfg.eps1)
+                np.testing.assert_allclose(floor.get_xdata(), eps, rtol=1e-15)
+                np.testing.assert_allclose(floor.get_ydata(), 5.0 * np.sqrt(eps * 0.04 / 6.0), rtol=1e-14)
+                pts = [r for r in rows if r["case"] == case and r["sat_mode"] == "paper" and r["finest"]]
+                band = ax.collections[0].get_paths()[0].vertices[:, 1]  # the paper sat's band of entries
+                lo, hi = min(min(r[e] for e in entries) for r in pts), max(max(r[e] for e in entries) for r in pts)
+                np.testing.assert_allclose([band.min(), band.max()], [lo, hi], rtol=1e-15)
+            else:
+                assert len(lines) == len(modes) + 1

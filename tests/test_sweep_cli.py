@@ -166,11 +166,23 @@ def test_api_bad_input(kw, match, tmp_path, no_compile):
 
 
 @pytest.mark.parametrize(("method", "batching"), [("jacobian", "map"), ("recursive", "vmap"), ("auto", "vmap")])
-def test_any_form_any_chunk(method, batching, tmp_path):
-    """Either form may be sharded in chunks of any size: on a CPU the Jacobian form runs
-    member by member (unbatched LAPACK calls), the recursive form calls no LAPACK routine;
-    "auto" at 68 members is the recursive form. The batching is part of the configuration."""
+def test_any_form_any_chunk(method, batching, tmp_path, monkeypatch, no_compile):
+    """A chunk of 68 members (a multiple of the 4 devices, not a power of two, above the 64 at
+    which "auto" takes the recursive form) is accepted for either form and sharded over the 4
+    devices, and the form decides how it runs: the Jacobian form member by member ("map": on
+    a CPU only unbatched LAPACK calls), the recursive form, and "auto" at 68 members,
+    vectorised ("vmap": it calls no LAPACK routine). The batching is part of the
+    configuration: another batching gives another chunk key. Nothing is compiled here (the
+    sharded sweeps that run are in test_sweeps.py)."""
+    from uvms_jax.dynamics import calls_lapack, resolve_method
+
     f = tmp_path / "method.toml"
     f.write_text(f'[simulation]\ndynamics_method = "{method}"\n')
     sw = Sweep.from_args(4, chunk=68, gains=f, **COMMON)
-    assert sw.chunk == 68 and sw.batching == batching and sw.describe()["batching"] == batching
+    form = resolve_method(sw.job.configs[4].dynamics_method, sw.chunk)
+    assert sw.chunk == 68 and sw.mesh is not None and sw.mesh.size == 4
+    assert form == ("jacobian" if method == "jacobian" else "recursive") and calls_lapack(form) == (form == "jacobian")
+    assert sw.batching == batching and sw.describe()["batching"] == batching
+    key = sw.chunk_key(4)
+    monkeypatch.setattr(Sweep, "batching", property(lambda self: {"map": "vmap", "vmap": "map"}[batching]))
+    assert sw.chunk_key(4) != key

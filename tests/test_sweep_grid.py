@@ -85,6 +85,41 @@ def test_grid_points_equal_single_rollouts(grid_sweep):
     assert (grid_sweep / "sweep_grid_heatmap.png").stat().st_size > 10_000
 
 
+def test_grid_figures_draw_the_medians(grid_sweep):
+    """The heat map of the 2 x 3 grid is, cell by cell (c1 up, rho1 across), log10 of the RMS
+    position and orientation error norms of its member (one per grid point here, so the median
+    is that member's), with the value written in the cell and the gains on the ticks; the
+    line plot of one gain (the rho1 = 4 row as a one-gain grid) draws the same norms."""
+    from sweeps.plots import fig_grid_heatmap, fig_grid_lines
+
+    cols = {k: np.asarray(v.data) for k, v in load_sweep(grid_sweep).per_scenario[4].items()}
+    grid = {"rho1": cols["rho1"], "c1": cols["c1"]}  # per grid point, as the sweep passes it
+    pos = np.sqrt(cols["E_x"] ** 2 + cols["E_y"] ** 2 + cols["E_z"] ** 2)
+    ori = np.sqrt(cols["E_phi"] ** 2 + cols["E_theta"] ** 2 + cols["E_psi"] ** 2)
+    fig = fig_grid_heatmap({4: cols}, grid, window=(0.2, 1.0))
+    axes = [ax for ax in fig.axes if ax.images]
+    assert len(axes) == 2
+    for ax, norm, label in zip(axes, (pos, ori), ("position error norm (m)", "orientation error norm (rad)")):
+        expect = np.full((len(C1), len(RHO1)), np.nan)
+        for k in range(6):
+            expect[C1.index(cols["c1"][k]), RHO1.index(cols["rho1"][k])] = norm[k]
+        np.testing.assert_allclose(np.asarray(ax.images[0].get_array()), np.log10(expect), rtol=1e-14)
+        assert ax.get_title() == f"case 4: median RMS {label}" and (ax.get_xlabel(), ax.get_ylabel()) == ("gain rho1", "gain c1")
+        assert [tk.get_text() for tk in ax.get_xticklabels()] == ["4", "6"]
+        assert [tk.get_text() for tk in ax.get_yticklabels()] == ["0.8", "1", "1.5"]
+        cells = {(round(tx.get_position()[1]), round(tx.get_position()[0])): tx.get_text() for tx in ax.texts}
+        assert cells == {(i, j): f"{expect[i, j]:.3g}" for i in range(len(C1)) for j in range(len(RHO1))}
+        assert ax.images[0].colorbar.ax.get_ylabel() == f"log10 {label}"
+    row = np.flatnonzero(cols["rho1"] == RHO1[0])
+    sub = {k: v[row] for k, v in cols.items()}
+    fig = fig_grid_lines({4: sub}, {"c1": sub["c1"]})
+    for ax, norm in zip(fig.axes, (pos, ori)):
+        (line,) = ax.get_lines()
+        np.testing.assert_array_equal(line.get_xdata(), C1)
+        np.testing.assert_allclose(line.get_ydata(), norm[row], rtol=1e-14)
+        assert ax.get_xlabel() == "gain c1" and ax.get_ylabel().startswith("median RMS ") and ax.get_ylabel().endswith(("(m)", "(rad)"))
+
+
 def test_in_axes_scenarios_and_gains(grid_sweep):
     """Scenarios and gains both batched (member k: scenario k with gain set k) equals the
     same members with the gains shared, one gain set at a time."""

@@ -52,7 +52,7 @@ def base():
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
-    """An uninterrupted sharded sweep: N scenarios of case 4 in chunks of 4."""
+    """An uninterrupted sharded sweep: N scenarios of case 4 in chunks of CHUNK (8)."""
     out = tmp_path_factory.mktemp("ref")
     res = run_sweep(out=out, n=N, chunk=CHUNK, seed=7, figures=False, progress=False, **COMMON)
     assert res["complete"] and len(res["computed"]) == 3
@@ -141,7 +141,7 @@ def test_gains_file(tmp_path):
 # ------------------------------------------------------------------------------ rollouts
 def test_diverging_member_does_not_poison_the_others(reference):
     """Member 2's plant mass is scaled by 0.05: the controller's inputs (built for the nominal
-    mass) then destabilise it within 0.1 s. The 7 others of the sharded batch of 8 (two per
+    mass) then destabilise it before the end of the 1 s run. The 7 others of the sharded batch of 8 (two per
     device, member 3 on the same device as member 2) are bitwise unchanged."""
     sw = Sweep.from_args(N, chunk=CHUNK, seed=7, **COMMON)
     cfg = sw.job.configs[4]
@@ -229,8 +229,8 @@ def test_resume_recomputes_only_missing_chunks(reference, tmp_path):
 
 def test_same_seed_same_numbers(reference, tmp_path, base):
     """Same seed: the same numbers, recomputed from scratch (here for the first chunk); another
-    seed: other scenarios. (Chunk size: see the sharded test, chunks of 1 vs 4, and the slow
-    test below, chunks of 8 vs 4.)"""
+    seed: other scenarios. (Chunk size: see the sharded test, chunks of 2 vs 8, and the slow
+    test below, chunks of 4 vs 8.)"""
     again = run_sweep(out=tmp_path, n=CHUNK, chunk=CHUNK, seed=7, figures=False, progress=False, **COMMON)
     _assert_same_columns(_columns(again), {k: v[:CHUNK] for k, v in _columns(reference).items()})
     f7, _ = sweeps.sample_with_factors(jax.random.key(7), np.arange(4), base, load_distributions())
@@ -313,10 +313,90 @@ def test_cli_writes_all_outputs(reference, tmp_path, capsys):
     assert summary["window"] == [0.2, 1.0]
     s = summary["cases"]["case4"]
     assert s["n"] == 12 and s["failure_rate"] == 0.0 and s["metrics"]["E_x"]["unit"] == "m"
-    assert s["metrics"]["E_x"]["p5"] <= s["metrics"]["E_x"]["median"] <= s["metrics"]["E_x"]["p95"]
+    # the statistics are those of the per-scenario column (linear interpolation, as numpy's)
+    ex = np.array([float(r["E_x [m]"]) for r in rows])
+    np.testing.assert_allclose([s["metrics"]["E_x"][q] for q in ("p5", "median", "p95")], np.percentile(ex, [5, 50, 95]), rtol=1e-14)
     assert sweep_main([*argv, "--quiet", "--no-figures"]) == 0  # resumes: nothing recomputed, nothing on stderr
     cap = capsys.readouterr()
     assert "0 chunk(s) computed, 2 reused" in cap.out and cap.err == ""
+
+
+def _boxes_as_drawn(ax):
+    """Per box of a box plot: (median, q1, q3, lower whisker end, upper whisker end, fliers)."""
+    lines = ax.get_lines()
+    out = []
+    for k, patch in enumerate(ax.patches):
+        lo, hi, _, _, med, fl = lines[6 * k : 6 * k + 6]  # whiskers, caps, median, fliers per box
+        y = patch.get_path().vertices[:, 1]
+        out.append((med.get_ydata()[0], y.min(), y.max(), lo.get_ydata()[1], hi.get_ydata()[1], np.sort(fl.get_ydata())))
+    return out
+
+
+def _tukey(v):
+    """Median, quartiles, whisker ends (the extreme data within 1.5 IQR of the box) and fliers."""
+    q1, med, q3 = np.percentile(v, [25, 50, 75])
+    inside = v[(v >= q1 - 1.5 * (q3 - q1)) & (v <= q3 + 1.5 * (q3 - q1))]
+    return med, q1, q3, inside.min(), inside.max(), np.sort(v[(v < inside.min()) | (v > inside.max())])
+
+
+def test_sweep_figures_draw_the_members(reference):
+    """The three sweep figures of the reference sweep's members, case 4 and a second case made
+    from them with three members marked diverged (their metrics NaN, as a sweep writes them):
+    the box plots are the quartiles, medians and whiskers of the members that did not
+    diverge; the failure-rate curves are the failed fraction per equal-width bin of the
+    current speed and of the disturbance severity; the CDFs step through the sorted error
+    norms. The labels carry the names and units."""
+    from sweeps.plots import fig_ee_errors, fig_error_cdf, fig_failure_rate
+
+    c4 = {k: np.asarray(v) for k, v in _columns(reference).items()}
+    c2 = {k: (v.copy() if v.dtype != object else v) for k, v in c4.items()}
+    bad = np.array([1, 5, 6])
+    c2["diverged"] = np.zeros(N, bool)
+    c2["diverged"][bad] = True
+    for k in ("E_x", "E_y", "E_z", "E_phi", "E_theta", "E_psi"):
+        c2[k] = 2.0 * c2[k]
+        c2[k][bad] = np.nan
+    per = {4: c4, 2: c2}
+    ok = {c: ~np.asarray(per[c]["diverged"], bool) for c in per}
+    assert ok[4].all() and ok[2].sum() == N - 3
+
+    fig = fig_ee_errors(per, window=(0.2, 1.0))
+    assert "over (0.2, 1] s" in fig.get_suptitle() and f"{N} random scenarios" in fig.get_suptitle()
+    for ax, (k, unit) in zip(fig.axes, [("x", "m"), ("y", "m"), ("z", "m"), ("phi", "rad"), ("theta", "rad"), ("psi", "rad")]):
+        assert ax.get_ylabel() == f"RMS error E_{k} ({unit})" and ax.get_yscale() == "log"
+        assert [tk.get_text() for tk in ax.get_xticklabels()] == ["case 4", "case 2"]
+        for drawn, c in zip(_boxes_as_drawn(ax), (4, 2)):
+            expect = _tukey(per[c][f"E_{k}"][ok[c]])
+            np.testing.assert_allclose(drawn[:5], expect[:5], rtol=1e-13, err_msg=f"E_{k} case {c}")
+            np.testing.assert_allclose(drawn[5], expect[5], rtol=1e-13)
+
+    fig = fig_failure_rate(per)
+    n_bins = 3  # N // 6 members per bin, at least 2 and at most 10 bins
+    for ax, col in zip(fig.axes, ("current_speed", "disturbance_severity")):
+        assert ax.get_ylabel() == "failure rate (%)" and col.replace("_", " ") in ax.get_title()
+        assert ax.get_xlabel() == (
+            "current speed (m/s)" if col == "current_speed" else "disturbance amplitude scale (mean over components, -)"
+        )
+        labels = [t.get_text() for t in ax.get_legend().get_texts()]
+        assert labels == ["case 4 (0.0 % overall)", f"case 2 ({100 * 3 / N:.1f} % overall)"]
+        for line, c in zip(ax.get_lines(), (4, 2)):
+            x = np.asarray(per[c][col], float)
+            edges = np.linspace(x.min(), x.max(), n_bins + 1)
+            count = np.histogram(x, edges)[0]
+            failed = np.histogram(x[~ok[c]], edges)[0]
+            np.testing.assert_allclose(line.get_xdata(), 0.5 * (edges[1:] + edges[:-1]), rtol=1e-15)
+            np.testing.assert_allclose(line.get_ydata(), 100 * failed / count, rtol=1e-15)
+
+    fig = fig_error_cdf(per, window=(0.2, 1.0))
+    for ax, keys, label in zip(
+        fig.axes, (("x", "y", "z"), ("phi", "theta", "psi")), ("RMS position error norm (m)", "RMS orientation error norm (rad)")
+    ):
+        assert ax.get_xlabel() == label and ax.get_ylabel() == "fraction of scenarios (-)"
+        for line, c in zip(ax.get_lines(), (4, 2)):
+            v = np.sort(np.sqrt(sum(per[c][f"E_{k}"][ok[c]] ** 2 for k in keys)))
+            np.testing.assert_allclose(line.get_xdata(), np.r_[v[0], v], rtol=1e-15)
+            np.testing.assert_array_equal(line.get_ydata(), np.r_[0.0, np.arange(1, v.size + 1) / v.size])
+            assert line.get_label() == f"case {c} (n = {v.size})"
 
 
 def test_cli_diverged_members_exit_1(tmp_path, capsys):
@@ -356,7 +436,7 @@ def test_cli_diverged_members_exit_1(tmp_path, capsys):
         if r["diverged"] == "1":
             assert 0 < t <= DUR and r["E_x [m]"] == "" and listed
         else:
-            assert r["fail_state"] == "" and f"scenario {r['index']} at" not in err and float(r["E_x [m]"]) > 0
+            assert r["fail_state"] == "" and f"scenario {r['index']} at" not in err and 0 < float(r["E_x [m]"]) < math.inf
     # the reported time and state are those of a single rollout of that scenario
     k = int(bad[0]["index"])
     sw = Sweep.from_args(3, distributions=dist, **COMMON)

@@ -4,7 +4,8 @@ result (and checkpoint) of the output folder unchanged and no temporary file lef
 
 Nothing here compiles a rollout: `tuning.train.tune_case` is replaced by a function that
 fails the test, and XLA's compile events are counted around each call (a positive control
-shows that the counter sees a compilation).
+shows that the counter sees a compilation). Last, the loss-curve figure of the results is
+checked against the history it draws.
 """
 
 import json
@@ -397,3 +398,51 @@ def test_before_after_of_another_model_is_not_merged(tmp_path, capsys):
     from tuning.cli import parse_args, prepare
 
     assert prepare(parse_args(PRESET + ["--out", str(out)])).table == {"case4": {}}  # the same model: merged
+
+
+def test_loss_curve_draws_the_history(tmp_path, monkeypatch):
+    """``loss_curve_caseK.png``: the loss and its normalised parts against the optimiser step
+    (left), the gradient norm on a log axis (right, a zero norm drawn at the 1e-300 floor);
+    the labels name them; no pyplot figure is left open."""
+    import matplotlib.pyplot as plt
+
+    import uvms_jax.plotting
+    from tuning.plots import plot_loss_curve
+
+    rng = np.random.default_rng(2)
+    keys = ("loss", "pos", "ori", "effort", "chatter")
+    history = [
+        {"step": s, **{k: float(v) for k, v in zip(keys, rng.uniform(0.2, 1.5, 5))}, "grad_norm": float(g)}
+        for s, g in enumerate([3.0, 0.5, 0.0, 2e-3])
+    ]
+    drawn = []
+    real = uvms_jax.plotting.save_figure
+
+    def keep(fig, path, **kw):  # the figure as drawn, before save_figure clears it
+        drawn.append(
+            [
+                (
+                    ax.get_xlabel(),
+                    ax.get_ylabel(),
+                    ax.get_yscale(),
+                    [(line.get_xdata(), line.get_ydata(), line.get_label()) for line in ax.get_lines()],
+                )
+                for ax in fig.axes
+            ]
+        )
+        return real(fig, path, **kw)
+
+    monkeypatch.setattr(uvms_jax.plotting, "save_figure", keep)
+    out = plot_loss_curve(history, tmp_path / "loss_curve_case4.png", title="case 4")
+    assert out.is_file() and plt.get_fignums() == []
+    ((x1, y1, s1, left), (x2, y2, s2, right)) = drawn[0]
+    assert (x1, y1, s1) == ("optimiser step", "training loss and normalised parts", "linear")
+    assert (x2, y2, s2) == ("optimiser step", "gradient norm (before clipping)", "log")
+    steps = [h["step"] for h in history]
+    assert [lab for _, _, lab in left] == ["loss", "pos / initial", "ori / initial", "effort / initial", "chatter / initial"]
+    for (x, y, _), k in zip(left, keys):
+        np.testing.assert_array_equal(x, steps)
+        np.testing.assert_array_equal(y, [h[k] for h in history])
+    ((x, y, _),) = right
+    np.testing.assert_array_equal(x, steps)
+    np.testing.assert_array_equal(y, [3.0, 0.5, 1e-300, 2e-3])
