@@ -346,37 +346,79 @@ def init_state(
     )
 
 
-def _field(loop: ClosedLoop, cfg: SimConfig, method: str, scenario, gains, clik, actuator_params, t, y: SimState, noise=None):
-    """Time derivative of the closed-loop state and the diagnostics at (t, y)."""
+def _control_stage(
+    loop: ClosedLoop, cfg: SimConfig, method: str, scenario, gains, clik, t, zeta_r, controller, zeta_m, zeta_dot_m, nom
+) -> Hold:
+    """The controller's side of the loop at t: the CLIKA at the reference (Eqs. 9-11), the
+    nominal model's F at the measurement (Eq. 19, from `nom`) and the control law; the
+    commanded generalised input M_hat u. The continuous loop evaluates it inside every
+    stage of its integrator; the digital loop once per control sample, then holds it."""
     p = scenario.params
-    zr_dot, zr_ddot, e_clik = clik_acceleration(p, clik, scenario.trajectory, y.zeta_r, t, method=cfg.clik_method, evaluation=method)
-    if noise is None:
-        zeta_m, zeta_dot_m, measured = y.zeta, y.zeta_dot, (None, None)
-    else:
-        zeta_m, zeta_dot_m = y.zeta + noise[0], y.zeta_dot + noise[1]
-        measured = (zeta_m, zeta_dot_m)
-    nom, tru = model_and_plant_ops(p, scenario.plant_params, y.zeta, y.zeta_dot, *measured, method=method)
-    F = nom.accel(None)
+    zr_dot, zr_ddot, e_clik = clik_acceleration(p, clik, scenario.trajectory, zeta_r, t, method=cfg.clik_method, evaluation=method)
     inputs = ControlInputs(
-        e1=zeta_m - y.zeta_r,
+        e1=zeta_m - zeta_r,
         z1=zeta_dot_m - zr_dot,
         zeta_r_ddot=zr_ddot,
-        F=F,
+        F=nom.accel(None),
         t=t,
         zeta=zeta_m,
         zeta_dot=zeta_dot_m,
-        zeta_r=y.zeta_r,
+        zeta_r=zeta_r,
         zeta_r_dot=zr_dot,
     )
-    u, c_dot, c_aux = loop.controller.dynamics(gains, y.controller, inputs)
-    request = ActuatorRequest(t=t, zeta=y.zeta, zeta_dot=y.zeta_dot, tau_zeta=nom.mul(u))
+    u, c_dot, c_aux = loop.controller.dynamics(gains, controller, inputs)
+    return Hold(
+        tau_zeta=nom.mul(u),
+        u=u,
+        zeta_r_dot=zr_dot,
+        zeta_r_ddot=zr_ddot,
+        clik_error=e_clik,
+        controller_dot=c_dot,
+        zeta_m=zeta_m,
+        zeta_dot_m=zeta_dot_m,
+        aux=c_aux,
+    )
+
+
+def _field(loop: ClosedLoop, cfg: SimConfig, method: str, scenario, gains, clik, actuator_params, t, y: SimState, noise=None, hold=None):
+    """Time derivative of the integrated state and the diagnostics at (t, y): the one vector
+    field of both loops.
+
+    - `hold` None (the continuous loop): the control stage (`_control_stage`) is evaluated
+      here at the measurement ``y + noise``, and the reference and the controller's state
+      are integrated with the plant.
+    - `hold` a `Hold` (the digital loop): the held command drives the plant; ``y.zeta_r``
+      and ``y.controller`` are ``()`` (they advance at the control samples, `_euler`).
+
+    d = zeta_ddot - F - u is Eq. (18), F of the model the controller saw.
+    """
+    p = scenario.params
+    if hold is None:
+        if noise is None:
+            zeta_m, zeta_dot_m, measured = y.zeta, y.zeta_dot, (None, None)
+        else:
+            zeta_m, zeta_dot_m = y.zeta + noise[0], y.zeta_dot + noise[1]
+            measured = (zeta_m, zeta_dot_m)
+        nom, tru = model_and_plant_ops(p, scenario.plant_params, y.zeta, y.zeta_dot, *measured, method=method)
+        hold = _control_stage(loop, cfg, method, scenario, gains, clik, t, y.zeta_r, y.controller, zeta_m, zeta_dot_m, nom)
+        zr_dot, c_dot = hold.zeta_r_dot, hold.controller_dot
+    else:
+        nom, tru = model_and_plant_ops(p, scenario.plant_params, y.zeta, y.zeta_dot, method=method)
+        zr_dot, c_dot = (), ()
+    request = ActuatorRequest(t=t, zeta=y.zeta, zeta_dot=y.zeta_dot, tau_zeta=hold.tau_zeta)
     tau_zeta, a_dot, a_aux = loop.actuator.dynamics(actuator_params, y.actuator, request, p)
     d_zeta = external_disturbance(scenario.disturbance, t)
     zeta_ddot = tru.accel(tau_zeta + nom.mul(d_zeta))  # tau_zeta,d = -M_hat d_zeta
     y_dot = SimState(zeta=y.zeta_dot, zeta_dot=zeta_ddot, zeta_r=zr_dot, controller=c_dot, actuator=a_dot)
     aux = dict(
-        zeta_r_dot=zr_dot, zeta_r_ddot=zr_ddot, tau_zeta=tau_zeta, d=zeta_ddot - F - u, clik_error=e_clik, aux=c_aux, actuator=a_aux
-    )  # d: Eq. (18)
+        zeta_r_dot=hold.zeta_r_dot,
+        zeta_r_ddot=hold.zeta_r_ddot,
+        tau_zeta=tau_zeta,
+        d=zeta_ddot - nom.accel(None) - hold.u,  # Eq. (18)
+        clik_error=hold.clik_error,
+        aux=hold.aux,
+        actuator=a_aux,
+    )
     return y_dot, aux
 
 
@@ -403,6 +445,63 @@ def vector_field(
         return _field(loop, cfg, method, scenario, gains, clik, actuator_params, t, y)[0]
 
     return f
+
+
+def _noise(cfg: SimConfig, scenario: Scenario, index, dtype):
+    """The measurement noise of one measurement (drawn from ``scenario.noise_seed`` and
+    `index`: the integration step of the continuous loop, the control sample of the digital
+    one), or None."""
+    if not cfg.measurement_noise:
+        return None
+    key = jax.random.fold_in(jax.random.PRNGKey(scenario.noise_seed), index)
+    k1, k2 = jax.random.split(key)
+    n = scenario.params.n_dof
+    return (scenario.noise_zeta * jax.random.normal(k1, (n,), dtype), scenario.noise_zeta_dot * jax.random.normal(k2, (n,), dtype))
+
+
+def _advance(loop: ClosedLoop, cfg: SimConfig, method: str, scenario, gains, clik, actuator_params, i, y, h, has_aux: bool):
+    """One step of ``cfg.dt`` from step `i` (t = i dt): the loop's integrator on `_field`,
+    then, in the digital loop after the step that ends a control period, the sample stage
+    (`_euler` of the reference and the controller's state, and the next `_sample`).
+
+    **Returns:** ``(y_new, aux)``: the state at step i + 1 and, with `has_aux`, the
+    diagnostics of the integrator's first stage (the field at (t, y)), else None.
+    """
+    dtype = h.dtype
+    t = i.astype(dtype) * h
+    digital = cfg.control_rate is not None
+    if digital:  # the plant and the actuators under the held command
+        x, hold, noise = SimState(y.zeta, y.zeta_dot, (), (), y.actuator), y.hold, None
+    else:
+        x, hold, noise = y, None, _noise(cfg, scenario, i, dtype)
+
+    def f(s, x):
+        return _field(loop, cfg, method, scenario, gains, clik, actuator_params, s, x, noise, hold)
+
+    if has_aux:
+        x_new, aux = loop.integrator.step(f, t, x, h, has_aux=True)
+    else:
+        x_new, aux = loop.integrator.step(lambda s, x: f(s, x)[0], t, x, h), None
+    if not digital:
+        return x_new, aux
+    y_new = y._replace(zeta=x_new.zeta, zeta_dot=x_new.zeta_dot, actuator=x_new.actuator)
+    i1 = i + 1
+    n_sub = cfg.steps_per_period
+
+    def resample(y):
+        y = _euler(y, jnp.asarray(n_sub * cfg.dt, dtype))
+        return _sample(loop, cfg, method, scenario, gains, clik, i1.astype(dtype) * h, y, _noise(cfg, scenario, i1 // n_sub, dtype))
+
+    return jax.lax.cond(i1 % n_sub == 0, resample, lambda y: y, y_new), aux
+
+
+def _diagnostics(loop: ClosedLoop, cfg: SimConfig, method: str, scenario, gains, clik, actuator_params, i, y, h):
+    """The field's diagnostics at step i's (t, y), as the first stage of `_advance` sees them."""
+    t = i.astype(h.dtype) * h
+    if cfg.control_rate is not None:
+        x = SimState(y.zeta, y.zeta_dot, (), (), y.actuator)
+        return _field(loop, cfg, method, scenario, gains, clik, actuator_params, t, x, None, y.hold)[1]
+    return _field(loop, cfg, method, scenario, gains, clik, actuator_params, t, y, _noise(cfg, scenario, i, h.dtype))[1]
 
 
 def step(
@@ -456,27 +555,24 @@ def _scan_records(cfg: SimConfig, record_interval, y0, bad0, k_steps: int, h, dt
 def _simulate(
     cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario, gains, clik: ClikGains, actuator_params=None
 ) -> RolloutResult:
+    """The rollout of both loops, continuous and digital (``cfg.control_rate``): one scan over
+    the record samples, each a scan over its integration steps (`_advance`) behind one
+    divergence guard, and one record."""
     p = scenario.params
+    if cfg.control_rate is None:
+        y_init = init_state(cfg, scenario, gains, actuator_params, loop=loop)
+    else:
+        y_init = _digital_init(cfg, loop, method, scenario, gains, clik, actuator_params)
     # Batched under vmap as soon as any input is (`batched_like`): one batching round of the scans.
-    y0 = batched_like(init_state(cfg, scenario, gains, actuator_params, loop=loop), scenario, gains, clik, actuator_params)
+    y0 = batched_like(y_init, scenario, gains, clik, actuator_params)
     dtype = y0.zeta.dtype
     h = jnp.asarray(cfg.dt, dtype)
     k_steps = cfg.steps_per_record
     thr = jnp.asarray(cfg.divergence_threshold, dtype)
-    key = jax.random.PRNGKey(scenario.noise_seed)
-
-    def noise_at(i):
-        if not cfg.measurement_noise:
-            return None
-        k1, k2 = jax.random.split(jax.random.fold_in(key, i))
-        n = p.n_dof
-        return (scenario.noise_zeta * jax.random.normal(k1, (n,), dtype), scenario.noise_zeta_dot * jax.random.normal(k2, (n,), dtype))
-
-    def field(t, y, noise):
-        return _field(loop, cfg, method, scenario, gains, clik, actuator_params, t, y, noise)
+    args = (loop, cfg, method, scenario, gains, clik, actuator_params)
 
     def bad_components(y):
-        flat, _ = ravel_pytree(y)
+        flat, _ = ravel_pytree(_checked(y))
         return ~jnp.isfinite(flat) | (jnp.abs(flat) > thr)
 
     # The diagnostics at a sample time t are those of stage 1 of the step that starts there.
@@ -489,12 +585,7 @@ def _simulate(
 
     def guarded_step(carry, _):
         y, i, alive, fail_step, fail_idx = carry
-        t = i.astype(dtype) * h
-        noise = noise_at(i)
-        if stage_aux:
-            y_new, aux = loop.integrator.step(lambda s, x: field(s, x, noise), t, y, h, has_aux=True)
-        else:
-            y_new, aux = loop.integrator.step(lambda s, x: field(s, x, noise)[0], t, y, h), None
+        y_new, aux = _advance(*args, i, y, h, stage_aux)
         bad = bad_components(y_new)
         ok = ~jnp.any(bad)
         newly = alive & ~ok
@@ -507,7 +598,7 @@ def _simulate(
     def record_interval(carry, _):
         y, i, alive = carry[0], carry[1], carry[2]
         t = i.astype(dtype) * h
-        aux = None if stage_aux else field(t, y, noise_at(i))[1]
+        aux = None if stage_aux else _diagnostics(*args, i, y, h)
         carry, auxs = jax.lax.scan(guarded_step, carry, None, length=k_steps)
         if stage_aux:
             aux = jax.tree_util.tree_map(lambda x: x[0], auxs)
@@ -551,26 +642,17 @@ def _continuous_only(cfg: SimConfig, name: str):
         )
 
 
-def _checked(y: DigitalState) -> DigitalState:
-    """The part of a `DigitalState` the divergence guard checks (and `loop_state_names`
-    names): everything but the hold, which the next step recomputes from it."""
-    return y._replace(hold=())
-
-
-def _sample_noise(cfg: SimConfig, scenario: Scenario, k, dtype):
-    """The measurement noise of control sample `k` (drawn from ``scenario.noise_seed``), or None."""
-    if not cfg.measurement_noise:
-        return None
-    key = jax.random.fold_in(jax.random.PRNGKey(scenario.noise_seed), k)
-    k1, k2 = jax.random.split(key)
-    n = scenario.params.n_dof
-    return (scenario.noise_zeta * jax.random.normal(k1, (n,), dtype), scenario.noise_zeta_dot * jax.random.normal(k2, (n,), dtype))
+def _checked(y):
+    """The part of a loop state the divergence guard checks (and `loop_state_names` names):
+    a `SimState` whole, a `DigitalState` without its hold, which the next step recomputes
+    from it."""
+    return y._replace(hold=()) if isinstance(y, DigitalState) else y
 
 
 def _sample(loop: ClosedLoop, cfg: SimConfig, method: str, scenario: Scenario, gains, clik, t, y: DigitalState, noise):
-    """Control sample at the instant t: measure (noise, then the delay line), evaluate the
-    CLIKA at the held reference, the nominal model at the measurement and the controller;
-    returns the state with the new `Hold` and the pushed sensor buffer."""
+    """Control sample at the instant t: measure (noise, then the delay line), then the
+    control stage (`_control_stage`) at the held reference with the nominal model at the
+    measurement; returns the state with the new `Hold` and the pushed sensor buffer."""
     p = scenario.params
     zeta_s, zeta_dot_s = (y.zeta, y.zeta_dot) if noise is None else (y.zeta + noise[0], y.zeta_dot + noise[1])
     if cfg.sensor_delay:
@@ -579,32 +661,8 @@ def _sample(loop: ClosedLoop, cfg: SimConfig, method: str, scenario: Scenario, g
         sensor = SensorBuffer(jnp.concatenate([buf_z[1:], zeta_s[None]]), jnp.concatenate([buf_zd[1:], zeta_dot_s[None]]))
     else:
         zeta_m, zeta_dot_m, sensor = zeta_s, zeta_dot_s, ()
-    zr_dot, zr_ddot, e_clik = clik_acceleration(p, clik, scenario.trajectory, y.zeta_r, t, method=cfg.clik_method, evaluation=method)
     nom = model_and_plant_ops(p, p, zeta_m, zeta_dot_m, method=method)[0]  # the model at the measurement
-    F = nom.accel(None)
-    inputs = ControlInputs(
-        e1=zeta_m - y.zeta_r,
-        z1=zeta_dot_m - zr_dot,
-        zeta_r_ddot=zr_ddot,
-        F=F,
-        t=t,
-        zeta=zeta_m,
-        zeta_dot=zeta_dot_m,
-        zeta_r=y.zeta_r,
-        zeta_r_dot=zr_dot,
-    )
-    u, c_dot, c_aux = loop.controller.dynamics(gains, y.controller, inputs)
-    hold = Hold(
-        tau_zeta=nom.mul(u),
-        u=u,
-        zeta_r_dot=zr_dot,
-        zeta_r_ddot=zr_ddot,
-        clik_error=e_clik,
-        controller_dot=c_dot,
-        zeta_m=zeta_m,
-        zeta_dot_m=zeta_dot_m,
-        aux=c_aux,
-    )
+    hold = _control_stage(loop, cfg, method, scenario, gains, clik, t, y.zeta_r, y.controller, zeta_m, zeta_dot_m, nom)
     return y._replace(hold=hold, sensor=sensor)
 
 
@@ -621,7 +679,7 @@ def _digital_init(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scena
     """The initial `DigitalState` with the sample at t = 0 (`clik` None: ``hold = ()``, for shapes)."""
     dtype = jnp.asarray(scenario.zeta0).dtype
     zeta0, zeta_dot0 = jnp.asarray(scenario.zeta0), jnp.asarray(scenario.zeta_dot0)
-    noise = _sample_noise(cfg, scenario, 0, dtype)
+    noise = _noise(cfg, scenario, 0, dtype)
     z_s, zd_s = (zeta0, zeta_dot0) if noise is None else (zeta0 + noise[0], zeta_dot0 + noise[1])
     K = cfg.sensor_delay
     # Before the first sample the delay line holds it: the controller sees sample max(k - K, 0).
@@ -643,27 +701,6 @@ def _digital_init(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scena
 _digital_init_jit = jax.jit(_digital_init, static_argnums=(0, 1, 2))
 
 
-def _plant_field(loop: ClosedLoop, method: str, scenario: Scenario, actuator_params, hold: Hold, t, x):
-    """The plant and actuators under the held command: ``x = (zeta, zeta_dot, actuator)``
-    -> (x_dot, diagnostics); d = zeta_ddot - F(zeta, zeta_dot) - u_held (Eq. 18 at the
-    true state)."""
-    zeta, zeta_dot, act = x
-    p = scenario.params
-    nom, tru = model_and_plant_ops(p, scenario.plant_params, zeta, zeta_dot, method=method)
-    request = ActuatorRequest(t=t, zeta=zeta, zeta_dot=zeta_dot, tau_zeta=hold.tau_zeta)
-    tau_zeta, a_dot, a_aux = loop.actuator.dynamics(actuator_params, act, request, p)
-    d_zeta = external_disturbance(scenario.disturbance, t)
-    zeta_ddot = tru.accel(tau_zeta + nom.mul(d_zeta))  # tau_zeta,d = -M_hat d_zeta
-    return (zeta_dot, zeta_ddot, a_dot), dict(tau_zeta=tau_zeta, d=zeta_ddot - nom.accel(None) - hold.u, actuator=a_aux)
-
-
-def _plant_step(loop, method, scenario, actuator_params, t, y: DigitalState, h) -> DigitalState:
-    x = loop.integrator.step(
-        lambda s, x: _plant_field(loop, method, scenario, actuator_params, y.hold, s, x)[0], t, (y.zeta, y.zeta_dot, y.actuator), h
-    )
-    return y._replace(zeta=x[0], zeta_dot=x[1], actuator=x[2])
-
-
 def control_period(
     cfg: SimConfig,
     scenario: Scenario,
@@ -680,103 +717,25 @@ def control_period(
     the plant and the actuators are integrated over ``T / cfg.dt`` steps under the held
     command of ``y.hold``; at t_k+1 the reference and the controller's state take their
     forward-Euler step (x_k+1 = x_k + T f(x_k, sample_k), for the paper's ESO Eqs. 26-27 on
-    z2, Eqs. 45-46 on z1) and the sample k+1 is taken (noise, sensor delay).
+    z2, Eqs. 45-46 on z1) and the sample k+1 is taken (noise, sensor delay). The steps are
+    those of `simulate` (`_advance`), without its divergence guard.
 
     **Arguments:** `cfg` (with ``control_rate``), `scenario`, `gains`, `clik`, `actuator_params`,
     `loop` as in `simulate`; `k`: the index of the period (t_k = k T); `y`: the
     `DigitalState` at t_k (`init_state` for k = 0).
 
-    **Returns:** the `DigitalState` at t_k+1 (no divergence guard: `simulate` has it).
+    **Returns:** the `DigitalState` at t_k+1.
     """
     loop = paper_loop(cfg) if loop is None else loop
     method = resolve_method(cfg.dynamics_method if method is None else method)
-    dtype = jnp.asarray(y.zeta).dtype
-    h = jnp.asarray(cfg.dt, dtype)
+    h = jnp.asarray(cfg.dt, jnp.asarray(y.zeta).dtype)
     n_sub = cfg.steps_per_period
     i0 = jnp.asarray(k, jnp.int32) * n_sub
 
     def sub_step(j, y):
-        return _plant_step(loop, method, scenario, actuator_params, (i0 + j).astype(dtype) * h, y, h)
+        return _advance(loop, cfg, method, scenario, gains, clik, actuator_params, i0 + j, y, h, False)[0]
 
-    y = jax.lax.fori_loop(0, n_sub, sub_step, y)
-    t1 = (i0 + n_sub).astype(dtype) * h
-    y = _euler(y, jnp.asarray(n_sub * cfg.dt, dtype))
-    return _sample(loop, cfg, method, scenario, gains, clik, t1, y, _sample_noise(cfg, scenario, jnp.asarray(k, jnp.int32) + 1, dtype))
-
-
-def _simulate_digital(
-    cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario, gains, clik: ClikGains, actuator_params=None
-) -> RolloutResult:
-    """`_simulate` with the digital controller: per integration step the plant under the
-    held command; after the step that ends a control period the Euler step of the
-    controller and the next sample (`control_period`), all in one scan over steps."""
-    p = scenario.params
-    y0 = batched_like(
-        _digital_init(cfg, loop, method, scenario, gains, clik, actuator_params), scenario, gains, clik, actuator_params
-    )  # as in `_simulate`
-    dtype = y0.zeta.dtype
-    h = jnp.asarray(cfg.dt, dtype)
-    n_sub = cfg.steps_per_period
-    T = jnp.asarray(n_sub * cfg.dt, dtype)
-    k_steps = cfg.steps_per_record
-    thr = jnp.asarray(cfg.divergence_threshold, dtype)
-
-    def bad_components(y):
-        flat, _ = ravel_pytree(_checked(y))
-        return ~jnp.isfinite(flat) | (jnp.abs(flat) > thr)
-
-    def resample(y, i1):
-        k1 = i1 // n_sub
-        y = _euler(y, T)
-        return _sample(loop, cfg, method, scenario, gains, clik, i1.astype(dtype) * h, y, _sample_noise(cfg, scenario, k1, dtype))
-
-    def guarded_step(carry, _):
-        y, i, alive, fail_step, fail_idx = carry
-        t = i.astype(dtype) * h
-        y_new = _plant_step(loop, method, scenario, actuator_params, t, y, h)
-        i1 = i + 1
-        y_new = jax.lax.cond(i1 % n_sub == 0, resample, lambda y, i1: y, y_new, i1)
-        bad = bad_components(y_new)
-        ok = ~jnp.any(bad)
-        newly = alive & ~ok
-        fail_step = jnp.where(newly, i1, fail_step)
-        fail_idx = jnp.where(newly, jnp.argmax(bad).astype(jnp.int32), fail_idx)
-        keep = alive & ok
-        y_next = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), y_new, y)
-        return (y_next, i1, keep, fail_step, fail_idx), None
-
-    def record_interval(carry, _):
-        y, i, alive = carry[0], carry[1], carry[2]
-        t = i.astype(dtype) * h
-        _, aux = _plant_field(loop, method, scenario, actuator_params, y.hold, t, (y.zeta, y.zeta_dot, y.actuator))
-        carry, _ = jax.lax.scan(guarded_step, carry, None, length=k_steps)
-        kin = forward_kinematics(scenario.plant_params, y.zeta)
-        x_E = jnp.concatenate([kin.p_E, euler_from_rotation(kin.I_R_E)])
-        x_d = desired_pose(scenario.trajectory, t)
-        hold = y.hold
-        rec = Record(
-            t=t,
-            x_d=x_d,
-            x_E=x_E,
-            e_E=ee_error(x_E, x_d),
-            zeta=y.zeta,
-            zeta_dot=y.zeta_dot,
-            zeta_r=y.zeta_r,
-            zeta_r_dot=hold.zeta_r_dot,
-            zeta_r_ddot=hold.zeta_r_ddot,
-            tau_zeta=aux["tau_zeta"],
-            tau=body_input(p, y.zeta, aux["tau_zeta"], method=method),
-            d=aux["d"],
-            sigma_min=sigma_min(p, y.zeta_r, method=method),
-            clik_error=hold.clik_error,
-            controller=y.controller,
-            aux=hold.aux,
-            actuator=aux["actuator"],
-        )
-        rec = jax.tree_util.tree_map(lambda x: jnp.where(alive | (i > 0), x, jnp.zeros_like(x)), rec)
-        return carry, rec
-
-    return _scan_records(cfg, record_interval, y0, bad_components(y0), k_steps, h, dtype)
+    return jax.lax.fori_loop(0, n_sub, sub_step, y)
 
 
 @functools.cache
@@ -790,7 +749,7 @@ def compiled_rollout(cfg: SimConfig, loop: ClosedLoop, method: str, in_axes: tup
     `simulate`, `simulate_batch` and `make_rollout` all return or call it; no argument
     validation here."""
     method = resolve_method(method)
-    fn = functools.partial(_simulate if cfg.control_rate is None else _simulate_digital, cfg, loop, method)
+    fn = functools.partial(_simulate, cfg, loop, method)
     if in_axes is None:
         return jax.jit(fn)
     return sharded_over_batch(fn, in_axes, batch_mode(method) if mode is None else mode, mesh)
