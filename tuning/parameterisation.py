@@ -36,9 +36,11 @@ import numpy as np
 
 from uvms_jax.control import (
     CASE_NAMES,
+    CASES,
     PER_COORDINATE_FIELDS,
     SCALAR_FIELDS,
     Gains,
+    make_controller,
     paper_gains,
 )
 from uvms_jax.kinematics import ClikGains, paper_clik_gains
@@ -84,22 +86,18 @@ GROUPS = {
 }
 
 
-_ESO_GAINS = ("rho1", "rho2", "rho3", "gamma1", "eps1")
+def _used_gains(case: int) -> tuple[str, ...]:
+    """The gains that act in a case's closed loop, in `TUNABLE` order: the ones its controller
+    declares (`uvms_jax.control.Controller.gains`: the law's, the adaptive rates that enter
+    it, the ESO's) and the CLIKA's (Eq. 10)."""
+    used = set(make_controller(case).gains) | set(CLIK_NAMES)
+    return tuple(n for n in TUNABLE if n in used)
 
-#: The gains that act in each case's closed loop (`uvms_jax.control.make_controller`): the
-#: control law's, the adaptive rates that enter it, the ESO's (Eqs. 26-27 / 45-46: rho1..rho3,
-#: gamma1, eps1) and the CLIKA's (Eq. 10), in `TUNABLE` order. alpha2 stands for alpha1 too
-#: (alpha1 = alpha2 / (2 - alpha2)). rho4 acts only in cases 1-2 (delta_hat enters their law,
-#: not that of cases 3-4); rho5 only in cases 3-4 (chi_hat).
-USED_GAINS = {
-    case: tuple(n for n in PER_COORDINATE_FIELDS + SCALAR_FIELDS + CLIK_NAMES if n in used + _ESO_GAINS + CLIK_NAMES)
-    for case, used in {
-        1: ("kd1", "kp1", "rho4"),  # Eqs. 43-44
-        2: ("c1", "c2", "alpha2", "k1", "rho4"),  # Eqs. 47-48 with z2 of Eq. 20
-        3: ("c1", "c2", "alpha2", "k1", "alpha4", "rho5"),  # Eqs. 49-51
-        4: ("c1", "c2", "c3", "c4", "alpha2", "alpha3", "beta1", "k1", "alpha4", "rho5"),  # Theorem 2
-    }.items()
-}
+
+#: The gains that act in each case (read from its controller, `_used_gains`). alpha2 stands
+#: for alpha1 too (alpha1 = alpha2 / (2 - alpha2)). rho4 acts only in cases 1-2 (delta_hat
+#: enters their law, not that of cases 3-4); rho5 only in cases 3-4 (chi_hat).
+USED_GAINS = {case: _used_gains(case) for case in CASES}
 
 
 def default_tuned(case: int) -> tuple[str, ...]:

@@ -30,10 +30,12 @@ from .control import (
     Controller,
     ControllerState,
     Gains,
+    PIDGains,
     gains_from_dict,
     gains_to_dict,
     make_controller,
     paper_gains,
+    pid_torque,
     validate_gains,
 )
 from .dynamics import (
@@ -145,6 +147,8 @@ __all__ = [
     "load_results",
     "load_toml",
     "make_controller",
+    "pid_torque",
+    "PIDGains",
     "make_rollout",
     "mass_matrix",
     "Metrics",

@@ -1,8 +1,10 @@
-"""Controllers of Section 4 (cases 1-4), their sliding surfaces and the Table 4 gains."""
+"""Controllers of Section 4 (cases 1-4), their sliding surfaces and the Table 4 gains; a
+force-level PID baseline (`pid_torque`)."""
 
 from .controllers import (
     CASE_NAMES,
     CASES,
+    COMMANDS,
     ControlInputs,
     Controller,
     ControllerAux,
@@ -18,6 +20,7 @@ from .gains import (
     paper_gains,
     validate_gains,
 )
+from .pid import PIDGains, PIDState, pid_torque
 from .surfaces import s, z0, z0_dot, z2
 
 __all__ = [
@@ -34,7 +37,11 @@ __all__ = [
     "Controller",
     "make_controller",
     "CASES",
+    "COMMANDS",
     "CASE_NAMES",
+    "PIDGains",
+    "PIDState",
+    "pid_torque",
     "z0",
     "z2",
     "s",

@@ -29,8 +29,13 @@ import jax.numpy as jnp
 from .._math import SAT_MODES, SIGN_WIDTH, SMOOTH_DELTA, norm1, sig, sign
 from ..observer.eso import ESOState, Observer, fixed_time_eso
 from . import surfaces
+from .gains import PER_COORDINATE_FIELDS, SCALAR_FIELDS
+
+#: Every field of `Gains`, in the order of its definition (per coordinate, then scalar).
+GAIN_FIELDS = PER_COORDINATE_FIELDS + SCALAR_FIELDS
 
 __all__ = [
+    "COMMANDS",
     "CASES",
     "CASE_NAMES",
     "ControlInputs",
@@ -122,8 +127,15 @@ class ControllerAux(NamedTuple):
     u_r: Any
 
 
+#: What a controller's command is: "acceleration", an acceleration-level u that the loop
+#: turns into tau_zeta = M_hat u (the paper's computed-torque form, Eq. 19); "force", the
+#: generalised input tau_zeta itself.
+COMMANDS = ("acceleration", "force")
+
+
 class Controller(NamedTuple):
-    """A controller as a pure pair of functions (optax-like; gains passed, not closed over).
+    """A controller as a pure pair of functions (optax-like; gains passed, not closed over),
+    with the facts the tools read from it.
 
     Any pair of this shape runs in the closed loop (`uvms_jax.simulation.simulate`); the
     four cases of Section 4 are instances (`make_controller`).
@@ -131,14 +143,20 @@ class Controller(NamedTuple):
     **Fields:**
     - `init(gains, n, dtype=None) -> state`: the initial state (any pytree; the paper's
       cases return the all-zero `ControllerState`).
-    - `dynamics(gains, state, inputs) -> (u, state_dot, aux)`: the commanded acceleration
-      ``u`` (the loop applies ``tau_zeta = M_hat_zeta u``, so ``u = zeta_r_ddot - F - K z1``
-      is a computed-torque law), the state's time derivative and any pytree of
-      diagnostics (recorded as ``Record.aux``).
+    - `dynamics(gains, state, inputs) -> (command, state_dot, aux)`: the command (see
+      `command`), the state's time derivative and any pytree of diagnostics (recorded as
+      ``Record.aux``).
+    - `command`: "acceleration" (default: the loop applies ``tau_zeta = M_hat_zeta u``, so
+      ``u = zeta_r_ddot - F - K z1`` is a computed-torque law) or "force" (the command is
+      tau_zeta itself, e.g. a joint-torque PID); `COMMANDS`.
+    - `gains`: the names of the gain fields the law and its observer read (empty when not
+      declared): `uvms-tune` tunes only these.
     """
 
-    init: Callable[..., ControllerState]
+    init: Callable[..., Any]
     dynamics: Callable[..., tuple]
+    command: str = "acceleration"
+    gains: tuple = ()
 
 
 def _init(gains, n: int, dtype, observer) -> ControllerState:
@@ -165,6 +183,129 @@ def _init(gains, n: int, dtype, observer) -> ControllerState:
         chi_hat=jnp.zeros((2 * n, n), dtype),
         int_sig_phi=zeros,
     )
+
+
+class _Law(NamedTuple):
+    """The options every law of Section 4 shares: the smooth surrogates and the observer."""
+
+    smooth: bool
+    delta: float
+    width: float
+    observer: Observer
+
+    def sig(self, x, a):
+        return sig(x, a, self.smooth, self.delta)
+
+    def sign(self, x):
+        return sign(x, self.smooth, self.width)
+
+    def norm1(self, x):
+        return norm1(x, self.smooth, self.delta)
+
+    def surface_z2(self, gains, state, inputs):
+        """z2 of Eq. (20) with z0 of Eq. (24), its rate z0_dot and the two sig terms (the
+        derivatives of the z0 integrals)."""
+        sig_e1 = self.sig(inputs.e1, gains.alpha1)
+        sig_z1 = self.sig(inputs.z1, gains.alpha2)
+        z0 = surfaces.z0(gains.c1, gains.c2, state.int_sig_e1, state.int_sig_z1)
+        z0_dot = gains.c1 * sig_e1 + gains.c2 * sig_z1  # surfaces.z0_dot, sig values reused
+        return surfaces.z2(inputs.z1, z0), z0_dot, sig_e1, sig_z1
+
+    def finish(self, gains, state, *, u, z_obs, nominal, s_var, z2, u_r, d_int_e1, d_int_z1, d_int3, d_int4, d_phi, d_chi):
+        """The observer's rate, the adaptive rate of delta_hat (Eqs. 31, 44, 48) and the
+        state derivative and diagnostics every law returns."""
+        eso_dot = self.observer.dynamics(gains, state.eso, z_obs, nominal)
+        state_dot = ControllerState(
+            int_sig_e1=d_int_e1,
+            int_sig_z1=d_int_z1,
+            int_sig_z2_a3=d_int3,
+            int_sig_z2_b1=d_int4,
+            eso=eso_dot,
+            delta_hat=gains.rho4 * self.norm1(s_var),
+            chi_hat=d_chi,
+            int_sig_phi=d_phi,
+        )
+        aux = ControllerAux(s=s_var, z2=z2, d_hat=state.eso.d_hat, z_tilde=z_obs - state.eso.z_hat, delta_hat=state.delta_hat, u_r=u_r)
+        return u, state_dot, aux
+
+
+def _pid_eso(law: _Law):
+    """Case 1, PID-ESO (Eqs. 43-46): no surface; the robust term and the adaptive law act on z1."""
+
+    def dynamics(gains, state: ControllerState, inputs: ControlInputs):
+        e1, z1, zeta_r_ddot, F = inputs.e1, inputs.z1, inputs.zeta_r_ddot, inputs.F
+        zero = jnp.zeros_like(state.int_sig_e1)
+        u_r = state.delta_hat * law.sign(z1)
+        u = -F + zeta_r_ddot - gains.kd1 * z1 - gains.kp1 * e1 - state.eso.d_hat - u_r
+        return law.finish(
+            gains, state, u=u, z_obs=z1, nominal=F - zeta_r_ddot + u, s_var=z1, z2=z1, u_r=u_r,
+            d_int_e1=zero, d_int_z1=zero, d_int3=zero, d_int4=zero, d_phi=zero, d_chi=jnp.zeros_like(state.chi_hat),
+        )  # fmt: skip
+
+    return dynamics, ("kd1", "kp1", "rho4")
+
+
+def _pid_smc_eso(law: _Law):
+    """Case 2, PID-type SMC-ESO (Eqs. 47-48), the ESO of Eqs. (45)-(46) on z1."""
+
+    def dynamics(gains, state: ControllerState, inputs: ControlInputs):
+        z1, zeta_r_ddot, F = inputs.z1, inputs.zeta_r_ddot, inputs.F
+        zero = jnp.zeros_like(state.int_sig_e1)
+        z2, z0_dot, sig_e1, sig_z1 = law.surface_z2(gains, state, inputs)
+        u_r = state.delta_hat * law.sign(z2)
+        u = -(F - zeta_r_ddot + z0_dot) - gains.k1 * z2 - state.eso.d_hat - u_r
+        return law.finish(
+            gains, state, u=u, z_obs=z1, nominal=F - zeta_r_ddot + u, s_var=z2, z2=z2, u_r=u_r,
+            d_int_e1=sig_e1, d_int_z1=sig_z1, d_int3=zero, d_int4=zero, d_phi=zero, d_chi=jnp.zeros_like(state.chi_hat),
+        )  # fmt: skip
+
+    return dynamics, ("c1", "c2", "alpha2", "k1", "rho4")
+
+
+def _pid_smc_fpi_eso(law: _Law):
+    """Case 3, PID-type SMC-ESO with the fractional PI robust term (Eqs. 49-51, 48), the ESO
+    on z1; delta_hat's rate (Eq. 48) is integrated as stated though u does not use it."""
+
+    def dynamics(gains, state: ControllerState, inputs: ControlInputs):
+        z1, zeta_r_ddot, F = inputs.z1, inputs.zeta_r_ddot, inputs.F
+        zero = jnp.zeros_like(state.int_sig_e1)
+        z2, z0_dot, sig_e1, sig_z1 = law.surface_z2(gains, state, inputs)
+        phi = jnp.concatenate([z2, state.int_sig_phi])
+        u_r = state.chi_hat.T @ phi
+        u = -(F - zeta_r_ddot + z0_dot) - gains.k1 * z2 - state.eso.d_hat - u_r
+        return law.finish(
+            gains, state, u=u, z_obs=z1, nominal=F - zeta_r_ddot + u, s_var=z2, z2=z2, u_r=u_r,
+            d_int_e1=sig_e1, d_int_z1=sig_z1, d_int3=zero, d_int4=zero,
+            d_phi=law.sig(z2, gains.alpha4), d_chi=gains.rho5 * jnp.outer(phi, z2),
+        )  # fmt: skip
+
+    return dynamics, ("c1", "c2", "alpha2", "k1", "alpha4", "rho5")
+
+
+def _anftsmc_eso(law: _Law):
+    """Case 4, the adaptive NFTSMC-ESO of Theorem 2 (Eqs. 20-21, 26-27, 29, 31, 36-37), the
+    ESO on z2 (Eq. 26)."""
+
+    def dynamics(gains, state: ControllerState, inputs: ControlInputs):
+        zeta_r_ddot, F = inputs.zeta_r_ddot, inputs.F
+        z2, z0_dot, sig_e1, sig_z1 = law.surface_z2(gains, state, inputs)
+        sig_z2_a3 = law.sig(z2, gains.alpha3)
+        sig_z2_b1 = law.sig(z2, gains.beta1)
+        s_var = surfaces.s(z2, gains.c3, gains.c4, state.int_sig_z2_a3, state.int_sig_z2_b1)
+        phi = jnp.concatenate([s_var, state.int_sig_phi])
+        u_r = state.chi_hat.T @ phi
+        u = -(F - zeta_r_ddot + z0_dot + gains.c3 * sig_z2_a3 + gains.c4 * sig_z2_b1) - state.eso.d_hat - gains.k1 * s_var - u_r
+        return law.finish(
+            gains, state, u=u, z_obs=z2, nominal=F - zeta_r_ddot + z0_dot + u, s_var=s_var, z2=z2, u_r=u_r,
+            d_int_e1=sig_e1, d_int_z1=sig_z1, d_int3=sig_z2_a3, d_int4=sig_z2_b1,
+            d_phi=law.sig(s_var, gains.alpha4), d_chi=gains.rho5 * jnp.outer(phi, s_var),
+        )  # fmt: skip
+
+    return dynamics, ("c1", "c2", "c3", "c4", "alpha2", "alpha3", "beta1", "k1", "alpha4", "rho5")
+
+
+#: The law of each case (`make_controller`).
+_LAWS = {1: _pid_eso, 2: _pid_smc_eso, 3: _pid_smc_fpi_eso, 4: _anftsmc_eso}
 
 
 @functools.cache
@@ -199,7 +340,9 @@ def make_controller(
     Integrals: ``d/dt int_sig_e1 = sig(e1)^alpha1``, ``d/dt int_sig_z1 = sig(z1)^alpha2``
     (cases 2-4), ``d/dt int_sig_z2_a3 = sig(z2)^alpha3``, ``d/dt int_sig_z2_b1 =
     sig(z2)^beta1`` (case 4), ``d/dt int_sig_phi = sig(z2)^alpha4`` (case 3) or
-    ``sig(s)^alpha4`` (case 4). Fields a case does not use have zero derivative.
+    ``sig(s)^alpha4`` (case 4). Fields a case does not use have zero derivative. The four
+    laws are four functions sharing the surface, the observer and the adaptive rate
+    (`_Law`); they share one `ControllerState`, so ``lax.switch`` across the cases works.
 
     **Arguments:**
     - `case`: 1, 2, 3 or 4 (see `CASES`).
@@ -212,102 +355,19 @@ def make_controller(
       of Eqs. 26-27, `uvms_jax.observer.fixed_time_eso(sat_mode, smooth, delta)`); any
       `Observer` whose state has a `d_hat` field.
 
-    **Returns:** a `Controller` (the same arguments give the same object, so the closed
-    loop built from it compiles once).
+    **Returns:** a `Controller` commanding accelerations, whose `gains` are the law's and
+    its observer's (the same arguments give the same object, so the closed loop built from
+    it compiles once).
     """
     if isinstance(case, bool) or case not in CASES:
         raise ValueError(f"case = {case!r}: allowed values are {CASES}")
     if sat_mode not in SAT_MODES:
         raise ValueError(f"sat_mode = {sat_mode!r}: allowed values are {SAT_MODES}")
-    case = int(case)
     obs = fixed_time_eso(sat_mode=sat_mode, smooth=smooth, delta=delta) if observer is None else observer
+    dynamics, law_gains = _LAWS[int(case)](_Law(smooth, delta, width, obs))
 
     def init(gains, n: int, dtype=None) -> ControllerState:
         return _init(gains, n, dtype, obs)
 
-    def _sig(x, a):
-        return sig(x, a, smooth, delta)
-
-    def _sign(x):
-        return sign(x, smooth, width)
-
-    def _norm1(x):
-        return norm1(x, smooth, delta)
-
-    def dynamics(gains, state: ControllerState, inputs: ControlInputs):
-        """Control input and state derivative of this case (see `make_controller`).
-
-        **Arguments:**
-        - `gains`: a `Gains`.
-        - `state`: the `ControllerState`.
-        - `inputs`: the `ControlInputs` at this time.
-
-        **Returns:** ``(u, state_dot, aux)``: acceleration-level input (shape (n,)), the
-        `ControllerState` derivative and a `ControllerAux`.
-        """
-        e1, z1, zeta_r_ddot, F = inputs.e1, inputs.z1, inputs.zeta_r_ddot, inputs.F
-        zero = jnp.zeros_like(state.int_sig_e1)
-        zero_chi = jnp.zeros_like(state.chi_hat)
-        d_hat = state.eso.d_hat
-
-        if case != 1:  # Cases 2-4: the surface z2 of Eq. (20).
-            sig_e1 = _sig(e1, gains.alpha1)
-            sig_z1 = _sig(z1, gains.alpha2)
-            z0 = surfaces.z0(gains.c1, gains.c2, state.int_sig_e1, state.int_sig_z1)
-            z2 = surfaces.z2(z1, z0)
-            z0_dot = gains.c1 * sig_e1 + gains.c2 * sig_z1  # surfaces.z0_dot, sig values reused
-
-        if case == 1:  # Eqs. (43)-(46): no surface; robust term and adaptive law act on z1
-            sig_e1 = sig_z1 = zero  # case 1 integrates no z0 integrals
-            z2 = z1
-            u_r = state.delta_hat * _sign(z1)
-            u = -F + zeta_r_ddot - gains.kd1 * z1 - gains.kp1 * e1 - d_hat - u_r
-            s_var, d_int3, d_int4, d_phi, d_chi = z1, zero, zero, zero, zero_chi
-        elif case == 2:
-            u_r = state.delta_hat * _sign(z2)
-            u = -(F - zeta_r_ddot + z0_dot) - gains.k1 * z2 - d_hat - u_r
-            s_var, d_int3, d_int4, d_phi, d_chi = z2, zero, zero, zero, zero_chi
-        elif case == 3:
-            phi = jnp.concatenate([z2, state.int_sig_phi])
-            u_r = state.chi_hat.T @ phi
-            u = -(F - zeta_r_ddot + z0_dot) - gains.k1 * z2 - d_hat - u_r
-            s_var, d_int3, d_int4 = z2, zero, zero
-            d_phi = _sig(z2, gains.alpha4)
-            d_chi = gains.rho5 * jnp.outer(phi, z2)
-        else:
-            sig_z2_a3 = _sig(z2, gains.alpha3)
-            sig_z2_b1 = _sig(z2, gains.beta1)
-            s_var = surfaces.s(z2, gains.c3, gains.c4, state.int_sig_z2_a3, state.int_sig_z2_b1)
-            phi = jnp.concatenate([s_var, state.int_sig_phi])
-            u_r = state.chi_hat.T @ phi
-            u = -(F - zeta_r_ddot + z0_dot + gains.c3 * sig_z2_a3 + gains.c4 * sig_z2_b1) - d_hat - gains.k1 * s_var - u_r
-            d_int3, d_int4 = sig_z2_a3, sig_z2_b1
-            d_phi = _sig(s_var, gains.alpha4)
-            d_chi = gains.rho5 * jnp.outer(phi, s_var)
-
-        if case == 4:  # Eq. (26): ESO on z2, z2_dot = F - zeta_r_ddot + z0_dot + u + d
-            z_obs, nominal = z2, F - zeta_r_ddot + z0_dot + u
-        else:  # Eq. (45): ESO on z1, z1_dot = F - zeta_r_ddot + u + d
-            z_obs, nominal = z1, F - zeta_r_ddot + u
-        eso_dot = obs.dynamics(gains, state.eso, z_obs, nominal)
-        state_dot = ControllerState(
-            int_sig_e1=sig_e1,
-            int_sig_z1=sig_z1,
-            int_sig_z2_a3=d_int3,
-            int_sig_z2_b1=d_int4,
-            eso=eso_dot,
-            delta_hat=gains.rho4 * _norm1(s_var),
-            chi_hat=d_chi,
-            int_sig_phi=d_phi,
-        )
-        aux = ControllerAux(
-            s=s_var,
-            z2=z2,
-            d_hat=d_hat,
-            z_tilde=z_obs - state.eso.z_hat,
-            delta_hat=state.delta_hat,
-            u_r=u_r,
-        )
-        return u, state_dot, aux
-
-    return Controller(init=init, dynamics=dynamics)
+    used = set(law_gains) | set(getattr(obs, "gains", ()))
+    return Controller(init=init, dynamics=dynamics, command="acceleration", gains=tuple(n for n in GAIN_FIELDS if n in used))

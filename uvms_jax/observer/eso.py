@@ -109,10 +109,13 @@ class Observer(NamedTuple):
     - `init(n, dtype=None) -> state`: the initial state (zeros, Section 4).
     - `dynamics(gains, state, z, nominal_rate) -> state_dot`: the state's time derivative
       for the measured observed variable `z` and the known part of its rate.
+    - `gains`: the names of the gain fields it reads (a controller that composes it
+      declares them with its own, `uvms_jax.control.Controller.gains`).
     """
 
     init: Any
     dynamics: Any
+    gains: tuple = ()
 
 
 @functools.cache
@@ -126,4 +129,4 @@ def fixed_time_eso(*, sat_mode: str = "paper", smooth: bool = False, delta: floa
     def dynamics(gains, state, z, nominal_rate):
         return eso_dynamics(gains, state, z, nominal_rate, sat_mode=sat_mode, smooth=smooth, delta=delta)
 
-    return Observer(init=eso_init, dynamics=dynamics)
+    return Observer(init=eso_init, dynamics=dynamics, gains=("eps1", "rho1", "rho2", "rho3", "gamma1"))

@@ -52,7 +52,7 @@ from .. import _scalar as S
 from .._evaluation import batch_mesh, batch_mode, batched_like, calls_lapack, place_on_mesh, resolve_method, sharded_over_batch
 from .._linalg import eigvalsh_jacobi, mm, mv
 from ..actuators._base import Actuator, ActuatorRequest, identity_actuator
-from ..control import ControlInputs, Controller, make_controller, validate_gains
+from ..control import COMMANDS, ControlInputs, Controller, Gains, make_controller, validate_gains
 from ..dynamics import model_and_plant_ops
 from ..integrators import RK4, Integrator
 from ..kinematics import (
@@ -351,8 +351,10 @@ def _control_stage(
 ) -> Hold:
     """The controller's side of the loop at t: the CLIKA at the reference (Eqs. 9-11), the
     nominal model's F at the measurement (Eq. 19, from `nom`) and the control law; the
-    commanded generalised input M_hat u. The continuous loop evaluates it inside every
-    stage of its integrator; the digital loop once per control sample, then holds it."""
+    commanded generalised input tau_zeta (M_hat u for a controller commanding accelerations,
+    the command itself for one commanding forces, `Controller.command`). The continuous loop
+    evaluates it inside every stage of its integrator; the digital loop once per control
+    sample, then holds it."""
     p = scenario.params
     zr_dot, zr_ddot, e_clik = clik_acceleration(p, clik, scenario.trajectory, zeta_r, t, method=cfg.clik_method, evaluation=method)
     inputs = ControlInputs(
@@ -366,9 +368,13 @@ def _control_stage(
         zeta_r=zeta_r,
         zeta_r_dot=zr_dot,
     )
-    u, c_dot, c_aux = loop.controller.dynamics(gains, controller, inputs)
+    command, c_dot, c_aux = loop.controller.dynamics(gains, controller, inputs)
+    if getattr(loop.controller, "command", "acceleration") == "force":  # tau_zeta itself; u = M_hat^-1 tau_zeta
+        tau_zeta, u = command, nom.accel(command) - inputs.F
+    else:  # the computed-torque form of Eq. (19)
+        tau_zeta, u = nom.mul(command), command
     return Hold(
-        tau_zeta=nom.mul(u),
+        tau_zeta=tau_zeta,
         u=u,
         zeta_r_dot=zr_dot,
         zeta_r_ddot=zr_ddot,
@@ -781,8 +787,11 @@ def _validate(cfg, loop, scenario, gains, clik):
     validate_scenario(scenario, cfg)
     validate_trajectory(scenario.trajectory)
     validate_clik_gains(clik)
-    if loop.controller is make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth):
+    if isinstance(gains, Gains):  # the paper's gains, whatever controller or observer reads them
         validate_gains(gains, scenario.params.n_dof)
+    command = getattr(loop.controller, "command", "acceleration")
+    if command not in COMMANDS:
+        raise ValueError(f"loop.controller.command = {command!r}: allowed values are {COMMANDS}")
 
 
 def simulate(
