@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import assert_matches_central_difference, central_difference
 
 import uvms_jax as U
 from uvms_jax.actuators import (
@@ -103,14 +104,28 @@ def test_allocation_never_exceeds_limits(rov, method, n_iter, smooth):
 
 
 def test_saturation_aware_allocation_beats_clipping(rov):
-    """Over a batch of random wrenches that saturate at least one thruster, both
-    saturation-aware allocators have a smaller wrench error than the clipped pseudo-inverse."""
+    """The README's allocation comparison, at the precision it prints: of 2000 random body
+    wrenches at 0.8 x the BlueROV2 Heavy's maximum, 1786 saturate the pseudo-inverse, and
+    over those the mean |w - T u| is 40.6 clipped, 23.8 redistributed, 22.7 box least
+    squares (never worse than clipping, case by case).
+
+    The draw is seeded (threefry: integer arithmetic) and the allocators are deterministic,
+    so only rounding can move these numbers between CPUs. The count is exact: every wrench's
+    largest excess of a limit is checked to be far from 0 against the pseudo-inverse's
+    rounding (a few ulps of |u| times cond(T) ~ 8), so no wrench can change sides. Rounding
+    moves a member's error by rounding (or, where an iteration's choice of a limit sits
+    within rounding of it, that one member by a finite amount, 1/1786 of it in the mean), so
+    a mean cannot move by the 0.05 that would change its third digit: each is asserted to
+    round to the printed value, more than 1e-6 inside that value's rounding interval."""
     _, T, lo, hi = rov
     Tj = jnp.asarray(T)
     W = _batch(0.8, n=2000, seed=3)
     u_pinv = np.asarray(jax.vmap(lambda w: allocate_pinv(Tj, w))(W))
-    sat = np.any((u_pinv > hi) | (u_pinv < lo), axis=1)
-    assert sat.sum() > 1000
+    excess = np.maximum(u_pinv - hi, lo - u_pinv).max(axis=1)  # > 0: saturates
+    sat = excess > 0
+    rounding = 64 * np.finfo(float).eps * np.linalg.cond(T) * np.abs(u_pinv).max()
+    assert np.abs(excess).min() > 1e3 * rounding, "a wrench sits within rounding of a limit: the count is not robust"
+    assert sat.sum() == 1786
     err = {}
     for name, fn in [
         ("clip", lambda w: allocate_clipped(Tj, w, lo, hi)),
@@ -120,16 +135,16 @@ def test_saturation_aware_allocation_beats_clipping(rov):
         u = np.asarray(jax.jit(jax.vmap(fn))(W))
         err[name] = np.linalg.norm(u @ T.T - np.asarray(W), axis=1)[sat]
     print(
-        f"\nsaturating wrenches: {sat.sum()} of {len(sat)}; mean |w - T u|: clip {err['clip'].mean():.3f}, "
-        f"redistributed {err['redistributed'].mean():.3f}, box_lsq {err['box_lsq'].mean():.3f}; "
-        f"redistributed better in {np.mean(err['redistributed'] < err['clip']):.4f}, "
-        f"box_lsq no worse in {np.mean(err['box_lsq'] <= err['clip'] + 1e-9):.4f} of the cases"
+        f"\nsaturating wrenches: {sat.sum()} of {len(sat)}; mean |w - T u|: clip {err['clip'].mean():.6f}, "
+        f"redistributed {err['redistributed'].mean():.6f}, box_lsq {err['box_lsq'].mean():.6f}; "
+        f"redistributed better in {np.mean(err['redistributed'] < err['clip']):.4f} of the cases"
     )
-    assert err["redistributed"].mean() < 0.7 * err["clip"].mean()
-    assert err["box_lsq"].mean() < 0.7 * err["clip"].mean()
+    for name, printed in (("clip", 40.6), ("redistributed", 23.8), ("box_lsq", 22.7)):
+        mean = err[name].mean()
+        assert abs(mean - printed) < 0.05 - 1e-6, f"{name}: mean |w - T u| = {mean:.6f}, the README says {printed}"
     # The box-constrained least squares starts at the clipped solution and descends: it is
-    # never worse, case by case.
-    assert np.all(err["box_lsq"] <= err["clip"] + 1e-9)
+    # never worse, case by case (up to the rounding of |w - T u|, a few ulps of |w|).
+    assert np.all(err["box_lsq"] <= err["clip"] + 64 * np.finfo(float).eps * np.abs(np.asarray(W)).max())
     # The redistributed pseudo-inverse is better in the great majority of the cases.
     assert np.mean(err["redistributed"] < err["clip"]) > 0.95
 
@@ -156,28 +171,41 @@ def test_saturate_soft_clip():
     assert np.all(np.diff(s) >= 0)  # monotone (flat to rounding far outside the limits)
     mid = (np.asarray(u) > -45.0) & (np.asarray(u) < 55.0)
     assert np.all(np.diff(s)[mid[1:]] > 0)
-    slope = np.asarray(jax.vmap(jax.grad(lambda x: saturate(x, -40.0, 50.0, 2.0)))(u))
+    soft = jax.jit(lambda x: saturate(x, -40.0, 50.0, 2.0))
+    slope = np.asarray(jax.jit(jax.vmap(jax.grad(soft)))(u))
     assert np.all((slope >= 0) & (slope <= 1 + 1e-12)) and np.all(np.isfinite(slope))
+    # and it is the slope: central differences at every grid point (elementwise, step 1e-3,
+    # 1/500 of the soft corner's width 1/b), within their error estimate, compared on the
+    # scale of the slope inside the limits (1). The value is a difference of terms of the
+    # size |u| + |limits| (softplus of b (u - limit), divided by b): a few ulps of those.
+    cd = central_difference(lambda x: np.asarray(soft(x)), np.asarray(u), [np.ones(u.shape)], 1e-3, noise_scale=np.abs(u) + 50.0)
+    assert_matches_central_difference("saturate'", slope[None], cd, scale=1.0)
     np.testing.assert_array_equal(np.asarray(saturate(u, -40.0, 50.0)), c)
 
 
-def _fd_check(f, x, eps=1e-6, rtol=1e-6, atol=1e-8):
-    """jax.grad of scalar f at x against central differences along each coordinate."""
+def _fd_check(name, f, x, h, noise_ulps=4.0):
+    """jax.grad of the scalar f at x against central differences along each coordinate
+    (steps h and h / 2, h a scalar or one per coordinate), within the error estimate of
+    `conftest.central_difference` (truncation from the two steps, rounding from the spread
+    of f's values, at least ``noise_ulps`` ulps of f); each component's bound must be at most
+    1e-3 of the gradient's largest component, so the check is not vacuous."""
     x = np.asarray(x, float)
     f = jax.jit(f)
     g = np.asarray(jax.jit(jax.grad(f))(jnp.asarray(x)))
     assert np.all(np.isfinite(g))
-    fd = np.zeros_like(x)
-    for i in np.ndindex(x.shape):
-        e = np.zeros_like(x)
-        e[i] = eps
-        fd[i] = (float(f(jnp.asarray(x + e))) - float(f(jnp.asarray(x - e)))) / (2 * eps)
-    np.testing.assert_allclose(g, fd, rtol=rtol, atol=atol * max(1.0, np.abs(fd).max()))
+    dirs = [np.eye(x.size)[k].reshape(x.shape) for k in range(x.size)]
+    cd = central_difference(lambda v: float(f(jnp.asarray(v))), x, dirs, np.broadcast_to(h, x.shape).ravel(), noise_ulps=noise_ulps)
+    assert_matches_central_difference(name, g.ravel(), cd, scale=np.abs(cd.value).max())
     return g
 
 
 @pytest.mark.parametrize("method,n_iter", METHODS)
 def test_smooth_allocation_gradients_match_finite_differences(rov, method, n_iter):
+    """The smooth allocation's gradient in the wrench and in the forward limits, at a
+    saturating wrench, against central differences within their error estimate. The step
+    1e-3 (about 1e-5 of the wrench's components and of the limits) keeps both parts of the
+    estimate small: at 1e-5 the rounding of the iterated allocation, about 3 delta / h,
+    dominates; at 1e-2 the curvature of the soft limits does."""
     _, T, lo, hi = rov
     weights = jnp.linspace(0.5, 1.5, 8)
     w0 = WRENCH_SCALE * np.array([0.9, -0.5, 0.8, 0.3, -0.4, 0.6])  # saturating
@@ -185,16 +213,18 @@ def test_smooth_allocation_gradients_match_finite_differences(rov, method, n_ite
     def f_w(w):
         return jnp.sum(weights * allocate(method, jnp.asarray(T), w, lo, hi, n_iter, 0.5) ** 2)
 
-    g = _fd_check(f_w, w0, eps=1e-5)
+    g = _fd_check(f"{method} d/dw", f_w, w0, h=1e-3)
     assert np.abs(g).max() > 0
 
     def f_limits(h):  # through the forward limits
         return jnp.sum(weights * allocate(method, jnp.asarray(T), jnp.asarray(w0), lo, h, n_iter, 0.5))
 
-    _fd_check(f_limits, hi, eps=1e-5, atol=1e-7)
+    _fd_check(f"{method} d/du_max", f_limits, hi, h=1e-3)
 
 
 def test_smooth_allocation_gradient_wrt_geometry(rov):
+    """The gradient of the delivered wrench's error in the thruster positions (through T and
+    the allocation) against central differences within their error estimate."""
     p, _, lo, hi = rov
     w0 = jnp.asarray(WRENCH_SCALE * np.array([0.9, -0.5, 0.8, 0.3, -0.4, 0.6]))
 
@@ -202,7 +232,10 @@ def test_smooth_allocation_gradient_wrt_geometry(rov):
         Tr = thruster_configuration(r, p.directions)
         return jnp.sum((Tr @ allocate("redistributed", Tr, w0, lo, hi, 8, 0.5) - w0) ** 2)
 
-    _fd_check(f, np.asarray(p.positions), eps=1e-6)
+    # f = |T u - w|^2 is a small residual of terms of the size of |w| (~160 here, |T u - w|
+    # ~7): its rounding is about 4 |w| / |T u - w| ~ 100 ulps of f, doubled for the
+    # allocation's own rounding.
+    _fd_check("d/d positions", f, np.asarray(p.positions), h=1e-5, noise_ulps=200.0)
 
 
 def _rk4_lag(act, ap, model, req, dt, n):
@@ -243,7 +276,8 @@ def test_thrust_lag_step_response_and_gradient(model6):
         r = req._replace(tau_zeta=jnp.concatenate([x[8:], jnp.zeros(6)]))
         return jnp.sum(jnp.linspace(1, 2, 8) * _rk4_lag(act, p.replace(time_constant=x[:8]), model6, r, dt, n).thrust)
 
-    g = _fd_check(f, np.r_[tc, tau0[:6]], eps=1e-7)
+    # steps ~1e-3 of each variable's size: 1e-5 s for the time constants, 1e-3 for the request
+    g = _fd_check("d/d(tau, request)", f, np.r_[tc, tau0[:6]], h=np.r_[np.full(8, 1e-5), np.full(6, 1e-3)])
     assert np.all(np.abs(g[:8]) > 0)
 
 
@@ -372,9 +406,18 @@ def test_metrics_match_numpy():
     maux = MotorAux(jnp.asarray(wr), jnp.asarray(wd), jnp.asarray(wd), jnp.asarray(sat[:, :6]))
     mm_ = motor_metrics(maux, jnp.asarray(t))
     np.testing.assert_allclose(np.asarray(mm_.torque_error_rms), np.sqrt(trap((wr - wd) ** 2) / dur), rtol=1e-12)
-    # The energy proxy is differentiable at zero thrust (|u|^1.5 has slope 0 there).
-    g = jax.grad(lambda x: thruster_metrics(aux._replace(thrust=x), jnp.asarray(t)).energy_proxy)(jnp.zeros((200, 8)))
-    assert np.all(np.isfinite(np.asarray(g)))
+    # The energy proxy is differentiable at zero thrust: |u|^1.5 has slope 0 there (exactly
+    # what the symmetric central difference of |u|^1.5 gives), so its gradient is 0, not NaN.
+    energy = jax.jit(lambda x: thruster_metrics(aux._replace(thrust=x), jnp.asarray(t)).energy_proxy)
+    grad_energy = jax.jit(jax.grad(energy))
+    np.testing.assert_array_equal(np.asarray(grad_energy(jnp.zeros((200, 8)))), 0.0)
+    # At the random thrusts (none near 0, where |u|^1.5 curves fast) the gradient along
+    # random directions agrees with central differences within their error estimate.
+    dirs, h = [rng.normal(size=u.shape) for _ in range(4)], 1e-5
+    assert np.abs(u).min() > 100 * h * max(np.abs(d).max() for d in dirs)
+    g = np.asarray(grad_energy(jnp.asarray(u)))
+    cd = central_difference(lambda x: float(energy(jnp.asarray(x))), u, dirs, h)
+    assert_matches_central_difference("d energy proxy / d thrust", [np.sum(g * d) for d in dirs], cd)
 
 
 # ----------------------------------------------------------------------------------------

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import assert_trees_close
+from conftest import assert_matches_central_difference, assert_trees_close, central_difference
 
 from uvms_jax.control import (
     CASES,
@@ -302,14 +302,20 @@ def test_dynamics_match_equations(case, sat_mode):
 
 @pytest.mark.parametrize("case", CASES)
 def test_smooth_mode_approaches_paper_law(case):
-    """With vanishing widths the smooth surrogates give the law with the continuous sat."""
+    """With vanishing widths (1e-12) the smooth surrogates give the law with the continuous
+    sat, to the surrogates' own error: the smooth 1-norm is |x| - delta + O(delta^2 / |x|)
+    per element, so the adaptive laws move by at most N delta times a gain (<= 5 here), i.e.
+    5e-11; smooth sig and sign differ by O(delta^2 / x^2), nothing at arguments that are 0 or
+    far above delta (e1 and z1 here are 0 or above 1e-3, the state's terms O(0.1))."""
     rng = np.random.default_rng(case)
     g, st, inp = paper_gains(), _hand_state(rng), _inputs(rng)
     u_c, dot_c, _ = make_controller(case, sat_mode="continuous").dynamics(g, st, inp)
     # e1[3] = 0 exactly: the smooth and paper sig agree there (both 0)
     u_s, dot_s, _ = make_controller(case, smooth=True, delta=1e-12, width=1e-12).dynamics(g, st, inp)
-    np.testing.assert_allclose(u_s, u_c, rtol=1e-8, atol=1e-8)
-    assert_trees_close(dot_s, dot_c, rtol=1e-8, atol=1e-8)
+    nonzero = np.concatenate([np.abs(np.asarray(x)) for x in (inp.e1, inp.z1)])
+    assert np.all((nonzero == 0) | (nonzero > 1e-3))
+    np.testing.assert_allclose(u_s, u_c, rtol=1e-12, atol=1e-10)
+    assert_trees_close(dot_s, dot_c, rtol=1e-12, atol=1e-10)
     # with the default widths the surrogate is close, not equal
     u_d, _, _ = make_controller(case, smooth=True).dynamics(g, st, inp)
     assert 0 < np.max(np.abs(np.asarray(u_d) - np.asarray(u_c))) < 0.5
@@ -333,7 +339,12 @@ def test_jit_vmap_over_gains_and_switch_over_cases():
 
 @pytest.mark.parametrize("smooth", [False, True])
 def test_gradients_finite_on_the_surface(smooth):
-    """d(u, state_dot)/d(gains) is finite at e1 = z1 = 0 exactly (zero state and hand state)."""
+    """d(u, state_dot)/d(gains, state) is finite at e1 = z1 = 0 exactly (zero state and hand
+    state), and it is the derivative: along random directions of (gains, state) (each gain
+    moved in proportion to its value) it agrees with central differences within their error
+    estimate (`conftest.central_difference`). The smooth forms are smooth at the surface and
+    are checked there; the paper forms (sig, sign, sat: kinks at 0, a jump at |z~| = eps) are
+    checked at a generic point, where no kink lies within the step."""
     rng = np.random.default_rng(3)
     g = paper_gains()
     zero = jnp.zeros(N)
@@ -341,20 +352,42 @@ def test_gradients_finite_on_the_surface(smooth):
     ctls = [make_controller(c, smooth=smooth) for c in CASES]
     w = jnp.asarray(rng.normal(size=N))
 
-    def objective(gains, st):
+    def objective(gains, st, inp):
         total = 0.0
         for ctl in ctls:
             u, st_dot, _ = ctl.dynamics(gains, st, inp)
             total = total + jnp.dot(w, u) + sum(jnp.sum(x) for x in jax.tree_util.tree_leaves(st_dot))
         return total
 
-    grad = jax.jit(jax.grad(objective, argnums=(0, 1)))
+    value_and_grad = jax.jit(jax.value_and_grad(objective, argnums=(0, 1)))
     # all-zero state: z2 = s = z~ = 0 too, every sig, sign, sat and norm at exactly 0
-    g_gains, g_state = grad(g, ctls[0].init(g, N))
+    st0 = ctls[0].init(g, N)
+    _, (g_gains, g_state) = value_and_grad(g, st0, inp)
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves((g_gains, g_state)))
     assert np.any(np.asarray(g_state.eso.d_hat) != 0)
     # hand-built state with e1 = z1 = 0 and zero z0 integrals (z2 = 0, s != 0 for case 4)
-    g_gains, g_state = grad(g, _hand_state(rng)._replace(int_sig_e1=zero, int_sig_z1=zero))
+    st1 = _hand_state(rng)._replace(int_sig_e1=zero, int_sig_z1=zero)
+    _, (g_gains, g_state) = value_and_grad(g, st1, inp)
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves((g_gains, g_state)))
     for k in ("k1", "c3", "c4", "rho1", "rho3", "rho4", "rho5"):
         assert np.any(np.asarray(getattr(g_gains, k)) != 0), k
+
+    points = [(st0, inp), (st1, inp)] if smooth else [(_hand_state(rng), _inputs(rng)._replace(e1=jnp.asarray(rng.normal(0, 0.2, N))))]
+    for k, (st, at_inp) in enumerate(points):
+        val, grads = value_and_grad(g, st, at_inp)
+        dirs = [
+            (
+                jax.tree_util.tree_map(lambda x: np.asarray(x) * rng.normal(size=np.shape(x)), g),
+                jax.tree_util.tree_map(lambda x: 0.1 * rng.normal(size=np.shape(x)), st),
+            )
+            for _ in range(4)
+        ]
+        ad = [
+            sum(float(np.sum(np.asarray(a) * b)) for a, b in zip(jax.tree_util.tree_leaves(grads), jax.tree_util.tree_leaves(d)))
+            for d in dirs
+        ]
+        # step 1e-5 at the surface: the state moves by ~1e-6, well inside the smooth width 1e-3
+        cd = central_difference(
+            lambda p, at_inp=at_inp: float(objective(*p, at_inp)), (g, st), dirs, 1e-5 if smooth else 1e-4, f0=float(val)
+        )
+        assert_matches_central_difference([f"point {k} direction {j}" for j in range(4)], ad, cd)

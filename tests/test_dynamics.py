@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import CONFIGS, MODELS, SIX, three_joint_arm
+from conftest import CONFIGS, MODELS, SIX, assert_matches_central_difference, central_difference, three_joint_arm
 from conftest import random_state as _state
 
 from uvms_jax import dynamics as D
@@ -198,7 +198,7 @@ def test_arm_net_weight_in_water():
     z0 = jnp.asarray(K.solve_ik(p, K.PAPER_X_E0, K.PAPER_Q0_GUESS))
     G = D.bias_forces(p, z0, jnp.zeros(10)).restoring
     expected = (2700 - 1025.9) * 9.81 * math.pi * 0.047**2 * 2.99
-    assert abs(-G[2] - expected) < 1e-6 * expected
+    assert abs(-G[2] - expected) < 1e-13 * expected  # the same sum: rounding, 12 segments
     assert 335.0 < -G[2] < 345.0  # NOTES.md: about 338-341 N
     # In vacuum nothing floats: the arm's full weight plus the vehicle's (180 kg).
     Gv = D.bias_forces(p.replace(fluid=False), z0, jnp.zeros(10)).restoring
@@ -237,7 +237,10 @@ def test_link_drag_matches_closed_form():
 
 
 def test_energy_conserved_without_dissipation():
-    """Drag, current, gravity and input off: 10 s free motion keeps the kinetic energy."""
+    """Drag, current, gravity and input off: 10 s free motion keeps the kinetic energy, and
+    what it loses is RK4's error: doubling the step (2e-3 to 4e-3 s) multiplies the largest
+    drift by about 2^4 = 16 (at least 8 is asserted), which an energy exchange by a term of
+    the model, independent of the step, would not do."""
     p = paper_params(vehicle_dofs=SIX)
     p = p.replace(
         vehicle=p.vehicle.replace(linear_damping=jnp.zeros(6), quadratic_damping=jnp.zeros(6)),
@@ -247,20 +250,23 @@ def test_energy_conserved_without_dissipation():
 
     z, zd = _state(p, 5)
     zd = 0.5 * zd
-    h = 2e-3
+    E0 = D.kinetic_energy(p, z, zd)
 
     def f(t, y):
         z, zd = y
         return zd, D.forward_dynamics(p, z, zd, jnp.zeros_like(zd), true_plant=False)
 
-    def body(y, t):
-        y = rk4_step(f, t, y, h)
-        return y, D.kinetic_energy(p, *y)
+    def drift(h):
+        def body(y, t):
+            y = rk4_step(f, t, y, h)
+            return y, D.kinetic_energy(p, *y)
 
-    E0 = D.kinetic_energy(p, z, zd)
-    _, E = jax.jit(lambda y: jax.lax.scan(body, y, jnp.arange(int(10 / h)) * h))((z, zd))
-    drift = np.max(np.abs(np.asarray(E) - E0)) / E0
-    assert drift < 1e-6, drift
+        _, E = jax.jit(lambda y: jax.lax.scan(body, y, jnp.arange(round(10 / h)) * h))((z, zd))
+        return np.max(np.abs(np.asarray(E) - E0)) / E0
+
+    fine, coarse = drift(2e-3), drift(4e-3)
+    assert fine < 1e-6, fine
+    assert coarse > 8 * fine, (coarse, fine)
 
 
 def test_true_plant_scaling():
@@ -301,10 +307,18 @@ def test_true_plant_scaling():
 
 
 def test_jit_vmap_grad():
+    """vmap of the mass matrix equals one call per state; the gradient of the kinetic energy
+    in the link radii (through the links' mass, inertia and added mass) is finite and is the
+    derivative: central differences (each radius moved by 1e-4 and 5e-5 of itself) agree
+    within their error estimate (`conftest.central_difference`)."""
     p = paper_params()
     zs = jnp.asarray(np.random.default_rng(0).normal(size=(8, 10)))
     M = jax.jit(jax.vmap(lambda z: D.mass_matrix(p, z)))(zs)
     np.testing.assert_allclose(M[3], D.mass_matrix(p, zs[3]), rtol=1e-12, atol=1e-10)
     # Gradient of an energy with respect to a physical parameter (the link radius).
-    g = jax.jit(jax.grad(lambda r: D.kinetic_energy(p.replace(arm=p.arm.replace(link_radius=r)), zs[0], zs[1])))(p.arm.link_radius)
+    energy = jax.jit(lambda r: D.kinetic_energy(p.replace(arm=p.arm.replace(link_radius=r)), zs[0], zs[1]))
+    r0 = np.asarray(p.arm.link_radius)
+    g = np.asarray(jax.jit(jax.grad(energy))(jnp.asarray(r0)))
     assert np.all(np.isfinite(g)) and np.abs(g).max() > 0
+    cd = central_difference(lambda r: float(energy(jnp.asarray(r))), r0, list(np.diag(r0)), 1e-4)
+    assert_matches_central_difference("dT / d log link radius", g * r0, cd, scale=np.abs(cd.value).max())

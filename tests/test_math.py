@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import assert_matches_central_difference, central_difference
 
 from uvms_jax._math import SIGN_WIDTH, SMOOTH_DELTA, norm1, sat, sig, sign
 from uvms_jax.integrators import rk4_step
@@ -49,8 +50,44 @@ def _sig_grads(smooth):
     return jax.jit(jax.vmap(jax.grad(lambda x, a: sig(x, a, smooth), argnums=(0, 1))))
 
 
+def _elementwise(smooth):
+    """The functions of `test_gradients_finite_everywhere` as elementwise values of (x, eps):
+    sign, sat (paper, continuous), |x| as the 1-norm of one element, sig(x)^0.5."""
+
+    def f(x, e):
+        return jnp.stack(
+            [
+                sign(x, smooth),
+                sat(x, e, "paper"),
+                sat(x, e, "continuous"),
+                jax.vmap(lambda v: norm1(v[None], smooth))(x),
+                sig(x, 0.5, smooth),
+            ]
+        )
+
+    return jax.jit(f)
+
+
+def _check_relative_fd(name, f, x, s, ad, h=1e-4):
+    """Central differences of the elementwise f at the points x with the steps h s (s the
+    points' scales; rounding floor 8 ulps: closed forms) against ``ad`` = f'(x) s, within
+    their error estimate; each bound at most 1e-3 of the element's size, max(|f'(x) s|,
+    |f(x)|, |f(x - s)|, |f(x + s)|), so that a derivative that vanishes is compared on the
+    size of f over the point's scale."""
+    cd = central_difference(lambda v: np.asarray(f(v)), x, [s], h, noise_ulps=8.0)
+    scale = np.max(np.abs(np.stack([cd.value[0]] + [np.asarray(f(x + k * s)) for k in (-1, 0, 1)])), axis=0)
+    assert_matches_central_difference([name], np.asarray(ad)[None], cd, scale=scale[None])
+
+
 @pytest.mark.parametrize("smooth", [False, True])
 def test_gradients_finite_everywhere(smooth):
+    """Finite gradients at exact zeros, subnormal, tiny and huge inputs; and where the
+    function is differentiable at such a point (x != 0 and normal for the paper forms; every
+    x for the smooth ones) they are its derivatives: central differences with a step
+    1e-4 of the point's scale (|x|; for the smooth forms at least 1e-2, so that near 0 the
+    step 1e-6 is a thousandth of the narrowest smooth width and the value's change there is
+    not lost to the rounding of the terms of size delta; eps for the width of sat; 1 for
+    exponents) agree within their error estimate (`conftest.central_difference`)."""
     gx, ga = _sig_grads(smooth)(*_grid(SPECIAL, EXPONENTS))
     assert np.all(np.isfinite(gx)), gx
     assert np.all(np.isfinite(ga)), ga
@@ -70,7 +107,28 @@ def test_gradients_finite_everywhere(smooth):
             ]
         )
 
-    assert np.all(np.isfinite(others(jnp.asarray(SPECIAL))))
+    g = np.asarray(others(jnp.asarray(SPECIAL)))
+    assert np.all(np.isfinite(g))
+
+    keep = np.ones(SPECIAL.shape, bool) if smooth else np.abs(SPECIAL) > 1e-200
+    x = SPECIAL[keep]
+    s = np.maximum(np.abs(x), 10 * SMOOTH_DELTA) if smooth else np.abs(x)
+    gk = g[:, keep]
+    f = _elementwise(smooth)
+    # d/dx of sign, sat paper, sat continuous, |x| (elementwise and whole-vector), sig^0.5
+    # (whole-vector), each times its step scale
+    _check_relative_fd("d/dx", lambda v: f(v, 0.02), x, s, np.stack([gk[0], gk[1], gk[2], gk[4], gk[5]]) * s)
+    np.testing.assert_array_equal(gk[6], gk[4])  # the vector 1-norm's gradient is elementwise
+    # d/deps of sat (paper, continuous)
+    e = np.full(x.shape, 0.02)
+    g_cont = np.asarray(jax.vmap(jax.grad(lambda e, v: sat(v, e, "continuous")), (None, 0))(0.02, x))
+    _check_relative_fd("d/deps", lambda ev: f(x, ev)[1:3], e, e, np.stack([gk[3], g_cont]) * e)
+    # sig in x and in the exponent, at every exponent
+    xs, a = (np.asarray(v) for v in _grid(x, EXPONENTS))
+    gxs, gas = (np.asarray(v) for v in _sig_grads(smooth)(xs, a))
+    ss = np.maximum(np.abs(xs), 10 * SMOOTH_DELTA) if smooth else np.abs(xs)
+    _check_relative_fd("sig d/dx", lambda v: sig(v, a, smooth), xs, ss, gxs * ss)
+    _check_relative_fd("sig d/da", lambda v: sig(xs, v, smooth), a, np.ones(a.shape), gas)
 
 
 def test_sig_gradient_at_zero_convention():
@@ -86,14 +144,17 @@ def test_sig_gradient_at_zero_convention():
 
 @pytest.mark.parametrize("smooth", [False, True])
 def test_sig_gradient_matches_finite_differences(smooth):
-    h = 1e-6
+    """d sig / dx and d sig / da at ordinary points against central differences (steps 1e-5
+    and 5e-6) within their error estimate (`conftest.central_difference`), each bound at
+    most 1e-3 of the derivative; forward and reverse mode agree to rounding."""
     x, a = _grid([-2.0, -0.3, 0.04, 0.5, 3.0], EXPONENTS)
     f = jax.jit(lambda x, a: sig(x, a, smooth))
     gx, ga = _sig_grads(smooth)(x, a)
-    fd_x = (np.asarray(f(x + h, a)) - np.asarray(f(x - h, a))) / (2 * h)
-    fd_a = (np.asarray(f(x, a + h)) - np.asarray(f(x, a - h))) / (2 * h)
-    np.testing.assert_allclose(gx, fd_x, rtol=1e-7)
-    np.testing.assert_allclose(ga, fd_a, rtol=1e-7, atol=1e-12)
+    ones, zeros = np.ones(x.shape), np.zeros(x.shape)
+    cd = central_difference(
+        lambda p: np.asarray(f(*p)), (np.asarray(x), np.asarray(a)), [(ones, zeros), (zeros, ones)], 1e-5, noise_ulps=8.0
+    )
+    assert_matches_central_difference(["d sig / dx", "d sig / da"], np.stack([np.asarray(gx), np.asarray(ga)]), cd)
     # forward and reverse mode agree (the custom_jvp transposes correctly)
     v = x[:5]
     fwd, rev = jax.jit(lambda v: (jax.jacfwd(f)(v, a[:5]), jax.jacrev(f)(v, a[:5])))(v)

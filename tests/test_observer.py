@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import assert_matches_central_difference, central_difference
 
 from uvms_jax.control import paper_gains
 from uvms_jax.integrators import rk4_step
@@ -147,7 +148,15 @@ def test_sinusoidal_disturbance_floor():
 
 
 def test_jit_vmap_and_gradients():
-    """(c) jit + vmap over gains; finite gradients of an observer cost w.r.t. every gain.
+    """(c) jit + vmap over gains; gradients of an observer cost w.r.t. every gain: finite
+    and nonzero with the smooth and with the paper functions, and for each of rho1, rho2,
+    rho3, gamma1 and eps1 the derivative (the gain moved in proportion to its value) agrees
+    with central differences within their error estimate (`conftest.central_difference`,
+    steps 1e-5 and 5e-6 of the gain). With the paper functions the cost is piecewise smooth
+    (sig's kink and sat's jump are crossed at instants that move with the gains); no kink
+    lies within those steps of Table 4's gains, while one does within 1e-4 of them and shows
+    there as D(h) and D(h/2) apart: a bound above 1e-3 of the derivative, refused as saying
+    nothing.
 
     The vmapped run and the single runs share the static arguments of the cost's forward
     pass (3000 steps, smooth), so the single-run comparison and the finite differences
@@ -170,14 +179,15 @@ def test_jit_vmap_and_gradients():
     assert np.abs(batched[0] - batched[2]).max() > 1e-3
 
     grad_cost = jax.jit(jax.grad(cost), static_argnums=1)
+    names = ("rho1", "rho2", "rho3", "gamma1", "eps1")
+    zero = jax.tree_util.tree_map(lambda x: np.zeros(np.shape(x)), g)
+    dirs = [zero.replace(**{k: np.asarray(getattr(g, k), float)}) for k in names]
     for smooth in (True, False):
         grads = grad_cost(g, smooth)
         leaves = {k: np.asarray(v) for k, v in vars(grads).items()}
         assert all(np.all(np.isfinite(v)) for v in leaves.values()), (smooth, leaves)
-        for k in ("rho1", "rho2", "rho3", "gamma1", "eps1"):
+        for k in names:
             assert np.any(leaves[k] != 0), (smooth, k)
-        if smooth:
-            # the smooth gradient agrees with a central finite difference in rho3
-            dr = 1e-5
-            fd = (cost(g.replace(rho3=g.rho3 + dr), True) - cost(g.replace(rho3=g.rho3 - dr), True)) / (2 * dr)
-            np.testing.assert_allclose(leaves["rho3"], fd, rtol=1e-4)
+        ad = [float(np.sum(leaves[k] * np.asarray(getattr(g, k)))) for k in names]
+        cd = central_difference(lambda gains, smooth=smooth: float(cost(gains, smooth)), g, dirs, 1e-5)
+        assert_matches_central_difference([f"{'smooth' if smooth else 'paper'} d cost / d log {k}" for k in names], ad, cd)

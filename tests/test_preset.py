@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import assert_matches_central_difference, central_difference
 
 import uvms_jax as U
 from uvms_jax.actuators import thruster_configuration
@@ -143,12 +144,15 @@ def test_urdf_chain_random_chain_and_known_cases():
 
 
 def test_urdf_chain_gradient_matches_finite_differences():
+    """The gradient of a tool-position component in the joint angles against central
+    differences (steps 1e-4 and 5e-5 rad) within their error estimate
+    (`conftest.central_difference`), at most 1e-3 of the gradient's largest component."""
     joints, base = preset_arm_joints(NAME)
     f = jax.jit(lambda q: jnp.sum(urdf_chain(joints, q, base)[-1][1] * jnp.asarray([1.0, -2.0, 0.5])))
     q = np.array([1.0, 1.5, 0.7, 2.0])
     g = np.asarray(jax.grad(f)(jnp.asarray(q)))
-    fd = np.array([(f(jnp.asarray(q + e)) - f(jnp.asarray(q - e))) / 2e-6 for e in np.eye(4) * 1e-6])
-    np.testing.assert_allclose(g, fd, rtol=1e-7, atol=1e-10)
+    cd = central_difference(lambda v: float(f(jnp.asarray(v))), q, list(np.eye(4)), 1e-4)
+    assert_matches_central_difference("d tool / dq", g, cd, scale=np.abs(cd.value).max())
 
 
 def test_urdf_xml_reader():

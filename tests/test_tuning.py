@@ -24,6 +24,8 @@ try:
 except ImportError:  # an editable install made before tuning/ existed maps uvms_jax only
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from conftest import assert_matches_central_difference, central_difference
+
 from sweeps import load_distributions, sample_scenarios
 from tuning import (
     GROUPS,
@@ -316,8 +318,8 @@ def _numpy_loss(terms, ref, lc):
 
 def test_loss_is_normalised_and_moves(short_problem):
     """With normalisers computed independently (NumPy, from the public rollout's records at
-    the Table 4 gains), the loss there is 1 + w_u + w_c; at other gains it moves, and equals
-    the NumPy loss of those gains' records."""
+    the Table 4 gains), the loss there is 1 + w_u + w_c and its gradient agrees with central
+    differences; at other gains it moves, and equals the NumPy loss of those gains' records."""
     P = short_problem
     lc, cfg = P["lc"], P["cfg"]
     ref_np = _numpy_terms(cfg, P["sc"], P["g0"], P["c0"], lc.window)
@@ -327,8 +329,20 @@ def test_loss_is_normalised_and_moves(short_problem):
     assert float(loss) == pytest.approx(1.0 + lc.w_effort + lc.w_chatter, rel=1e-10)
     assert float(aux["diverged"]) == 0.0
     assert all(np.all(np.isfinite(np.asarray(v))) for v in grads.values())
-    # the paper scenario starts with e1 = z1 = 0 exactly: the gradient is finite there
+    # the paper scenario starts with e1 = z1 = 0 exactly: the gradient is finite there, and
+    # right (the smooth functions are smooth at 0): along a random direction of all gains it
+    # agrees with central differences within their error estimate
     assert np.array_equal(np.asarray(P["sc"].zeta0[0]), np.asarray(P["sc"].zeta_r0[0]))
+    rng = np.random.default_rng(6)
+    d = {k: rng.standard_normal(np.shape(v)) for k, v in P["theta0"].items()}
+    norm = math.sqrt(sum(float(np.sum(v**2)) for v in d.values()))
+    d = {k: v / norm for k, v in d.items()}
+    ad = sum(float(np.sum(np.asarray(grads[k]) * d[k])) for k in d)
+    # (one direction: no spread to pool, so the rounding floor is 1000 ulps of the loss; a
+    # rollout's rounding accumulates over its steps: many ulps)
+    loss_at = lambda th: float(P["vg"](th, P["g0"], P["c0"], P["sc"], ref)[0][0])
+    cd = central_difference(loss_at, P["theta0"], [d], 1e-4, f0=float(loss), noise_ulps=1000.0)
+    assert_matches_central_difference(["d loss at Table 4"], [ad], cd, rel_bound_max=1e-4)
     # other gains: the loss moves, by as much as the NumPy loss of their records says
     rng = np.random.default_rng(5)
     theta = {k: v + 0.2 * rng.standard_normal(np.shape(v)) for k, v in P["theta0"].items()}
@@ -344,32 +358,31 @@ def test_loss_is_normalised_and_moves(short_problem):
 
 def test_gradient_matches_central_differences(short_problem):
     """d loss / d theta along a random direction inside each tuned gain (one gain matrix or
-    scalar at a time) against central differences, float64, smooth functions, 0.5 s: every
-    gain agrees to 1.3e-6 (relative), the precision the README states."""
+    scalar at a time) against central differences of the same loss (float64, smooth
+    functions, 0.5 s): for every gain the derivative agrees with the Richardson value of the
+    differences at the steps 1e-4 and 5e-5 within their error estimate
+    (`conftest.central_difference`: the truncation from the two steps, the rounding measured
+    from the spread of the loss values, pooled over the 17 directions), and that estimate is
+    at most 1e-3 of the derivative, so the check is sharp (the smallest derivative, alpha4's,
+    is hundreds of times below the others, so the loss's rounding over the step is a larger
+    part of it). The README states this."""
     P = short_problem
     vg, theta0 = P["vg"], P["theta0"]
     args = (P["g0"], P["c0"], P["sc"], P["ref"])
     # a point away from Table 4 (so the check is not at a special point)
     rng = np.random.default_rng(0)
     theta = {k: v + 0.1 * rng.standard_normal(np.shape(v)) for k, v in theta0.items()}
-    (_, _), grads = vg(theta, *args)
-    h = 1e-4
-    report = {}
-    for name in P["param"].tuned:
+    (loss, _), grads = vg(theta, *args)
+    names, dirs, ad = list(P["param"].tuned), [], []
+    for name in names:
         d = rng.standard_normal(np.shape(theta[name]))
         d /= np.linalg.norm(d) if np.ndim(d) else abs(d)
-        plus = dict(theta, **{name: theta[name] + h * d})
-        minus = dict(theta, **{name: theta[name] - h * d})
-        fd = (float(vg(plus, *args)[0][0]) - float(vg(minus, *args)[0][0])) / (2 * h)
-        ad = float(np.sum(np.asarray(grads[name]) * d))
-        report[name] = (ad, fd)
-    for name, (ad, fd) in report.items():
-        rel = abs(ad - fd) / max(abs(ad), abs(fd))
-        print(f"FD check {name:>9}: autodiff {ad:+.10e}  central differences {fd:+.10e}  rel {rel:.1e}")
-    for name, (ad, fd) in report.items():
-        assert ad != 0.0, f"{name}: zero gradient"
-        rel = abs(ad - fd) / max(abs(ad), abs(fd))
-        assert rel < 1.3e-6, f"{name}: autodiff {ad:.10e} vs central differences {fd:.10e} (rel {rel:.2e})"
+        dirs.append({k: d if k == name else np.zeros(np.shape(v)) for k, v in theta.items()})
+        ad.append(float(np.sum(np.asarray(grads[name]) * d)))
+    assert all(a != 0.0 for a in ad), dict(zip(names, ad))
+    # the rounding level is pooled over the 17 directions (floor: 16 ulps of the loss)
+    cd = central_difference(lambda th: float(vg(th, *args)[0][0]), theta, dirs, 1e-4, f0=float(loss), noise_ulps=16.0)
+    assert_matches_central_difference(names, ad, cd, rel_bound_max=1e-3)
 
 
 @pytest.mark.slow
@@ -378,7 +391,13 @@ def test_non_smooth_gradient_is_finite():
     gain that acts in case 4 is finite and not all zero, at the Table 4 gains on the paper
     scenario (exactly zero initial errors, where sig(x)^a and sign have their kinks) and at
     random valid gains on a sampled scenario. 1 s rather than the paper's 50 s: the exact
-    zeros, where a NaN would come from, are at t = 0; a longer horizon adds run time."""
+    zeros, where a NaN would come from, are at t = 0; a longer horizon adds run time.
+
+    At the random gains the loss is piecewise smooth with no kink within the step, so the
+    gradient is also checked against central differences there, along two random directions
+    of all gains (steps 1e-5 and 5e-6, `conftest.central_difference`): the custom derivatives
+    of sig, sign and sat are the derivatives of the pieces. A kink within the step would
+    show as D(h) and D(h/2) far apart, a bound too large to pass."""
     cfg = train_sim_config(TuneConfig(case=4, train_duration=1.0, train_dt=0.01, train_window_start=0.2, train_mode="paper-sat"))
     assert (cfg.smooth, cfg.sat_mode, cfg.checkpoint, cfg.record_from_stage) == (False, "paper", True, True)
     tuned = resolve_tuned(CASE4_ALL, 4)
@@ -406,6 +425,19 @@ def test_non_smooth_gradient_is_finite():
         assert np.any(g[1] != 0), f"{name}: zero gradient at random gains"
     # at the exactly tracking start the law's gains still act (the sampled scenario moves it)
     assert np.any(np.asarray(grads["k1"]) != 0)
+    # a directional check at the random gains; two directions give little spread to pool, so
+    # the rounding floor is 1000 ulps of the loss (a rollout's rounding accumulates over its
+    # steps: many ulps)
+    rng = np.random.default_rng(7)
+    dirs = []
+    for _ in range(2):
+        r = {k: rng.standard_normal(np.shape(v)) for k, v in th_rand.items()}
+        norm = math.sqrt(sum(float(np.sum(v**2)) for v in r.values()))
+        dirs.append({k: v / norm for k, v in r.items()})
+    (loss_rand, _), g_rand = points[1]
+    ad = [sum(float(np.sum(np.asarray(g_rand[k]) * d[k])) for k in d) for d in dirs]
+    cd = central_difference(lambda th: float(f(th, other)[0][0]), th_rand, dirs, 1e-5, f0=float(loss_rand), noise_ulps=1000.0)
+    assert_matches_central_difference(["paper functions, random direction 1", "random direction 2"], ad, cd, rel_bound_max=1e-4)
 
 
 # -------------------------------------------------------------------------------------
@@ -469,11 +501,12 @@ def preset_problem():
 def test_preset_gradient_matches_central_differences(preset_problem):
     """The preset's training loss (smooth controller, thrusters and motors, 0.5 s): at
     gains away from Table 4, d loss / d theta along k1, along rho1 and along a random
-    direction of all tuned gains agrees with central differences of the same loss to 5e-6
-    (relative), so the gradient through the allocation, the soft limits and the thrust lag
-    is right. The thrusters' limits and lag act in this loss: widening the limits or
-    shortening the lag (the same compiled function, other actuator parameters) changes loss
-    and gradient."""
+    direction of all tuned gains agrees with central differences of the same loss (steps
+    1e-4 and 5e-5, Richardson) within their error estimate, at most 1e-4 of the derivative
+    (`conftest.central_difference`), so the gradient through the allocation, the soft
+    limits and the thrust lag is right. The thrusters' limits and lag act in this loss:
+    widening the limits or shortening the lag (the same compiled function, other actuator
+    parameters) changes loss and gradient."""
     P = preset_problem
     vg, act = P["vg"], P["act"]
     args = (P["g0"], P["c0"], P["sc"], P["ref"])
@@ -488,16 +521,12 @@ def test_preset_gradient_matches_central_differences(preset_problem):
     r = {k: rng.standard_normal(np.shape(v)) for k, v in theta.items()}
     norm = math.sqrt(sum(float(np.sum(v**2)) for v in r.values()))
     dirs["random"] = {k: v / norm for k, v in r.items()}
-    h = 1e-4
-    for name, d in dirs.items():
-        plus = {k: theta[k] + h * d[k] for k in theta}
-        minus = {k: theta[k] - h * d[k] for k in theta}
-        fd = (float(vg(plus, *args, act)[0][0]) - float(vg(minus, *args, act)[0][0])) / (2 * h)
-        ad = sum(float(np.sum(np.asarray(grads[k]) * d[k])) for k in theta)
-        rel = abs(ad - fd) / max(abs(ad), abs(fd))
-        print(f"preset FD check {name:>6}: autodiff {ad:+.10e}  central differences {fd:+.10e}  rel {rel:.1e}")
-        assert ad != 0.0, f"{name}: zero gradient"
-        assert rel < 5e-6, f"{name}: autodiff {ad:.10e} vs central differences {fd:.10e} (rel {rel:.2e})"
+    ad = [sum(float(np.sum(np.asarray(grads[k]) * d[k])) for k in theta) for d in dirs.values()]
+    assert all(a != 0.0 for a in ad), dict(zip(dirs, ad))
+    # three directions give little spread to pool: a rounding floor of 1000 ulps of the loss
+    # (a rollout's rounding accumulates over its steps: many ulps)
+    cd = central_difference(lambda th: float(vg(th, *args, act)[0][0]), theta, list(dirs.values()), 1e-4, f0=float(loss), noise_ulps=1000.0)
+    assert_matches_central_difference([f"preset {n}" for n in dirs], ad, cd, rel_bound_max=1e-4)
     thr = act.thrusters
     wide = act.replace(thrusters=thr.replace(thrust_min=100.0 * thr.thrust_min, thrust_max=100.0 * thr.thrust_max))
     fast = act.replace(thrusters=thr.replace(time_constant=0.01 * thr.time_constant))
