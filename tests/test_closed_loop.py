@@ -1,6 +1,7 @@
 """The public closed loop: a user's own controller, integrators as values, the vector field,
-every case executed, 12 DOF and measurement noise (both evaluations executed against each
-other: `test_recursive.py`)."""
+12 DOF and measurement noise (both evaluations executed against each other:
+`test_recursive.py`; the four cases over the paper's 50 s against the stored Tables 5-7:
+`test_tables.py`)."""
 
 import dataclasses
 from typing import NamedTuple
@@ -209,7 +210,7 @@ def test_batched_like_keeps_values_and_takes_the_batch_axis():
 
 def test_loop_with_heun_and_vector_field(paper):
     sc, g, c = paper
-    cfg = CFG  # the rollout of test_every_case_runs[4]: compiled once for both
+    cfg = CFG  # the rollout of test_record_from_stage_equals_the_evaluated_record: compiled once for both
     # the public vector field, stepped by hand with RK4, reproduces the scanned rollout
     f = uv.vector_field(cfg, sc, g, c)
     y = uv.init_state(cfg, sc, g)
@@ -235,7 +236,7 @@ def test_record_from_stage_equals_the_evaluated_record(paper):
 
     sc, g, c = paper
     staged = dataclasses.replace(CFG, record_from_stage=True)
-    ref = uv.simulate(CFG, sc, g, c)  # the rollout of test_every_case_runs[4]
+    ref = uv.simulate(CFG, sc, g, c)  # the rollout of test_loop_with_heun_and_vector_field
     res = uv.simulate(staged, sc, g, c)
     assert not bool(res.diverged) and float(jnp.abs(res.record.tau_zeta[-1] - res.record.tau_zeta[0]).max()) > 1e-2
     assert_trees_close(res, ref, rtol=1e-9, atol=1e-9)
@@ -246,17 +247,7 @@ def test_record_from_stage_equals_the_evaluated_record(paper):
     assert own["staged"] == own["default"]
 
 
-# --- every case executed; the two evaluations executed against each other --------------
-@pytest.mark.parametrize("case", [1, 2, 3, 4])
-def test_every_case_runs(paper, case):
-    sc, g, c = paper
-    res = uv.simulate(dataclasses.replace(CFG, case=case), sc, g, c)
-    assert not bool(res.diverged)
-    m = uv.compute_metrics(res.record, window=(0.2, 1.0))
-    for v in (m.E_ee, m.E_tau, m.E_d):
-        assert np.all(np.isfinite(np.asarray(v))) and np.all(np.asarray(v) > 0)
-
-
+# --- other models and inputs ------------------------------------------------------------
 def test_twelve_dof_closed_loop():
     p = uv.paper_params(vehicle_dofs=("x", "y", "z", "phi", "theta", "psi"))
     sc = uv.paper_scenario(p)

@@ -1,6 +1,7 @@
 """The digital controller (`SimConfig.control_rate`, `sensor_delay`): the zero-order hold, the
 sensor delay line, the forward-Euler controller state against a hand-stepped reference,
-convergence to the continuous loop as the rate grows, gradients through the hold against
+convergence to the continuous loop as the rate grows (the trajectory and a short run's
+Tables 5 and 7), gradients through the hold against
 finite differences, each bad input refused by name before compiling, vmap against
 per-member runs."""
 
@@ -18,14 +19,17 @@ from uvms_jax.simulation import (
     DigitalState,
     SimConfig,
     closed_loop,
+    compute_metrics,
     control_period,
     init_state,
     loop_state_names,
+    metrics_window,
     paper_scenario,
     simulate,
     simulate_batch,
     validate_config,
 )
+from uvms_jax.simulation.metrics import record_field
 
 PAPER4 = make_controller(4, smooth=True)
 
@@ -171,19 +175,33 @@ def _cfg_rate(rate):
     return SimConfig(case=4, duration=0.5, dt=0.001, record_dt=0.01, control_rate=rate)
 
 
+#: The short window of the convergence runs: `metrics_window` of 0.5 s, (0.1, 0.5] s.
+SHORT_WINDOW = metrics_window(0.5)
+
+
+def _short_tables(rec, keep=slice(None)):
+    """Tables 5 and 7 (one vector: E_ee then E_d) of a record over SHORT_WINDOW, the
+    samples `keep` of it."""
+    flat = {k: np.asarray(record_field(rec, k))[keep] for k in ("t", "e_E", "tau", "d", "d_hat")}
+    m = compute_metrics(flat, window=SHORT_WINDOW)
+    return np.concatenate([np.asarray(m.E_ee), np.asarray(m.E_d)])
+
+
 @pytest.fixture(scope="module")
 def rate_runs(world):
+    """{rate (None: continuous): {"zeta": the record's zeta, "tables": `_short_tables`}}, at
+    the same instants."""
     sc, g, ck = world
     res = simulate(CFG_CONTINUOUS, sc, g, ck)
     assert not bool(res.diverged)
     coarse = _cfg_rate(None)  # the digital runs' record: every `stride` samples of the continuous one
     stride = round(coarse.record_dt / CFG_CONTINUOUS.record_dt)
     keep = slice(0, (coarse.n_records - 1) * stride + 1, stride)
-    runs, t = {None: np.asarray(res.record.zeta)[keep]}, np.asarray(res.record.t)[keep]
+    runs, t = {None: {"zeta": np.asarray(res.record.zeta)[keep], "tables": _short_tables(res.record, keep)}}, np.asarray(res.record.t)[keep]
     for rate in RATES:
         res = simulate(_cfg_rate(rate), sc, g, ck)
         assert not bool(res.diverged)
-        runs[rate] = np.asarray(res.record.zeta)
+        runs[rate] = {"zeta": np.asarray(res.record.zeta), "tables": _short_tables(res.record)}
         np.testing.assert_allclose(np.asarray(res.record.t), t, rtol=0, atol=1e-12)  # the same instants
     return runs
 
@@ -191,10 +209,26 @@ def rate_runs(world):
 @pytest.mark.slow
 def test_converges_to_continuous(rate_runs):
     """(d) the digital loop's trajectory approaches the continuous one like the period T."""
-    err = {r: np.abs(rate_runs[r] - rate_runs[None]).max() for r in RATES}
-    # first order: err(T) / T nearly constant (ten times the rate: ten times less; measured 10.3)
+    err = {r: np.abs(rate_runs[r]["zeta"] - rate_runs[None]["zeta"]).max() for r in RATES}
+    # first order: err(T) / T nearly constant (ten times the rate: ten times less)
     assert 8.0 < err[100.0] / err[1000.0] < 12.5, err
     assert err[1000.0] < 2e-3, err
+
+
+@pytest.mark.slow
+def test_short_tables_converge_to_continuous(rate_runs):
+    """(d) Tables 5 and 7 of the 0.5 s runs (RMS over their window, (0.1, 0.5] s) approach
+    the continuous loop's like T too: the largest relative difference of an entry is ten
+    times smaller at ten times the rate (8-12.5x, first order as the trajectory). What a
+    short run can show of the README's 50 s figures (at 1 kHz Table 5 within 1.1 % of the
+    continuous loop, at 100 Hz Table 7 4-5x below it): those are measurements of 50 s
+    runs at dt 1 ms, the commands in the README; inside 0.5 s the observer is still in its
+    transient and Table 7 is not yet at its floor."""
+    ref = rate_runs[None]["tables"]
+    assert np.all(ref > 0)
+    rel = {r: np.abs(rate_runs[r]["tables"] / ref - 1.0).max() for r in RATES}
+    assert 8.0 < rel[100.0] / rel[1000.0] < 12.5, rel
+    assert rel[1000.0] > 1e-6, rel  # the sampling is seen: the digital and continuous tables differ
 
 
 def test_control_period_matches_rollout(world, noisy, hold_run):
@@ -256,7 +290,7 @@ def test_vmap_equals_members(world, rate_runs):
     other = sc.replace(zeta0=sc.zeta0.at[0].add(0.02), zeta_r0=sc.zeta_r0.at[0].add(0.02))
     batch = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), sc, other)
     res = simulate_batch(cfg, batch, g, ck)
-    np.testing.assert_allclose(res.record.zeta[0], rate_runs[1000.0], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(res.record.zeta[0], rate_runs[1000.0]["zeta"], rtol=1e-10, atol=1e-12)
     single = simulate(cfg, other, g, ck).record
     np.testing.assert_allclose(res.record.zeta[1], single.zeta, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(res.record.tau_zeta[1], single.tau_zeta, rtol=1e-10, atol=1e-9)

@@ -338,10 +338,20 @@ def test_folder_of_an_earlier_version_resumes(run, no_rollout, tmp_path):
     assert rc == 2 and "tables.json (other options)" in stderr
 
 
-def test_cases_side_by_side_equal_their_rollouts_alone(run, tmp_path, cpu_devices):
+def _same_bits(a, b) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def test_cases_side_by_side_equal_their_rollouts_alone(run, tmp_path, cpu_devices, paper):
     """Two cases run overlapped (case 4 traced and compiled while case 1 runs, and run on
     the second device): every array of case 4's record equals that of the one-case job
-    (`run`: case 4 alone, on the first device), bitwise."""
+    (`run`: case 4 alone, on the first device), and every array of both cases' records
+    equals that of `uv.simulate` with the same configuration on `paper_scenario`,
+    `paper_gains` and `paper_clik_gains` (the README's "bitwise those of `uv.simulate`"),
+    bit for bit."""
+    from uvms_jax.simulation.labels import flatten_record
+
     out = tmp_path / "two"
     rc, _, stderr = _main(["--cases", "1", "4", "--duration", "1", "--dt", "0.01", "--no-figures", "--quiet", "--out", str(out)])
     assert rc == 0, stderr
@@ -349,7 +359,16 @@ def test_cases_side_by_side_equal_their_rollouts_alone(run, tmp_path, cpu_device
     second, _ = load_npz(out / "timeseries_case4.npz")
     assert set(second) == set(alone)
     for k, v in alone.items():
-        np.testing.assert_array_equal(second[k].data, v.data, err_msg=k)
+        assert _same_bits(second[k].data, v.data), k
+    sc, g, clik = paper
+    for case in (1, 4):
+        job, _ = load_npz(out / f"timeseries_case{case}.npz")
+        res = uv.simulate(uv.SimConfig(case=case, duration=1.0, dt=0.01), sc, g, clik)
+        assert not bool(res.diverged)
+        lib = flatten_record(res.record)
+        assert set(job) == set(lib), sorted(set(job) ^ set(lib))
+        for k, v in lib.items():
+            assert _same_bits(job[k].data, v), (case, k)
     tables = json.loads((out / "tables.json").read_text())
     assert list(tables["table5"]) == ["case1", "case4"]
     assert tables["table5"]["case1"] != tables["table5"]["case4"]
