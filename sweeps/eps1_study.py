@@ -381,8 +381,8 @@ def run_study(cfg: StudyConfig, out, *, force: bool = False, quiet: bool = False
     "computed": n, "reused": n, "diverged": list}``.
     """
     import uvms_jax.progress as progress
+    from uvms_jax.cli.job import SimJob
     from uvms_jax.files import atomic_savez, atomic_write, json_default
-    from uvms_jax.simulation.job import SimJob
 
     out = check_folder(cfg, out, force)
     (out / "points").mkdir(exist_ok=True)

@@ -39,6 +39,7 @@ import numpy as np
 from jax.sharding import Mesh
 
 import uvms_jax.progress as progress_report
+from uvms_jax.cli.job import SimJob
 from uvms_jax.control import CASE_NAMES, CASES
 from uvms_jax.files import (
     atomic_savez,
@@ -49,7 +50,6 @@ from uvms_jax.files import (
     save_npz,
 )
 from uvms_jax.simulation import EE_NAMES, SimConfig, loop_state_names
-from uvms_jax.simulation.job import SimJob
 
 from .batch import batch_mesh, chunk_batching, compile_batched_rollout, place_batch, sweep_window
 from .grid import gain_grid
@@ -163,7 +163,7 @@ class Sweep:
           None (the defaults).
         - `gains`: None, or a TOML file as ``uvms-sim --config`` reads it (``[gains]``,
           ``[gains_caseK]``, and optionally the model/scenario tables of
-          `uvms_jax.simulation.job`).
+          `uvms_jax.cli.job`).
         - `grid`: ``{gain name: values}`` (`sweeps.grid.parse_grid_spec`); overrides the
           same names of the file's ``[grid]`` table. Every combination is run.
         - `precision`: "float64" or "float32".

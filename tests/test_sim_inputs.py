@@ -23,9 +23,9 @@ from uvms_jax._params import (
     tree_replace,
     validate_params,
 )
+from uvms_jax.cli.job import check_config_types
 from uvms_jax.control import gains_from_dict, paper_gains, validate_gains
 from uvms_jax.simulation import SimConfig
-from uvms_jax.simulation.job import check_config_types
 from uvms_jax.simulation.metrics import (
     EE_NAMES,
     check_window,
@@ -377,7 +377,7 @@ def _snapshot(root):
 def sim(monkeypatch, tmp_path, capsys):
     """Run ``uvms-sim`` in this process with the rollout's compilation forbidden; returns
     (exit status, stdout, stderr) and checks that tmp_path is left as it was."""
-    import uvms_jax.simulation.job as job_mod
+    import uvms_jax.cli.job as job_mod
     from uvms_jax.cli.sim import main
 
     def forbidden(*a, **k):

@@ -271,7 +271,7 @@ def prepare(args) -> Plan:
 def model_tables(tc: TuneConfig) -> dict:
     """The tables of ``tuned_gains.toml`` that name the model the gains were tuned on:
     ``{"model": {"preset": ...}, "actuators": {"allocation": ...}}`` with a preset (read by
-    `uvms_jax.simulation.job.SimJob.from_args`), ``{}`` for the paper's model."""
+    `uvms_jax.cli.job.SimJob.from_args`), ``{}`` for the paper's model."""
     if tc.preset is None:
         return {}
     return {"model": {"preset": tc.preset}, "actuators": {"allocation": tc.allocation}}

@@ -183,7 +183,7 @@ def main(argv=None) -> int:
     runtime.enable_precision(args.precision)
     if not args.no_cache:
         runtime.enable_compilation_cache()
-    from ..simulation.job import SimJob, conflict_message, run_job
+    from .job import SimJob, conflict_message, run_job
 
     try:
         if args.write_config is not None:

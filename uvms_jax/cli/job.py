@@ -72,10 +72,10 @@ from ..kinematics._clik import (
     solve_ik,
 )
 from ..runtime import PRECISIONS
-from .closed_loop import actuated_loop, loop_state_names, make_rollout, paper_loop
-from .labels import flatten_record, record_labels
-from .metrics import EE_NAMES, compute_metrics, metrics_window
-from .scenario import (
+from ..simulation.closed_loop import actuated_loop, loop_state_names, make_rollout, paper_loop
+from ..simulation.labels import flatten_record, record_labels
+from ..simulation.metrics import EE_NAMES, compute_metrics, metrics_window
+from ..simulation.scenario import (
     SimConfig,
     paper_disturbance,
     paper_scenario,
@@ -174,7 +174,7 @@ def _sim_value(sim: dict, key: str):
 
 def _digital_value(where: str, kind: str, v):
     """A control rate (Hz) or a sensor delay (control periods), checked by name and range."""
-    from .scenario import CONTROL_RATE_RANGE
+    from ..simulation.scenario import CONTROL_RATE_RANGE
 
     if kind == "rate":
         lo, hi = CONTROL_RATE_RANGE
@@ -600,7 +600,7 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
             extra["chattering"][f"case{case}"] = {f"TV_tau{j + 1}": float(v) for j, v in enumerate(np.asarray(m.chattering))}
     finally:
         bar.close()
-    from .paper_values import PAPER_TABLES
+    from ..simulation.paper_values import PAPER_TABLES
 
     # The paper's values belong to its model: none beside a preset's.
     paper = PAPER_TABLES if job.preset is None else no_paper_values(params.n_dof, job.cases)
