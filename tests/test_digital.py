@@ -321,7 +321,7 @@ def no_compile(monkeypatch):
         raise AssertionError("compiled before the configuration was validated")
 
     monkeypatch.setattr(closed_loop, "compiled_rollout", refuse)
-    from uvms_jax.simulation import job
+    from uvms_jax.cli import job
 
     monkeypatch.setattr(job, "make_rollout", refuse)
 
@@ -397,7 +397,7 @@ def test_cli_toml_keys(table, expect, tmp_path, capsys, no_compile):
 def test_cli_writes_the_digital_keys(tmp_path, capsys):
     """--write-config keeps the digital keys (and only when set: the continuous job's file
     and resume keys are those of before)."""
-    from uvms_jax.simulation.job import SimJob
+    from uvms_jax.cli.job import SimJob
 
     path = tmp_path / "c.toml"
     assert sim_cli.main(["--control-rate", "200", "--sensor-delay", "1", "--write-config", str(path), "--no-cache"]) == 0

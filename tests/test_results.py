@@ -44,7 +44,7 @@ class Forbidden(Exception):
 
 @pytest.fixture
 def no_rollout(monkeypatch):
-    import uvms_jax.simulation.job as job_mod
+    import uvms_jax.cli.job as job_mod
 
     def forbidden(*a, **k):
         raise Forbidden("the rollout was built")
@@ -226,7 +226,7 @@ def test_failed_write_names_result_and_leaves_nothing(run, no_rollout, monkeypat
 
 
 def test_write_config_round_trip(run, tmp_path):
-    from uvms_jax.simulation.job import SimJob
+    from uvms_jax.cli.job import SimJob
 
     full = tmp_path / "full.toml"
     rc, stdout, _ = _main(["--cases", "4", "--duration", "1", "--dt", "0.01", "--write-config", str(full), "--no-cache"])

@@ -1,7 +1,7 @@
 """Tables 5-7 of Section 4 against a stored reference, and the README's claims about the
 four cases (with `test_step.py`, the step halving, the tables' independent checks).
 
-The four cases run as ``uvms-sim`` runs them by default (`uvms_jax.simulation.job`: the
+The four cases run as ``uvms-sim`` runs them by default (`uvms_jax.cli.job`: the
 program of `SimConfig(case=c)` with every other field at its default, on `paper_scenario`,
 `paper_gains` and `paper_clik_gains`, and `compute_metrics` over `metrics_window` of the
 50 s record, the (10, 50] s window of Eq. 54). Each entry of Tables 5-7, each settling
