@@ -47,6 +47,7 @@ from tuning.cli import main as tune_main
 from tuning.errors import CheckpointError
 from tuning.loss import Terms
 from tuning.train import make_optimizer
+from uvms_jax.cli.job import SimJob
 from uvms_jax.control import (
     PER_COORDINATE_FIELDS,
     SCALAR_FIELDS,
@@ -57,7 +58,6 @@ from uvms_jax.control import (
 )
 from uvms_jax.kinematics import paper_clik_gains
 from uvms_jax.simulation import paper_scenario
-from uvms_jax.cli.job import SimJob
 
 N = 10
 #: Every gain that acts in case 4 (kd1, kp1 are case 1's; rho4's delta_hat is unused).
