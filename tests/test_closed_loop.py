@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import assert_trees_close
+from conftest import assert_matches_central_difference, assert_trees_close, central_difference
 
 import uvms_jax as uv
 
@@ -64,12 +64,12 @@ def test_user_controller_runs_vmaps_and_differentiates(paper):
     singles = [float(pd_loss(s, sc, clik)) for s in scales]
     np.testing.assert_allclose(batched, singles, rtol=1e-10)
     assert len(set(np.round(singles, 12))) == 3
-    # grad through the whole rollout against a central difference
+    # grad through the whole rollout against a central difference (its error estimated from
+    # two step sizes and the rollout's rounding, `conftest.central_difference`), within 1e-5
     g = float(jax.grad(pd_loss)(1.0, sc, clik))
-    h = 1e-4
-    fd = (float(pd_loss(1.0 + h, sc, clik)) - float(pd_loss(1.0 - h, sc, clik))) / (2 * h)
+    cd = central_difference(lambda s: float(pd_loss(s, sc, clik)), np.float64(1.0), [1.0], 1e-4, f0=singles[1], noise_ulps=1000.0)
     assert g != 0.0
-    np.testing.assert_allclose(g, fd, rtol=1e-5)
+    assert_matches_central_difference(["d pd_loss / d scale"], [g], cd, rel_bound_max=1e-5)
 
 
 def test_simulate_batch_axes_and_auto(paper):
@@ -121,10 +121,9 @@ def test_split_batch_gradient_matches_central_difference(paper):
         return jnp.mean(rec.e_E**2)
 
     g = float(jax.grad(loss)(1.0))
-    h = 1e-4
-    fd = (float(loss(1.0 + h)) - float(loss(1.0 - h))) / (2 * h)
+    cd = central_difference(lambda s: float(loss(s)), np.float64(1.0), [1.0], 1e-4, noise_ulps=1000.0)
     assert g != 0.0
-    np.testing.assert_allclose(g, fd, rtol=1e-5)
+    assert_matches_central_difference(["d loss / d scale, split batch"], [g], cd, rel_bound_max=1e-5)
 
 
 def test_over_batch_modes_agree_and_refuse_bad_input():

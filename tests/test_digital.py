@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import assert_matches_central_difference, central_difference
 
 from uvms_jax.cli import sim as sim_cli
 from uvms_jax.control import ControlInputs, Controller, make_controller, paper_gains
@@ -272,10 +273,11 @@ def test_gradient_through_hold(hold_jvp):
     differences."""
     res, d_rec = hold_jvp(1.0)
     grad = _dloss(res.record, d_rec)
-    h = 1e-4
-    fd = (_loss(hold_jvp(1.0 + h)[0].record) - _loss(hold_jvp(1.0 - h)[0].record)) / (2 * h)
+    # central differences with their error estimated from two steps and the rollout's
+    # rounding (`conftest.central_difference`)
+    cd = central_difference(lambda s: _loss(hold_jvp(s)[0].record), np.float64(1.0), [1.0], 1e-4, f0=_loss(res.record), noise_ulps=1000.0)
     assert np.isfinite(grad) and abs(grad) > 1e-8
-    np.testing.assert_allclose(grad, fd, rtol=1e-5)
+    assert_matches_central_difference(["d loss / d K1 scale through the hold"], [grad], cd, rel_bound_max=1e-5)
     # The held input's own derivative is piecewise constant too (the hold is differentiated).
     d_tau = d_rec.tau_zeta
     np.testing.assert_array_equal(d_tau[4:8], np.broadcast_to(d_tau[4], d_tau[4:8].shape))

@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import random_state
+from conftest import assert_matches_central_difference, central_difference, random_state
 
 from uvms_jax import kinematics as K
 from uvms_jax._params import paper_params
@@ -126,10 +126,11 @@ def test_clik_acceleration_is_exact():
     z = jnp.asarray(K.solve_ik(p, K.PAPER_X_E0, K.PAPER_Q0_GUESS))
     for method in K.CLIK_METHODS:
         zd, zdd, _ = K.clik_acceleration(p, g, tr, z, 3.0, method=method)
-        h = 1e-5
-        f = lambda z, t, method=method: K.clik_acceleration(p, g, tr, z, t, method=method)[0]
-        fd = (f(z + h * zd, 3.0 + h) - f(z - h * zd, 3.0 - h)) / (2 * h)
-        np.testing.assert_allclose(zdd, fd, rtol=1e-6, atol=1e-8)
+        # d/dt of zeta_r_dot along the CLIKA (zeta_r moving with zeta_r_dot, t with 1), against
+        # central differences with their error estimate (`conftest.central_difference`)
+        f = jax.jit(lambda zt, method=method: K.clik_acceleration(p, g, tr, zt[0], zt[1], method=method)[0])
+        cd = central_difference(f, (np.asarray(z), np.float64(3.0)), [(np.asarray(zd), 1.0)], 1e-4)
+        assert_matches_central_difference(f"zeta_r_ddot ({method})", np.asarray(zdd)[None], cd, scale=np.abs(np.asarray(zdd)).max())
 
 
 def _count_primitive(jaxpr, name: str) -> int:
