@@ -8,7 +8,8 @@ static settings) and a `Scenario` (the world) the loop's vector field is
     zeta_r_dot, zeta_r_ddot = CLIKA(zeta_r, t)                       (Eqs. 10/9, Remark 1)
     F = -M_hat^-1 (C_hat zeta_dot + D_hat zeta_dot + G_hat)          (Eq. 19, nominal model)
     u, controller_dot, aux = controller(gains, state, inputs)        (Eqs. 20-51 for the paper)
-    tau_zeta, actuator_dot = actuator(M_hat u)                       (identity: tau_zeta = M_hat u)
+    tau_zeta, actuator_dot = actuator(M_hat u)                       (identity: tau_zeta = M_hat u;
+                                                                      a "force" controller: u itself)
     zeta_ddot = true plant(tau_zeta, tau_zeta,d = -M_hat d_zeta(t))  (Eq. 17 with current)
 
 and the public pieces, in the style of MJX ``step(model, data)`` and brax ``reset``/``step``:
@@ -28,8 +29,11 @@ noise added to the sample, delayed by ``cfg.sensor_delay`` periods through a rin
 in the loop's state); the commanded M_hat u is held (zero-order hold) while the
 integrator steps the plant and the actuators with ``dt`` inside the period; the reference
 zeta_r and the controller's state are advanced by forward Euler of their own dynamics at
-the period T (`DigitalState`, `control_period`). The continuous loop's program is not
-touched by this path (it is another function, chosen in Python from the configuration).
+the period T (`DigitalState`, `control_period`). Both loops are one scan body: the one
+vector field either evaluates the control stage in every integrator stage (continuous) or
+takes the held sample (digital), and one step function (`_advance`) adds the digital
+loop's sample stage after the step that ends a period; one guard, one record, one noise
+path.
 
 Divergence: after every step the new state is checked (finite and below
 ``divergence_threshold``); the first failing step freezes the state, so a batch member that
