@@ -306,8 +306,10 @@ _RANGES = {
 }
 
 
-def _is_concrete(x) -> bool:
-    return not isinstance(x, jax.core.Tracer)
+def _is_concrete(tree) -> bool:
+    """True when no leaf of `tree` (a single value is its own leaf) is a tracer, i.e. the
+    values are known outside ``jit``/``vmap``/``grad`` and may be checked in Python."""
+    return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
 
 
 def _is_real_numbers(v) -> bool:

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._params import _is_real_numbers, check_float_dtype
+from .._params import _is_concrete, _is_real_numbers, check_float_dtype
 
 __all__ = [
     "PER_COORDINATE_FIELDS",
@@ -137,10 +137,6 @@ def paper_gains(n: int = 10, dtype=None) -> Gains:
     kw = {k: jnp.full((n,), _PAPER_VALUES[k], dtype=dtype) for k in PER_COORDINATE_FIELDS}
     kw.update({k: jnp.asarray(_PAPER_VALUES[k], dtype=dtype) for k in SCALAR_FIELDS})
     return Gains(**kw)
-
-
-def _is_concrete(x) -> bool:
-    return not isinstance(x, jax.core.Tracer)
 
 
 def validate_gains(g: Gains, n: int | None = None) -> Gains:
