@@ -84,6 +84,25 @@ class _Array:
         return L.mv(A.T, x)
 
     @staticmethod
+    def mm(A, B):
+        return L.mm(A, B)
+
+    @staticmethod
+    def vector(x):
+        """A parameter vector (an array, entries on the last axis) in this representation."""
+        return jnp.asarray(x)
+
+    @staticmethod
+    def matrix(rows, like):
+        """A (..., 3, 3) array from rows of entries (structural constants broadcast to `like`)."""
+        return jnp.stack([S.join(r, like) for r in rows], -2)
+
+    @staticmethod
+    def barrier(tree):
+        """Nothing to materialise: the array evaluation leaves fusion to XLA."""
+        return tree
+
+    @staticmethod
     def gram(J, damping):
         """J J^T + damping^2 I."""
         return L.mm(J, J.T) + (damping**2) * jnp.eye(J.shape[0], dtype=J.dtype)
@@ -130,6 +149,16 @@ class _Entries:
 
     mv = staticmethod(S.mv)
     mtv = staticmethod(S.mtv)
+    mm = staticmethod(S.mm)
+    vector = staticmethod(S.split)
+
+    @staticmethod
+    def matrix(rows, like):
+        """Rows of entries are already this representation's matrix."""
+        del like
+        return tuple(tuple(r) for r in rows)
+
+    barrier = staticmethod(S.barrier)
 
     @staticmethod
     def gram(J, damping):

@@ -27,8 +27,8 @@ import numpy as np
 
 from .. import _scalar as S
 from .._params import VEHICLE_DOF_NAMES, UVMSParams
+from ..kinematics._entries import arm_links, dh_entries, j2_entries
 from ..kinematics._entries import cs as _cs
-from ..kinematics._entries import dh_entries, j2_entries
 from ..kinematics._entries import rzyx_entries as _rzyx
 from ..kinematics._entries import vehicle_entries as _vehicle_entries
 from . import _wrenches as wr
@@ -89,12 +89,8 @@ def frames(params: UVMSParams, zeta) -> Frames:
     R_v, J2, cols0 = S.barrier((R_v, J2, cols0))
     Rs, ps, downs, cols = [R_v], [eta[:3]], [tuple(R_v[2])], [cols0]
 
-    R_base = _rzyx(*S.unstack(arm.base_rpy, 3))
-    p_base = S.unstack(arm.base_position, 3)
-    for j, (R, p) in enumerate(dh_entries(arm, zeta[nv:])):
-        if j == 0:  # frame 1 in the vehicle frame: the arm base pose, then the first DH row
-            p = S.vadd(p_base, S.mv(R_base, p))
-            R = S.mm(R_base, R)
+    # frame 1 in the vehicle frame (the base mount, then the first DH row), then {i-1}_T_i
+    for j, (R, p) in enumerate(arm_links(arm, dh_entries(arm, zeta[nv:]))):
         R, p = S.barrier((R, p))
         Rs.append(R)
         ps.append(p)

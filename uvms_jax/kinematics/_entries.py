@@ -6,6 +6,10 @@ and of the fixed vehicle coordinates are dropped at trace time, the 6x6 solve of
 pseudo-inverse is an unrolled Cholesky factorisation, and under ``vmap`` every entry is one
 contiguous (batch,) array. Used by the closed loop with ``dynamics_method="recursive"``
 (`uvms_jax.simulation.SimConfig`); `clik_velocity(..., evaluation="recursive")` is the public entry.
+
+The chain of the arm's frames (`arm_mount`, `arm_links`, `compose`, `chain`, `ee_point`) is
+the one home of the forward kinematics' composition: written against a vector namespace
+(`uvms_jax._vec`), it serves the array form (`_forward`) and the recursive dynamics too.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ import jax.numpy as jnp
 
 from .. import _scalar as S
 from .._params import VEHICLE_DOF_NAMES, UVMSParams
+from .._vec import ENTRIES
 
 __all__ = [
     "CLIK_METHODS",
@@ -24,6 +29,12 @@ __all__ = [
     "vehicle_entries",
     "dh_rows",
     "dh_entries",
+    "apply",
+    "compose",
+    "arm_mount",
+    "arm_links",
+    "chain",
+    "ee_point",
     "ee_entries",
     "quat_from_rotation_entries",
     "quat_from_euler_entries",
@@ -80,6 +91,52 @@ def dh_entries(arm, q):
     return [dh_rows(alpha[j], a[j], d[j], theta[j]) for j in range(n)]
 
 
+# The chain of frames: the array forward kinematics (`_forward`) passes ARRAY, the entry-wise
+# ones (`ee_entries`, `uvms_jax.dynamics._recursive`) ENTRIES. A rigid transform is a pair
+# (R, p): the frame's rotation and origin in its parent frame.
+
+
+def apply(T, x, ops=ENTRIES):
+    """The point x of frame T = (R, p) in T's parent frame: p + R x."""
+    R, p = T
+    return ops.add(p, ops.mv(R, x))
+
+
+def compose(T, U, ops=ENTRIES):
+    """The transform T U of frame U given in frame T: (R_T R_U, p_T + R_T p_U)."""
+    return ops.mm(T[0], U[0]), apply(T, U[1], ops)
+
+
+def arm_mount(arm, ops=ENTRIES):
+    """The pose of the arm's base frame in the vehicle frame, (v_R_0, v_p_0):
+    `ArmParams.base_rpy` (Z-Y-X Euler angles, `rzyx_entries`) and `base_position`."""
+    rpy = jnp.asarray(arm.base_rpy)
+    return ops.matrix(rzyx_entries(*S.split(rpy)), rpy[..., 0]), ops.vector(arm.base_position)
+
+
+def arm_links(arm, dh, ops=ENTRIES):
+    """The parent-to-child transforms of arm frames 1..n from the DH transforms
+    {i-1}_T_i (`dh_entries`): the first becomes frame 1 in the vehicle frame, the base
+    mount (`arm_mount`) composed with {0}_T_1."""
+    return [compose(arm_mount(arm, ops), dh[0], ops), *dh[1:]]
+
+
+def chain(start, links, ops=ENTRIES):
+    """The frames start T_1, start T_1 T_2, ... of a chain of parent-to-child transforms
+    (`compose`), each materialised once (`_vec` barrier); `start` None: the frames in the
+    parent frame of the first link."""
+    frames, T = [], start
+    for U in links:
+        T = ops.barrier(U if T is None else compose(T, U, ops))
+        frames.append(T)
+    return frames
+
+
+def ee_point(arm, frame_n, ops=ENTRIES):
+    """The end-effector point: the tool offset (`ArmParams.tool_offset`) of frame n."""
+    return apply(frame_n, ops.vector(arm.tool_offset), ops)
+
+
 def j2_entries(phi, theta):
     """Rows of J2(eta2) (Eq. 4), [p, q, r] = J2 eta2_dot."""
     cf, sf = cs(phi)
@@ -99,27 +156,19 @@ def ee_entries(params: UVMSParams, zeta):
     """End-effector position p_E (A2), rotation I_R_E (A3, rows) and the geometric Jacobian
     J_E (A11, six rows of N entries: [p_E_dot; w_E] = J_E zeta_dot) at zeta.
 
-    The chain is composed in the earth frame: I_R_i = I_R_{i-1} R_i, I_p_i = I_p_{i-1} +
-    I_R_{i-1} p_i; the joint columns are [z_i x (p_E - o_i); z_i], the vehicle's
-    [e_k; 0] and [-(p_E - eta1) x J3_k; J3_k] (A8, A9).
+    The chain is composed in the earth frame (`chain` from the vehicle pose (I_R_v, eta1)):
+    I_R_i = I_R_{i-1} R_i, I_p_i = I_p_{i-1} + I_R_{i-1} p_i; the joint columns are
+    [z_i x (p_E - o_i); z_i], the vehicle's [e_k; 0] and [-(p_E - eta1) x J3_k; J3_k] (A8, A9).
     """
     arm = params.arm
     nv = params.n_vehicle
     eta = vehicle_entries(params, zeta)
-    R = rzyx_entries(*eta[3:])
     J3 = j3_entries(*eta[3:])
-    R_base = rzyx_entries(*S.unstack(arm.base_rpy, 3))
-    p = S.vadd(eta[:3], S.mv(R, S.unstack(arm.base_position, 3)))
-    R = S.mm(R, R_base)
-    R, p = S.barrier((R, p))
-    axes, origins = [], []
-    for Rj, pj in dh_entries(arm, zeta[nv:]):
-        p = S.vadd(p, S.mv(R, pj))
-        R = S.mm(R, Rj)
-        R, p = S.barrier((R, p))
-        axes.append(tuple(row[2] for row in R))
-        origins.append(p)
-    p_E = S.vadd(p, S.mv(R, S.unstack(arm.tool_offset, 3)))
+    frames = chain((rzyx_entries(*eta[3:]), eta[:3]), arm_links(arm, dh_entries(arm, zeta[nv:])))
+    axes = [tuple(row[2] for row in R) for R, _ in frames]
+    origins = [p for _, p in frames]
+    R = frames[-1][0]
+    p_E = ee_point(arm, frames[-1])
     r = S.vsub(p_E, eta[:3])
     cols = []
     for name in params.vehicle_dofs:

@@ -19,7 +19,8 @@ import numpy as np
 from .. import _scalar as S
 from .._linalg import einsum, mm, mv
 from .._params import VEHICLE_DOF_NAMES, ArmParams, UVMSParams, check_state
-from ._entries import dh_rows
+from .._vec import ARRAY
+from ._entries import arm_links, chain, compose, dh_rows, ee_point
 from ._rotations import euler_from_rotation, j3, rzyx, smtrx
 
 __all__ = [
@@ -89,29 +90,21 @@ class ArmKinematics(NamedTuple):
 def arm_forward_kinematics(arm: ArmParams, q) -> ArmKinematics:
     """Frames of the modified DH chain in the vehicle frame (Appendix A, Eq. A1).
 
-    All n DH transforms are built at once as 4x4 homogeneous matrices; the chain is then
-    n small matrix products (few operations per call: this sits on the hot path).
+    All n DH transforms are built at once as arrays; the chain (`_entries.chain`, the base
+    mount folded into the first link) is then n small products (few operations per call:
+    this sits on the hot path).
 
     **Arguments:** `arm`: `ArmParams`; `q`: joint angles, shape (n,).
     **Returns:** `ArmKinematics`.
     """
-    n = arm.n_joints
     theta = q + arm.theta_offset
     R_rows, p = dh_rows(jnp.asarray(arm.alpha), jnp.asarray(arm.a), jnp.asarray(arm.d), theta)
-    rows = [S.join(tuple(r) + (pc,), theta) for r, pc in zip(R_rows, p)]  # (n, 4) each
-    last = S.join((0.0, 0.0, 0.0, 1.0), theta)
-    T = jnp.stack(rows + [last], -2)  # (n, 4, 4): {i-1}_T_i
-    base = jnp.eye(4, dtype=T.dtype)
-    base = base.at[:3, :3].set(rzyx(arm.base_rpy)).at[:3, 3].set(arm.base_position)
-    Ts = []
-    acc = base
-    for i in range(n):
-        acc = mm(acc, T[i])
-        Ts.append(acc)
-    Ts = jnp.stack(Ts)
-    R_all, p_all = Ts[:, :3, :3], Ts[:, :3, 3]
-    R_n = R_all[-1]
-    return ArmKinematics(R=R_all, p=p_all, p_ee=p_all[-1] + mv(R_n, arm.tool_offset), R_ee=R_n)
+    R, p = ARRAY.matrix(R_rows, theta), S.join(p, theta)  # (n, 3, 3), (n, 3): {i-1}_T_i
+    dh = [(R[j], p[j]) for j in range(arm.n_joints)]
+    frames = chain(None, arm_links(arm, dh, ARRAY), ARRAY)
+    R_all = jnp.stack([T[0] for T in frames])
+    p_all = jnp.stack([T[1] for T in frames])
+    return ArmKinematics(R=R_all, p=p_all, p_ee=ee_point(arm, frames[-1], ARRAY), R_ee=R_all[-1])
 
 
 class UVMSKinematics(NamedTuple):
@@ -142,20 +135,11 @@ def forward_kinematics(params: UVMSParams, zeta) -> UVMSKinematics:
     """
     check_state(params, "zeta", zeta)
     eta, q = eta_from_zeta(params, zeta)
-    I_R_v = rzyx(eta[3:])
+    vehicle = (rzyx(eta[3:]), eta[:3])  # I_T_v
     ak = arm_forward_kinematics(params.arm, q)
-    I_R_i = einsum("ab,ibc->iac", I_R_v, ak.R)
-    I_p_i = eta[:3] + mv(I_R_v, ak.p)
-    return UVMSKinematics(
-        eta=eta,
-        q=q,
-        I_R_v=I_R_v,
-        arm=ak,
-        I_R_i=I_R_i,
-        I_p_i=I_p_i,
-        p_E=eta[:3] + mv(I_R_v, ak.p_ee),
-        I_R_E=mm(I_R_v, ak.R_ee),
-    )
+    I_R_i, I_p_i = compose(vehicle, (ak.R, ak.p), ARRAY)  # all n frames at once
+    I_R_E, p_E = compose(vehicle, (ak.R_ee, ak.p_ee), ARRAY)
+    return UVMSKinematics(eta=eta, q=q, I_R_v=vehicle[0], arm=ak, I_R_i=I_R_i, I_p_i=I_p_i, p_E=p_E, I_R_E=I_R_E)
 
 
 def ee_pose(params: UVMSParams, zeta):

@@ -9,6 +9,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from .. import _scalar as S
+from .._vec import ARRAY
 from ._entries import (
     euler_from_rotation_entries,
     j2_entries,
@@ -50,11 +51,6 @@ def smtrx(a):
     )
 
 
-def _matrix(rows, like):
-    """A (..., 3, 3) array from rows of entries (structural constants broadcast)."""
-    return jnp.stack([S.join(r, like) for r in rows], -2)
-
-
 def rzyx(eta2):
     """Rotation from the vehicle frame to the earth frame, R = Rz(psi) Ry(theta) Rx(phi).
 
@@ -64,7 +60,7 @@ def rzyx(eta2):
     **Arguments:** `eta2`: [phi, theta, psi], shape (..., 3). **Returns:** shape (..., 3, 3).
     """
     eta2 = jnp.asarray(eta2)
-    return _matrix(rzyx_entries(*S.split(eta2)), eta2[..., 0])
+    return ARRAY.matrix(rzyx_entries(*S.split(eta2)), eta2[..., 0])
 
 
 def j1(eta2):
@@ -75,7 +71,7 @@ def j1(eta2):
 def j2(eta2):
     """Angular velocity transformation, [p, q, r] = J2(eta2) eta2_dot (Eq. 4; `j2_entries`)."""
     eta2 = jnp.asarray(eta2)
-    return _matrix(j2_entries(eta2[..., 0], eta2[..., 1]), eta2[..., 0])
+    return ARRAY.matrix(j2_entries(eta2[..., 0], eta2[..., 1]), eta2[..., 0])
 
 
 def j3(eta2):
@@ -84,7 +80,7 @@ def j3(eta2):
     J3 = rzyx(eta2) @ j2(eta2) (`j3_entries`).
     """
     eta2 = jnp.asarray(eta2)
-    return _matrix(j3_entries(*S.split(eta2)), eta2[..., 0])
+    return ARRAY.matrix(j3_entries(*S.split(eta2)), eta2[..., 0])
 
 
 def tzyx(eta2):
