@@ -39,6 +39,7 @@ __all__ = [
     "cholesky",
     "cho_solve",
     "spd_solve",
+    "rate",
     "barrier",
 ]
 
@@ -220,6 +221,43 @@ def spd_solve(A, b):
     rows = [[A[..., i, j] for j in range(i + 1)] for i in range(n)]
     x = cho_solve(cholesky(rows), [b[..., i] for i in range(n)])
     return jnp.stack(jnp.broadcast_arrays(*x), -1)
+
+
+def rate(f, x, x_dot):
+    """The rate of f along x_dot, d/dt f(x(t)) at x(t) = x with x' = x_dot, by forward-mode
+    differentiation (``jax.jvp``); `x`, `x_dot` and f's value are (nested) tuples of entries.
+
+    Structural constants stay structural: an entry of x whose rate is a structural zero is
+    held fixed (not differentiated), an entry f returns as a constant has the rate 0.0, and
+    with no entry moving every rate is 0.0 (f is then evaluated only for the structure of
+    its value). An array entry of f's value that does not depend on the moving entries has
+    a zero array as its rate.
+    """
+    leaves, tree = jax.tree_util.tree_flatten(x)
+    rates = tree.flatten_up_to(x_dot)
+    moving = [i for i, d in enumerate(rates) if not is_zero(d)]
+    const_out = []
+
+    def g(*vals):
+        xs = list(leaves)
+        for i, v in zip(moving, vals):
+            xs[i] = v
+        out, out_tree = jax.tree_util.tree_flatten(f(jax.tree_util.tree_unflatten(tree, xs)))
+        const_out[:] = [out_tree, [_const(y) for y in out]]
+        return out
+
+    if not moving:
+        out, out_tree = jax.tree_util.tree_flatten(f(x))
+        return jax.tree_util.tree_unflatten(out_tree, [0.0] * len(out))
+    primals, tangents = [], []
+    for i in moving:
+        a, d = jnp.asarray(leaves[i]), jnp.asarray(rates[i])
+        dtype, shape = jnp.result_type(a, d), jnp.broadcast_shapes(a.shape, d.shape)
+        primals.append(jnp.broadcast_to(a, shape).astype(dtype))
+        tangents.append(jnp.broadcast_to(d, shape).astype(dtype))
+    _, dout = jax.jvp(g, primals, tangents)
+    out_tree, is_const = const_out
+    return jax.tree_util.tree_unflatten(out_tree, [0.0 if c else y for c, y in zip(is_const, dout)])
 
 
 def barrier(tree):

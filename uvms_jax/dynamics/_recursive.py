@@ -28,7 +28,6 @@ import numpy as np
 from .. import _scalar as S
 from .._params import VEHICLE_DOF_NAMES, UVMSParams
 from ..kinematics._entries import arm_links, dh_entries, j2_entries
-from ..kinematics._entries import cs as _cs
 from ..kinematics._entries import rzyx_entries as _rzyx
 from ..kinematics._entries import vehicle_entries as _vehicle_entries
 from . import _wrenches as wr
@@ -110,17 +109,10 @@ def _twists(params: UVMSParams, fr: Frames, w):
     v = S.mtv(R_v, rate[:3])
     om = S.mv(fr.J2, rate[3:])
     # a_0 = d/dt [J1 p_dot; J2 eta2_dot] at p_ddot = eta2_ddot = 0:
-    # J1_dot p_dot = -w x v (R_dot = R S(w)); J2_dot eta2_dot from the entries of Eq. (4).
-    phi, theta, _ = fr.eta2
-    cf, sf = _cs(phi)
-    ct, st = _cs(theta)
-    dphi, dth, dpsi = rate[3:]
-    m, ad = S.mul, S.add
-    w_dot = (
-        S.neg(m(m(ct, dth), dpsi)),
-        ad(S.neg(m(m(sf, dphi), dth)), m(S.sub(m(m(ct, cf), dphi), m(m(st, sf), dth)), dpsi)),
-        ad(S.neg(m(m(cf, dphi), dth)), m(S.neg(ad(m(m(ct, sf), dphi), m(m(st, cf), dth))), dpsi)),
-    )
+    # J1_dot p_dot = -w x v (R_dot = R S(w)); J2_dot eta2_dot by differentiating Eq. (4)'s
+    # J2(phi, theta) eta2_dot along (phi_dot, theta_dot) (`j2_entries`, as the array form's
+    # J_b_dot differentiates its J2).
+    w_dot = S.rate(lambda e: S.mv(j2_entries(*e), rate[3:]), fr.eta2[:2], rate[3:5])
     V = [v + om]
     A = [tuple(S.neg(x) for x in S.cross(om, v)) + w_dot]
     V[0], A[0] = S.barrier((V[0], A[0]))
