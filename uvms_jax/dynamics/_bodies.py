@@ -110,6 +110,10 @@ class BodyMasses(NamedTuple):
     volume: jnp.ndarray
     centroid: jnp.ndarray
 
+    def inertia(self):
+        """M_b of every body, (n + 1, 6, 6): rigid body plus added mass (Eq. 12's M)."""
+        return self.rigid + self.added
+
 
 def body_mass_matrices(params: UVMSParams) -> BodyMasses:
     """Rigid-body and added-mass matrices of the vehicle and the links (Eq. 12's M).

@@ -115,8 +115,9 @@ def current_velocity(params: UVMSParams, dtype=None):
     return S.stack(current_entries(params, vc), vc[0])
 
 
-def _masses(params, bm: BodyMasses):
-    return bm.rigid + bm.added
+def _project_mass(J_b, Mb):
+    """M_zeta = sum_b J_b^T M_b J_b from the body Jacobians (n+1, 6, N) and masses (n+1, 6, 6)."""
+    return einsum("kai,kaj->ij", J_b, einsum("kab,kbj->kaj", Mb, J_b))
 
 
 def mass_matrix(params: UVMSParams, zeta):
@@ -126,10 +127,8 @@ def mass_matrix(params: UVMSParams, zeta):
     positive definite.
     """
     check_state(params, "zeta", zeta)
-    kin = forward_kinematics(params, zeta)
-    _, J_b = body_jacobians(params, kin)
-    Mb = _masses(params, body_mass_matrices(params))
-    return jnp.einsum("kai,kab,kbj->ij", J_b, Mb, J_b)
+    _, J_b = body_jacobians(params, forward_kinematics(params, zeta))
+    return _project_mass(J_b, body_mass_matrices(params).inertia())
 
 
 def _drag_wrenches(params, V_r):
@@ -196,9 +195,8 @@ def terms_from_kinematics(params: UVMSParams, kt: KinematicTerms, w, bm: BodyMas
     J_b = kt.J_b
     V = mv(J_b, w)
     a_b = mv(kt.J_b_dot, w)
-    Mb = _masses(params, bm)
-    MJ = einsum("kab,kbj->kaj", Mb, J_b)
-    M = einsum("kai,kaj->ij", J_b, MJ)
+    Mb = bm.inertia()
+    M = _project_mass(J_b, Mb)
     MV = mv(Mb, V)
     P_cor = mv(Mb, a_b) + wr.m2c_wrench(V, MV, ARRAY)
     # One projection J_b^T (...) for the three wrenches, kept apart for the BiasForces.

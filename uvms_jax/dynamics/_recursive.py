@@ -135,7 +135,7 @@ def _twists(params: UVMSParams, fr: Frames, w):
 
 def _body_matrices(params: UVMSParams):
     bm = body_mass_matrices(params)
-    Mb = bm.rigid + bm.added
+    Mb = bm.inertia()
     nb = params.n_joints + 1
     return bm, [[[Mb[b, r, c] for c in range(6)] for r in range(6)] for b in range(nb)]
 
