@@ -273,6 +273,75 @@ def plant_terms(params: UVMSParams, zeta, zeta_dot, *, true_plant: bool = True, 
     return scale_terms(params, dynamics_terms(params, zeta, zeta_dot, current=True, method=method))
 
 
+class ModelOps(NamedTuple):
+    """A model's M_zeta and bias of Eq. (13) as the two operations a closed loop needs,
+    whatever the evaluation that produced them.
+
+    - `mul(x)`: M_zeta x.
+    - `accel(f)`: M_zeta^-1 (f - C zeta_dot - D zeta_dot - G); ``accel(None)`` is
+      -M_zeta^-1 (C zeta_dot + D zeta_dot + G), i.e. F of Eq. (19) for the nominal model.
+    """
+
+    mul: Any
+    accel: Any
+
+
+def _array_ops(t: DynamicsTerms) -> ModelOps:
+    """`ModelOps` of array terms: LU solves."""
+    M, b = t.mass_matrix, t.bias.total()
+
+    def accel(f):
+        return -jnp.linalg.solve(M, b) if f is None else jnp.linalg.solve(M, f - b)
+
+    return ModelOps(mul=lambda x: mv(M, x), accel=accel)
+
+
+def _entry_ops(t: BodyTerms, like) -> ModelOps:
+    """`ModelOps` of entry-wise terms: unrolled Cholesky solves, M never stacked into an
+    array; the results are arrays of `like`'s dtype."""
+    n = len(t.M)
+    chol, b = S.cholesky(t.M), t.total()
+
+    def accel(f):
+        rhs = tuple(S.neg(x) for x in b) if f is None else S.vsub(S.unstack(f, n), b)
+        return S.stack(S.cho_solve(chol, rhs), like)
+
+    return ModelOps(mul=lambda x: S.stack(S.sym_mv(t.M, S.unstack(x, n)), like), accel=accel)
+
+
+def _plant_ops(params: UVMSParams, zeta, zeta_dot, *, true_plant: bool, method: str) -> ModelOps:
+    """`ModelOps` of the true plant (Eq. 17) or of the nominal model (Eq. 13, ``true_plant=False``)
+    at one state, in the evaluation `method`."""
+    if method == "recursive":
+        t = recursive_terms(params, zeta, zeta_dot, current=true_plant, scaled=true_plant)
+        return _entry_ops(t, jnp.asarray(zeta_dot)[0])
+    return _array_ops(plant_terms(params, zeta, zeta_dot, true_plant=true_plant))
+
+
+def model_and_plant_ops(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot, zeta_m=None, zeta_dot_m=None, *, method: str = "jacobian"):
+    """The controller's nominal model at the measured state (`zeta_m`, `zeta_dot_m`; the
+    true state when None) and the true plant (Eq. 17: current, uncertainty scales) at the
+    true state, as `ModelOps`. This is the one place where the evaluation is chosen:
+
+    - ``method="jacobian"``: `model_and_plant_terms` (one kinematics pass when the state
+      is measured exactly) and LU solves;
+    - ``method="recursive"``: the entry-wise recursion and unrolled Cholesky solves; M is
+      never stacked into an array.
+
+    **Returns:** ``(nominal, true)`` `ModelOps`.
+    """
+    check_method(method)
+    if zeta_m is not None:  # measured state: one pass each
+        nom = _plant_ops(model, zeta_m, zeta_dot_m, true_plant=False, method=method)
+        return nom, _plant_ops(plant, zeta, zeta_dot, true_plant=True, method=method)
+    if method == "recursive":
+        like = jnp.asarray(zeta_dot)[0]
+        nom, tru = model_and_plant_body_terms(model, plant, zeta, zeta_dot)
+        return _entry_ops(nom, like), _entry_ops(tru, like)
+    nom, tru = model_and_plant_terms(model, plant, zeta, zeta_dot)
+    return _array_ops(nom), _array_ops(tru)
+
+
 def forward_dynamics(
     params: UVMSParams, zeta, zeta_dot, tau_zeta, tau_disturbance=None, *, true_plant: bool = True, method: str = "jacobian"
 ):
@@ -285,26 +354,17 @@ def forward_dynamics(
     - `method`: "jacobian" (LAPACK solve) or "recursive" (unrolled Cholesky solve); see the
       module docstring.
 
-    **Returns:** zeta_ddot, (N,).
+    **Returns:** zeta_ddot = M_zeta^-1 (tau_zeta - tau_zeta,d - C zeta_dot - D zeta_dot - G), (N,)
+    (`ModelOps.accel`).
     """
     for name, x in (("zeta", zeta), ("zeta_dot", zeta_dot), ("tau_zeta", tau_zeta), ("tau_disturbance", tau_disturbance)):
         if x is not None:
             check_state(params, name, x)
     check_method(method)
-    if method == "recursive":
-        zeta_dot = jnp.asarray(zeta_dot)
-        N = params.n_dof
-        t = recursive_terms(params, zeta, zeta_dot, current=true_plant, scaled=true_plant)
-        rhs = jnp.asarray(tau_zeta, zeta_dot.dtype)
-        if tau_disturbance is not None:
-            rhs = rhs - tau_disturbance
-        rhs = S.vsub(S.unstack(rhs, N), t.total())
-        return S.stack(S.cho_solve(S.cholesky(t.M), rhs), zeta_dot[0])
-    t = plant_terms(params, zeta, zeta_dot, true_plant=true_plant)
-    rhs = tau_zeta - t.bias.total()
+    f = jnp.asarray(tau_zeta)
     if tau_disturbance is not None:
-        rhs = rhs - tau_disturbance
-    return jnp.linalg.solve(t.mass_matrix, rhs)
+        f = f - tau_disturbance
+    return _plant_ops(params, zeta, zeta_dot, true_plant=true_plant, method=method).accel(f)
 
 
 def kinetic_energy(params: UVMSParams, zeta, zeta_dot):
@@ -329,68 +389,3 @@ def potential_energy(params: UVMSParams, zeta):
     c_I = kin.I_p_i + jnp.einsum("iab,ib->ia", kin.I_R_i, bm.centroid[1:])
     net = (bm.mass[1:] - rho * bm.volume[1:]) * g
     return -W * z_g + B * z_b - jnp.sum(net * c_I[:, 2])
-
-
-class ModelOps(NamedTuple):
-    """A model's M_zeta and bias of Eq. (13) as the two operations a closed loop needs,
-    whatever the evaluation that produced them.
-
-    - `mul(x)`: M_zeta x.
-    - `accel(f)`: M_zeta^-1 (f - C zeta_dot - D zeta_dot - G); ``accel(None)`` is
-      -M_zeta^-1 (C zeta_dot + D zeta_dot + G), i.e. F of Eq. (19) for the nominal model.
-    """
-
-    mul: Any
-    accel: Any
-
-
-def model_and_plant_ops(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot, zeta_m=None, zeta_dot_m=None, *, method: str = "jacobian"):
-    """The controller's nominal model at the measured state (`zeta_m`, `zeta_dot_m`; the
-    true state when None) and the true plant (Eq. 17: current, uncertainty scales) at the
-    true state, as `ModelOps`. This is the one place where the evaluation is chosen:
-
-    - ``method="jacobian"``: `model_and_plant_terms` (one kinematics pass when the state
-      is measured exactly) and LU solves;
-    - ``method="recursive"``: the entry-wise recursion and unrolled Cholesky solves; M is
-      never stacked into an array.
-
-    **Returns:** ``(nominal, true)`` `ModelOps`.
-    """
-    check_method(method)
-    shared = zeta_m is None
-    zeta_m = zeta if shared else zeta_m
-    zeta_dot_m = zeta_dot if shared else zeta_dot_m
-    if method == "recursive":
-        n = model.n_dof
-        like = jnp.asarray(zeta_dot)[0]
-        if shared:
-            nom, tru = model_and_plant_body_terms(model, plant, zeta, zeta_dot)
-        else:
-            nom = recursive_terms(model, zeta_m, zeta_dot_m)
-            tru = recursive_terms(plant, zeta, zeta_dot, current=True, scaled=True)
-
-        def ops(t):
-            chol, b = S.cholesky(t.M), t.total()
-
-            def accel(f):
-                rhs = tuple(S.neg(x) for x in b) if f is None else S.vsub(S.unstack(f, n), b)
-                return S.stack(S.cho_solve(chol, rhs), like)
-
-            return ModelOps(mul=lambda x: S.stack(S.sym_mv(t.M, S.unstack(x, n)), like), accel=accel)
-
-        return ops(nom), ops(tru)
-    if shared:
-        nom, tru = model_and_plant_terms(model, plant, zeta, zeta_dot)
-    else:
-        nom = plant_terms(model, zeta_m, zeta_dot_m, true_plant=False)
-        tru = plant_terms(plant, zeta, zeta_dot, true_plant=True)
-
-    def ops(t):
-        M, b = t.mass_matrix, t.bias.total()
-
-        def accel(f):
-            return -jnp.linalg.solve(M, b) if f is None else jnp.linalg.solve(M, f - b)
-
-        return ModelOps(mul=lambda x: mv(M, x), accel=accel)
-
-    return ops(nom), ops(tru)
