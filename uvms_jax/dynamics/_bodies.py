@@ -21,7 +21,16 @@ import numpy as np
 from .._params import UVMSParams
 from ..kinematics._rotations import smtrx
 
-__all__ = ["SEGMENT_AXES", "LinkGeometry", "link_geometry", "rigid_body_mass", "body_mass_matrices", "segment_points"]
+__all__ = [
+    "SEGMENT_AXES",
+    "LinkGeometry",
+    "link_geometry",
+    "rigid_body_mass",
+    "body_mass_matrices",
+    "segment_quadrature",
+    "segment_points",
+    "drag_quadrature",
+]
 
 #: The unit axes of a link's two segments in its DH frame: segment 0 along z_i (the d_i
 #: offset), segment 1 along x_i (the next row's a_i offset). Python constants, so that the
@@ -76,16 +85,33 @@ def rigid_body_mass(m, r_c, I_c):
     return jnp.block([[m * eye, -m * S], [m * S, I_c - m * S @ S]])
 
 
-def segment_points(geom: LinkGeometry, n_quad: int):
-    """Gauss-Legendre points along every segment.
+def segment_quadrature(geom: LinkGeometry, n_quad: int):
+    """Gauss-Legendre points along every segment, as coordinates along its axis.
 
-    **Returns:** ``(points, weights)``: (n, 2, Q, 3) points in the link frame and (n, 2, Q)
-    weights in metres (summing to each segment's length).
+    **Returns:** ``(s, weights)``, each (n, 2, Q): the points are ``s * axis`` in the link
+    frame (`SEGMENT_AXES`); the weights are in metres (summing to each segment's length).
     """
     xi, w = np.polynomial.legendre.leggauss(n_quad)
-    half = 0.5 * geom.length
-    pts = geom.center[:, :, None, :] + (half[:, :, None, None] * xi[None, None, :, None]) * geom.axis[:, :, None, :]
-    return pts, half[:, :, None] * w[None, None, :]
+    half = 0.5 * geom.length[:, :, None]
+    return geom.along[:, :, None] + half * xi, half * w
+
+
+def segment_points(geom: LinkGeometry, n_quad: int):
+    """`segment_quadrature`'s points as (n, 2, Q, 3) arrays in the link frame, and its weights."""
+    s, w = segment_quadrature(geom, n_quad)
+    return s[..., None] * geom.axis[:, :, None, :], w
+
+
+def drag_quadrature(params: UVMSParams, geom: LinkGeometry):
+    """The links' cross-flow drag points: `segment_quadrature` at ``params.n_quad`` points, each
+    weight times 0.5 rho C_D (2 r) (the ``k`` of `_wrenches.cross_flow_drag`, kg/m).
+
+    **Returns:** ``(s, k)``, each (n, 2, Q).
+    """
+    fl = params.fluid_params
+    s, w = segment_quadrature(geom, params.n_quad)
+    coef = 0.5 * fl.density * fl.drag_coefficient * 2.0 * geom.radius  # (n,)
+    return s, coef[:, None, None] * w
 
 
 def _g_matrix(p):

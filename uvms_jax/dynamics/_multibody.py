@@ -47,7 +47,7 @@ from .._params import UVMSParams, check_state
 from .._vec import ARRAY
 from ..kinematics._forward import body_jacobians, forward_kinematics
 from . import _wrenches as wr
-from ._bodies import BodyMasses, body_mass_matrices, link_geometry, segment_points
+from ._bodies import BodyMasses, body_mass_matrices, drag_quadrature, link_geometry
 from ._recursive import BodyTerms, model_and_plant_body_terms, recursive_terms
 from ._wrenches import current_entries
 
@@ -138,11 +138,10 @@ def _drag_wrenches(params, V_r):
     W_veh = wr.vehicle_damping(jnp.asarray(veh.linear_damping), jnp.asarray(veh.quadratic_damping), V_r[0], ARRAY)
     if not params.fluid:
         return jnp.concatenate([W_veh[None], jnp.zeros_like(V_r[1:])], 0)
-    fl = params.fluid_params
     geom = link_geometry(params)
-    pts, w = segment_points(geom, params.n_quad)  # (n, 2, Q, 3), (n, 2, Q)
-    coef = 0.5 * fl.density * fl.drag_coefficient * 2.0 * geom.radius  # (n,)
-    f, m = wr.cross_flow_drag(V_r[1:, None, None, :], pts, geom.axis[:, :, None, :], coef[:, None, None] * w, ARRAY)
+    s, k = drag_quadrature(params, geom)  # (n, 2, Q) each
+    e = geom.axis[:, :, None, :]
+    f, m = wr.cross_flow_drag(V_r[1:, None, None, :], s[..., None] * e, e, k, ARRAY)
     W_links = jnp.concatenate([f.sum((1, 2)), m.sum((1, 2))], -1)
     return jnp.concatenate([W_veh[None], W_links], 0)
 

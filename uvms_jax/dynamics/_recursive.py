@@ -23,15 +23,13 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import numpy as np
-
 from .. import _scalar as S
 from .._params import VEHICLE_DOF_NAMES, UVMSParams
 from ..kinematics._entries import arm_links, dh_entries, j2_entries
 from ..kinematics._entries import rzyx_entries as _rzyx
 from ..kinematics._entries import vehicle_entries as _vehicle_entries
 from . import _wrenches as wr
-from ._bodies import SEGMENT_AXES, body_mass_matrices, link_geometry
+from ._bodies import SEGMENT_AXES, body_mass_matrices, drag_quadrature, link_geometry
 from ._wrenches import current_entries
 
 __all__ = [
@@ -148,17 +146,13 @@ def _drag(params: UVMSParams, V):
     out = [wr.vehicle_damping(S.unstack(veh.linear_damping, 6), S.unstack(veh.quadratic_damping, 6), V[0])]
     if not params.fluid:
         return out + [(0.0,) * 6] * params.n_joints
-    fl = params.fluid_params
-    geom = link_geometry(params)
-    xi, wq = np.polynomial.legendre.leggauss(params.n_quad)
-    coef = 0.5 * fl.density * fl.drag_coefficient * 2.0 * geom.radius
+    s, k = drag_quadrature(params, link_geometry(params))  # (n, 2, Q) each
     for j in range(params.n_joints):
         total = (0.0,) * 6
         for seg, e in enumerate(SEGMENT_AXES):
-            half = 0.5 * geom.length[j, seg]
-            for xk, wk in zip(xi, wq):
-                p = S.vscale(geom.along[j, seg] + half * float(xk), e)  # the point on the segment's axis
-                f, m = wr.cross_flow_drag(V[j + 1], p, e, coef[j] * (half * float(wk)))
+            for q in range(params.n_quad):
+                p = S.vscale(s[j, seg, q], e)  # the point on the segment's axis
+                f, m = wr.cross_flow_drag(V[j + 1], p, e, k[j, seg, q])
                 total = S.vadd(total, f + m)
         out.append(S.barrier(total))
     return out
