@@ -13,7 +13,7 @@ centroid, no axial drag; the strip integrals use Gauss-Legendre quadrature.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -30,6 +30,8 @@ __all__ = [
     "segment_quadrature",
     "segment_points",
     "drag_quadrature",
+    "RestoringWeights",
+    "restoring_weights",
 ]
 
 #: The unit axes of a link's two segments in its DH frame: segment 0 along z_i (the d_i
@@ -188,3 +190,26 @@ def body_mass_matrices(params: UVMSParams) -> BodyMasses:
     else:
         added = jnp.zeros_like(rigid)
     return BodyMasses(rigid=rigid, added=added, mass=mass, volume=volume, centroid=centroid)
+
+
+class RestoringWeights(NamedTuple):
+    """The magnitudes of gravity and buoyancy (N): the vehicle's `weight` W = m g and
+    `buoyancy` B = (B / W) W (0 when the fluid is off), and each link's `net` weight
+    (m - rho V) g, (n,), acting at its centroid (`BodyMasses.centroid`)."""
+
+    weight: Any
+    buoyancy: Any
+    net: jnp.ndarray
+
+
+def restoring_weights(params: UVMSParams, bm: BodyMasses) -> RestoringWeights:
+    """`RestoringWeights` of the vehicle and the links (Eq. 12's g(eta), NOTES.md)."""
+    veh, fl = params.vehicle, params.fluid_params
+    g = fl.gravity
+    weight = veh.mass * g
+    rho = fl.density if params.fluid else 0.0
+    return RestoringWeights(
+        weight=weight,
+        buoyancy=veh.buoyancy_ratio * weight if params.fluid else 0.0,
+        net=(bm.mass[1:] - rho * bm.volume[1:]) * g,
+    )

@@ -45,9 +45,10 @@ from .._evaluation import DYNAMICS_METHODS, check_method
 from .._linalg import einsum, mv
 from .._params import UVMSParams, check_state
 from .._vec import ARRAY
+from ..kinematics._entries import apply
 from ..kinematics._forward import body_jacobians, forward_kinematics
 from . import _wrenches as wr
-from ._bodies import BodyMasses, body_mass_matrices, drag_quadrature, link_geometry
+from ._bodies import BodyMasses, body_mass_matrices, drag_quadrature, link_geometry, restoring_weights
 from ._recursive import BodyTerms, model_and_plant_body_terms, recursive_terms
 from ._wrenches import current_entries
 
@@ -149,15 +150,11 @@ def _drag_wrenches(params, V_r):
 def _restoring_wrenches(params, bm, I_R_b):
     """Body-frame gravity + buoyancy wrenches (n+1, 6): `gvect` for the vehicle,
     `link_restoring` for the links."""
-    veh, fl = params.vehicle, params.fluid_params
-    g = fl.gravity
+    veh = params.vehicle
+    rw = restoring_weights(params, bm)
     down_b = I_R_b[:, 2, :]  # the earth z axis (NED: down) in each body frame
-    weight = veh.mass * g
-    buoy = veh.buoyancy_ratio * weight if params.fluid else 0.0
-    W_veh = wr.gvect(weight, buoy, jnp.asarray(veh.r_g), jnp.asarray(veh.r_b), down_b[0], ARRAY)
-    rho = fl.density if params.fluid else 0.0
-    net = (bm.mass[1:] - rho * bm.volume[1:]) * g  # (n,)
-    W_links = wr.link_restoring(net, bm.centroid[1:], down_b[1:], ARRAY)
+    W_veh = wr.gvect(rw.weight, rw.buoyancy, jnp.asarray(veh.r_g), jnp.asarray(veh.r_b), down_b[0], ARRAY)
+    W_links = wr.link_restoring(rw.net, bm.centroid[1:], down_b[1:], ARRAY)
     return jnp.concatenate([W_veh[None], W_links], 0)
 
 
@@ -378,13 +375,10 @@ def potential_energy(params: UVMSParams, zeta):
     check_state(params, "zeta", zeta)
     kin = forward_kinematics(params, zeta)
     bm = body_mass_matrices(params)
-    veh, fl = params.vehicle, params.fluid_params
-    g = fl.gravity
-    W = veh.mass * g
-    B = veh.buoyancy_ratio * W if params.fluid else 0.0
-    z_g = (kin.eta[:3] + kin.I_R_v @ veh.r_g)[2]
-    z_b = (kin.eta[:3] + kin.I_R_v @ veh.r_b)[2]
-    rho = fl.density if params.fluid else 0.0
-    c_I = kin.I_p_i + jnp.einsum("iab,ib->ia", kin.I_R_i, bm.centroid[1:])
-    net = (bm.mass[1:] - rho * bm.volume[1:]) * g
-    return -W * z_g + B * z_b - jnp.sum(net * c_I[:, 2])
+    veh = params.vehicle
+    rw = restoring_weights(params, bm)
+    vehicle = (kin.I_R_v, kin.eta[:3])
+    z_g = apply(vehicle, ARRAY.vector(veh.r_g), ARRAY)[2]
+    z_b = apply(vehicle, ARRAY.vector(veh.r_b), ARRAY)[2]
+    c_I = apply((kin.I_R_i, kin.I_p_i), bm.centroid[1:], ARRAY)  # the links' centroids, earth frame
+    return -rw.weight * z_g + rw.buoyancy * z_b - jnp.sum(rw.net * c_I[:, 2])

@@ -29,7 +29,7 @@ from ..kinematics._entries import arm_links, dh_entries, j2_entries
 from ..kinematics._entries import rzyx_entries as _rzyx
 from ..kinematics._entries import vehicle_entries as _vehicle_entries
 from . import _wrenches as wr
-from ._bodies import SEGMENT_AXES, body_mass_matrices, drag_quadrature, link_geometry
+from ._bodies import SEGMENT_AXES, body_mass_matrices, drag_quadrature, link_geometry, restoring_weights
 from ._wrenches import current_entries
 
 __all__ = [
@@ -160,15 +160,11 @@ def _drag(params: UVMSParams, V):
 
 def _restoring(params: UVMSParams, bm, down):
     """Gravity + buoyancy wrenches acting on every body (`gvect`, `link_restoring`)."""
-    veh, fl = params.vehicle, params.fluid_params
-    g = fl.gravity
-    weight = veh.mass * g
-    buoy = veh.buoyancy_ratio * weight if params.fluid else 0.0
-    out = [wr.gvect(weight, buoy, S.unstack(veh.r_g, 3), S.unstack(veh.r_b, 3), down[0])]
-    rho = fl.density if params.fluid else 0.0
+    veh = params.vehicle
+    rw = restoring_weights(params, bm)
+    out = [wr.gvect(rw.weight, rw.buoyancy, S.unstack(veh.r_g, 3), S.unstack(veh.r_b, 3), down[0])]
     for j in range(params.n_joints):
-        net = (bm.mass[j + 1] - rho * bm.volume[j + 1]) * g
-        out.append(wr.link_restoring(net, S.unstack(bm.centroid[j + 1], 3), down[j + 1]))
+        out.append(wr.link_restoring(rw.net[j], S.unstack(bm.centroid[j + 1], 3), down[j + 1]))
     return out
 
 
