@@ -94,8 +94,13 @@ class _Array:
 
     @staticmethod
     def matrix(rows, like):
-        """A (..., 3, 3) array from rows of entries (structural constants broadcast to `like`)."""
+        """A (..., m, k) array from m rows of k entries (structural constants broadcast to `like`)."""
         return jnp.stack([S.join(r, like) for r in rows], -2)
+
+    @staticmethod
+    def block(M, rows, cols):
+        """``M[rows, cols]`` over the last two axes (a slice or an index each)."""
+        return M[..., rows, cols]
 
     @staticmethod
     def barrier(tree):
@@ -157,6 +162,13 @@ class _Entries:
         """Rows of entries are already this representation's matrix."""
         del like
         return tuple(tuple(r) for r in rows)
+
+    @staticmethod
+    def block(M, rows, cols):
+        """``M[rows, cols]`` of the rows of M (a slice or an index each)."""
+        if isinstance(rows, int):
+            return M[rows][cols]
+        return tuple(tuple(r[cols]) if isinstance(cols, slice) else r[cols] for r in M[rows])
 
     barrier = staticmethod(S.barrier)
 

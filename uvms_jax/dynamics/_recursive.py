@@ -25,7 +25,7 @@ from typing import NamedTuple
 
 from .. import _scalar as S
 from .._params import VEHICLE_DOF_NAMES, UVMSParams
-from ..kinematics._entries import arm_links, dh_entries, j2_entries
+from ..kinematics._entries import arm_links, dh_entries, j2_entries, pose
 from ..kinematics._entries import rzyx_entries as _rzyx
 from ..kinematics._entries import vehicle_entries as _vehicle_entries
 from . import _wrenches as wr
@@ -87,8 +87,8 @@ def frames(params: UVMSParams, zeta) -> Frames:
     Rs, ps, downs, cols = [R_v], [eta[:3]], [tuple(R_v[2])], [cols0]
 
     # frame 1 in the vehicle frame (the base mount, then the first DH row), then {i-1}_T_i
-    for j, (R, p) in enumerate(arm_links(arm, dh_entries(arm, zeta[nv:]))):
-        R, p = S.barrier((R, p))
+    for j, H in enumerate(arm_links(arm, dh_entries(arm, zeta[nv:]))):
+        R, p = S.barrier(pose(H))
         Rs.append(R)
         ps.append(p)
         col = [(k, _xform(R, p, c6)) for k, c6 in cols[-1]]

@@ -7,7 +7,7 @@ pseudo-inverse is an unrolled Cholesky factorisation, and under ``vmap`` every e
 contiguous (batch,) array. Used by the closed loop with ``dynamics_method="recursive"``
 (`uvms_jax.simulation.SimConfig`); `clik_velocity(..., evaluation="recursive")` is the public entry.
 
-The chain of the arm's frames (`arm_mount`, `arm_links`, `compose`, `chain`, `ee_point`) is
+The chain of the arm's frames (`arm_mount`, `arm_links`, `chain`, `pose`, `ee_point`) is
 the one home of the forward kinematics' composition: written against a vector namespace
 (`uvms_jax._vec`), it serves the array form (`_forward`) and the recursive dynamics too.
 """
@@ -29,8 +29,9 @@ __all__ = [
     "vehicle_entries",
     "dh_rows",
     "dh_entries",
+    "homogeneous",
+    "pose",
     "apply",
-    "compose",
     "arm_mount",
     "arm_links",
     "chain",
@@ -84,16 +85,29 @@ def dh_rows(alpha, a, d, theta):
 
 
 def dh_entries(arm, q):
-    """``[(R, p)]`` per joint: `dh_rows` of each row of the DH table at joint angles q (n,)."""
+    """The homogeneous DH transform of every joint (rows, `homogeneous`): `dh_rows` of each
+    row of the DH table at joint angles q (n,)."""
     n = arm.n_joints
     alpha, a, d = S.unstack(arm.alpha, n), S.unstack(arm.a, n), S.unstack(arm.d, n)
     theta = S.unstack(q + arm.theta_offset, n)
-    return [dh_rows(alpha[j], a[j], d[j], theta[j]) for j in range(n)]
+    return [homogeneous(*dh_rows(alpha[j], a[j], d[j], theta[j])) for j in range(n)]
 
 
-# The chain of frames: the array forward kinematics (`_forward`) passes ARRAY, the entry-wise
-# ones (`ee_entries`, `uvms_jax.dynamics._recursive`) ENTRIES. A rigid transform is a pair
-# (R, p): the frame's rotation and origin in its parent frame.
+# The chain of frames, one product of 4x4 homogeneous transforms H = [[R, p], [0, 1]] per
+# link: one kernel per link in the array form (`_forward`, ARRAY), and in the entry-wise ones
+# (`ee_entries`, `uvms_jax.dynamics._recursive`, ENTRIES) the constant row's zeros and one drop
+# out, so that a product costs what R R' and p + R p' cost.
+
+
+def homogeneous(R, p):
+    """The rows of [[R, p], [0, 0, 0, 1]] from the rows of R and the entries of p (entries
+    of any shape, e.g. one per joint)."""
+    return tuple(tuple(r) + (pc,) for r, pc in zip(R, p)) + ((0.0, 0.0, 0.0, 1.0),)
+
+
+def pose(H, ops=ENTRIES):
+    """``(R, p)``: the rotation and origin of a homogeneous transform H."""
+    return ops.block(H, slice(3), slice(3)), ops.block(H, slice(3), 3)
 
 
 def apply(T, x, ops=ENTRIES):
@@ -102,38 +116,33 @@ def apply(T, x, ops=ENTRIES):
     return ops.add(p, ops.mv(R, x))
 
 
-def compose(T, U, ops=ENTRIES):
-    """The transform T U of frame U given in frame T: (R_T R_U, p_T + R_T p_U)."""
-    return ops.mm(T[0], U[0]), apply(T, U[1], ops)
-
-
 def arm_mount(arm, ops=ENTRIES):
-    """The pose of the arm's base frame in the vehicle frame, (v_R_0, v_p_0):
-    `ArmParams.base_rpy` (Z-Y-X Euler angles, `rzyx_entries`) and `base_position`."""
+    """The arm's base frame in the vehicle frame, homogeneous: `ArmParams.base_rpy` (Z-Y-X
+    Euler angles, `rzyx_entries`) and `base_position`."""
     rpy = jnp.asarray(arm.base_rpy)
-    return ops.matrix(rzyx_entries(*S.split(rpy)), rpy[..., 0]), ops.vector(arm.base_position)
+    return ops.matrix(homogeneous(rzyx_entries(*S.split(rpy)), S.split(arm.base_position)), rpy[..., 0])
 
 
 def arm_links(arm, dh, ops=ENTRIES):
-    """The parent-to-child transforms of arm frames 1..n from the DH transforms
+    """The parent-to-child transforms of arm frames 1..n from the homogeneous DH transforms
     {i-1}_T_i (`dh_entries`): the first becomes frame 1 in the vehicle frame, the base
-    mount (`arm_mount`) composed with {0}_T_1."""
-    return [compose(arm_mount(arm, ops), dh[0], ops), *dh[1:]]
+    mount (`arm_mount`) times {0}_T_1."""
+    return [ops.mm(arm_mount(arm, ops), dh[0]), *dh[1:]]
 
 
 def chain(start, links, ops=ENTRIES):
-    """The frames start T_1, start T_1 T_2, ... of a chain of parent-to-child transforms
-    (`compose`), each materialised once (`_vec` barrier); `start` None: the frames in the
+    """The frames start T_1, start T_1 T_2, ... of a chain of homogeneous parent-to-child
+    transforms, each materialised once (`_vec` barrier); `start` None: the frames in the
     parent frame of the first link."""
-    frames, T = [], start
+    frames, H = [], start
     for U in links:
-        T = ops.barrier(U if T is None else compose(T, U, ops))
-        frames.append(T)
+        H = ops.barrier(U if H is None else ops.mm(H, U))
+        frames.append(H)
     return frames
 
 
 def ee_point(arm, frame_n, ops=ENTRIES):
-    """The end-effector point: the tool offset (`ArmParams.tool_offset`) of frame n."""
+    """The end-effector point: the tool offset (`ArmParams.tool_offset`) of frame n = (R, p)."""
     return apply(frame_n, ops.vector(arm.tool_offset), ops)
 
 
@@ -164,7 +173,8 @@ def ee_entries(params: UVMSParams, zeta):
     nv = params.n_vehicle
     eta = vehicle_entries(params, zeta)
     J3 = j3_entries(*eta[3:])
-    frames = chain((rzyx_entries(*eta[3:]), eta[:3]), arm_links(arm, dh_entries(arm, zeta[nv:])))
+    start = homogeneous(rzyx_entries(*eta[3:]), eta[:3])
+    frames = [pose(H) for H in chain(start, arm_links(arm, dh_entries(arm, zeta[nv:])))]
     axes = [tuple(row[2] for row in R) for R, _ in frames]
     origins = [p for _, p in frames]
     R = frames[-1][0]

@@ -16,11 +16,10 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _scalar as S
 from .._linalg import einsum, mm, mv
 from .._params import VEHICLE_DOF_NAMES, ArmParams, UVMSParams, check_state
 from .._vec import ARRAY
-from ._entries import arm_links, chain, compose, dh_rows, ee_point
+from ._entries import apply, arm_links, chain, dh_rows, ee_point, homogeneous, pose
 from ._rotations import euler_from_rotation, j3, rzyx, smtrx
 
 __all__ = [
@@ -90,21 +89,18 @@ class ArmKinematics(NamedTuple):
 def arm_forward_kinematics(arm: ArmParams, q) -> ArmKinematics:
     """Frames of the modified DH chain in the vehicle frame (Appendix A, Eq. A1).
 
-    All n DH transforms are built at once as arrays; the chain (`_entries.chain`, the base
-    mount folded into the first link) is then n small products (few operations per call:
-    this sits on the hot path).
+    All n DH transforms are built at once as 4x4 homogeneous matrices; the chain
+    (`_entries.chain`, the base mount folded into the first link) is then n small matrix
+    products (few operations per call: this sits on the hot path).
 
     **Arguments:** `arm`: `ArmParams`; `q`: joint angles, shape (n,).
     **Returns:** `ArmKinematics`.
     """
     theta = q + arm.theta_offset
-    R_rows, p = dh_rows(jnp.asarray(arm.alpha), jnp.asarray(arm.a), jnp.asarray(arm.d), theta)
-    R, p = ARRAY.matrix(R_rows, theta), S.join(p, theta)  # (n, 3, 3), (n, 3): {i-1}_T_i
-    dh = [(R[j], p[j]) for j in range(arm.n_joints)]
-    frames = chain(None, arm_links(arm, dh, ARRAY), ARRAY)
-    R_all = jnp.stack([T[0] for T in frames])
-    p_all = jnp.stack([T[1] for T in frames])
-    return ArmKinematics(R=R_all, p=p_all, p_ee=ee_point(arm, frames[-1], ARRAY), R_ee=R_all[-1])
+    T = ARRAY.matrix(homogeneous(*dh_rows(jnp.asarray(arm.alpha), jnp.asarray(arm.a), jnp.asarray(arm.d), theta)), theta)
+    Ts = jnp.stack(chain(None, arm_links(arm, list(T), ARRAY), ARRAY))  # (n, 4, 4): v_T_i
+    R_all, p_all = pose(Ts, ARRAY)
+    return ArmKinematics(R=R_all, p=p_all, p_ee=ee_point(arm, (R_all[-1], p_all[-1]), ARRAY), R_ee=R_all[-1])
 
 
 class UVMSKinematics(NamedTuple):
@@ -135,11 +131,13 @@ def forward_kinematics(params: UVMSParams, zeta) -> UVMSKinematics:
     """
     check_state(params, "zeta", zeta)
     eta, q = eta_from_zeta(params, zeta)
-    vehicle = (rzyx(eta[3:]), eta[:3])  # I_T_v
+    vehicle = (rzyx(eta[3:]), eta[:3])  # I_R_v, I_p_v
     ak = arm_forward_kinematics(params.arm, q)
-    I_R_i, I_p_i = compose(vehicle, (ak.R, ak.p), ARRAY)  # all n frames at once
-    I_R_E, p_E = compose(vehicle, (ak.R_ee, ak.p_ee), ARRAY)
-    return UVMSKinematics(eta=eta, q=q, I_R_v=vehicle[0], arm=ak, I_R_i=I_R_i, I_p_i=I_p_i, p_E=p_E, I_R_E=I_R_E)
+    # the vehicle's transform times every arm frame's, in (R, p) form: all n frames at once
+    I_R_i, I_p_i = ARRAY.mm(vehicle[0], ak.R), apply(vehicle, ak.p, ARRAY)
+    return UVMSKinematics(
+        eta=eta, q=q, I_R_v=vehicle[0], arm=ak, I_R_i=I_R_i, I_p_i=I_p_i, p_E=apply(vehicle, ak.p_ee, ARRAY), I_R_E=I_R_i[-1]
+    )
 
 
 def ee_pose(params: UVMSParams, zeta):
