@@ -228,21 +228,23 @@ def test_loop_with_heun_and_vector_field(paper):
 
 def test_record_from_stage_equals_the_evaluated_record(paper):
     """`SimConfig.record_from_stage`: the Jacobian form's record taken from the
-    integrator's first stage equals, to rounding, the default record (the field evaluated
-    once more at each sample), from a program with one copy of the field fewer; an
-    integrator without ``has_aux`` keeps the default program."""
+    integrator's first stage (the default) equals, to rounding, the record with the field
+    evaluated once more at each sample, from a program with one copy of the field fewer; an
+    integrator without ``has_aux`` gives the same program either way."""
     from uvms_jax.simulation import make_rollout
 
     sc, g, c = paper
-    staged = dataclasses.replace(CFG, record_from_stage=True)
-    ref = uv.simulate(CFG, sc, g, c)  # the rollout of test_loop_with_heun_and_vector_field
-    res = uv.simulate(staged, sc, g, c)
+    staged = CFG
+    assert staged.record_from_stage
+    evaluated = dataclasses.replace(CFG, record_from_stage=False)
+    ref = uv.simulate(evaluated, sc, g, c)
+    res = uv.simulate(staged, sc, g, c)  # the rollout of test_loop_with_heun_and_vector_field
     assert not bool(res.diverged) and float(jnp.abs(res.record.tau_zeta[-1] - res.record.tau_zeta[0]).max()) > 1e-2
     assert_trees_close(res, ref, rtol=1e-9, atol=1e-9)
-    text = {k: make_rollout(cfg).lower(sc, g, c).as_text() for k, cfg in (("default", CFG), ("staged", staged))}
+    text = {k: make_rollout(cfg).lower(sc, g, c).as_text() for k, cfg in (("default", evaluated), ("staged", staged))}
     assert len(text["staged"]) < 0.75 * len(text["default"])
     mine = uv.ClosedLoop(controller=uv.paper_loop(CFG).controller, integrator=uv.Integrator("rk4, no aux", uv.RK4.step))
-    own = {k: make_rollout(cfg, loop=mine).lower(sc, g, c).as_text() for k, cfg in (("default", CFG), ("staged", staged))}
+    own = {k: make_rollout(cfg, loop=mine).lower(sc, g, c).as_text() for k, cfg in (("default", evaluated), ("staged", staged))}
     assert own["staged"] == own["default"]
 
 

@@ -312,7 +312,6 @@ BAD = [
     (dict(control_rate=100.0, sensor_delay=1.5), "config.sensor_delay", "whole numbers 0, 1, 2"),
     (dict(control_rate=100.0, sensor_delay=True), "config.sensor_delay", "whole numbers 0, 1, 2"),
     (dict(sensor_delay=1), "config.sensor_delay", "needs config.control_rate"),
-    (dict(control_rate=100.0, record_from_stage=True), "config.record_from_stage", "True with control_rate None"),
     (dict(record_from_stage="yes"), "config.record_from_stage", "a bool"),
 ]
 

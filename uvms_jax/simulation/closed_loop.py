@@ -586,11 +586,10 @@ def _simulate(
         return ~jnp.isfinite(flat) | (jnp.abs(flat) > thr)
 
     # The diagnostics at a sample time t are those of stage 1 of the step that starts there.
-    # The recursive form, and `cfg.record_from_stage`, take them from that stage
-    # (`Integrator.has_aux`), which keeps one copy of the vector field in the program; by
-    # default the Jacobian form evaluates the field once more per sample, the program
-    # Tables 5-7 were computed with (taking them from the stage changes its rounding: 97 of
-    # the tables' 104 entries move, by up to 2.3e-5 relative).
+    # By default (`cfg.record_from_stage`), and always in the recursive form, they are taken
+    # from that stage (`Integrator.has_aux`), which keeps one copy of the vector field in the
+    # program; with record_from_stage False the Jacobian form evaluates the field once more
+    # per sample (the same values to rounding: Tables 5-7 move by at most 3e-5 relative).
     stage_aux = (method == "recursive" or cfg.record_from_stage) and loop.integrator.has_aux
 
     def guarded_step(carry, _):

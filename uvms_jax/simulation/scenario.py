@@ -209,14 +209,15 @@ class SimConfig:
       at T; T must be a whole number of steps `dt` (`uvms_jax.simulation.closed_loop`).
     - `sensor_delay`: the samples reach the controller this many control periods late, a
       whole number >= 0 (default 0; needs `control_rate`).
-    - `record_from_stage`: the continuous loop's record takes its diagnostics (tau_zeta,
-      d, the CLIKA's terms, the controller's and the actuator's aux) from the integrator's
-      first stage, which is the vector field at the sample (`Integrator.has_aux`), instead
-      of evaluating the field once more per sample: one copy of the field in the compiled
-      program (about a quarter less compile time), the same values to rounding. The
-      recursive form always does. False (default): the Jacobian form's program that
-      Tables 5-7 were computed with; training rollouts (`tuning`) set it. Refused with
-      `control_rate` (the digital loop records its held sample).
+    - `record_from_stage`: True (default): the continuous loop's record takes its
+      diagnostics (tau_zeta, d, the CLIKA's terms, the controller's and the actuator's aux)
+      from the integrator's first stage, which is the vector field at the sample
+      (`Integrator.has_aux`): one copy of the field in the compiled program (about a
+      quarter less compile time). False: the field is evaluated once more per sample (the
+      program of the first releases; the same values to rounding, Tables 5-7 within 3e-5
+      relative). The recursive form always records from the stage, and the digital loop
+      always records its held sample, so the field matters only for the continuous
+      Jacobian form.
     """
 
     case: int = 4
@@ -232,7 +233,7 @@ class SimConfig:
     dynamics_method: str = "auto"
     control_rate: float | None = None
     sensor_delay: int = 0
-    record_from_stage: bool = False
+    record_from_stage: bool = True
 
     @property
     def steps_per_period(self) -> int:
@@ -293,8 +294,7 @@ def validate_config(cfg: SimConfig) -> SimConfig:
 
 
 def _validate_digital(cfg: SimConfig) -> None:
-    """The digital controller's fields (`control_rate`, `sensor_delay`, and `record_from_stage`,
-    which only the continuous loop has), named with their ranges."""
+    """The digital controller's fields (`control_rate`, `sensor_delay`), named with their ranges."""
     lo, hi = CONTROL_RATE_RANGE
     r = cfg.control_rate
     if r is not None and (
@@ -310,11 +310,6 @@ def _validate_digital(cfg: SimConfig) -> None:
         raise ValueError(
             f"config.sensor_delay = {k!r}: a sensor delay needs config.control_rate (allowed range "
             f"[{lo:g}, {hi:g}] Hz); the continuous loop allows only 0"
-        )
-    if cfg.record_from_stage is True and r is not None:
-        raise ValueError(
-            f"config.record_from_stage = True: the digital loop (config.control_rate = {r!r} Hz) records its "
-            "held sample; allowed values: False, or True with control_rate None (the continuous loop)"
         )
 
 
