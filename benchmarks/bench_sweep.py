@@ -51,7 +51,6 @@ def main(argv=None) -> int:
 
     enable_precision(args.precision)
     import jax
-    from jax.sharding import NamedSharding, PartitionSpec
 
     import sweeps
     from uvms_jax.control import paper_gains
@@ -106,12 +105,8 @@ def main(argv=None) -> int:
             continue
         sc = sweeps.sample_scenarios(key, b_eff, base, dist)
         g, c = gains, clik
-        if mesh is not None:  # the layout batched_rollout gives the inputs
-            sc = jax.device_put(sc, NamedSharding(mesh, PartitionSpec("batch")))
-            g, c = jax.device_put((gains, clik), NamedSharding(mesh, PartitionSpec()))
-        fn = sweeps.compiled_batched_rollout(cfg, window, mesh, opts)
         t0 = time.perf_counter()
-        compiled = fn.lower(sc, g, c, None).compile()
+        compiled = sweeps.compile_batched_rollout(cfg, (sc, g, c), mesh=mesh, window=window, compiler_options=opts)
         t_compile = time.perf_counter() - t0
         t0 = time.perf_counter()
         jax.block_until_ready(compiled(sc, g, c, None))

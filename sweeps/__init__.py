@@ -18,9 +18,9 @@
 from .batch import (
     SCENARIO_AXES,
     Health,
+    SweepMetrics,
     batch_mesh,
     batched_rollout,
-    compiled_batched_rollout,
     sweep_window,
 )
 from .grid import GAIN_NAMES, gain_grid, parse_grid_spec, stack_gains
@@ -62,7 +62,7 @@ __all__ = [
     "apply_factors",
     "batch_mesh",
     "batched_rollout",
-    "compiled_batched_rollout",
+    "SweepMetrics",
     "distributions_from_dict",
     "diverged_members",
     "factor_columns",

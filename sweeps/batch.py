@@ -12,17 +12,16 @@ simulated independently, so the numbers do not depend on the sharding.
 
 from __future__ import annotations
 
-import functools
+import dataclasses
 from typing import Any, NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
 from uvms_jax.actuators import actuator_metric_columns, actuator_metrics
-from uvms_jax.dynamics import batch_mesh, batch_mode, place_on_mesh, resolve_method, sharded_over_batch
-from uvms_jax.simulation import SimConfig, compiled_rollout, compute_metrics, metrics_window, paper_loop, validate_config
+from uvms_jax.dynamics import batch_mesh, batch_mode, place_on_mesh
+from uvms_jax.simulation import Loop, LoopParams, SimConfig, compile_simulate, compute_metrics, metrics_window, simulate, validate_config
 
 __all__ = [
     "SCENARIO_AXES",
@@ -31,8 +30,8 @@ __all__ = [
     "batch_size",
     "batched_rollout",
     "chunk_batching",
+    "SweepMetrics",
     "compile_batched_rollout",
-    "compiled_batched_rollout",
     "place_batch",
     "sweep_window",
 ]
@@ -80,45 +79,22 @@ def _check_axes(in_axes) -> tuple:
     return in_axes
 
 
-def compiled_batched_rollout(
-    cfg: SimConfig,
-    window: tuple | None = None,
-    mesh: Mesh | None = None,
-    compiler_options=None,
-    in_axes=SCENARIO_AXES,
-    batch: int = 1,
-    loop=None,
-):
-    """The jitted ``f(scenarios, gains, clik, actuator_params) -> (Metrics, Health,
-    actuator metrics)`` (one
-    per arguments; `compiler_options` are passed to XLA, e.g.
-    ``{"xla_backend_optimization_level": 0}``; `in_axes` as in `batched_rollout`, the
-    actuator parameters are shared (None for the paper's ideal inputs); `batch`: the
-    members per call, which resolves ``dynamics_method = "auto"``,
-    `uvms_jax.dynamics.resolve_method`; `loop`: a `uvms_jax.simulation.ClosedLoop`,
-    default ``paper_loop(cfg)``)."""
-    validate_config(cfg)
-    in_axes = _check_axes(in_axes)
-    window = sweep_window(cfg.duration) if window is None else tuple(float(w) for w in window)
-    opts = None if not compiler_options else tuple(sorted(dict(compiler_options).items()))
-    loop = paper_loop(cfg) if loop is None else loop
-    return _jitted(cfg, window, mesh, opts, in_axes, resolve_method(cfg.dynamics_method, batch), loop)
+@dataclasses.dataclass(frozen=True)
+class SweepMetrics:
+    """The reduction of one sweep member (`uvms_jax.simulation.simulate`'s ``reduce``): its
+    `Metrics` over `window`, its `Health` and its actuator metrics over the whole run."""
 
+    window: tuple
 
-@functools.cache
-def _jitted(cfg, window, mesh, opts, in_axes, method, loop):
-    rollout = compiled_rollout(cfg, loop, method)
-
-    def one(sc, gains, clik, actuator_params):
-        res = rollout(sc, gains, clik, actuator_params)
+    def __call__(self, res, params):
         act = actuator_metric_columns(actuator_metrics(res.record.actuator, res.record.t))
         act = {k: v for k, (v, _) in act.items()}  # over the whole run; empty for ideal inputs
-        return compute_metrics(res.record, window=window), Health(res.diverged, res.fail_time, res.fail_index), act
-
-    return sharded_over_batch(one, (*in_axes, None), chunk_batching(method, 1, mesh), mesh, None if opts is None else dict(opts))
+        return compute_metrics(res.record, window=self.window), Health(res.diverged, res.fail_time, res.fail_index), act
 
 
-_COMPILED = {}
+def _simulation(cfg: SimConfig, window, in_axes, loop):
+    window = sweep_window(cfg.duration) if window is None else tuple(float(w) for w in window)
+    return Loop.from_config(validate_config(cfg), loop), LoopParams(*_check_axes(in_axes), None), SweepMetrics(window)
 
 
 def compile_batched_rollout(
@@ -132,17 +108,16 @@ def compile_batched_rollout(
     loop=None,
     actuator_params=None,
 ):
-    """The compiled (ahead of time) program of `compiled_batched_rollout` for arguments like
-    `args` (``(scenarios, gains, clik)``, placed with `place_batch`) and `actuator_params`,
-    cached per shapes: call it as ``exe(*args, actuator_params)``. The sweep runner compiles
-    through this, so the compile can be timed."""
-    fn = compiled_batched_rollout(cfg, window, mesh, compiler_options, in_axes, batch_size(args, in_axes), loop)
-    full = (*args, actuator_params)
-    leaves, tree = jax.tree_util.tree_flatten(full)
-    key = (fn, tree, tuple((np.shape(x), str(jnp.result_type(x))) for x in leaves))
-    if key not in _COMPILED:
-        _COMPILED[key] = fn.lower(*full).compile()
-    return _COMPILED[key]
+    """The compiled (ahead of time) sweep program for arguments like `args` (``(scenarios,
+    gains, clik)``) and `actuator_params` (`uvms_jax.simulation.compile_simulate` with
+    `SweepMetrics`): call it as ``exe(*args, actuator_params)`` for any chunk of the same
+    shapes. The sweep runner compiles through this, so the compile can be timed."""
+    sim, axes, reduce = _simulation(cfg, window, in_axes, loop)
+    devices = None if mesh is None else list(mesh.devices.flat)
+    run = compile_simulate(
+        sim, LoopParams(*args, actuator_params), batch_axes=axes, reduce=reduce, devices=devices, compiler_options=compiler_options
+    )
+    return lambda scenarios, gains, clik, actuator_params=None: run(LoopParams(scenarios, gains, clik, actuator_params))
 
 
 def batch_size(args, in_axes=SCENARIO_AXES) -> int:
@@ -162,8 +137,9 @@ def batch_size(args, in_axes=SCENARIO_AXES) -> int:
 
 
 def place_batch(args, in_axes=SCENARIO_AXES, mesh: Mesh | None = None):
-    """Lay `(scenarios, gains, clik)` out as the compiled function expects them: batched
-    arguments split along the mesh's ``"batch"`` axis, shared ones replicated."""
+    """Lay `(scenarios, gains, clik)` out over `mesh` as the compiled program would (batched
+    arguments split along its ``"batch"`` axis, shared ones replicated), e.g. to time the
+    transfer apart from the run."""
     return place_on_mesh(args, _check_axes(in_axes), mesh)
 
 
@@ -208,5 +184,8 @@ def batched_rollout(
     b = batch_size(args, in_axes)
     if mesh is not None and b % mesh.size:
         raise ValueError(f"batch size {b}: must be a multiple of the mesh's {mesh.size} devices")
-    fn = compiled_batched_rollout(cfg, window, mesh, compiler_options, in_axes, b, loop)
-    return fn(*place_batch(args, in_axes, mesh), actuator_params)
+    sim, axes, reduce = _simulation(cfg, window, in_axes, loop)
+    devices = None if mesh is None else list(mesh.devices.flat)
+    return simulate(
+        sim, LoopParams(*args, actuator_params), batch_axes=axes, reduce=reduce, devices=devices, compiler_options=compiler_options
+    )

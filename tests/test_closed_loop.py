@@ -34,27 +34,32 @@ def pd_dynamics(gains, state, inputs):
 
 
 PD = uv.ClosedLoop(controller=uv.Controller(pd_init, pd_dynamics))
+# The same law as a user's `Loop`: no SimConfig.case, the settings on the loop.
+PD_LOOP = uv.Loop(controller=uv.Controller(pd_init, pd_dynamics), duration=1.0, dt=0.01)
 
 
 def pd_loss(scale, sc, clik):
     n = sc.params.n_dof
     g = PDGains(kp=scale * 100.0 * jnp.ones(n), kd=20.0 * jnp.ones(n))
-    rec = uv.simulate(CFG, sc, g, clik, loop=PD).record
+    rec = uv.simulate(PD_LOOP, uv.LoopParams(sc, g, clik)).record
     return jnp.mean(rec.e_E[5:] ** 2)
 
 
 def test_user_controller_runs_vmaps_and_differentiates(paper):
     sc, _, clik = paper
     n = sc.params.n_dof
-    res = uv.simulate(CFG, sc, PDGains(100.0 * jnp.ones(n), 20.0 * jnp.ones(n)), clik, loop=PD)
+    res = uv.simulate(PD_LOOP, uv.LoopParams(sc, PDGains(100.0 * jnp.ones(n), 20.0 * jnp.ones(n)), clik))
     assert not bool(res.diverged)
+    # the SimConfig form with the same pieces runs the same program
+    old = uv.simulate(CFG, sc, PDGains(100.0 * jnp.ones(n), 20.0 * jnp.ones(n)), clik, loop=PD)
+    assert_trees_close(old, res, rtol=0.0, atol=0.0)
     rec = res.record
     # the recorded diagnostics are the controller's own, and tau_zeta = M_hat u
     M = jax.jit(jax.vmap(lambda z: uv.mass_matrix(sc.params, z)))(rec.zeta)
     np.testing.assert_allclose(np.einsum("tij,tj->ti", M, rec.aux["u"]), rec.tau_zeta, rtol=1e-10, atol=1e-8)
     # the computed-torque loop tracks the CLIKA reference; weaker gains track worse
     e1 = np.abs(np.asarray(rec.zeta - rec.zeta_r))[10:].max()
-    weak = uv.simulate(CFG, sc, PDGains(4.0 * jnp.ones(n), 4.0 * jnp.ones(n)), clik, loop=PD).record
+    weak = uv.simulate(PD_LOOP, uv.LoopParams(sc, PDGains(4.0 * jnp.ones(n), 4.0 * jnp.ones(n)), clik)).record
     assert e1 < 0.02 < np.abs(np.asarray(weak.zeta - weak.zeta_r))[10:].max()
     m = uv.compute_metrics(rec, window=(0.2, 1.0))
     assert m.E_d is None and np.all(np.isfinite(np.asarray(m.E_ee)))
@@ -77,22 +82,28 @@ def test_simulate_batch_axes_and_auto(paper):
     n = sc.params.n_dof
     kps = jnp.asarray([2.0, 4.0])[:, None] * jnp.ones(n)
     gains = PDGains(kp=kps, kd=jnp.full((2, n), 4.0))
-    res = uv.simulate_batch(CFG, sc, gains, clik, loop=PD, in_axes=(None, 0, None, None), devices=jax.devices()[:1])
-    one = uv.simulate(CFG, sc, PDGains(kps[1], gains.kd[1]), clik, loop=PD)
+    axes = uv.LoopParams(scenario=None, gains=0, clik=None, actuator=None)
+    res = uv.simulate(PD_LOOP, uv.LoopParams(sc, gains, clik), batch_axes=axes, devices=jax.devices()[:1])
+    one = uv.simulate(PD_LOOP, uv.LoopParams(sc, PDGains(kps[1], gains.kd[1]), clik))
+    # the SimConfig form (simulate_batch's in_axes) is the same batched program
+    compat = uv.simulate_batch(CFG, sc, gains, clik, loop=PD, in_axes=(None, 0, None, None), devices=jax.devices()[:1])
+    assert_trees_close(compat, res, rtol=0.0, atol=0.0)
     # On a CPU the Jacobian form runs member by member: each member is its unbatched rollout.
     for a, b in zip(jax.tree_util.tree_leaves(res), jax.tree_util.tree_leaves(one)):
         np.testing.assert_array_equal(np.asarray(a)[1], np.asarray(b))
     # Split over two devices, three members padded to four: the same members, to rounding.
     kps3 = jnp.asarray([2.0, 4.0, 3.0])[:, None] * jnp.ones(n)
     three = PDGains(kp=kps3, kd=jnp.full((3, n), 4.0))
-    split = uv.simulate_batch(CFG, sc, three, clik, loop=PD, in_axes=(None, 0, None, None), devices=jax.devices()[:2])
+    split = uv.simulate(PD_LOOP, uv.LoopParams(sc, three, clik), batch_axes=axes, devices=jax.devices()[:2])
     assert split.record.zeta.shape == (3,) + res.record.zeta.shape[1:]
     assert split.record.zeta.sharding.device_set == set(jax.devices()[:2])  # computed on both devices
     for a, b in zip(jax.tree_util.tree_leaves(split), jax.tree_util.tree_leaves(res)):
         np.testing.assert_allclose(np.asarray(a)[:2], np.asarray(b), rtol=1e-9, atol=1e-12)
     assert np.abs(np.asarray(split.record.zeta[2] - split.record.zeta[1])).max() > 1e-6  # the third member is its own
     with pytest.raises(ValueError, match="devices"):
-        uv.simulate_batch(CFG, sc, gains, clik, loop=PD, in_axes=(None, 0, None, None), devices=[])
+        uv.simulate(PD_LOOP, uv.LoopParams(sc, gains, clik), batch_axes=axes, devices=[])
+    with pytest.raises(ValueError, match="batch_axes"):
+        uv.simulate(PD_LOOP, uv.LoopParams(sc, gains, clik), batch_axes=uv.LoopParams(None, 1, None, None))
     with pytest.raises(ValueError, match="in_axes"):
         uv.simulate_batch(CFG, sc, gains, clik, loop=PD, in_axes=(None, 1, None, None))
     assert uv.dynamics.resolve_method("auto", 2) == "jacobian"
@@ -105,7 +116,7 @@ def test_simulate_batch_axes_and_auto(paper):
         "vmap",
     )
     with pytest.raises(ValueError, match="leading size"):
-        uv.simulate_batch(CFG, sc, PDGains(kps, gains.kd[:1]), clik, loop=PD, in_axes=(None, 0, None, None))
+        uv.simulate(PD_LOOP, uv.LoopParams(sc, PDGains(kps, gains.kd[:1]), clik), batch_axes=axes)
 
 
 def test_split_batch_gradient_matches_central_difference(paper):

@@ -2,6 +2,8 @@
 its command depends on, a controller commanding forces drives the plant as one commanding
 the equivalent accelerations does, and the force-level PID baseline commands its formula."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -60,8 +62,8 @@ def test_force_command_equals_the_equivalent_acceleration(paper):
     y0 = uv.init_state(cfg, sc, g)
     out = {}
     for name, ctl in (("acc", acc), ("force", force)):
-        loop = uv.ClosedLoop(controller=ctl)
-        out[name] = closed_loop._field(loop, cfg, "jacobian", sc, g, clik, None, 0.0, y0)
+        loop = uv.Loop.from_config(dataclasses.replace(cfg, dynamics_method="jacobian"), uv.ClosedLoop(controller=ctl))
+        out[name] = closed_loop._field(loop, uv.LoopParams(sc, g, clik), 0.0, y0)
     (dy_a, aux_a), (dy_f, aux_f) = out["acc"], out["force"]
     scale = float(jnp.max(jnp.abs(dy_a.zeta_dot)))
     cond = float(np.linalg.cond(np.asarray(M0)))

@@ -321,7 +321,7 @@ def no_compile(monkeypatch):
     def refuse(*a, **k):
         raise AssertionError("compiled before the configuration was validated")
 
-    monkeypatch.setattr(closed_loop, "compiled_rollout", refuse)
+    monkeypatch.setattr(closed_loop, "_compiled", refuse)
     from uvms_jax.cli import job
 
     monkeypatch.setattr(job, "make_rollout", refuse)

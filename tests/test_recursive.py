@@ -5,6 +5,8 @@ Most of it runs eagerly (op by op): the recursion is thousands of scalar operati
 cheaper to execute a few times than to compile (its jitted gradient compiles for ~40 s).
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -26,7 +28,7 @@ from uvms_jax.kinematics import (
     paper_trajectory,
 )
 from uvms_jax.kinematics._entries import ee_entries
-from uvms_jax.simulation import SimConfig, init_state, paper_loop, paper_scenario, validate_config
+from uvms_jax.simulation import LoopParams, SimConfig, init_state, paper_loop, paper_scenario, validate_config
 from uvms_jax.simulation.closed_loop import _field
 
 
@@ -108,8 +110,8 @@ def test_closed_loop_field_matches():
     noise = (jnp.asarray(rng.normal(size=10) * 1e-3), jnp.asarray(rng.normal(size=10) * 1e-2))
     refs = {}
     for key, nz in (("exact", None), ("noisy", noise)):
-        refs[key] = _field(loop, cfg, "jacobian", sc, g, c, None, 0.7, y, nz)
-        rec = _field(loop, cfg, "recursive", sc, g, c, None, 0.7, y, nz)
+        refs[key] = _field(dataclasses.replace(loop, evaluation="jacobian"), LoopParams(sc, g, c), 0.7, y, nz)
+        rec = _field(dataclasses.replace(loop, evaluation="recursive"), LoopParams(sc, g, c), 0.7, y, nz)
         for a, b in zip(jax.tree_util.tree_leaves(rec), jax.tree_util.tree_leaves(refs[key])):
             assert _rel(a, b) < 1e-9
     # the noise reaches the controller

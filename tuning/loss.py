@@ -16,7 +16,7 @@ the same scenario) as normalisers,
           + w_div [scenario diverged]
 
 so that L = 1 + w_u + w_c at the reference gains. The batch loss is the mean of L_b over
-the scenarios (`uvms_jax.dynamics.over_batch`: on a CPU one scenario after another). Square
+the scenarios (by `uvms_jax.simulation.simulate`'s batching rule: on a CPU one scenario after another). Square
 roots use the "double where" trick, so the gradient is finite even when every error in the
 window is exactly zero.
 """
@@ -24,6 +24,7 @@ window is exactly zero.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, NamedTuple
 
@@ -31,8 +32,7 @@ import jax
 import jax.numpy as jnp
 
 from uvms_jax import safe_sqrt
-from uvms_jax.dynamics import batch_mode, over_batch, resolve_method
-from uvms_jax.simulation import SimConfig, compiled_rollout, paper_loop, window_mask
+from uvms_jax.simulation import Loop, LoopParams, SimConfig, compile_simulate, simulate, window_mask
 from uvms_jax.simulation.metrics import chattering_index
 
 from .errors import OptionError
@@ -40,6 +40,7 @@ from .parameterisation import Parameterisation
 
 __all__ = [
     "LossConfig",
+    "RolloutTerms",
     "Terms",
     "batch_loss",
     "make_batch_terms",
@@ -95,7 +96,27 @@ class Terms(NamedTuple):
     diverged: Any
 
 
-def rollout_terms(cfg: SimConfig, scenario, gains, clik, window, loop=None, actuator_params=None) -> Terms:
+@dataclasses.dataclass(frozen=True)
+class RolloutTerms:
+    """The reduction of one rollout to its `Terms` over `window` (`uvms_jax.simulation.simulate`'s
+    ``reduce``; static, hashable)."""
+
+    window: tuple
+
+    def __call__(self, res, params=None) -> Terms:
+        r = res.record
+        m = window_mask(r.t, self.window).astype(r.t.dtype)
+        n1 = jnp.maximum(jnp.sum(m), 1.0)
+        ms = lambda x: jnp.sum(m[:, None] * x**2, 0) / n1  # mean square per component
+        e2 = ms(r.e_E)
+        pos = safe_sqrt(jnp.sum(e2[:3]))
+        ori = safe_sqrt(jnp.sum(e2[3:]))
+        effort = safe_sqrt(ms(r.tau))
+        chatter = chattering_index(r.t, r.tau, self.window)
+        return Terms(pos=pos, ori=ori, effort=effort, chatter=chatter, diverged=res.diverged)
+
+
+def rollout_terms(cfg: SimConfig, scenario, gains, clik, window, loop=None, actuator_params=None, *, batched: bool = False) -> Terms:
     """Simulate one scenario and return its `Terms` (differentiable in every argument).
 
     **Arguments:**
@@ -106,23 +127,16 @@ def rollout_terms(cfg: SimConfig, scenario, gains, clik, window, loop=None, actu
       paper's ideal inputs).
     - `actuator_params`: the parameters of the loop's actuator stage (None for the paper's
       loop), e.g. `uvms_jax.presets.preset_actuators` for ``thrusters_and_motors()``.
+    - `batched`: the scenarios carry a leading batch axis (gains, CLIKA gains and actuator
+      parameters shared): the batch runs by `simulate`'s one batching rule.
 
-    **Returns:** `Terms`. ``tau`` is the body-frame input the plant receives (after the
-    actuators).
+    **Returns:** `Terms` (with a leading batch axis when batched). ``tau`` is the body-frame
+    input the plant receives (after the actuators).
     """
-    loop = paper_loop(cfg) if loop is None else loop
-    extra = () if actuator_params is None else (actuator_params,)
-    res = compiled_rollout(cfg, loop, resolve_method(cfg.dynamics_method))(scenario, gains, clik, *extra)
-    r = res.record
-    m = window_mask(r.t, window).astype(r.t.dtype)
-    n1 = jnp.maximum(jnp.sum(m), 1.0)
-    ms = lambda x: jnp.sum(m[:, None] * x**2, 0) / n1  # mean square per component
-    e2 = ms(r.e_E)
-    pos = safe_sqrt(jnp.sum(e2[:3]))
-    ori = safe_sqrt(jnp.sum(e2[3:]))
-    effort = safe_sqrt(ms(r.tau))
-    chatter = chattering_index(r.t, r.tau, window)
-    return Terms(pos=pos, ori=ori, effort=effort, chatter=chatter, diverged=res.diverged)
+    sim = Loop.from_config(cfg, loop)
+    params = LoopParams(scenario, gains, clik, actuator_params)
+    axes = LoopParams(0, None, None, None) if batched else None
+    return simulate(sim, params, batch_axes=axes, reduce=RolloutTerms(tuple(float(w) for w in window)))
 
 
 def unit_reference(n_batch: int, n_dof: int, dtype=jnp.float64) -> Terms:
@@ -182,19 +196,11 @@ def batch_loss(
     **Returns:** ``(loss, aux)``: aux holds the batch-mean parts and the raw `Terms`.
     """
     gains, clik = param.to_gains(theta, base_gains, base_clik)
-
-    def one(sc, r):
-        terms = rollout_terms(cfg, sc, gains, clik, lc.window, loop, actuator_params)
-        loss, parts = scenario_loss(terms, r, lc)
-        return loss, parts, terms
-
-    losses, parts, terms = over_batch(one, (0, 0), batch_mode(resolve_method(cfg.dynamics_method)))(scenarios, ref)
+    terms = rollout_terms(cfg, scenarios, gains, clik, lc.window, loop, actuator_params, batched=True)
+    losses, parts = jax.vmap(lambda t, r: scenario_loss(t, r, lc))(terms, ref)
     aux = {k: jnp.mean(v) for k, v in parts.items()}
     aux["terms"] = terms
     return jnp.mean(losses), aux
-
-
-_CACHE: dict = {}
 
 
 def _strong(tree):
@@ -203,39 +209,42 @@ def _strong(tree):
     return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=jnp.result_type(x)), tree)
 
 
-def _canonical(fn):
-    def call(*args):
-        return fn(*_strong(args))
-
-    def compile(*args):
-        # Ahead-of-time compile for these argument types; later calls reuse the executable.
-        return fn.lower(*_strong(args)).compile()
-
-    call.jitted = fn
-    call.compile = compile
-    return call
+@functools.partial(jax.jit, static_argnames=("cfg", "param", "lc", "loop"))
+def _value_and_grad(theta, base_gains, base_clik, scenarios, ref, actuator_params=None, *, cfg, param, lc, loop=None):
+    f = lambda th: batch_loss(th, base_gains, base_clik, scenarios, ref, actuator_params, cfg=cfg, param=param, lc=lc, loop=loop)
+    return jax.value_and_grad(f, has_aux=True)(theta)
 
 
 def make_value_and_grad(cfg: SimConfig, param: Parameterisation, lc: LossConfig, loop=None):
     """The jit-compiled ``f(theta, base_gains, base_clik, scenarios, ref, actuator_params=None)
-    -> ((loss, aux), grad_theta)`` of `batch_loss` (cached per static configuration, `loop`
-    included: None is the paper's); ``f.compile(*args)`` compiles it ahead of the first call
-    (to time the compilation apart from the run)."""
-    key = ("vg", cfg, param, lc, loop)
-    if key not in _CACHE:
-        f = lambda th, g, c, sc, r, ap=None: batch_loss(th, g, c, sc, r, ap, cfg=cfg, param=param, lc=lc, loop=loop)
-        _CACHE[key] = _canonical(jax.jit(jax.value_and_grad(f, has_aux=True)))
-    return _CACHE[key]
+    -> ((loss, aux), grad_theta)`` of `batch_loss` for this static configuration (`loop`
+    included: None is the paper's; JAX's jit cache keeps one program per configuration);
+    ``f.compile(*args)`` compiles it ahead of the first call (to time the compilation apart
+    from the run)."""
+    static = dict(cfg=cfg, param=param, lc=lc, loop=loop)
+
+    def call(*args):
+        return _value_and_grad(*_strong(args), **static)
+
+    call.compile = lambda *args: _value_and_grad.lower(*_strong(args), **static).compile()
+    return call
 
 
 def make_batch_terms(cfg: SimConfig, window, loop=None):
-    """The jit-compiled ``f(scenarios, gains, clik, actuator_params=None) -> Terms`` (batched
-    over scenarios, gains and actuator parameters shared), e.g. for the held-out evaluation
-    with the paper's functions (cached; ``f.compile(*args)`` as for `make_value_and_grad`)."""
-    window = tuple(float(w) for w in window)
-    key = ("terms", cfg, window, loop)
-    if key not in _CACHE:
-        mode = batch_mode(resolve_method(cfg.dynamics_method))
-        f = lambda sc, g, c, ap=None: over_batch(lambda s: rollout_terms(cfg, s, g, c, window, loop, ap), (0,), mode)(sc)
-        _CACHE[key] = _canonical(jax.jit(f))
-    return _CACHE[key]
+    """``f(scenarios, gains, clik, actuator_params=None) -> Terms``, batched over scenarios
+    (gains and actuator parameters shared): `rollout_terms` with ``batched=True``, compiled
+    by `simulate` once per configuration; ``f.compile(*args)`` compiles it ahead of the
+    first call and returns the compiled function (as for `make_value_and_grad`)."""
+    sim = Loop.from_config(cfg, loop)
+    reduce = RolloutTerms(tuple(float(w) for w in window))
+    axes = LoopParams(0, None, None, None)
+
+    def call(scenarios, gains, clik, actuator_params=None):
+        return rollout_terms(cfg, scenarios, gains, clik, window, loop, actuator_params, batched=True)
+
+    def compile(scenarios, gains, clik, actuator_params=None):
+        run = compile_simulate(sim, LoopParams(scenarios, gains, clik, actuator_params), batch_axes=axes, reduce=reduce)
+        return lambda scenarios, gains, clik, actuator_params=None: run(LoopParams(scenarios, gains, clik, actuator_params))
+
+    call.compile = compile
+    return call

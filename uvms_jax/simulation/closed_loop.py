@@ -76,6 +76,10 @@ from .labels import path_name
 from .scenario import Scenario, SimConfig, external_disturbance, validate_config, validate_scenario
 
 __all__ = [
+    "Loop",
+    "LoopParams",
+    "LoopState",
+    "init",
     "Actuator",
     "ActuatorRequest",
     "identity_actuator",
@@ -92,6 +96,7 @@ __all__ = [
     "vector_field",
     "step",
     "simulate",
+    "compile_simulate",
     "simulate_batch",
     "make_rollout",
     "compiled_rollout",
@@ -106,7 +111,8 @@ __all__ = [
 
 @dataclasses.dataclass(frozen=True)
 class ClosedLoop:
-    """The pieces of a closed loop (static, hashable: one compilation per combination).
+    """The pieces of a closed loop alone (static, hashable), for the `SimConfig` form of the
+    functions below; a `Loop` carries the same three pieces with the loop's settings.
 
     - `controller`: a `Controller` ``(init, dynamics)``; its gains are an argument of
       `simulate`, so ``grad`` and ``vmap`` reach them.
@@ -119,10 +125,119 @@ class ClosedLoop:
     integrator: Integrator = RK4
 
 
-def paper_loop(cfg: SimConfig) -> ClosedLoop:
-    """The closed loop of Section 4 for ``cfg.case`` (`make_controller` with the config's
-    sat mode and smoothing), identity actuators and RK4."""
-    return ClosedLoop(controller=make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth))
+@dataclasses.dataclass(frozen=True)
+class Loop:
+    """A closed loop, static and hashable (MJX's ``Model`` to `LoopParams`' data): its pieces
+    and its settings; one compilation per `Loop`. The arrays it runs on are a `LoopParams`.
+
+    **Pieces:**
+    - `controller`: a `Controller` (``None``: no controller; the loop is driven by an
+      external action, ``step(loop, params, state, action)``).
+    - `actuator`: an `Actuator` (default `identity_actuator()`); `integrator`: an
+      `Integrator` (default RK4).
+    - `clik_method`: the CLIKA law, "quaternion" (Eq. 10) or "euler" (Eq. 9).
+    - `evaluation`: how the model, the plant and the CLIKA are evaluated:
+      "jacobian", "recursive", or "auto" (by the number of members simulated together,
+      `uvms_jax.dynamics.resolve_method`). The one place the choice is made.
+
+    **Settings** (as the fields of `SimConfig` of the same names): `duration`, `dt`,
+    `record_dt` (s); `control_rate` (Hz, None: continuous) and `sensor_delay` (periods);
+    `divergence_threshold`; `checkpoint`; `measurement_noise`; `record_from_stage`.
+    """
+
+    controller: Controller | None = None
+    actuator: Actuator = dataclasses.field(default_factory=identity_actuator)
+    integrator: Integrator = RK4
+    clik_method: str = "quaternion"
+    evaluation: str = "auto"
+    duration: float = 50.0
+    dt: float = 0.0025
+    record_dt: float = 0.05
+    control_rate: float | None = None
+    sensor_delay: int = 0
+    divergence_threshold: float = 1e6
+    checkpoint: bool = True
+    measurement_noise: bool = False
+    record_from_stage: bool = True
+
+    steps_per_period = SimConfig.steps_per_period
+    steps_per_record = SimConfig.steps_per_record
+    n_records = SimConfig.n_records
+
+    @property
+    def dynamics_method(self) -> str:
+        return self.evaluation
+
+    @classmethod
+    def from_config(cls, cfg: SimConfig, pieces: ClosedLoop | Loop | None = None) -> Loop:
+        """The `Loop` of a `SimConfig` (its settings) with the pieces of `pieces` (default:
+        the paper's controller for ``cfg.case``, `paper_loop`)."""
+        if pieces is None:
+            pieces = ClosedLoop(controller=make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth))
+        return cls(
+            controller=pieces.controller,
+            actuator=pieces.actuator,
+            integrator=pieces.integrator,
+            evaluation=cfg.dynamics_method,
+            **{f: getattr(cfg, f) for f in _SETTINGS},
+        )
+
+    def config(self) -> SimConfig:
+        """The loop's settings as a `SimConfig` (for the functions that take one; the
+        controller's own fields, case, sat_mode and smooth, keep their defaults)."""
+        return SimConfig(dynamics_method=self.evaluation, **{f: getattr(self, f) for f in _SETTINGS})
+
+
+_SETTINGS = (
+    "clik_method",
+    "duration",
+    "dt",
+    "record_dt",
+    "control_rate",
+    "sensor_delay",
+    "divergence_threshold",
+    "checkpoint",
+    "measurement_noise",
+    "record_from_stage",
+)
+
+
+class LoopParams(NamedTuple):
+    """The arrays a `Loop` runs on (a pytree: ``grad``, ``vmap`` and `simulate`'s
+    `batch_axes` reach every leaf).
+
+    - `scenario`: the `Scenario` (model and plant parameters, initial state, trajectory,
+      current, disturbance, noise);
+    - `gains`: the controller's gains (`Gains` for the paper's laws; ``()`` without one);
+    - `clik`: the `ClikGains`;
+    - `actuator`: the actuator stage's parameters (None for the identity).
+    """
+
+    scenario: Any
+    gains: Any = ()
+    clik: Any = None
+    actuator: Any = None
+
+
+class LoopState(NamedTuple):
+    """What `init` and `step` pass along: the step count `i` (t = i dt) and the loop's state
+    `x` (a `SimState`, or a `DigitalState` with a control rate)."""
+
+    i: Any
+    x: Any
+
+
+def paper_loop(case: int | SimConfig = 4, **settings) -> Loop:
+    """The closed loop of Section 4: the controller of `case` (1-4, `make_controller`) with
+    identity actuators and RK4. `settings`: `Loop` fields (``duration``, ``dt``, ...) and
+    the controller's ``sat_mode`` and ``smooth``. A `SimConfig` in place of the case gives
+    its loop (`Loop.from_config`)."""
+    if isinstance(case, SimConfig):
+        if settings:
+            raise TypeError("paper_loop(SimConfig): the config carries the settings; give no keywords")
+        return Loop.from_config(case)
+    sat_mode, smooth = settings.pop("sat_mode", "paper"), settings.pop("smooth", False)
+    return Loop(controller=make_controller(case, sat_mode=sat_mode, smooth=smooth), **settings)
 
 
 def actuated_loop(cfg: SimConfig) -> ClosedLoop:
@@ -274,17 +389,17 @@ def state_names(state, dof_names=None) -> list[str]:
     return names
 
 
-def loop_state_names(cfg: SimConfig, scenario: Scenario, gains, actuator_params=None, *, loop: ClosedLoop | None = None) -> list[str]:
-    """`state_names` of the loop's `SimState` for this scenario: the names that
-    ``RolloutResult.fail_index`` indexes (nothing is computed, only shapes)."""
-    if cfg.control_rate is None:
-        shapes = jax.eval_shape(lambda: init_state(cfg, scenario, gains, actuator_params, loop=loop))
-    else:  # the digital loop's guarded state (`DigitalState` without its hold)
-        method = resolve_method(cfg.dynamics_method)
-        shapes = jax.eval_shape(
-            lambda: _checked(_digital_init(cfg, loop or paper_loop(cfg), method, scenario, gains, None, actuator_params))
-        )
-    return state_names(shapes, scenario.params.dof_names)
+def loop_state_names(cfg, scenario=None, gains=None, actuator_params=None, *, loop: ClosedLoop | Loop | None = None) -> list[str]:
+    """`state_names` of the loop's state: the names that ``RolloutResult.fail_index``
+    indexes (nothing is computed, only shapes). ``loop_state_names(loop, params)`` for a
+    `Loop`; ``loop_state_names(cfg, scenario, gains, actuator_params, loop=None)`` for a
+    `SimConfig`."""
+    if isinstance(cfg, Loop):
+        lp, params = cfg, scenario
+    else:
+        lp, params = Loop.from_config(cfg, loop), LoopParams(scenario, gains, None, actuator_params)
+    shapes = jax.eval_shape(lambda: _checked(_state(_resolved(lp), params._replace(clik=None))))
+    return state_names(shapes, params.scenario.params.dof_names)
 
 
 def body_input(params, zeta, tau_zeta, *, method: str = "jacobian"):
@@ -328,39 +443,70 @@ def ee_error(x_E, x_d):
     return jnp.concatenate([e[..., :3], _wrap(e[..., 3:])], -1)
 
 
+def _resolved(loop: Loop, batch: int = 1) -> Loop:
+    """`loop` with its evaluation resolved for `batch` members simulated together ("auto"
+    to "jacobian" or "recursive")."""
+    ev = resolve_method(loop.evaluation, batch)
+    return loop if ev == loop.evaluation else dataclasses.replace(loop, evaluation=ev)
+
+
+def _state(loop: Loop, params: LoopParams):
+    """The loop's initial state: a `SimState` from the scenario's zeta0, zeta_dot0, zeta_r0,
+    the controller's and the actuator's initial states; with a control rate the
+    `DigitalState` holding the first sample, taken at t = 0 (``params.clik`` None: shapes
+    only, ``hold = ()``)."""
+    sc = params.scenario
+    dtype = jnp.asarray(sc.zeta0).dtype
+    zeta0, zeta_dot0 = jnp.asarray(sc.zeta0), jnp.asarray(sc.zeta_dot0)
+    controller = () if loop.controller is None else loop.controller.init(params.gains, sc.params.n_dof, dtype)
+    actuator = loop.actuator.init(params.actuator, sc.params, dtype)
+    if loop.control_rate is None:
+        return SimState(zeta=zeta0, zeta_dot=zeta_dot0, zeta_r=jnp.asarray(sc.zeta_r0), controller=controller, actuator=actuator)
+    noise = _noise(loop, sc, 0, dtype)
+    z_s, zd_s = (zeta0, zeta_dot0) if noise is None else (zeta0 + noise[0], zeta_dot0 + noise[1])
+    K = loop.sensor_delay
+    # Before the first sample the delay line holds it: the controller sees sample max(k - K, 0).
+    sensor = SensorBuffer(jnp.broadcast_to(z_s, (K,) + z_s.shape), jnp.broadcast_to(zd_s, (K,) + zd_s.shape)) if K else ()
+    y = DigitalState(zeta0, zeta_dot0, jnp.asarray(sc.zeta_r0), controller, actuator, hold=(), sensor=sensor)
+    if params.clik is None or loop.controller is None:
+        return y
+    return _sample(loop, params, jnp.zeros((), dtype), y, noise)
+
+
+_state_jit = jax.jit(_state, static_argnums=0)
+
+
+def init(loop: Loop, params: LoopParams) -> LoopState:
+    """The loop's initial `LoopState` at t = 0 (MJX ``make_data``, brax ``reset``): step 0
+    and the state of `_state` (compiled: the digital loop's first sample evaluates the
+    CLIKA, the model and the law)."""
+    _check_loop(loop)
+    return LoopState(jnp.asarray(0, jnp.int32), _state_jit(_resolved(loop), params))
+
+
 def init_state(
-    cfg: SimConfig, scenario: Scenario, gains, actuator_params=None, *, loop: ClosedLoop | None = None, clik: ClikGains | None = None
+    cfg: SimConfig, scenario: Scenario, gains, actuator_params=None, *, loop: ClosedLoop | Loop | None = None, clik: ClikGains | None = None
 ) -> SimState:
-    """The closed loop's initial state: the scenario's zeta0, zeta_dot0, zeta_r0, the
-    controller's and the actuator's initial states (a `SimState`). With a control rate,
-    the `DigitalState` holding the first sample, taken at t = 0 (it needs `clik`)."""
-    loop = paper_loop(cfg) if loop is None else loop
-    if cfg.control_rate is not None:
-        if clik is None:
-            raise ValueError("init_state: with config.control_rate set, the first control sample needs clik (ClikGains)")
-        # compiled, not run op by op: the first sample evaluates the CLIKA, the model and the law
-        return _digital_init_jit(cfg, loop, resolve_method(cfg.dynamics_method), scenario, gains, clik, actuator_params)
-    dtype = jnp.asarray(scenario.zeta0).dtype
-    return SimState(
-        zeta=jnp.asarray(scenario.zeta0),
-        zeta_dot=jnp.asarray(scenario.zeta_dot0),
-        zeta_r=jnp.asarray(scenario.zeta_r0),
-        controller=loop.controller.init(gains, scenario.params.n_dof, dtype),
-        actuator=loop.actuator.init(actuator_params, scenario.params, dtype),
-    )
+    """The `SimConfig` form of `init`: the `SimState` (with a control rate the `DigitalState`,
+    which needs `clik`) for `cfg`'s loop with the pieces of `loop` (default: the paper's)."""
+    if cfg.control_rate is not None and clik is None:
+        raise ValueError("init_state: with config.control_rate set, the first control sample needs clik (ClikGains)")
+    lp = _resolved(Loop.from_config(cfg, loop))
+    params = LoopParams(scenario, gains, clik, actuator_params)
+    return _state(lp, params) if cfg.control_rate is None else _state_jit(lp, params)
 
 
-def _control_stage(
-    loop: ClosedLoop, cfg: SimConfig, method: str, scenario, gains, clik, t, zeta_r, controller, zeta_m, zeta_dot_m, nom
-) -> Hold:
+def _control_stage(loop: Loop, params: LoopParams, t, zeta_r, controller, zeta_m, zeta_dot_m, nom) -> Hold:
     """The controller's side of the loop at t: the CLIKA at the reference (Eqs. 9-11), the
     nominal model's F at the measurement (Eq. 19, from `nom`) and the control law; the
     commanded generalised input tau_zeta (M_hat u for a controller commanding accelerations,
     the command itself for one commanding forces, `Controller.command`). The continuous loop
     evaluates it inside every stage of its integrator; the digital loop once per control
     sample, then holds it."""
-    p = scenario.params
-    zr_dot, zr_ddot, e_clik = clik_acceleration(p, clik, scenario.trajectory, zeta_r, t, method=cfg.clik_method, evaluation=method)
+    sc = params.scenario
+    zr_dot, zr_ddot, e_clik = clik_acceleration(
+        sc.params, params.clik, sc.trajectory, zeta_r, t, method=loop.clik_method, evaluation=loop.evaluation
+    )
     inputs = ControlInputs(
         e1=zeta_m - zeta_r,
         z1=zeta_dot_m - zr_dot,
@@ -372,7 +518,7 @@ def _control_stage(
         zeta_r=zeta_r,
         zeta_r_dot=zr_dot,
     )
-    command, c_dot, c_aux = loop.controller.dynamics(gains, controller, inputs)
+    command, c_dot, c_aux = loop.controller.dynamics(params.gains, controller, inputs)
     if getattr(loop.controller, "command", "acceleration") == "force":  # tau_zeta itself; u = M_hat^-1 tau_zeta
         tau_zeta, u = command, nom.accel(command) - inputs.F
     else:  # the computed-torque form of Eq. (19)
@@ -390,34 +536,36 @@ def _control_stage(
     )
 
 
-def _field(loop: ClosedLoop, cfg: SimConfig, method: str, scenario, gains, clik, actuator_params, t, y: SimState, noise=None, hold=None):
+def _field(loop: Loop, params: LoopParams, t, y: SimState, noise=None, hold=None):
     """Time derivative of the integrated state and the diagnostics at (t, y): the one vector
     field of both loops.
 
     - `hold` None (the continuous loop): the control stage (`_control_stage`) is evaluated
       here at the measurement ``y + noise``, and the reference and the controller's state
       are integrated with the plant.
-    - `hold` a `Hold` (the digital loop): the held command drives the plant; ``y.zeta_r``
-      and ``y.controller`` are ``()`` (they advance at the control samples, `_euler`).
+    - `hold` a `Hold` (the digital loop, or an external action): the held command drives the
+      plant; ``y.zeta_r`` and ``y.controller`` are ``()`` (they advance at the control
+      samples, `_euler`).
 
     d = zeta_ddot - F - u is Eq. (18), F of the model the controller saw.
     """
-    p = scenario.params
+    sc = params.scenario
+    p = sc.params
     if hold is None:
         if noise is None:
             zeta_m, zeta_dot_m, measured = y.zeta, y.zeta_dot, (None, None)
         else:
             zeta_m, zeta_dot_m = y.zeta + noise[0], y.zeta_dot + noise[1]
             measured = (zeta_m, zeta_dot_m)
-        nom, tru = model_and_plant_ops(p, scenario.plant_params, y.zeta, y.zeta_dot, *measured, method=method)
-        hold = _control_stage(loop, cfg, method, scenario, gains, clik, t, y.zeta_r, y.controller, zeta_m, zeta_dot_m, nom)
+        nom, tru = model_and_plant_ops(p, sc.plant_params, y.zeta, y.zeta_dot, *measured, method=loop.evaluation)
+        hold = _control_stage(loop, params, t, y.zeta_r, y.controller, zeta_m, zeta_dot_m, nom)
         zr_dot, c_dot = hold.zeta_r_dot, hold.controller_dot
     else:
-        nom, tru = model_and_plant_ops(p, scenario.plant_params, y.zeta, y.zeta_dot, method=method)
+        nom, tru = model_and_plant_ops(p, sc.plant_params, y.zeta, y.zeta_dot, method=loop.evaluation)
         zr_dot, c_dot = (), ()
     request = ActuatorRequest(t=t, zeta=y.zeta, zeta_dot=y.zeta_dot, tau_zeta=hold.tau_zeta)
-    tau_zeta, a_dot, a_aux = loop.actuator.dynamics(actuator_params, y.actuator, request, p)
-    d_zeta = external_disturbance(scenario.disturbance, t)
+    tau_zeta, a_dot, a_aux = loop.actuator.dynamics(params.actuator, y.actuator, request, p)
+    d_zeta = external_disturbance(sc.disturbance, t)
     zeta_ddot = tru.accel(tau_zeta + nom.mul(d_zeta))  # tau_zeta,d = -M_hat d_zeta
     y_dot = SimState(zeta=y.zeta_dot, zeta_dot=zeta_ddot, zeta_r=zr_dot, controller=c_dot, actuator=a_dot)
     aux = dict(
@@ -439,7 +587,7 @@ def vector_field(
     clik: ClikGains,
     actuator_params=None,
     *,
-    loop: ClosedLoop | None = None,
+    loop: ClosedLoop | Loop | None = None,
     method: str | None = None,
 ):
     """The closed loop's vector field ``f(t, y) -> y_dot`` on `SimState` (measured state
@@ -447,21 +595,21 @@ def vector_field(
     ``diffrax.diffeqsolve(diffrax.ODETerm(lambda t, y, args: f(t, y)), ...)`` from
     `init_state`. `method`: the evaluation (default: ``cfg.dynamics_method`` for one
     member)."""
-    loop = paper_loop(cfg) if loop is None else loop
     _continuous_only(cfg, "vector_field")
-    method = resolve_method(cfg.dynamics_method if method is None else method)
+    lp = _resolved(Loop.from_config(cfg if method is None else dataclasses.replace(cfg, dynamics_method=method), loop))
+    params = LoopParams(scenario, gains, clik, actuator_params)
 
     def f(t, y):
-        return _field(loop, cfg, method, scenario, gains, clik, actuator_params, t, y)[0]
+        return _field(lp, params, t, y)[0]
 
     return f
 
 
-def _noise(cfg: SimConfig, scenario: Scenario, index, dtype):
+def _noise(loop: Loop, scenario: Scenario, index, dtype):
     """The measurement noise of one measurement (drawn from ``scenario.noise_seed`` and
     `index`: the integration step of the continuous loop, the control sample of the digital
     one), or None."""
-    if not cfg.measurement_noise:
+    if not loop.measurement_noise:
         return None
     key = jax.random.fold_in(jax.random.PRNGKey(scenario.noise_seed), index)
     k1, k2 = jax.random.split(key)
@@ -469,52 +617,98 @@ def _noise(cfg: SimConfig, scenario: Scenario, index, dtype):
     return (scenario.noise_zeta * jax.random.normal(k1, (n,), dtype), scenario.noise_zeta_dot * jax.random.normal(k2, (n,), dtype))
 
 
-def _advance(loop: ClosedLoop, cfg: SimConfig, method: str, scenario, gains, clik, actuator_params, i, y, h, has_aux: bool):
-    """One step of ``cfg.dt`` from step `i` (t = i dt): the loop's integrator on `_field`,
+def _advance(loop: Loop, params: LoopParams, i, y, h, has_aux: bool, action=None):
+    """One step of ``loop.dt`` from step `i` (t = i dt): the loop's integrator on `_field`,
     then, in the digital loop after the step that ends a control period, the sample stage
-    (`_euler` of the reference and the controller's state, and the next `_sample`).
+    (`_euler` of the reference and the controller's state, and the next `_sample`). With an
+    `action` (a generalised input tau_zeta, held over the step) the controller is not
+    evaluated: the plant and the actuators alone are stepped under it.
 
     **Returns:** ``(y_new, aux)``: the state at step i + 1 and, with `has_aux`, the
     diagnostics of the integrator's first stage (the field at (t, y)), else None.
     """
     dtype = h.dtype
     t = i.astype(dtype) * h
-    digital = cfg.control_rate is not None
-    if digital:  # the plant and the actuators under the held command
+    digital = loop.control_rate is not None
+    if action is not None:
+        zero = jnp.zeros_like(action)
+        hold = Hold(action, zero, (), (), (), (), (), (), ())
+        x, noise = SimState(y.zeta, y.zeta_dot, (), (), y.actuator), None
+    elif digital:  # the plant and the actuators under the held command
         x, hold, noise = SimState(y.zeta, y.zeta_dot, (), (), y.actuator), y.hold, None
     else:
-        x, hold, noise = y, None, _noise(cfg, scenario, i, dtype)
+        x, hold, noise = y, None, _noise(loop, params.scenario, i, dtype)
 
     def f(s, x):
-        return _field(loop, cfg, method, scenario, gains, clik, actuator_params, s, x, noise, hold)
+        return _field(loop, params, s, x, noise, hold)
 
     if has_aux:
         x_new, aux = loop.integrator.step(f, t, x, h, has_aux=True)
     else:
         x_new, aux = loop.integrator.step(lambda s, x: f(s, x)[0], t, x, h), None
-    if not digital:
+    if not digital and action is None:
         return x_new, aux
     y_new = y._replace(zeta=x_new.zeta, zeta_dot=x_new.zeta_dot, actuator=x_new.actuator)
+    if action is not None:
+        return y_new, aux
     i1 = i + 1
-    n_sub = cfg.steps_per_period
+    n_sub = loop.steps_per_period
 
     def resample(y):
-        y = _euler(y, jnp.asarray(n_sub * cfg.dt, dtype))
-        return _sample(loop, cfg, method, scenario, gains, clik, i1.astype(dtype) * h, y, _noise(cfg, scenario, i1 // n_sub, dtype))
+        y = _euler(y, jnp.asarray(n_sub * loop.dt, dtype))
+        return _sample(loop, params, i1.astype(dtype) * h, y, _noise(loop, params.scenario, i1 // n_sub, dtype))
 
     return jax.lax.cond(i1 % n_sub == 0, resample, lambda y: y, y_new), aux
 
 
-def _diagnostics(loop: ClosedLoop, cfg: SimConfig, method: str, scenario, gains, clik, actuator_params, i, y, h):
+def _diagnostics(loop: Loop, params: LoopParams, i, y, h):
     """The field's diagnostics at step i's (t, y), as the first stage of `_advance` sees them."""
     t = i.astype(h.dtype) * h
-    if cfg.control_rate is not None:
+    if loop.control_rate is not None:
         x = SimState(y.zeta, y.zeta_dot, (), (), y.actuator)
-        return _field(loop, cfg, method, scenario, gains, clik, actuator_params, t, x, None, y.hold)[1]
-    return _field(loop, cfg, method, scenario, gains, clik, actuator_params, t, y, _noise(cfg, scenario, i, h.dtype))[1]
+        return _field(loop, params, t, x, None, y.hold)[1]
+    return _field(loop, params, t, y, _noise(loop, params.scenario, i, h.dtype))[1]
 
 
-def step(
+def _step(loop: Loop, params: LoopParams, state: LoopState, action=None) -> LoopState:
+    h = jnp.asarray(loop.dt, jnp.asarray(state.x.zeta).dtype)
+    i = jnp.asarray(state.i, jnp.int32)
+    return LoopState(i + 1, _advance(loop, params, i, state.x, h, False, action)[0])
+
+
+_step_jit = jax.jit(_step, static_argnums=0)
+
+
+def step(loop, /, params, state=None, *args, action=None, **kwargs):
+    """One step of ``loop.dt`` (MJX ``step(m, d) -> d``, brax/gymnax ``step``):
+    ``step(loop, params, state, action=None) -> state``.
+
+    - `loop`: a `Loop`; `params`: its `LoopParams`; `state`: a `LoopState` (`init`).
+    - `action`: None: the loop's controller acts (continuous or digital, the steps of
+      `simulate`, without its divergence guard). A generalised input tau_zeta (N,): the
+      plant and the actuators are stepped under it, held over the step, and the controller
+      is not evaluated (a loop without a controller needs one): how MPC or RL code drives
+      the plant.
+
+    Compiled once per `Loop`; differentiable and ``vmap``-able in `params`, `state` and
+    `action`.
+
+    The `SimConfig` form ``step(cfg, scenario, gains, clik, t, y, actuator_params=None, *,
+    loop=None, method=None, noise=None) -> SimState`` steps a continuous loop from (t, y).
+    """
+    if isinstance(loop, SimConfig):
+        return _config_step(loop, params, state, *args, **kwargs)
+    if len(args) == 1 and action is None:
+        (action,), args = args, ()
+    if args or kwargs:
+        raise TypeError("step(loop, params, state, action=None): no other arguments")
+    _check_loop(loop)
+    if loop.controller is None and action is None:
+        raise ValueError("step: loop.controller is None: give the action (the generalised input tau_zeta)")
+    return _step_jit(_resolved(loop), params, state, action)
+
+
+def _config_step(
     cfg: SimConfig,
     scenario: Scenario,
     gains,
@@ -523,29 +717,27 @@ def step(
     y: SimState,
     actuator_params=None,
     *,
-    loop: ClosedLoop | None = None,
+    loop: ClosedLoop | Loop | None = None,
     method: str | None = None,
     noise=None,
 ) -> SimState:
-    """One step of ``cfg.dt`` of the loop's integrator from (t, y); `noise`: the
-    measurement noise held over the step (``(noise_zeta, noise_zeta_dot)`` or None)."""
-    loop = paper_loop(cfg) if loop is None else loop
     _continuous_only(cfg, "step")
-    method = resolve_method(cfg.dynamics_method if method is None else method)
+    lp = _resolved(Loop.from_config(cfg if method is None else dataclasses.replace(cfg, dynamics_method=method), loop))
+    params = LoopParams(scenario, gains, clik, actuator_params)
     h = jnp.asarray(cfg.dt, jnp.asarray(y.zeta).dtype)
 
     def f(s, x):
-        return _field(loop, cfg, method, scenario, gains, clik, actuator_params, s, x, noise)[0]
+        return _field(lp, params, s, x, noise)[0]
 
-    return loop.integrator.step(f, t, y, h)
+    return lp.integrator.step(f, t, y, h)
 
 
-def _scan_records(cfg: SimConfig, record_interval, y0, bad0, k_steps: int, h, dtype) -> RolloutResult:
-    """Scan `record_interval` over the ``cfg.n_records`` samples from `y0` (rematerialised
-    per interval with ``cfg.checkpoint``) and report the first failure: the carry is (state,
+def _scan_records(loop: Loop, record_interval, y0, bad0, k_steps: int, h, dtype) -> RolloutResult:
+    """Scan `record_interval` over the ``loop.n_records`` samples from `y0` (rematerialised
+    per interval with ``loop.checkpoint``) and report the first failure: the carry is (state,
     step, alive, failing step, failing component); `bad0` flags `y0`'s bad components."""
     alive0 = ~jnp.any(bad0)
-    body = jax.checkpoint(record_interval) if cfg.checkpoint else record_interval
+    body = jax.checkpoint(record_interval) if loop.checkpoint else record_interval
     carry0 = (
         y0,
         jnp.asarray(0, jnp.int32),
@@ -553,48 +745,43 @@ def _scan_records(cfg: SimConfig, record_interval, y0, bad0, k_steps: int, h, dt
         jnp.where(alive0, -1, 0).astype(jnp.int32),
         jnp.where(alive0, -1, jnp.argmax(bad0)).astype(jnp.int32),
     )
-    carry, rec = jax.lax.scan(body, carry0, None, length=cfg.n_records)
+    carry, rec = jax.lax.scan(body, carry0, None, length=loop.n_records)
     _, _, alive, fail_step, fail_idx = carry
     # A failure after the last sample is not part of the rollout.
-    last = (cfg.n_records - 1) * k_steps
+    last = (loop.n_records - 1) * k_steps
     diverged = (~alive) & (fail_step <= last)
     fail_time = jnp.where(diverged, fail_step.astype(dtype) * h, -1.0)
     return RolloutResult(rec, diverged, fail_time, jnp.where(diverged, fail_idx, -1))
 
 
-def _simulate(
-    cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario, gains, clik: ClikGains, actuator_params=None
-) -> RolloutResult:
-    """The rollout of both loops, continuous and digital (``cfg.control_rate``): one scan over
-    the record samples, each a scan over its integration steps (`_advance`) behind one
+def _simulate(loop: Loop, params: LoopParams) -> RolloutResult:
+    """The rollout of both loops, continuous and digital (``loop.control_rate``): one scan
+    over the record samples, each a scan over its integration steps (`_advance`) behind one
     divergence guard, and one record."""
-    p = scenario.params
-    if cfg.control_rate is None:
-        y_init = init_state(cfg, scenario, gains, actuator_params, loop=loop)
-    else:
-        y_init = _digital_init(cfg, loop, method, scenario, gains, clik, actuator_params)
+    sc = params.scenario
+    p = sc.params
     # Batched under vmap as soon as any input is (`batched_like`): one batching round of the scans.
-    y0 = batched_like(y_init, scenario, gains, clik, actuator_params)
+    y0 = batched_like(_state(loop, params), *params)
     dtype = y0.zeta.dtype
-    h = jnp.asarray(cfg.dt, dtype)
-    k_steps = cfg.steps_per_record
-    thr = jnp.asarray(cfg.divergence_threshold, dtype)
-    args = (loop, cfg, method, scenario, gains, clik, actuator_params)
+    h = jnp.asarray(loop.dt, dtype)
+    k_steps = loop.steps_per_record
+    thr = jnp.asarray(loop.divergence_threshold, dtype)
+    method = loop.evaluation
 
     def bad_components(y):
         flat, _ = ravel_pytree(_checked(y))
         return ~jnp.isfinite(flat) | (jnp.abs(flat) > thr)
 
     # The diagnostics at a sample time t are those of stage 1 of the step that starts there.
-    # By default (`cfg.record_from_stage`), and always in the recursive form, they are taken
+    # By default (`loop.record_from_stage`), and always in the recursive form, they are taken
     # from that stage (`Integrator.has_aux`), which keeps one copy of the vector field in the
     # program; with record_from_stage False the Jacobian form evaluates the field once more
     # per sample (the same values to rounding: Tables 5-7 move by at most 3e-5 relative).
-    stage_aux = (method == "recursive" or cfg.record_from_stage) and loop.integrator.has_aux
+    stage_aux = (method == "recursive" or loop.record_from_stage) and loop.integrator.has_aux
 
     def guarded_step(carry, _):
         y, i, alive, fail_step, fail_idx = carry
-        y_new, aux = _advance(*args, i, y, h, stage_aux)
+        y_new, aux = _advance(loop, params, i, y, h, stage_aux)
         bad = bad_components(y_new)
         ok = ~jnp.any(bad)
         newly = alive & ~ok
@@ -607,13 +794,13 @@ def _simulate(
     def record_interval(carry, _):
         y, i, alive = carry[0], carry[1], carry[2]
         t = i.astype(dtype) * h
-        aux = None if stage_aux else _diagnostics(*args, i, y, h)
+        aux = None if stage_aux else _diagnostics(loop, params, i, y, h)
         carry, auxs = jax.lax.scan(guarded_step, carry, None, length=k_steps)
         if stage_aux:
             aux = jax.tree_util.tree_map(lambda x: x[0], auxs)
-        kin = forward_kinematics(scenario.plant_params, y.zeta)
+        kin = forward_kinematics(sc.plant_params, y.zeta)
         x_E = jnp.concatenate([kin.p_E, euler_from_rotation(kin.I_R_E)])
-        x_d = desired_pose(scenario.trajectory, t)
+        x_d = desired_pose(sc.trajectory, t)
         rec = Record(
             t=t,
             x_d=x_d,
@@ -637,13 +824,13 @@ def _simulate(
         rec = jax.tree_util.tree_map(lambda x: jnp.where(alive | (i > 0), x, jnp.zeros_like(x)), rec)
         return carry, rec
 
-    return _scan_records(cfg, record_interval, y0, bad_components(y0), k_steps, h, dtype)
+    return _scan_records(loop, record_interval, y0, bad_components(y0), k_steps, h, dtype)
 
 
-# --- the digital controller (cfg.control_rate set) ----------------------------------------
+# --- the digital controller (control_rate set) --------------------------------------------
 
 
-def _continuous_only(cfg: SimConfig, name: str):
+def _continuous_only(cfg, name: str):
     if cfg.control_rate is not None:
         raise ValueError(
             f"{name}: config.control_rate = {cfg.control_rate!r} makes the controller digital; its loop "
@@ -658,20 +845,20 @@ def _checked(y):
     return y._replace(hold=()) if isinstance(y, DigitalState) else y
 
 
-def _sample(loop: ClosedLoop, cfg: SimConfig, method: str, scenario: Scenario, gains, clik, t, y: DigitalState, noise):
+def _sample(loop: Loop, params: LoopParams, t, y: DigitalState, noise):
     """Control sample at the instant t: measure (noise, then the delay line), then the
     control stage (`_control_stage`) at the held reference with the nominal model at the
     measurement; returns the state with the new `Hold` and the pushed sensor buffer."""
-    p = scenario.params
+    p = params.scenario.params
     zeta_s, zeta_dot_s = (y.zeta, y.zeta_dot) if noise is None else (y.zeta + noise[0], y.zeta_dot + noise[1])
-    if cfg.sensor_delay:
+    if loop.sensor_delay:
         buf_z, buf_zd = y.sensor
         zeta_m, zeta_dot_m = buf_z[0], buf_zd[0]
         sensor = SensorBuffer(jnp.concatenate([buf_z[1:], zeta_s[None]]), jnp.concatenate([buf_zd[1:], zeta_dot_s[None]]))
     else:
         zeta_m, zeta_dot_m, sensor = zeta_s, zeta_dot_s, ()
-    nom = model_and_plant_ops(p, p, zeta_m, zeta_dot_m, method=method)[0]  # the model at the measurement
-    hold = _control_stage(loop, cfg, method, scenario, gains, clik, t, y.zeta_r, y.controller, zeta_m, zeta_dot_m, nom)
+    nom = model_and_plant_ops(p, p, zeta_m, zeta_dot_m, method=loop.evaluation)[0]  # the model at the measurement
+    hold = _control_stage(loop, params, t, y.zeta_r, y.controller, zeta_m, zeta_dot_m, nom)
     return y._replace(hold=hold, sensor=sensor)
 
 
@@ -684,32 +871,6 @@ def _euler(y: DigitalState, T) -> DigitalState:
     return y._replace(zeta_r=y.zeta_r + T * y.hold.zeta_r_dot, controller=c)
 
 
-def _digital_init(cfg: SimConfig, loop: ClosedLoop, method: str, scenario: Scenario, gains, clik, actuator_params):
-    """The initial `DigitalState` with the sample at t = 0 (`clik` None: ``hold = ()``, for shapes)."""
-    dtype = jnp.asarray(scenario.zeta0).dtype
-    zeta0, zeta_dot0 = jnp.asarray(scenario.zeta0), jnp.asarray(scenario.zeta_dot0)
-    noise = _noise(cfg, scenario, 0, dtype)
-    z_s, zd_s = (zeta0, zeta_dot0) if noise is None else (zeta0 + noise[0], zeta_dot0 + noise[1])
-    K = cfg.sensor_delay
-    # Before the first sample the delay line holds it: the controller sees sample max(k - K, 0).
-    sensor = SensorBuffer(jnp.broadcast_to(z_s, (K,) + z_s.shape), jnp.broadcast_to(zd_s, (K,) + zd_s.shape)) if K else ()
-    y = DigitalState(
-        zeta=zeta0,
-        zeta_dot=zeta_dot0,
-        zeta_r=jnp.asarray(scenario.zeta_r0),
-        controller=loop.controller.init(gains, scenario.params.n_dof, dtype),
-        actuator=loop.actuator.init(actuator_params, scenario.params, dtype),
-        hold=(),
-        sensor=sensor,
-    )
-    if clik is None:
-        return y
-    return _sample(loop, cfg, method, scenario, gains, clik, jnp.zeros((), dtype), y, noise)
-
-
-_digital_init_jit = jax.jit(_digital_init, static_argnums=(0, 1, 2))
-
-
 def control_period(
     cfg: SimConfig,
     scenario: Scenario,
@@ -719,7 +880,7 @@ def control_period(
     y: DigitalState,
     actuator_params=None,
     *,
-    loop: ClosedLoop | None = None,
+    loop: ClosedLoop | Loop | None = None,
     method: str | None = None,
 ) -> DigitalState:
     """One control period [t_k, t_k+1) of the digital loop, T = 1 / ``cfg.control_rate``:
@@ -735,33 +896,52 @@ def control_period(
 
     **Returns:** the `DigitalState` at t_k+1.
     """
-    loop = paper_loop(cfg) if loop is None else loop
-    method = resolve_method(cfg.dynamics_method if method is None else method)
+    lp = _resolved(Loop.from_config(cfg if method is None else dataclasses.replace(cfg, dynamics_method=method), loop))
+    params = LoopParams(scenario, gains, clik, actuator_params)
     h = jnp.asarray(cfg.dt, jnp.asarray(y.zeta).dtype)
     n_sub = cfg.steps_per_period
     i0 = jnp.asarray(k, jnp.int32) * n_sub
 
     def sub_step(j, y):
-        return _advance(loop, cfg, method, scenario, gains, clik, actuator_params, i0 + j, y, h, False)[0]
+        return _advance(lp, params, i0 + j, y, h, False)[0]
 
     return jax.lax.fori_loop(0, n_sub, sub_step, y)
 
 
+def _member(loop: Loop, reduce, params: LoopParams):
+    res = _simulate(loop, params)
+    return res if reduce is None else reduce(res, params)
+
+
 @functools.cache
-def compiled_rollout(cfg: SimConfig, loop: ClosedLoop, method: str, in_axes: tuple | None = None, mode: str | None = None, mesh=None):
-    """The one compiled rollout per static configuration: ``jit(f)`` of ``f(scenario,
-    gains, clik, actuator_params=None) -> RolloutResult`` for the resolved evaluation
-    `method`; with `in_axes`, ``jit`` of `f` over the batch (`uvms_jax._evaluation.over_batch`:
-    `mode` "vmap" or "map", default `batch_mode`, which maps the Jacobian form on a CPU),
-    its batch axis split over the devices of `mesh` when one is given
-    (`uvms_jax._evaluation.sharded_over_batch`; the batch a multiple of the mesh's size).
-    `simulate`, `simulate_batch` and `make_rollout` all return or call it; no argument
-    validation here."""
-    method = resolve_method(method)
-    fn = functools.partial(_simulate, cfg, loop, method)
-    if in_axes is None:
-        return jax.jit(fn)
-    return sharded_over_batch(fn, in_axes, batch_mode(method) if mode is None else mode, mesh)
+def _compiled(loop: Loop, axes: tuple | None, mode: str | None, mesh, reduce, compiler_options):
+    """The one compiled program per static loop, batching and reduction: ``jit`` of the
+    rollout of `_simulate` (then `reduce`) for a resolved `loop`; with `axes` (one entry,
+    0 or None, per `LoopParams` field) over the batch (`uvms_jax._evaluation.over_batch` in
+    `mode`), its batch axis split over the devices of `mesh` when one is given. Called as
+    ``f(scenario, gains, clik, actuator)``."""
+    opts = None if compiler_options is None else dict(compiler_options)
+
+    def fn(scenario, gains, clik, actuator=None):
+        return _member(loop, reduce, LoopParams(scenario, gains, clik, actuator))
+
+    if axes is None:
+        return jax.jit(fn, compiler_options=opts)
+    return sharded_over_batch(fn, axes, mode, mesh, opts)
+
+
+def compiled_rollout(
+    cfg: SimConfig, loop: ClosedLoop | Loop | None, method: str, in_axes: tuple | None = None, mode: str | None = None, mesh=None
+):
+    """The `SimConfig` form of the compiled rollout: ``f(scenario, gains, clik,
+    actuator_params=None) -> RolloutResult`` for `cfg`'s loop with the pieces of `loop`
+    and the evaluation `method`; with `in_axes` over the batch (`mode` "vmap" or "map",
+    default `batch_mode`), split over `mesh`. No argument validation here."""
+    lp = _resolved(Loop.from_config(dataclasses.replace(cfg, dynamics_method=method), loop))
+    if in_axes is not None:
+        in_axes = tuple(in_axes)
+        mode = batch_mode(lp.evaluation) if mode is None else mode
+    return _compiled(lp, in_axes, mode, mesh, None, None)
 
 
 def _is_concrete(tree) -> bool:
@@ -782,49 +962,159 @@ def _check_precision(tree):
             )
 
 
-def _validate(cfg, loop, scenario, gains, clik):
-    validate_config(cfg)
-    if not _is_concrete((scenario, gains, clik)):
+def _check_loop(loop: Loop) -> None:
+    """The loop's settings (as `validate_config` checks a `SimConfig`'s) and its pieces."""
+    if not isinstance(loop, Loop):
+        raise TypeError(f"loop: expected a Loop, got {type(loop).__name__}")
+    validate_config(loop.config())
+    if loop.controller is not None:
+        command = getattr(loop.controller, "command", "acceleration")
+        if command not in COMMANDS:
+            raise ValueError(f"loop.controller.command = {command!r}: allowed values are {COMMANDS}")
+
+
+def _check_params(loop: Loop, params: LoopParams, axes=None) -> None:
+    """Concrete parameters are validated by name before compiling (batched ones too: each
+    check holds per member)."""
+    if not isinstance(params, LoopParams):
+        raise TypeError(f"params: expected a LoopParams, got {type(params).__name__}")
+    if not _is_concrete(params):
         return
-    _check_precision({"scenario": scenario, "gains": gains, "clik": clik})
-    validate_scenario(scenario, cfg)
-    validate_trajectory(scenario.trajectory)
-    validate_clik_gains(clik)
-    if isinstance(gains, Gains):  # the paper's gains, whatever controller or observer reads them
-        validate_gains(gains, scenario.params.n_dof)
-    command = getattr(loop.controller, "command", "acceleration")
-    if command not in COMMANDS:
-        raise ValueError(f"loop.controller.command = {command!r}: allowed values are {COMMANDS}")
+    cfg = loop.config()
+    _check_precision({"scenario": params.scenario, "gains": params.gains, "clik": params.clik})
+    validate_scenario(params.scenario, cfg)
+    if axes is None or axes[0] is None:
+        validate_trajectory(params.scenario.trajectory)
+    if axes is None or axes[2] is None:
+        validate_clik_gains(params.clik)
+    if isinstance(params.gains, Gains) and (axes is None or axes[1] is None):
+        validate_gains(params.gains, params.scenario.params.n_dof)
 
 
-def simulate(
-    cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains, actuator_params=None, *, loop: ClosedLoop | None = None
-) -> RolloutResult:
-    """Simulate the closed loop for one scenario: ``cfg.duration`` s, steps of ``cfg.dt``,
-    the record every ``cfg.record_dt`` (jit-compiled once per static configuration).
+def _validate(cfg, loop, scenario, gains, clik):
+    lp = Loop.from_config(validate_config(cfg), loop)
+    _check_loop(lp)
+    _check_params(lp, LoopParams(scenario, gains, clik))
 
-    **Arguments:**
-    - `cfg`: `SimConfig` (static: case, duration, step, modes, evaluation).
-    - `scenario`: `Scenario`; `gains`: the controller's gains (`Gains` for the paper's
-      cases); `clik`: `ClikGains`; `actuator_params`: the actuator stage's parameters.
-    - `loop`: a `ClosedLoop` (default `paper_loop(cfg)`, Section 4's case ``cfg.case``).
 
-    Differentiable and ``vmap``-able in every array argument; concrete arguments are
-    validated first (``ValueError`` naming the field). ``dynamics_method = "auto"`` takes
-    the Jacobian form here (one member); `simulate_batch` chooses by batch size.
-
-    **Returns:** `RolloutResult`.
-    """
-    loop = paper_loop(cfg) if loop is None else loop
-    _validate(cfg, loop, scenario, gains, clik)
-    return compiled_rollout(cfg, loop, resolve_method(cfg.dynamics_method, 1))(scenario, gains, clik, actuator_params)
+def _axes(batch_axes) -> tuple | None:
+    """`simulate`'s `batch_axes` as one entry per `LoopParams` field."""
+    if batch_axes is None:
+        return None
+    if batch_axes == 0:
+        return (0, 0, 0, 0)
+    axes = tuple(batch_axes)
+    if len(axes) != 4 or any(ax not in (0, None) for ax in axes):
+        raise ValueError(
+            f"batch_axes = {batch_axes!r}: expected 0 (every field batched), or a LoopParams of 0 (batched) "
+            "and None (shared) entries, one per field (scenario, gains, clik, actuator)"
+        )
+    if all(ax is None for ax in axes):
+        raise ValueError("batch_axes: every field shared; batch at least one field (or give batch_axes=None)")
+    return axes
 
 
 def _batch_size(args, in_axes) -> int:
-    sizes = {np.shape(x)[0] for a, ax in zip(args, in_axes) if ax is not None for x in jax.tree_util.tree_leaves(a)}
-    if len(sizes) != 1:
-        raise ValueError(f"simulate_batch: the batched arguments must share one leading size, got {sorted(sizes)}")
+    sizes = {np.shape(x)[0] if np.ndim(x) else None for a, ax in zip(args, in_axes) if ax is not None for x in jax.tree_util.tree_leaves(a)}
+    if len(sizes) != 1 or None in sizes:
+        raise ValueError(f"batch_axes: the batched fields must share one leading size, got {sorted(map(str, sizes))}")
     return sizes.pop()
+
+
+def simulate(loop, /, params=None, *args, batch_axes=None, reduce=None, devices=None, compiler_options=None, **kwargs):
+    """Simulate a closed loop: ``simulate(loop, params, *, batch_axes=None, reduce=None,
+    devices=None) -> result``, ``loop.duration`` s in steps of ``loop.dt``, the record
+    every ``loop.record_dt``; compiled once per `Loop`, batching and `reduce`.
+
+    **Arguments:**
+    - `loop`: a `Loop` (static); `params`: its `LoopParams`.
+    - `batch_axes`: None (one rollout), or which fields of `params` carry a leading batch
+      axis, as ``jax.vmap``'s in_axes: a `LoopParams` of 0 (batched) and None (shared),
+      e.g. ``LoopParams(scenario=0, gains=None, clik=None, actuator=None)``, or 0 (all).
+      The one batching rule: ``loop.evaluation = "auto"`` picks the evaluation by the batch
+      size (`uvms_jax.dynamics.resolve_method`); on a CPU the Jacobian form runs the members
+      one after another in one program (so each equals its own rollout bitwise), the
+      recursive form and every form on an accelerator are vectorised
+      (`uvms_jax.dynamics.batch_mode`).
+    - `reduce`: None (the `RolloutResult`), or ``reduce(result, params) -> pytree`` applied
+      to each member inside the compiled program (metrics, losses: a batch then returns
+      small arrays). Static: give a function defined once (a new lambda per call compiles
+      again).
+    - `devices` (batched only; default ``jax.devices()``): with more than one, the batch is
+      split over min(len(devices), batch) of them, padded to a multiple of that count with
+      copies of its last member (computed, then dropped); members then equal their
+      one-device values to rounding, not bitwise. `compiler_options`: XLA options (a dict).
+
+    Differentiable and ``vmap``-able in `params`; concrete parameters are validated first
+    (``ValueError`` naming the field, before compiling).
+
+    **Returns:** the `RolloutResult` (or `reduce`'s output), with a leading batch axis when
+    batched.
+
+    The `SimConfig` form ``simulate(cfg, scenario, gains, clik, actuator_params=None, *,
+    loop=None)`` runs `cfg`'s loop with the pieces of `loop` (a `ClosedLoop` or a `Loop`,
+    default the paper's controller for ``cfg.case``).
+    """
+    if isinstance(loop, SimConfig):
+        cfg = loop
+        pieces = kwargs.pop("loop", None)
+        if kwargs or batch_axes is not None or reduce is not None or devices is not None or compiler_options is not None:
+            raise TypeError("simulate(cfg, scenario, gains, clik, actuator_params=None, *, loop=None): no other keywords")
+        loop, params = Loop.from_config(validate_config(cfg), pieces), LoopParams(params, *args)
+    elif args or kwargs:
+        raise TypeError("simulate(loop, params, *, batch_axes=None, reduce=None, devices=None, compiler_options=None)")
+    return compile_simulate(
+        loop, params, batch_axes=batch_axes, reduce=reduce, devices=devices, compiler_options=compiler_options, aot=False
+    )(params)
+
+
+def compile_simulate(
+    loop: Loop, params: LoopParams, *, batch_axes=None, reduce=None, devices=None, compiler_options=None, aot: bool = True
+):
+    """`simulate`'s program for parameters shaped like `params`, validated and compiled
+    ahead of the first call: ``run = compile_simulate(loop, params, ...)``, then
+    ``run(params)`` for any `LoopParams` of those shapes (e.g. the chunks of a sweep), with
+    `simulate`'s arguments and batching rule. ``aot=False`` compiles at the first call."""
+    _check_loop(loop)
+    if loop.controller is None:
+        raise ValueError("simulate: loop.controller is None: a loop without a controller is stepped with actions (step)")
+    axes = _axes(batch_axes)
+    _check_params(loop, params, axes)
+    opts = None if not compiler_options else tuple(sorted(dict(compiler_options).items()))
+    if axes is None:
+        fn = _compiled(_resolved(loop), None, None, None, reduce, opts)
+        if aot:
+            fn = fn.lower(*params).compile()
+        return lambda params: fn(*params)
+    b = _batch_size(tuple(params), axes)
+    lp = _resolved(loop, b)
+    devices = jax.devices() if devices is None else list(devices)
+    if not devices:
+        raise ValueError("simulate: devices = []: give at least one device (default: jax.devices())")
+    mode = batch_mode(lp.evaluation, b, devices[0].platform)
+    mesh = batch_mesh(devices[:b])
+    fn = _compiled(lp, axes, mode, mesh, reduce, opts)
+    pad = 0 if mesh is None else -b % mesh.size
+
+    def place(params):
+        args = tuple(params)
+        if mesh is None:
+            return jax.device_put(args, devices[0]) if devices[0] != jax.devices()[0] else args
+        if pad:
+            args = tuple(
+                a if ax is None else jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]), a)
+                for a, ax in zip(args, axes)
+            )
+        return place_on_mesh(args, axes, mesh)
+
+    if aot:
+        fn = fn.lower(*place(params)).compile()
+
+    def run(params):
+        res = fn(*place(params))
+        return jax.tree_util.tree_map(lambda x: x[:b], res) if pad else res
+
+    return run
 
 
 def simulate_batch(
@@ -834,66 +1124,31 @@ def simulate_batch(
     clik,
     actuator_params=None,
     *,
-    loop: ClosedLoop | None = None,
+    loop: ClosedLoop | Loop | None = None,
     in_axes=(0, None, None, None),
     devices=None,
 ) -> RolloutResult:
-    """`simulate` over a batch: `in_axes` says which of (scenarios, gains, clik,
-    actuator_params) carry a leading batch axis (0) and which are shared (None), as in
-    ``jax.vmap``. ``dynamics_method = "auto"`` picks the evaluation by the batch size
-    (`uvms_jax._evaluation.resolve_method`). On a CPU the Jacobian form runs the members
-    one after another in one compiled program (`uvms_jax._evaluation.batch_mode`: faster
-    there than vectorising it), so each member's result equals its `simulate` bitwise; the
-    recursive form, and every form on an accelerator, is vectorised.
-
-    `devices` (default ``jax.devices()``: every device of the default backend, e.g. the
-    GPUs, or the CPU split into one XLA device per core by
-    `uvms_jax.runtime.force_cpu_devices`, as the commands do): with more than one, the
-    batch is split over min(len(devices), batch) of them, padded to a multiple of that
-    count with copies of its last member (computed, then dropped), and the devices run
-    their members at the same time. The split program is compiled apart from the
-    one-device one: its members equal their `simulate` to rounding, not bitwise (give one
-    device for that).
+    """The `SimConfig` form of a batched `simulate`: `in_axes` says which of (scenarios,
+    gains, clik, actuator_params) carry a leading batch axis (0) and which are shared
+    (None), as `simulate`'s `batch_axes`; the same batching rule and devices.
 
     **Returns:** `RolloutResult` with a leading batch axis.
     """
-    loop = paper_loop(cfg) if loop is None else loop
     in_axes = tuple(in_axes)
-    args = (scenarios, gains, clik, actuator_params)
-    validate_config(cfg)
-    if len(in_axes) != len(args) or any(ax not in (0, None) for ax in in_axes):
+    if len(in_axes) != 4 or any(ax not in (0, None) for ax in in_axes):
         raise ValueError(
             f"simulate_batch: in_axes = {in_axes!r}: expected four entries, each 0 (batched) or None (shared), "
             "for (scenarios, gains, clik, actuator_params)"
         )
-    b = _batch_size(args, in_axes)
-    method = resolve_method(cfg.dynamics_method, b)
-    devices = jax.devices() if devices is None else list(devices)
-    if not devices:
-        raise ValueError("simulate_batch: devices = []: give at least one device (default: jax.devices())")
-    mode = batch_mode(method, b, devices[0].platform)
-    mesh = batch_mesh(devices[:b])
-    if mesh is None:
-        if devices[0] != jax.devices()[0]:
-            args = jax.device_put(args, devices[0])
-        return compiled_rollout(cfg, loop, method, in_axes, mode)(*args)
-    pad = -b % mesh.size
-    if pad:
-        args = tuple(
-            a if ax is None else jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]), a)
-            for a, ax in zip(args, in_axes)
-        )
-    res = compiled_rollout(cfg, loop, method, in_axes, mode, mesh)(*place_on_mesh(args, in_axes, mesh))
-    return jax.tree_util.tree_map(lambda x: x[:b], res) if pad else res
+    lp = Loop.from_config(validate_config(cfg), loop)
+    return simulate(lp, LoopParams(scenarios, gains, clik, actuator_params), batch_axes=LoopParams(*in_axes), devices=devices)
 
 
-def make_rollout(cfg: SimConfig, *, batch: bool = False, loop: ClosedLoop | None = None):
+def make_rollout(cfg: SimConfig, *, batch: bool = False, loop: ClosedLoop | Loop | None = None):
     """The compiled ``f(scenario, gains, clik) -> RolloutResult`` for `cfg` and `loop`
-    (default `paper_loop(cfg)`): `compiled_rollout` without validation (``.lower`` works on
-    it). ``batch=True`` maps all three arguments over a leading axis (`simulate_batch`
-    chooses the axes per argument and the evaluation by the batch size)."""
+    (default the paper's): the compiled program of `simulate` without validation (``.lower``
+    works on it). ``batch=True`` maps all three arguments over a leading axis."""
     validate_config(cfg)
-    loop = paper_loop(cfg) if loop is None else loop
     return compiled_rollout(cfg, loop, resolve_method(cfg.dynamics_method, 1), (0, 0, 0) if batch else None)
 
 
