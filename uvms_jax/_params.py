@@ -165,6 +165,9 @@ class UVMSParams:
     - `fluid`: static switch; False removes added mass, drag and buoyancy everywhere
       (the rigid multibody system in vacuum with gravity).
     - `n_quad`: static Gauss-Legendre points per link segment (Morison strip integrals).
+    - `joint_limits`: None (no stops, the paper's model) or a
+      `uvms_jax.dynamics.JointLimits`: the joint stops of the true plant (a stiff, damped
+      limit torque; the controller's nominal model ignores it).
     """
 
     vehicle: VehicleParams
@@ -174,6 +177,7 @@ class UVMSParams:
     vehicle_dofs: tuple = ("x", "y", "z", "psi")
     fluid: bool = True
     n_quad: int = 6
+    joint_limits: Any = None
 
     @property
     def n_vehicle(self) -> int:
@@ -546,6 +550,10 @@ def validate_params(p: UVMSParams) -> UVMSParams:
             if not np.all(ok):
                 raise ValueError(f"{what} = {x.tolist()}: allowed range is {desc}")
     _check_common_batch(batches)
+    if p.joint_limits is not None:
+        from .dynamics._limits import validate_joint_limits
+
+        validate_joint_limits(p.joint_limits, n, "params.joint_limits")
     d, a = p.arm.d, p.arm.a
     if _is_concrete(d) and _is_concrete(a):
         d, a = np.asarray(d), np.asarray(a)

@@ -2,7 +2,8 @@
 
 The body-level terms (Kirchhoff Coriolis, vehicle damping, cross-flow drag, restoring
 forces, current, uncertainty scaling) are written once (`_wrenches`); `_multibody` projects
-them in array form, `_recursive` entry by entry (`uvms_jax._evaluation`).
+them in array form, `_recursive` entry by entry (`uvms_jax._evaluation`). The true plant's
+joint stops are `_limits`.
 """
 
 from .._evaluation import (
@@ -19,6 +20,21 @@ from .._evaluation import (
     sharded_over_batch,
 )
 from ._bodies import SEGMENT_AXES, BodyMasses, LinkGeometry, body_mass_matrices, link_geometry, rigid_body_mass
+from ._limits import (
+    LIMIT_FREQUENCY_RATIO,
+    JointLimitMetrics,
+    JointLimits,
+    joint_limit_columns,
+    joint_limit_metrics,
+    joint_limit_torque,
+    joint_limits,
+    limit_flags,
+    limit_gains,
+    penetration,
+    penetration_bound,
+    plant_limit_torque,
+    validate_joint_limits,
+)
 from ._multibody import (
     BiasForces,
     DynamicsTerms,

@@ -49,6 +49,7 @@ from ..kinematics._entries import apply
 from ..kinematics._forward import body_jacobians, forward_kinematics
 from . import _wrenches as wr
 from ._bodies import BodyMasses, body_mass_matrices, drag_quadrature, link_geometry, restoring_weights
+from ._limits import plant_limit_torque
 from ._recursive import BodyTerms, model_and_plant_body_terms, recursive_terms
 from ._wrenches import current_entries
 
@@ -305,19 +306,32 @@ def _entry_ops(t: BodyTerms, like) -> ModelOps:
     return ModelOps(mul=lambda x: S.stack(S.sym_mv(t.M, S.unstack(x, n)), like), accel=accel)
 
 
+def with_joint_limits(ops: ModelOps, plant: UVMSParams, zeta, zeta_dot) -> ModelOps:
+    """The true plant's `ModelOps` with its joint stops (`_limits`): ``accel(f)`` solves with
+    f + tau_lim (``accel(None)`` with tau_lim alone); unchanged when ``plant.joint_limits``
+    is None."""
+    tau_lim = plant_limit_torque(plant, zeta, zeta_dot)
+    if tau_lim is None:
+        return ops
+    accel = ops.accel
+    return ops._replace(accel=lambda f: accel(tau_lim if f is None else f + tau_lim))
+
+
 def _plant_ops(params: UVMSParams, zeta, zeta_dot, *, true_plant: bool, method: str) -> ModelOps:
-    """`ModelOps` of the true plant (Eq. 17) or of the nominal model (Eq. 13, ``true_plant=False``)
-    at one state, in the evaluation `method`."""
+    """`ModelOps` of the true plant (Eq. 17, with its joint stops) or of the nominal model
+    (Eq. 13, ``true_plant=False``) at one state, in the evaluation `method`."""
     if method == "recursive":
         t = recursive_terms(params, zeta, zeta_dot, current=true_plant, scaled=true_plant)
-        return _entry_ops(t, jnp.asarray(zeta_dot)[0])
-    return _array_ops(plant_terms(params, zeta, zeta_dot, true_plant=true_plant))
+        ops = _entry_ops(t, jnp.asarray(zeta_dot)[0])
+    else:
+        ops = _array_ops(plant_terms(params, zeta, zeta_dot, true_plant=true_plant))
+    return with_joint_limits(ops, params, zeta, zeta_dot) if true_plant else ops
 
 
 def model_and_plant_ops(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot, zeta_m=None, zeta_dot_m=None, *, method: str = "jacobian"):
     """The controller's nominal model at the measured state (`zeta_m`, `zeta_dot_m`; the
-    true state when None) and the true plant (Eq. 17: current, uncertainty scales) at the
-    true state, as `ModelOps`. This is the one place where the evaluation is chosen:
+    true state when None) and the true plant (Eq. 17: current, uncertainty scales, joint
+    stops of ``plant.joint_limits``) at the true state, as `ModelOps`. This is the one place where the evaluation is chosen:
 
     - ``method="jacobian"``: `model_and_plant_terms` (one kinematics pass when the state
       is measured exactly) and LU solves;
@@ -333,9 +347,9 @@ def model_and_plant_ops(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot, ze
     if method == "recursive":
         like = jnp.asarray(zeta_dot)[0]
         nom, tru = model_and_plant_body_terms(model, plant, zeta, zeta_dot)
-        return _entry_ops(nom, like), _entry_ops(tru, like)
+        return _entry_ops(nom, like), with_joint_limits(_entry_ops(tru, like), plant, zeta, zeta_dot)
     nom, tru = model_and_plant_terms(model, plant, zeta, zeta_dot)
-    return _array_ops(nom), _array_ops(tru)
+    return _array_ops(nom), with_joint_limits(_array_ops(tru), plant, zeta, zeta_dot)
 
 
 def forward_dynamics(
@@ -351,7 +365,8 @@ def forward_dynamics(
       module docstring.
 
     **Returns:** zeta_ddot = M_zeta^-1 (tau_zeta - tau_zeta,d - C zeta_dot - D zeta_dot - G), (N,)
-    (`ModelOps.accel`).
+    (`ModelOps.accel`), plus the joint stops' tau_lim in the true plant when
+    ``params.joint_limits`` is set.
     """
     for name, x in (("zeta", zeta), ("zeta_dot", zeta_dot), ("tau_zeta", tau_zeta), ("tau_disturbance", tau_disturbance)):
         if x is not None:

@@ -10,8 +10,9 @@ alternatives and the reason for the choice. Its tables:
 - ``[thrusters]``: positions, directions (NED body axes, origin at CG), forward/reverse
   limits (N) and first-order lag time constants (s) of the eight thrusters.
 - ``[arm_mount]``: pose of the arm's base frame in the vehicle frame.
-- ``[arm_joints]``: the joints as a URDF places them (origin xyz, rpy, axis), joint ranges,
-  torque limits and the fixed jaw (tool) offset.
+- ``[arm_joints]``: the joints as a URDF places them (origin xyz, rpy, axis), joint ranges
+  (the plant's joint stops, `preset_joint_limits`), torque limits and the fixed jaw (tool)
+  offset.
 - ``[arm_links]``: link masses, displaced volumes and centres of mass.
 
 The functions here turn the tables into the package's pytrees::
@@ -55,6 +56,7 @@ __all__ = [
     "dh_from_urdf",
     "load_preset",
     "preset_arm_joints",
+    "preset_joint_limits",
     "preset_actuators",
     "preset_motors",
     "preset_params",
@@ -146,8 +148,28 @@ def preset_arm_joints(name: str = "bluerov2-alpha5", dtype=None):
     return joints, (rzyx(f(m["rpy"])), f(m["position"]))
 
 
-def preset_params(name: str = "bluerov2-alpha5", dtype=None) -> UVMSParams:
-    """The preset as a validated `UVMSParams`: the vehicle, the arm and the water.
+def preset_joint_limits(name: str = "bluerov2-alpha5", *, dt: float | None = None, smooth: bool = False, width: float = 1e-3, dtype=None):
+    """The preset's joint ranges (``[arm_joints] lower``, ``upper``) as the plant's joint
+    stops, `uvms_jax.dynamics.JointLimits`: the file's critically damped stops
+    (``limit_stiffness``, ``limit_damping``: `uvms_jax.dynamics.limit_gains` at the
+    preset's ``[initial] zeta0`` for the step ``limit_dt``). With `dt` the contact frequency
+    is 1 / `dt` instead (k scaled by (limit_dt / dt)^2, c by limit_dt / dt), so that RK4
+    with step `dt` (up to 2.7 `dt`) integrates the stops stably.
+    """
+    from ..dynamics import joint_limits
+
+    a = load_preset(name)["arm_joints"]
+    s = 1.0 if dt is None else float(a["limit_dt"]) / float(dt)
+    if not (s > 0 and math.isfinite(s)):
+        raise ValueError(f"preset_joint_limits: dt = {dt!r}: allowed range is (0, inf) s")
+    k, c = np.asarray(a["limit_stiffness"], float) * s**2, np.asarray(a["limit_damping"], float) * s
+    return joint_limits(a["lower"], a["upper"], k, c, smooth=smooth, width=width, dtype=dtype)
+
+
+def preset_params(name: str = "bluerov2-alpha5", dtype=None, *, joint_limits: bool = True) -> UVMSParams:
+    """The preset as a validated `UVMSParams`: the vehicle, the arm and the water, and the
+    arm's joint ranges as the plant's joint stops (`preset_joint_limits`; `joint_limits`
+    False leaves them out).
 
     The arm's URDF-style joints (``[arm_joints]``, mounted by ``[arm_mount]``) become a
     modified DH table (`dh_from_urdf`: the same joint axes, joint angles and tool point).
@@ -200,6 +222,7 @@ def preset_params(name: str = "bluerov2-alpha5", dtype=None) -> UVMSParams:
         vehicle_dofs=tuple(model["vehicle_dofs"]),
         fluid=bool(model["fluid"]),
         n_quad=int(model.get("n_quad", 6)),
+        joint_limits=preset_joint_limits(name, dtype=dtype) if joint_limits else None,
     )
     return validate_params(p)
 
