@@ -209,3 +209,35 @@ def test_params_with_stops_of_the_wrong_length_are_refused():
     p = U.paper_params()
     with pytest.raises(ValueError, match=r"params.joint_limits.q_min has shape \(3,\): expected \(6,\)"):
         U.validate_params(p.replace(joint_limits=_lim()))
+
+
+def test_stops_in_toml_tables():
+    """``[joint_limits]`` sets the paper model's stops (all four per-joint keys needed),
+    changes a preset's (missing keys keep the file's), ``enabled = false`` removes them,
+    and `params_to_dict` writes them back; bad tables are named."""
+    from uvms_jax import params_from_dict, params_to_dict
+
+    n = 6
+    d = {"joint_limits": {"q_min": [-1.0] * n, "q_max": [1.0] * n, "stiffness": [1e3] * n, "damping": [10.0] * n, "smooth": True}}
+    p = params_from_dict(d)
+    np.testing.assert_array_equal(np.asarray(p.joint_limits.q_max), 1.0)
+    assert p.joint_limits.smooth is True
+    back = params_from_dict(params_to_dict(p))
+    for f in ("q_min", "q_max", "stiffness", "damping", "width"):
+        np.testing.assert_array_equal(np.asarray(getattr(back.joint_limits, f)), np.asarray(getattr(p.joint_limits, f)))
+    assert back.joint_limits.smooth is True
+    pp = preset_params(NAME)
+    q = params_from_dict({"joint_limits": {"q_max": [6.3, 3.8, 3.5, 3.12]}}, base=pp)
+    np.testing.assert_array_equal(np.asarray(q.joint_limits.q_max), [6.3, 3.8, 3.5, 3.12])
+    np.testing.assert_array_equal(np.asarray(q.joint_limits.stiffness), np.asarray(pp.joint_limits.stiffness))
+    assert params_from_dict({"joint_limits": {"enabled": False}}, base=pp).joint_limits is None
+    bad = [
+        ({"q_min": [0.0] * n}, r"\[joint_limits\] missing key\(s\) \['q_max', 'stiffness', 'damping'\]"),
+        ({**d["joint_limits"], "damping": [-1.0] * n}, r"joint_limits.damping = \[-1.0, .*\]: allowed range is \[0, inf\) N m s/rad"),
+        ({"enabled": "no"}, r"\[joint_limits\] enabled = 'no': expected true or false"),
+    ]
+    for table, match in bad:
+        with pytest.raises(ValueError, match=match):
+            params_from_dict({"joint_limits": table})
+    with pytest.raises(ValueError, match=r"\[joint_limits\] q_max has shape \(3,\): expected 4 numbers"):
+        params_from_dict({"joint_limits": {"q_max": [6.3, 3.8, 3.5]}}, base=pp)

@@ -303,18 +303,27 @@ def test_sim_preset_runs_thrusters_in_the_loop(tmp_path, capsys):
     The delivered thrusts stay within their limits and start at zero (lag); the delivered
     body wrench is T u, T built here from the file's positions and directions; the joint
     torques stay within their limits; every actuator array is labelled with its unit; the
-    thrust and motor figures are written; no paper value stands beside a preset's."""
+    thrust and motor figures are written; no paper value stands beside a preset's; the joint
+    stops' time at a limit is reported per joint, and ``--animate`` writes the GIF."""
     import json
+
+    from PIL import Image
 
     from uvms_jax.cli.sim import main
     from uvms_jax.files import load_npz
 
     out = tmp_path / "run"
     # 0.5 s at 5 ms: the held-out evaluation of the preset in test_tuning.py, one compiled program
-    rc = main(["--preset", NAME, "--duration", "0.5", "--dt", "0.005", "--out", str(out), "--quiet"])
+    rc = main(["--preset", NAME, "--duration", "0.5", "--dt", "0.005", "--out", str(out), "--quiet", "--animate"])
     assert rc == 0
     doc = json.loads((out / "tables.json").read_text())
     assert doc["preset"] == NAME and doc["paper"] is None and list(doc["table5"]) == ["case4"]
+    # the preset's joint stops: reported per joint; its task stays inside the joint ranges
+    stops = doc["joint_limits"]["case4"]
+    assert sorted(stops) == sorted(f"joint_limits.{f}.q{i}" for f in ("time_at_limit", "max_penetration") for i in range(1, 5))
+    assert all(e["value"] == 0.0 for e in stops.values())
+    with Image.open(out / "animation_case4.gif") as im:  # every record sample (0.05 s) of the 0.5 s run
+        assert im.n_frames == 11
     arr, _ = load_npz(out / "timeseries_case4.npz")
     d = load_preset(NAME)["thrusters"]
     u = arr["actuator.thrusters.thrust"]

@@ -9,6 +9,8 @@ A configuration file has one table per parameter group, each key a field name:
     [fluid]            # FluidParams fields
     [uncertainty]      # UncertaintyParams fields
     [model]            # vehicle_dofs = ["x", "y", "z", "psi"], fluid = true, n_quad = 6
+    [joint_limits]     # the plant's joint stops (uvms_jax.dynamics.JointLimits): q_min, q_max,
+                       # stiffness, damping (one per joint), width, smooth; enabled = false removes them
     [gains]            # control gains (uvms_jax.control.gains_from_dict)
     [clik], [trajectory], [disturbance], [simulation]   # see uvms_jax.simulation
 
@@ -163,19 +165,54 @@ def params_to_dict(p: UVMSParams) -> dict:
     """`UVMSParams` as TOML-ready tables (vehicle, arm, fluid, uncertainty, model)."""
     out = {t: pytree_to_dict(getattr(p, g), skip=_STATIC_ARM) for t, g in _GROUPS.items()}
     out["model"] = {"vehicle_dofs": list(p.vehicle_dofs), "fluid": bool(p.fluid), "n_quad": int(p.n_quad)}
+    if p.joint_limits is not None:
+        out["joint_limits"] = {**pytree_to_dict(p.joint_limits, skip=("smooth",)), "smooth": bool(p.joint_limits.smooth)}
     return out
 
 
 #: The tables `params_from_dict` reads.
-PARAM_TABLES = ("model", *_GROUPS)
+PARAM_TABLES = ("model", *_GROUPS, "joint_limits")
+_LIMIT_KEYS = ("q_min", "q_max", "stiffness", "damping")
+
+
+def _joint_limits_from_dict(d: dict, base, n: int):
+    """The ``[joint_limits]`` table on top of `base` (a `JointLimits` or None): missing keys
+    keep the base's values; without a base q_min, q_max, stiffness and damping are needed
+    (width defaults to 1e-3 rad, smooth to false); ``enabled = false`` removes the stops."""
+    from .dynamics._limits import joint_limits, validate_joint_limits
+
+    d = dict(_check_table(d, "joint_limits"))
+    enabled = d.pop("enabled", True)
+    if not isinstance(enabled, bool):
+        raise ValueError(f"[joint_limits] enabled = {enabled!r}: expected true or false")  # noqa: TRY004 (bad input is a ValueError everywhere)
+    if not enabled:
+        if d:
+            raise ValueError(f"[joint_limits] enabled = false: no other key allowed, got {sorted(d)}")
+        return None
+    smooth = d.pop("smooth", base.smooth if base is not None else False)
+    if not isinstance(smooth, bool):
+        raise ValueError(f"[joint_limits] smooth = {smooth!r}: expected true or false")  # noqa: TRY004 (bad input is a ValueError everywhere)
+    if base is None:
+        missing = [k for k in _LIMIT_KEYS if k not in d]
+        if missing:
+            raise ValueError(f"[joint_limits] missing key(s) {missing}: the model has no joint stops to start from")
+        for k in _LIMIT_KEYS:
+            v = d[k]
+            if not _is_real_numbers(v) or np.shape(v) != (n,):
+                raise ValueError(f"[joint_limits] {k} = {v!r}: expected {n} numbers, one per joint")
+        base = joint_limits(*(np.asarray(d.pop(k), float) for k in _LIMIT_KEYS), n_joints=n)
+    lim = pytree_from_dict(base, d, "joint_limits", static=("smooth",)).replace(smooth=smooth)
+    return validate_joint_limits(lim, n, "[joint_limits]")
+
+
 _PER_JOINT = ("alpha", "a", "d", "theta_offset", "link_radius")
 
 
 def params_from_dict(d: dict, base: UVMSParams | None = None) -> UVMSParams:
     """Build `UVMSParams` from tables (missing keys keep `base`, default the paper's).
 
-    Reads the tables ``[model]``, ``[vehicle]``, ``[arm]``, ``[fluid]`` and
-    ``[uncertainty]``; any other table is an error (pass a job file's other tables
+    Reads the tables ``[model]``, ``[vehicle]``, ``[arm]``, ``[fluid]``,
+    ``[uncertainty]`` and ``[joint_limits]`` (the plant's joint stops); any other table is an error (pass a job file's other tables
     elsewhere, e.g. ``{k: d[k] for k in PARAM_TABLES if k in d}``). Types and shapes are
     strict (`pytree_from_dict`): ``fluid`` a bool, ``n_quad`` an integer, ``vehicle_dofs``
     a list of names, every array the shape of the field. The joint count follows the
@@ -219,4 +256,6 @@ def params_from_dict(d: dict, base: UVMSParams | None = None) -> UVMSParams:
         if shapes is not None:
             new = tree_replace(new, "n_joints", len(sub["d"]))
         p = tree_replace(p, group, new)
+    if "joint_limits" in d:
+        p = p.replace(joint_limits=_joint_limits_from_dict(d["joint_limits"], p.joint_limits, p.n_joints))
     return validate_params(p)

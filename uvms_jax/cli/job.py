@@ -526,11 +526,13 @@ def _run_cases(job: SimJob, cases, quiet, bar, save):
             pool.shutdown(wait=False, cancel_futures=True)
 
 
-def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> dict:
+def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False, animate=False) -> dict:
     """Run (or resume) a job; returns the tables, divergence reports and written files.
 
     Progress (compiling, a bar over the cases with ETA) goes to standard error unless
-    `quiet`. Finished cases with the same options are reused unless `force`.
+    `quiet`. Finished cases with the same options are reused unless `force`. With `animate`
+    each finished case is also drawn as ``animation_caseK.gif``
+    (`uvms_jax.plotting.animate`).
 
     **Raises:** ``ValueError`` when `out_dir` holds results of another job and not
     `force`; `uvms_jax.files.ResultWriteError` naming a result that could not be written.
@@ -590,6 +592,8 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
                 continue
             if job.actuator_params is not None:
                 extra.setdefault("actuators", {})[f"case{case}"] = _actuator_table(rec, params)
+            if job.scenario.plant_params.joint_limits is not None:
+                extra.setdefault("joint_limits", {})[f"case{case}"] = joint_limit_table(rec, job.scenario.plant_params)
             m = compute_metrics(rec, window=window)
             tb = tables_from_metrics(m, params.n_dof)
             for t, table in tables.items():
@@ -614,6 +618,11 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
         settling_time=extra["settling_time"],
         chattering=extra["chattering"],
         actuators=extra.get("actuators"),
+        joint_limits=extra.get("joint_limits"),
+        joint_limits_rule="over the whole run, trapezoidal in time: the fraction of the time each joint is beyond a stop (1), "
+        "and its largest penetration (rad)"
+        if extra.get("joint_limits")
+        else None,
         actuators_rule="over the whole run, trapezoidal in time; saturation fractions of the time (1)"
         if job.actuator_params is not None
         else None,
@@ -643,7 +652,24 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
         figs = plot_all(records, out, dof_names=params.dof_names, window=window)
         if job.actuator_params is not None:
             figs += plot_actuators(records, job.actuator_params, out, dof_names=params.dof_names)
-    return {"tables": tables, "diverged": diverged, "figures": figs, "records": records, "doc": doc, "window": window, "paper": paper}
+    anims = []
+    if animate:
+        from ..plotting import animate as write_animation
+
+        for case, rec in records.items():
+            if f"case{case}" not in diverged:
+                title = f"case {case} ({CASE_NAMES[case]})" + (f", {job.preset}" if job.preset else "")
+                anims.append(write_animation(rec, job.scenario.plant_params, out / f"animation_case{case}.gif", title=title, quiet=quiet))
+    return {
+        "tables": tables,
+        "diverged": diverged,
+        "figures": figs,
+        "animations": anims,
+        "records": records,
+        "doc": doc,
+        "window": window,
+        "paper": paper,
+    }
 
 
 def _actuator_table(rec: dict, params) -> dict:
@@ -656,6 +682,17 @@ def _actuator_table(rec: dict, params) -> dict:
         MotorAux(**{f: jnp.asarray(rec[f"actuator.motors.{f}"]) for f in MotorAux._fields}),
     )
     cols = actuator_metric_columns(actuator_metrics(aux, jnp.asarray(rec["t"])), params.vehicle_dofs, params.dof_names[params.n_vehicle :])
+    return {k: {"value": float(v), "unit": u} for k, (v, u) in cols.items()}
+
+
+def joint_limit_table(rec: dict, plant) -> dict:
+    """The joint stops' metrics of a flat record over the whole run: ``{column: {"value",
+    "unit"}}`` with columns ``joint_limits.time_at_limit.qK`` (fraction of the time beyond
+    a stop) and ``joint_limits.max_penetration.qK`` (rad) (`uvms_jax.dynamics.joint_limit_metrics`)."""
+    from ..dynamics import joint_limit_columns, joint_limit_metrics
+
+    q = np.asarray(rec["zeta"])[:, plant.n_vehicle :]
+    cols = joint_limit_columns(joint_limit_metrics(plant.joint_limits, q, np.asarray(rec["t"])), plant.dof_names[plant.n_vehicle :])
     return {k: {"value": float(v), "unit": u} for k, (v, u) in cols.items()}
 
 

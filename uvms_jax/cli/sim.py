@@ -86,6 +86,11 @@ def build_parser():
     )
     ap.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
     ap.add_argument(
+        "--animate",
+        action="store_true",
+        help="also write DIR/animation_caseK.gif for each case: the vehicle, the arm, the end effector's path and the reference",
+    )
+    ap.add_argument(
         "--control-rate",
         type=float,
         default=None,
@@ -216,12 +221,16 @@ def main(argv=None) -> int:
         print(f"wrote {args.write_config}")
         return 0
     try:
-        result = run_job(job, args.out, force=args.force, figures=not args.no_figures, quiet=args.quiet)
+        result = run_job(job, args.out, force=args.force, figures=not args.no_figures, quiet=args.quiet, animate=args.animate)
     except (ResultWriteError, ValueError) as e:
         return _error(e)
     print_tables(result["tables"], result["paper"], job.cases, result["window"])
     for c, table in (result["doc"].get("actuators") or {}).items():
         print(f"\nActuators, {c}, over the whole run:")
+        for name, e in table.items():
+            print(f"{name:>40} {e['value']:>10.4g} {e['unit']}")
+    for c, table in (result["doc"].get("joint_limits") or {}).items():
+        print(f"\nJoint stops, {c}, over the whole run:")
         for name, e in table.items():
             print(f"{name:>40} {e['value']:>10.4g} {e['unit']}")
     for c, info in result["diverged"].items():
@@ -232,6 +241,7 @@ def main(argv=None) -> int:
     print(
         f"\nwrote {args.out / 'tables.json'}, {args.out / 'timeseries.npz'}"
         + ("" if args.no_figures else f" and {len(result['figures'])} figures")
+        + (f", {len(result['animations'])} animation(s)" if result.get("animations") else "")
         + f" into {args.out}/"
     )
     return 1 if result["diverged"] else 0

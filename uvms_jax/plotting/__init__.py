@@ -4,6 +4,7 @@ Import this subpackage explicitly (``from uvms_jax.plotting import plot_all``): 
 matplotlib, which ``import uvms_jax`` never does.
 """
 
+from .animation import ANIMATION_SUFFIXES, animate, animation_frames
 from .figures import (
     ACTUATOR_FIGURE_FILES,
     CASE_COLORS,
@@ -29,6 +30,9 @@ from .figures import (
 )
 
 __all__ = [
+    "ANIMATION_SUFFIXES",
+    "animate",
+    "animation_frames",
     "ACTUATOR_FIGURE_FILES",
     "fig_motor_torque",
     "fig_thrust",
