@@ -263,7 +263,9 @@ def plant_terms(params: UVMSParams, zeta, zeta_dot, *, true_plant: bool = True, 
 
     True plant: M, C, D, G of the nominal model each scaled by ``params.uncertainty``
     (Delta X = (scale - 1) X, NOTES.md), C and D at the current-relative velocity (Eq. 15).
-    Nominal model (the hats of Eq. 19): no scaling, no current.
+    Nominal model (the hats of Eq. 19): no scaling, no current. The joint stops
+    (``params.joint_limits``) are no term of Eq. 13 and are not here: `forward_dynamics`
+    and `model_and_plant_ops` add their torque to the true plant.
     """
     if not true_plant:
         return dynamics_terms(params, zeta, zeta_dot, current=False, method=method)
