@@ -55,7 +55,9 @@ class Labelled(NamedTuple):
 
 
 def _tmp_path(path: Path, suffix: str = "") -> Path:
-    return path.with_name(f"{path.name}.tmp{os.getpid()}{suffix}")
+    from ._io import tmp_path
+
+    return tmp_path(path, suffix)
 
 
 def _replace(tmp: Path, path: Path, write) -> None:
@@ -71,13 +73,15 @@ def _replace(tmp: Path, path: Path, write) -> None:
 
 
 def atomic_savez(path, **arrays) -> None:
-    """``np.savez`` to a temporary file in the same folder, then rename over `path`."""
+    """``np.savez`` to a temporary file in the same folder (``NAME.tmp-HOST-PID.npz``), then
+    rename over `path`."""
     path = Path(path)
     _replace(_tmp_path(path, ".npz"), path, lambda tmp: np.savez(tmp, **arrays))
 
 
 def atomic_write(path, text: str) -> None:
-    """Write `text` to a temporary file in the same folder, then rename over `path`."""
+    """Write `text` to a temporary file in the same folder (``NAME.tmp-HOST-PID``), then
+    rename over `path`."""
     path = Path(path)
     _replace(_tmp_path(path), path, lambda tmp: tmp.write_text(text))
 
@@ -99,22 +103,44 @@ def save_npz(path, arrays: dict, labels: dict, meta: dict | None = None) -> None
     atomic_savez(path, **{LABELS_KEY: blob}, **{k: np.asarray(v) for k, v in arrays.items()})
 
 
-def load_npz(path) -> tuple[dict, dict]:
+def load_npz(path, *, remedy: str = "rerun the command with --force to recompute it") -> tuple[dict, dict]:
     """Read a labelled NPZ archive written by `save_npz`.
 
+    The archive is checked before its data is read (`uvms_jax._io.read_npz`: a regular file,
+    its expanded size bounded, every member an array) and after (the label header a JSON
+    object naming arrays that are there).
+
     **Returns:** ``(arrays, meta)``: name -> `Labelled`, and the stored metadata.
+
+    **Raises:** ``ValueError`` (`uvms_jax._io.DamagedFile` for a damaged archive: one line
+    naming the file and `remedy`), also for an archive without labels.
     """
+    from ._io import DamagedFile, read_npz
+
     path = Path(path)
-    with np.load(path) as z:
-        if LABELS_KEY not in z.files:
-            raise ValueError(f"{path}: no labels in this archive (not written by uvms_jax)")
+    z = read_npz(path, remedy=remedy)
+    if LABELS_KEY not in z:
+        raise ValueError(f"{path}: no labels in this archive (not written by uvms_jax)")
+
+    def bad(why):
+        return DamagedFile(f"{path}: damaged ({why}); {remedy}")
+
+    try:
         header = json.loads(str(z[LABELS_KEY]))
-        out = {}
-        for k, lab in header["arrays"].items():
-            data = z[k]
-            dims = tuple(lab.get("dims", ()))
-            coords = tuple(lab.get("coords") or [None] * data.ndim)
-            out[k] = Labelled(data, dims, coords, lab.get("units"))
+    except ValueError:
+        raise bad("its label header is not JSON") from None
+    if not isinstance(header, dict) or not isinstance(header.get("arrays"), dict) or not isinstance(header.get("meta", {}), dict):
+        raise bad("its label header is not a table of arrays")
+    out = {}
+    for k, lab in header["arrays"].items():
+        if k not in z:
+            raise bad(f"no {k!r} in it")
+        if not isinstance(lab, dict):
+            raise bad(f"the labels of {k!r} are not a table")
+        data = z[k]
+        dims = tuple(lab.get("dims") or ())
+        coords = tuple(lab.get("coords") or [None] * data.ndim)
+        out[k] = Labelled(data, dims, coords, lab.get("units"))
     return out, header.get("meta", {})
 
 
@@ -136,12 +162,14 @@ def check_output_dir(path, option: str = "--out") -> Path:
     created, or cannot be written.
     """
     path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise ValueError(f"{option} {path}: is a file, not a folder")
     try:
+        if path.exists() and not path.is_dir():
+            raise ValueError(f"{option} {path}: is a file, not a folder")
         path.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise ValueError(f"{option} {path}: cannot be created ({e.strerror or e})") from None
+        raise ValueError(
+            f"{option} {str(path)[:80]}{'...' if len(str(path)) > 80 else ''}: cannot be created ({e.strerror or e})"
+        ) from None
     probe = _tmp_path(path / ".write_check")
     try:
         probe.write_bytes(b"0" * 4096)

@@ -4,7 +4,8 @@
 - `enable_compilation_cache`: JAX's persistent compilation cache in a per-user folder, so a
   second run of a command (or of the test suite) loads its compiled programs instead of
   compiling them again. Off with the environment variable ``UVMS_JAX_NO_CACHE=1`` or the
-  commands' ``--no-cache``; ``UVMS_JAX_CACHE_DIR`` moves it.
+  commands' ``--no-cache``; ``UVMS_JAX_CACHE_DIR`` moves it. Its entries are written
+  atomically and a damaged one is dropped (`guard_cache_entries`).
 - `usable_cores`, `force_cpu_devices`: split the CPU into one XLA device per core.
 """
 
@@ -17,6 +18,7 @@ __all__ = [
     "PRECISIONS",
     "enable_precision",
     "enable_compilation_cache",
+    "guard_cache_entries",
     "cache_dir",
     "usable_cores",
     "check_cpu_devices",
@@ -70,7 +72,74 @@ def enable_compilation_cache(enabled: bool = True) -> Path | None:
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    guard_cache_entries()
+    from ._io import remove_stale_temporaries
+
+    remove_stale_temporaries(path, alone=False)  # entries a killed process was writing
     return path
+
+
+def guard_cache_entries() -> bool:
+    """Make JAX's persistent cache survive a process killed while it writes an entry.
+
+    JAX writes an entry in place (``LRUCache.put``), so a kill leaves a truncated file that
+    every later run fails to read (with a warning per program, even with ``--quiet``) and
+    never replaces. Here an entry is written to a temporary file of this host and process
+    (``NAME.tmp-HOST-PID``) and renamed into place, and an entry read back is first
+    decompressed: one that does not decompress (truncated) is removed and counts as a miss,
+    so the program is compiled and stored again. Entries of a size-bounded cache (JAX's own
+    eviction, ``jax_compilation_cache_max_size``) are written by JAX as before.
+
+    **Returns:** whether the guard is in place (False with a JAX without these internals).
+    """
+    try:
+        from jax._src import compilation_cache as cc
+        from jax._src import lru_cache
+    except ImportError:  # pragma: no cover - another JAX layout
+        return False
+    cls = getattr(lru_cache, "LRUCache", None)
+    suffix = getattr(lru_cache, "_CACHE_SUFFIX", None)
+    if cls is None or suffix is None or not hasattr(cc, "decompress_executable"):
+        return False
+    if getattr(cls, "_uvms_guarded", False):
+        return True
+    get, put = cls.get, cls.put
+
+    def guarded_get(self, key):
+        val = get(self, key)
+        if val is None:
+            return None
+        try:
+            cc.decompress_executable(val)
+        except Exception:  # a truncated or damaged entry: drop it, compile again
+            try:
+                (self.path / f"{key}{suffix}").unlink()
+            except OSError:
+                pass
+            return None
+        return val
+
+    def guarded_put(self, key, value):
+        if not key or getattr(self, "eviction_enabled", True):
+            return put(self, key, value)
+        from ._io import tmp_path
+
+        path = self.path / f"{key}{suffix}"
+        if path.exists():
+            return None
+        tmp = tmp_path(path)
+        try:
+            tmp.write_bytes(value)
+            os.replace(tmp, path)
+        except OSError:
+            try:
+                tmp.unlink()
+            except OSError:
+                pass
+        return None
+
+    cls.get, cls.put, cls._uvms_guarded = guarded_get, guarded_put, True
+    return True
 
 
 def usable_cores() -> int:
