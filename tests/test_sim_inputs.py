@@ -429,7 +429,7 @@ def _assert_usage_error(res, *needles):
         ("[simulation]\ncases = [9]\n", ["[simulation] cases: 9 is not a case", "(1, 2, 3, 4)"]),
         ('[simulation]\ncases = "4"\n', ["[simulation] cases = '4'", "list of case numbers"]),
         ("[simulation]\ncases = [true]\n", ["[simulation] cases: True is not a case"]),
-        ("[simulation]\nduration = 1e12\n", ["config.duration = 1e+12 s", "GiB limit", "allowed range is (0,"]),
+        ("[simulation]\nduration = 1e12\n", ["config.duration = 1e+12 s", "steps per rollout", "allowed range is (0,"]),
         ("[disturbance]\namplitude = [nan, 0, 0, 0, 0, 0, 0, 0, 0, 0]\n", ["[disturbance] amplitude", "must be finite"]),
         ("[disturbance]\namplitude = [0.1, 0.2]\n", ["[disturbance] amplitude has shape (2,)", "10 numbers"]),
         ("[initial]\nzeta0 = [0.0, 0.0]\n", ["[initial] zeta0", "10 numbers"]),
@@ -453,7 +453,7 @@ def test_bad_config_file(sim, tmp_path, toml, needles):
 @pytest.mark.parametrize(
     "argv, needles",
     [
-        (["--duration", "1e12"], ["config.duration = 1e+12 s", "GiB limit"]),
+        (["--duration", "1e12"], ["config.duration = 1e+12 s", "steps per rollout"]),
         (["--duration", "nan"], ["config.duration = nan", "(0, inf)"]),
         (["--duration", "1", "--dt", "0.003"], ["config.dt = 0.003", "must divide"]),
         (["--cases", "5"], ["cases: 5 is not a case"]),

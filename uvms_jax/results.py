@@ -21,6 +21,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ._io import MAX_ARCHIVE_BYTES, MAX_INPUT_BYTES, DamagedFile, check_input_file, read_npz
 from .files import LABELS_KEY, Labelled, load_npz
 
 __all__ = ["Labelled", "Results", "Table", "column_name", "load_results", "split_column"]
@@ -94,31 +95,44 @@ def load_results(folder) -> Results:
     **Returns:** `Results` (labelled arrays, CSV tables with units, JSON documents, the
     configuration).
 
-    **Raises:** ``ValueError`` when `folder` is not a folder or holds no result.
+    **Raises:** ``ValueError`` when `folder` is not a folder or holds no result, and
+    ``uvms_jax._io.DamagedFile`` (a ``ValueError``) naming a damaged file: not an archive,
+    a flipped byte, an archive whose arrays would expand over the size limit, a FIFO or
+    device under a result's name.
     """
     folder = Path(folder)
     if not folder.is_dir():
         raise ValueError(f"load_results: {folder} is not a folder")
     arrays, meta, tables, docs, unlabelled = {}, {}, {}, {}, []
     config: dict = {}
+    remedy = "rerun the command with --force to write it again"
     for path in sorted(folder.glob("*.npz")):
         if ".tmp" in path.name:
             continue
-        with np.load(path) as z:
-            labelled = LABELS_KEY in z.files
-        if not labelled:
+        # a regular file, its arrays' expanded size bounded, before anything is read
+        z = read_npz(path, remedy=remedy)
+        if LABELS_KEY not in z:
             unlabelled.append(path.name)
             continue
-        arrays[path.stem], meta[path.stem] = load_npz(path)
+        arrays[path.stem], meta[path.stem] = load_npz(path, remedy=remedy)
         if not config and isinstance(meta[path.stem].get("config"), dict):
             config = meta[path.stem]["config"]
     for path in sorted(folder.glob("*.csv")):
-        tables[path.stem] = _read_csv(path)
-    for path in sorted(folder.glob("*.json")):
+        if ".tmp" in path.name:
+            continue
         try:
+            check_input_file(path, "load_results", max_bytes=MAX_ARCHIVE_BYTES)
+            tables[path.stem] = _read_csv(path)
+        except (OSError, ValueError, csv.Error) as e:
+            raise DamagedFile(f"load_results: {path} is damaged ({e}); {remedy}") from None
+    for path in sorted(folder.glob("*.json")):
+        if ".tmp" in path.name:
+            continue
+        try:
+            check_input_file(path, "load_results", max_bytes=MAX_INPUT_BYTES * 16)
             docs[path.stem] = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise ValueError(f"load_results: {path} is damaged ({e}); rerun the command with --force") from None
+        except (OSError, ValueError) as e:
+            raise DamagedFile(f"load_results: {path} is damaged ({e}); {remedy}") from None
         d = docs[path.stem]
         if isinstance(d, dict) and isinstance(d.get("config"), dict):
             config = d["config"]

@@ -33,9 +33,10 @@ import dataclasses
 import hashlib
 import json
 import math
+import re
 import sys
+import threading
 import time
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +54,7 @@ from .._config import (
     pytree_to_dict,
     write_toml,
 )
+from .._io import FolderLock, read_npz, remove_stale_temporaries, report_progress, stable_key
 from .._params import _is_real_numbers, check_field_types
 from ..actuators import ALLOCATIONS
 from ..control import (
@@ -77,6 +79,7 @@ from ..simulation.labels import flatten_record, record_labels
 from ..simulation.metrics import EE_NAMES, compute_metrics, metrics_window
 from ..simulation.scenario import (
     SimConfig,
+    check_config_budget,
     paper_disturbance,
     paper_scenario,
     validate_config,
@@ -322,6 +325,7 @@ class SimJob:
             cfg = check_config_types(SimConfig(case=c, **base))
             configs[c] = validate_config(cfg)
             _check_record_size(cfg, n, np.dtype(dtype).itemsize)
+            check_config_budget(cfg, n, itemsize=np.dtype(dtype).itemsize)
         # Plain floats for the float fields, so that 1 and 1.0 make the same case key.
         base = {k: float(v) if isinstance(getattr(SimConfig, k), float) else v for k, v in base.items()}
         g_all = gains_from_dict(d.get("gains", {}), n, base=paper_gains(n, dtype))
@@ -394,7 +398,7 @@ class SimJob:
         blob["case"] = case
         blob["precision"] = self.precision
         blob["jax"] = jax.__version__
-        return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
+        return stable_key(blob)  # canonical decimals and the package version
 
     def job_key(self) -> str:
         """A hash of the whole job (every case's key and the case list): the identity of
@@ -440,26 +444,50 @@ class SimJob:
         return found
 
 
+_CASE_REMEDY = "rerun with --force to recompute it (or delete it)"
+
+
+def _read_case_file(path: Path, n_records: int | None = None):
+    """``(key, health, record)`` of a case file (the labelled format or the older unlabelled
+    one), checked: the key a string and, when `n_records` is given (a file to resume from),
+    the health a table of ``diverged``, ``fail_time`` and ``fail_index`` and every array one
+    row per record sample.
+
+    **Raises:** `uvms_jax._io.DamagedFile` naming the file, what is wrong and the remedy."""
+    from .._io import DamagedFile
+
+    def bad(why):
+        return DamagedFile(f"{path}: damaged ({why}); {_CASE_REMEDY}")
+
+    z = read_npz(path, remedy=_CASE_REMEDY)
+    if LABELS_KEY in z:
+        arrays, meta = load_npz(path, remedy=_CASE_REMEDY)
+        rec = {k: v.data for k, v in arrays.items()}
+        key, health = meta.get("key"), meta.get("health")
+    else:
+        rec = {k: v for k, v in z.items() if not k.startswith("_")}
+        try:
+            key, health = str(z["_key"]), json.loads(str(z["_health"]))
+        except (KeyError, ValueError):
+            raise bad("no configuration key or health record in it") from None
+    if not isinstance(key, str):
+        raise bad("no configuration key in it")
+    if n_records is not None:  # a file to resume from: its health and every array checked too
+        fields = {"diverged": bool, "fail_time": (int, float), "fail_index": int}
+        if not isinstance(health, dict) or any(not isinstance(health.get(f), t) for f, t in fields.items()):
+            raise bad(f"its health record {health!r} is not a table of {sorted(fields)}")
+        if "t" not in rec:
+            raise bad("no 't' in it")
+        for k, v in rec.items():
+            if np.ndim(v) < 1 or np.shape(v)[0] != n_records:
+                raise bad(f"{k!r} has shape {np.shape(v)}, expected {n_records} samples first")
+    return key, health, rec
+
+
 def _read_case_header(path: Path):
-    """(key, health) of a case file: the labelled format or the older unlabelled one."""
-    try:
-        with np.load(path) as z:
-            if LABELS_KEY in z.files:
-                meta = json.loads(str(z[LABELS_KEY])).get("meta", {})
-                return meta["key"], meta["health"]
-            return str(z["_key"]), json.loads(str(z["_health"]))
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
-        raise ValueError(f"{path}: damaged ({type(e).__name__}); rerun with --force to recompute it") from None
-
-
-def _read_case(path: Path) -> dict:
-    with np.load(path) as z:
-        labelled = LABELS_KEY in z.files
-    if labelled:
-        arrays, _ = load_npz(path)
-        return {k: v.data for k, v in arrays.items()}
-    with np.load(path) as z:
-        return {k: z[k] for k in z.files if not k.startswith("_")}
+    """(key, health) of a case file (`_read_case_file`)."""
+    key, health, _ = _read_case_file(path)
+    return key, health
 
 
 def tables_from_metrics(metrics, n_dof) -> dict:
@@ -537,23 +565,55 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    if not force:
-        clash = job.conflicts(out)
-        if clash:
-            raise ValueError(conflict_message(out, clash))
+    with FolderLock(out, "uvms-sim") as lock:
+        remove_stale_temporaries(out, alone=lock.alone)
+        if not force:
+            clash = job.conflicts(out)
+            if clash:
+                raise ValueError(conflict_message(out, clash))
+        result = _run_job(job, out, force=force, figures=figures, quiet=quiet)
+        if force:  # the earlier job's other files go (once this job's are written): one job's results only
+            keep = {f"timeseries_case{c}.npz" for c in job.cases} | {"timeseries.npz", "tables.json", "tables.md"}
+            clear_results(out, keep=keep | {Path(f).name for f in result["figures"]})
+        return result
+
+
+#: The files `run_job` writes into its folder (what ``--force`` clears first).
+RESULT_FILES = re.compile(r"^(?:timeseries(?:_case\d+)?\.npz|tables\.(?:json|md)|fig[0-9S][A-Za-z0-9_]*\.png)$")
+
+
+def clear_results(out, keep=frozenset()) -> list:
+    """Remove the result files (`RESULT_FILES`) of an earlier job from `out`, but those named
+    in `keep`; no other file is touched. **Returns:** the paths removed."""
+    removed = []
+    for p in sorted(Path(out).iterdir()):
+        if RESULT_FILES.match(p.name) and p.name not in keep and p.is_file():
+            try:
+                p.unlink()
+            except OSError as e:
+                raise ValueError(f"--out {out}: {p.name} of an earlier job cannot be removed ({e.strerror or e})") from None
+            removed.append(p)
+    return removed
+
+
+def _run_job(job: SimJob, out: Path, *, force, figures, quiet) -> dict:
     params = job.scenario.params
     records, tables, diverged, timing = {}, {"table5": {}, "table6": {}, "table7": {}}, {}, {}
     extra = {"settling_time": {}, "chattering": {}}
     window = job.window
     bar = progress.bar(total=len(job.cases), desc="cases", unit="case", quiet=quiet)
+    report_progress(0, len(job.cases), "cases")
     stored = {}  # finished cases of this job, reused
     try:
         for case in job.cases:
             path = out / f"timeseries_case{case}.npz"
             if path.exists() and not force:
-                key, health = _read_case_header(path)
+                key, health, rec = _read_case_file(path, job.configs[case].n_records)
                 if key == job.case_key(case):
-                    stored[case] = (_read_case(path), health)
+                    stored[case] = (rec, health)
+
+        saved, saved_lock = set(stored), threading.Lock()
+        report_progress(len(saved), len(job.cases), "cases")
 
         def save(case, rec, health):
             meta = {
@@ -565,6 +625,9 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
                 "dof_names": list(params.dof_names),
             }
             save_npz(out / f"timeseries_case{case}.npz", rec, record_labels(rec, params), meta=meta)
+            with saved_lock:  # the workers save side by side
+                saved.add(case)
+                report_progress(len(saved), len(job.cases), "cases")
 
         fresh = _run_cases(job, [c for c in job.cases if c not in stored], quiet, bar, save)
         for case in job.cases:

@@ -174,6 +174,16 @@ def _check_write_config(path: Path, force: bool) -> None:
 
 
 def main(argv=None) -> int:
+    """Entry point of ``uvms-sim``; returns the exit status (see `EPILOG`; 130 after Ctrl-C,
+    with one line saying how many cases were done)."""
+    from .._io import run_command
+
+    return run_command("uvms-sim", lambda intr: _main(argv), hard_exit=argv is None)
+
+
+def _main(argv) -> int:
+    from .._io import FolderBusy, FolderLock, remove_if_empty, remove_stale_temporaries
+
     args = build_parser().parse_args(argv)
     try:
         runtime.check_cpu_devices(args.cpu_devices)
@@ -185,9 +195,14 @@ def main(argv=None) -> int:
         runtime.enable_compilation_cache()
     from .job import SimJob, conflict_message, run_job
 
+    lock, existed = None, args.out.exists()
     try:
         if args.write_config is not None:
             _check_write_config(args.write_config, args.force)
+        else:  # the folder first: a bad or busy --out is named before the initial-pose solve
+            check_output_dir(args.out, "--out")
+            lock = FolderLock(args.out, "uvms-sim").acquire()
+            remove_stale_temporaries(args.out, alone=lock.alone)
         job = SimJob.from_args(
             cases=args.cases,
             duration=args.duration,
@@ -202,11 +217,13 @@ def main(argv=None) -> int:
             allocation=args.allocation,
         )
         if args.write_config is None:
-            check_output_dir(args.out, "--out")
             clash = [] if args.force else job.conflicts(args.out)
             if clash:
                 raise ValueError(conflict_message(args.out, clash))
-    except ValueError as e:
+    except (ValueError, FolderBusy) as e:
+        if lock is not None:
+            lock.release()
+            remove_if_empty(args.out, existed)
         return _error(e)
     if args.write_config is not None:
         try:
@@ -219,6 +236,8 @@ def main(argv=None) -> int:
         result = run_job(job, args.out, force=args.force, figures=not args.no_figures, quiet=args.quiet)
     except (ResultWriteError, ValueError) as e:
         return _error(e)
+    finally:
+        lock.release()
     print_tables(result["tables"], result["paper"], job.cases, result["window"])
     for c, table in (result["doc"].get("actuators") or {}).items():
         print(f"\nActuators, {c}, over the whole run:")

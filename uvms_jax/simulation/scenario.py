@@ -30,6 +30,7 @@ __all__ = [
     "CONTROL_RATE_RANGE",
     "validate_scenario",
     "validate_config",
+    "check_config_budget",
 ]
 
 
@@ -268,6 +269,7 @@ def validate_config(cfg: SimConfig) -> SimConfig:
         v = getattr(cfg, name)
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise ValueError(f"config.{name} = {v!r}: allowed range is (0, inf)")
+    check_config_budget(cfg)
     k = cfg.record_dt / cfg.dt
     if abs(k - round(k)) > 1e-9 * k or round(k) < 1:
         raise ValueError(f"config.dt = {cfg.dt!r}: must divide config.record_dt = {cfg.record_dt!r} into a whole number of steps")
@@ -291,6 +293,40 @@ def validate_config(cfg: SimConfig) -> SimConfig:
                 f"whole number of steps config.dt = {cfg.dt!r} s"
             )
     return cfg
+
+
+def check_config_budget(cfg: SimConfig, n_dof: int | None = None, batch: int = 1, itemsize: int = 8) -> int:
+    """The size rule of one run (`uvms_jax._io.check_budget`), before anything is allocated:
+    at most ``MAX_STEPS`` RK4 steps ``duration / dt`` per rollout (a ``dt`` of ``5e-324``
+    gives ``inf`` steps, refused), and the record (``duration / record_dt + 1`` samples) and
+    the sensor ring buffer (``sensor_delay`` samples of the state) of `batch` members within
+    the memory budget. Without `n_dof` the per-sample size is a lower bound (the pose
+    signals, 4 x 6 values + 2), so only what is too large for any model is refused; with it,
+    the estimate of ``uvms_jax.cli.job.record_bytes``. A sensor delay at least as long as
+    the run (the controller would never see a measurement) is refused too.
+
+    **Returns:** the planned bytes. **Raises:** ``ValueError`` naming the fields.
+    """
+    from .._io import MAX_STEPS, BudgetError, check_budget
+
+    n_steps = cfg.duration / cfg.dt
+    if not n_steps <= MAX_STEPS:
+        raise BudgetError(
+            f"config.duration = {cfg.duration:g} s at config.dt = {cfg.dt:g} s: {n_steps:.3g} RK4 steps, over the budget "
+            f"of {MAX_STEPS:.3g} steps per rollout; allowed range is (0, {MAX_STEPS * cfg.dt:.6g}] s at this step "
+            f"(or config.dt >= {cfg.duration / MAX_STEPS:.3g} s)"
+        )
+    n_rec = cfg.duration / cfg.record_dt + 1
+    per_sample = 26 if n_dof is None else 2 * (26 + 20 * n_dof + 2 * n_dof * n_dof)
+    ring = float(cfg.sensor_delay) * (2 * (n_dof or 1)) * 2
+    if cfg.sensor_delay and cfg.control_rate is not None and cfg.sensor_delay / cfg.control_rate >= cfg.duration:
+        raise ValueError(
+            f"config.sensor_delay = {cfg.sensor_delay!r} control periods ({cfg.sensor_delay / cfg.control_rate:.6g} s at "
+            f"{cfg.control_rate:g} Hz) is not shorter than config.duration = {cfg.duration!r} s: the controller would never "
+            f"see a measurement; allowed range is 0 .. {max(math.ceil(cfg.duration * cfg.control_rate) - 1, 0)}"
+        )
+    where = "config.duration/config.dt/config.record_dt" + ("/config.sensor_delay" if cfg.sensor_delay else "")
+    return check_budget(n_steps, n_rec, per_sample, batch, extra_values=ring, itemsize=itemsize, option=where)
 
 
 def _validate_digital(cfg: SimConfig) -> None:
