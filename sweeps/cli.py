@@ -149,10 +149,12 @@ def build_parser():
 def _check_file(path: Path | None, option: str) -> None:
     if path is None:
         return
-    if not path.exists():
-        raise _Usage(f"{option} {path}: no such file")
-    if not path.is_file():
-        raise _Usage(f"{option} {path}: is a folder, not a TOML file")
+    from uvms_jax._io import check_input_file
+
+    try:  # a regular file of bounded size, UTF-8 text (a FIFO or /dev/zero is never read)
+        check_input_file(path, option)
+    except ValueError as e:
+        raise _Usage(str(e)) from None
 
 
 def _parse_shard(text):
@@ -231,6 +233,14 @@ def _print_summary(summary) -> None:
 
 
 def main(argv=None) -> int:
+    """Entry point of ``uvms-sweep``; returns the exit status (130 after Ctrl-C, with one
+    line saying how many chunks were done)."""
+    from uvms_jax._io import run_command
+
+    return run_command("uvms-sweep", lambda intr: _main(argv), hard_exit=argv is None)
+
+
+def _main(argv) -> int:
     args = build_parser().parse_args(argv)
     err = lambda msg: print(f"uvms-sweep: error: {msg}", file=sys.stderr)
     try:
@@ -244,11 +254,20 @@ def main(argv=None) -> int:
 
     runtime.enable_precision(args.precision)
     runtime.enable_compilation_cache(not args.no_cache)
+    from uvms_jax._io import FolderBusy, FolderLock, remove_if_empty
+    from uvms_jax.files import check_output_dir
+
     from .grid import parse_grid_args
     from .run import Sweep, check_folder, member_range_chunks, merge_sweeps, run_sweep
 
     t0 = time.perf_counter()
+    lock, existed, ok = None, args.out.exists(), False
     try:
+        check_output_dir(args.out, "--out")  # a bad or busy folder is named before the initial-pose solve
+        part = None if args.shard is None else "shard-{}-of-{}".format(*_parse_shard(args.shard))
+        if args.member_range is not None:
+            part = "members-{}-{}".format(*_parse_range(args.member_range))
+        lock = FolderLock(args.out, "uvms-sweep", part=part).acquire()
         if args.merge is not None:
             res = merge_sweeps(args.merge, args.out, force=args.force, figures=not args.no_figures)
         else:
@@ -294,9 +313,15 @@ def main(argv=None) -> int:
                 figures=not args.no_figures,
                 progress=not args.quiet,
             )
-    except (ValueError, OSError) as e:  # ResultWriteError is an OSError naming the result
+        ok = True
+    except (ValueError, OSError, FolderBusy) as e:  # ResultWriteError is an OSError naming the result
         err(e)
         return EXIT_USAGE
+    finally:
+        if lock is not None:
+            lock.release()
+            if not ok:
+                remove_if_empty(args.out, existed)
     wall = time.perf_counter() - t0
     if not res["complete"]:
         if res["missing"]:

@@ -139,7 +139,11 @@ class StudyConfig:
         }
 
     def fingerprint(self) -> str:
-        return hashlib.sha256(json.dumps(self.describe(), sort_keys=True).encode()).hexdigest()[:16]
+        """Hash of `describe` in canonical decimals (`uvms_jax._io.stable_key`): equal on
+        every machine and NumPy build (``np.geomspace`` may differ in the last bit)."""
+        from uvms_jax._io import stable_key
+
+        return stable_key(self.describe())
 
 
 def _num(where, v, lo=0.0, lo_open=True, hi=math.inf, hi_open=True, rng=None):
@@ -252,6 +256,16 @@ def load_study(path=None) -> StudyConfig:
         if not isinstance(hc, bool):
             raise ValueError(f"[sat_modes] {name} halving_check = {hc!r}: expected true or false")
         mode_halving[name] = hc
+    from uvms_jax.simulation.scenario import check_config_budget
+
+    finest = min(s["dt_choices"] + [s["dt_max"]]) / 2 ** s["max_halvings"]
+    try:  # the record of one batch at the finest step the study may take, before anything is allocated
+        check_config_budget(SimConfig(duration=s["duration"], dt=finest, record_dt=s["record_dt"]), n_dof=10, batch=max(len(eps1), 1))
+    except ValueError as e:
+        raise ValueError(
+            f"[study] duration = {s['duration']!r} s, record_dt = {s['record_dt']!r} s (finest step {finest:g} s, "
+            f"{len(eps1)} eps1 values per batch): {str(e).split(': ', 1)[-1]}"
+        ) from None
     g = _paper_rho()
     for v in eps1:  # every eps1 must have a step
         step_for(v, g["rho1"], g["rho3"], s["d_dot"], s["dt_choices"], s["dt_max"], s["safety"])
@@ -295,19 +309,66 @@ def _point_key(cfg: StudyConfig, b: dict) -> str:
         "dt": b["dt"],
         "eps1": b["eps1"],
     }
+    from uvms_jax._io import stable_key
+
+    return stable_key(blob)
+
+
+def _legacy_point_key(cfg: StudyConfig, b: dict, eps1) -> str:
+    """The key of a point file written before the keys were canonical (raw floats, no package
+    version), computed with the eps1 values the file holds: it proves a file was made with
+    this study's options up to the last bit of those values."""
+    blob = {
+        "format": POINT_FORMAT,
+        "duration": cfg.study["duration"],
+        "record_dt": cfg.study["record_dt"],
+        "case": b["case"],
+        "sat_mode": b["sat_mode"],
+        "dt": b["dt"],
+        "eps1": [float(v) for v in eps1],
+    }
     return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def _read_point(path: Path, key: str):
+#: The fields of a point file and their shapes (E: the eps1 values of the batch).
+def _point_fields(n_eps1: int) -> dict:
+    return {
+        "eps1": (n_eps1,),
+        "E_ee": (n_eps1, 6),
+        "E_d": (n_eps1, -1),
+        "diverged": (n_eps1,),
+        "fail_time": (n_eps1,),
+        "fail_index": (n_eps1,),
+    }
+
+
+def _read_point(path: Path, key: str, cfg: StudyConfig | None = None, b: dict | None = None):
+    """The arrays of a point file of this study, None when there is none.
+
+    A file whose key is not `key` is accepted when it carries the older (raw-float) key of
+    the same batch (`_legacy_point_key`) and eps1 values equal to the batch's to 1e-12.
+
+    **Raises:** ``ValueError`` for a file of other options; `uvms_jax._io.DamagedFile`
+    naming a damaged one (not an archive, a flipped byte, a field missing or of the wrong
+    shape) and the remedy."""
+    from uvms_jax._io import read_npz
+
     if not path.exists():
         return None
-    try:
-        with np.load(path) as z:
-            if "_key" not in z.files or str(z["_key"]) != key:
-                raise ValueError(f"{path}: made with other options than this study; use another --out, or --force")
-            return {k: z[k] for k in z.files if not k.startswith("_")}
-    except (OSError, EOFError, KeyError) as e:
-        raise ValueError(f"{path}: damaged ({type(e).__name__}); delete it (it is recomputed) or use --force") from None
+    n = None if b is None else len(b["eps1"])
+    remedy = "delete it (it is recomputed) or use --force"
+    z = read_npz(path, remedy=remedy, fields={"_key": (), **(_point_fields(n) if n is not None else {})})
+    stored = str(z["_key"])
+    if stored != key:
+        same = (
+            cfg is not None
+            and b is not None
+            and np.allclose(z["eps1"], b["eps1"], rtol=1e-12, atol=0)
+            and stored == _legacy_point_key(cfg, b, z["eps1"])
+        )
+        if not same:
+            raise ValueError(f"{path}: made with other options than this study; use another --out, or --force")
+    return {k: v for k, v in z.items() if not k.startswith("_")}
 
 
 def check_folder(cfg: StudyConfig, out, force: bool = False) -> Path:
@@ -320,9 +381,16 @@ def check_folder(cfg: StudyConfig, out, force: bool = False) -> Path:
     if f.exists() and not force:
         try:
             old = json.loads(f.read_text())
+            if not isinstance(old, dict):
+                raise ValueError("not a JSON object")
         except (OSError, ValueError):
             raise ValueError(f"{f}: damaged; delete it or use --force") from None
-        if old.get("fingerprint") != cfg.fingerprint():
+        from uvms_jax._io import canonical
+
+        # The same options: its fingerprint, or (written before the fingerprints were canonical)
+        # its description equal to this study's in canonical decimals.
+        same_options = canonical({k: old.get(k) for k in cfg.describe()}) == canonical(cfg.describe())
+        if old.get("fingerprint") != cfg.fingerprint() and not same_options:
             raise ValueError(
                 f"--out {out}: holds an eps1 study made with other options (config {old.get('source')}); "
                 "use another --out, or --force to replace its results"
@@ -407,7 +475,7 @@ def run_study(cfg: StudyConfig, out, *, force: bool = False, quiet: bool = False
         def do(b):
             nonlocal computed, reused
             path, key = _point_path(out, b), _point_key(cfg, b)
-            data = None if force else _read_point(path, key)
+            data = None if force else _read_point(path, key, cfg, b)
             if data is None:
                 bar.clear()
                 data = _run_batch(cfg, job, b, quiet)

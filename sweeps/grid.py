@@ -26,7 +26,11 @@ import numpy as np
 
 from uvms_jax.control import Gains, validate_gains
 
-__all__ = ["GAIN_NAMES", "gain_grid", "grid_from_dict", "parse_grid_args", "parse_grid_spec", "stack_gains"]
+__all__ = ["GAIN_NAMES", "MAX_GRID_POINTS", "gain_grid", "grid_from_dict", "parse_grid_args", "parse_grid_spec", "stack_gains"]
+
+#: Most points a grid may have (one axis's count, and the product of the counts): each
+#: point is at least one rollout, and its gains are stored for every point at once.
+MAX_GRID_POINTS = 10**6
 
 #: The names a grid may vary: the fields of `Gains`.
 GAIN_NAMES = tuple(f.name for f in dataclasses.fields(Gains))
@@ -97,8 +101,8 @@ def parse_grid_spec(name: str, spec, where: str = "--grid") -> np.ndarray:
                 count = int(parts[2])
             except ValueError:
                 raise ValueError(f"{where} {name}={spec}: count {parts[2]!r} is not an integer") from None
-            if count < 1:
-                raise ValueError(f"{where} {name}={spec}: count = {count}: allowed range is [1, inf)")
+            if not 1 <= count <= MAX_GRID_POINTS:
+                raise ValueError(f"{where} {name}={spec}: count = {count}: allowed range is [1, {MAX_GRID_POINTS}]")
             if count > 1 and start == stop:
                 raise ValueError(f"{where} {name}={spec}: empty range (start = stop = {start:g}) for {count} values")
             if log and (start <= 0 or stop <= 0):
@@ -156,6 +160,10 @@ def gain_grid(base: Gains, values: dict, *, validate: bool = True) -> tuple[Gain
         if a.size == 0:
             raise ValueError(f"grid {name}: empty range (no values)")
         axes[name] = a
+    n_pts = math.prod(len(a) for a in axes.values())  # counted before the product is formed
+    if n_pts > MAX_GRID_POINTS:
+        sizes = " x ".join(f"{len(a)} {k}" for k, a in axes.items())
+        raise ValueError(f"grid: {sizes} = {n_pts:.3g} points; allowed at most {MAX_GRID_POINTS} grid points")
     combos = np.asarray(list(itertools.product(*axes.values())), np.float64).reshape(-1, len(axes))
     table = {name: combos[:, j] for j, name in enumerate(axes)}
     n_pts = combos.shape[0]

@@ -21,15 +21,12 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import hashlib
 import io
 import json
 import math
 import os
 import re
 import shutil
-import zipfile
-import zlib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -39,6 +36,17 @@ import numpy as np
 from jax.sharding import Mesh
 
 import uvms_jax.progress as progress_report
+from uvms_jax._io import (
+    DamagedFile,
+    FolderLock,
+    check_budget,
+    holder,
+    read_npz,
+    remove_stale_temporaries,
+    report_progress,
+    stable_key,
+    tmp_path,
+)
 from uvms_jax.cli.job import SimJob
 from uvms_jax.control import CASE_NAMES, CASES
 from uvms_jax.files import (
@@ -226,6 +234,18 @@ class Sweep:
             raise ValueError(f"chunk = {chunk!r}: must be an integer in [1, inf)")
         if chunk % n_dev:
             raise ValueError(f"chunk = {chunk}: must be a multiple of the {n_dev} devices the batch is sharded over")
+        cfg0 = job.configs[job.cases[0]]
+        n_dof = job.scenario.params.n_dof
+        # One chunk holds per member its scenario, its loop state through the RK4 stages and
+        # its metrics: about 64 state-sized vectors (2 (26 + 20 N + 2 N^2) values each).
+        check_budget(
+            cfg0.duration / cfg0.dt,
+            64,
+            2 * (26 + 20 * n_dof + 2 * n_dof * n_dof),
+            chunk,
+            option="duration/dt",
+            batch_option="chunk",
+        )
         opts = dict(FAST_COMPILE_OPTIONS) if fast_compile else None
         return cls(
             int(n),
@@ -272,12 +292,12 @@ class Sweep:
             "job": self.job.case_key(case),
             "sweep": {k: v for k, v in self.describe().items() if k not in ("job", "cases")},
         }
-        return hashlib.sha256(json.dumps(blob, sort_keys=True, default=json_default).encode()).hexdigest()[:16]
+        return stable_key(blob)  # canonical decimals (equal across machines) and the package version
 
     def fingerprint(self) -> str:
         """Hash of the whole configuration (every case): equal for the parts of one sweep."""
         blob = {"sweep": self.describe(), "chunks": {str(c): self.chunk_key(c) for c in self.cases}}
-        return hashlib.sha256(json.dumps(blob, sort_keys=True, default=json_default).encode()).hexdigest()[:16]
+        return stable_key(blob)
 
     def describe(self) -> dict:
         """The effective configuration (JSON-ready); with the names the tables need."""
@@ -417,19 +437,42 @@ def chunk_path(out, case, i) -> Path:
     return Path(out) / "chunks" / f"case{case}_chunk{i:04d}.npz"
 
 
-def _read_chunk(path: Path, key: str):
-    """``("ok", arrays)``, ``("missing", None)``, ``("damaged", reason)`` or ``("other", None)``."""
+def chunk_rows(members: int, chunk: int, i: int) -> int:
+    """Members in chunk `i` (the last one may be short; its padding is not stored)."""
+    return int(min(chunk, members - i * chunk))
+
+
+def _members_of(meta: dict) -> int:
+    grid = meta.get("grid_points")
+    return int(meta["n"]) * (1 if not grid else len(next(iter(grid.values()))))
+
+
+def _read_chunk(path: Path, key: str, rows: int | None = None):
+    """``("ok", arrays)``, ``("missing", None)``, ``("damaged", reason)`` or ``("other", None)``.
+
+    A chunk of this sweep (its ``_key`` equal to `key`) must hold every metric, health and
+    ``index`` field, each with `rows` rows (when given): a file with one row of two would
+    otherwise give one member's metrics to both."""
     if not path.exists():
         return "missing", None
     try:
-        with np.load(path) as z:
-            if "_key" not in z.files:
-                return "damaged", "no configuration hash in it"
-            if str(z["_key"]) != key:
-                return "other", None
-            return "ok", {k: z[k] for k in z.files if not k.startswith("_")}
-    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as e:  # truncated or not an NPZ
-        return "damaged", f"{type(e).__name__}: {e}"
+        z = read_npz(path, remedy="delete it (it is recomputed) or use --force")
+    except DamagedFile as e:
+        return "damaged", str(e).split("damaged (", 1)[-1].rsplit(");", 1)[0]
+    if "_key" not in z:
+        return "damaged", "no configuration hash in it"
+    if str(z["_key"]) != key:
+        return "other", None
+    data = {k: v for k, v in z.items() if not k.startswith("_")}
+    need = [*_METRIC_FIELDS, "health_diverged", "index"]
+    lacking = [f for f in need if f not in data]
+    if lacking:
+        return "damaged", f"no {', '.join(lacking)} in it"
+    n = rows if rows is not None else len(data["index"])
+    for k, v in data.items():
+        if np.ndim(v) < 1 or np.shape(v)[0] != n:
+            return "damaged", f"{k} has {np.shape(v)[0] if np.ndim(v) else 0} rows, expected {n}"
+    return "ok", data
 
 
 def _differences(old: dict, new: dict) -> list[str]:
@@ -448,27 +491,40 @@ def _differences(old: dict, new: dict) -> list[str]:
     return out or ["the software version or the configuration hash"]
 
 
-# Temporary files of this package's results (``NAME.tmpPID...``, `uvms_jax.files`); no other file is touched.
-_TMP = re.compile(
-    r"^(?:case\d+_chunk\d+\.npz|per_scenario\.(?:csv|npz)|summary\.(?:csv|json)|sweep_config\.json"
-    r"|sweep_[a-z0-9_]+\.png|\.write_check)\.tmp(\d+)"
+# The results of a sweep folder (what --force clears, whose temporaries are removed); no other file is touched.
+_RESULTS = re.compile(r"^(?:per_scenario\.(?:csv|npz)|summary\.(?:csv|json)|sweep_[a-z0-9_]+\.png)$")
+_NAMES = re.compile(
+    r"^(?:case\d+_chunk\d+\.npz|per_scenario\.(?:csv|npz)|summary\.(?:csv|json)|sweep_config\.json|sweep_[a-z0-9_]+\.png|\.write_check)$"
 )
+_CHUNK = re.compile(r"^case(\d+)_chunk(\d+)\.npz$")
 
 
 def _remove_stale_temporaries(folder: Path) -> None:
-    """Remove temporary files left by a process that was killed while writing."""
-    if not folder.is_dir():
-        return
-    for f in folder.iterdir():
-        m = _TMP.search(f.name)
-        if m is None or int(m.group(1)) == os.getpid():
-            continue
-        try:
-            os.kill(int(m.group(1)), 0)
-        except ProcessLookupError:
-            f.unlink(missing_ok=True)
-        except OSError:
-            pass
+    """Remove temporary files left by a killed process (`uvms_jax._io.remove_stale_temporaries`:
+    this host's, of processes that are gone; older unnamed-host ones only when this process
+    holds the folder alone)."""
+    lock = holder(folder.parent if folder.name == "chunks" else folder)
+    remove_stale_temporaries(folder, alone=bool(lock and lock.alone), names=_NAMES)
+
+
+def _existing_chunks(out: Path) -> set:
+    """``{(case, i)}`` of the chunk files in `out/chunks` (one listing, whatever the chunk count)."""
+    try:
+        names = os.listdir(out / "chunks")
+    except OSError:
+        return set()
+    return {(int(m[1]), int(m[2])) for m in map(_CHUNK.match, names) if m}
+
+
+def clear_results(out: Path, chunks=None) -> None:
+    """Remove an earlier sweep's outputs from `out` and its chunk files (those of `chunks`,
+    a set of chunk indices of any case; all when None): ``--force`` leaves one sweep's files."""
+    for p in sorted(out.iterdir()) if out.is_dir() else ():
+        if _RESULTS.match(p.name):
+            p.unlink(missing_ok=True)
+    for case, i in _existing_chunks(out):
+        if chunks is None or i in chunks:
+            chunk_path(out, case, i).unlink(missing_ok=True)
 
 
 def check_folder(sw: Sweep, out, *, force: bool = False) -> dict:
@@ -489,6 +545,8 @@ def check_folder(sw: Sweep, out, *, force: bool = False) -> dict:
     if cfg_file.exists() and not force:
         try:
             old = json.loads(cfg_file.read_text())
+            if not isinstance(old, dict):
+                raise ValueError("not a JSON object")
         except (OSError, ValueError) as e:
             raise SweepConflict(f"{cfg_file}: damaged ({e}); delete it or use --force") from None
         if old.get("fingerprint") != meta["fingerprint"]:
@@ -499,11 +557,12 @@ def check_folder(sw: Sweep, out, *, force: bool = False) -> dict:
     done = {}
     if force:
         return done
+    there = _existing_chunks(out)
     for case in sw.cases:
         key = sw.chunk_key(case)
-        for i in range(sw.n_chunks):
+        for i in sorted(i for c, i in there if c == case and i < sw.n_chunks):
             path = chunk_path(out, case, i)
-            status, data = _read_chunk(path, key)
+            status, data = _read_chunk(path, key, chunk_rows(sw.members, sw.chunk, i))
             if status == "damaged":
                 raise SweepConflict(f"{path}: damaged ({data}); delete it (it is recomputed) or use --force")
             if status == "other":
@@ -608,12 +667,32 @@ def run_sweep(
         log = lambda msg: progress_report.log(msg, quiet=not progress)
     out = Path("sweep_out" if out is None else out)
     mine = shard_chunks(sw.n_chunks, shard)
-    done = check_folder(sw, out, force=force)
+    check_output_dir(out)
+    with FolderLock(out, "uvms-sweep", part=part_name(shard)):
+        done = check_folder(sw, out, force=force)
+        if force:
+            clear_results(out, None if shard is None else set(mine))
+        return _run_sweep(sw, out, done, mine, stop_after=stop_after, shard=shard, on_chunk=on_chunk, figures=figures, progress=progress)
+
+
+def part_name(shard) -> str | None:
+    """The lock name of a part of a sweep (``shard-I-of-K``, ``chunks-A-B``), None for the whole."""
+    if shard is None:
+        return None
+    if isinstance(shard, range):
+        return f"chunks-{shard.start}-{shard.stop}"
+    return f"shard-{shard[0]}-of-{shard[1]}"
+
+
+def _run_sweep(sw, out, done, mine, *, stop_after, shard, on_chunk, figures, progress) -> dict:
     (out / "chunks").mkdir(exist_ok=True)
     meta = sw.meta()
     atomic_write(out / CONFIG_FILE, json.dumps(meta, indent=1, default=json_default))
     key = jax.random.key(sw.seed)
     computed, reused, budget = [], [], stop_after
+    total = len(mine) * len(sw.cases)
+    n_done = sum((case, i) in done for case in sw.cases for i in mine) if len(done) < total else total
+    report_progress(n_done, total, "chunks")
     for case in sw.cases:
         cfg = _config_for(sw, case)
         ckey = sw.chunk_key(case)
@@ -652,6 +731,8 @@ def run_sweep(
                 atomic_savez(path, _key=np.asarray(ckey), **data)
                 done[(case, i)] = data
                 computed.append((case, i))
+                n_done += 1
+                report_progress(n_done, total, "chunks")
                 if budget is not None:
                     budget -= 1
                 bar.update(1)
@@ -664,7 +745,7 @@ def run_sweep(
             ckey = sw.chunk_key(case)
             for i in range(sw.n_chunks):
                 if (case, i) not in done:
-                    status, data = _read_chunk(chunk_path(out, case, i), ckey)
+                    status, data = _read_chunk(chunk_path(out, case, i), ckey, chunk_rows(sw.members, sw.chunk, i))
                     if status == "ok":
                         done[(case, i)] = data
                     else:
@@ -939,6 +1020,11 @@ def merge_sweeps(folders, out, *, force: bool = False, figures: bool = True) -> 
         if m.get("fingerprint") != meta.get("fingerprint"):
             raise ValueError(f"--merge {f}: made with other options than {folders[0]} ({'; '.join(_differences(m, meta))})")
     out = check_output_dir(out)
+    with FolderLock(out, "uvms-sweep --merge"):
+        return _merge(folders, meta, out, force=force, figures=figures)
+
+
+def _merge(folders, meta, out, *, force, figures) -> dict:
     cfg_file = out / CONFIG_FILE
     if cfg_file.exists() and not force and out.resolve() not in {f.resolve() for f in folders}:
         old = json.loads(cfg_file.read_text())
@@ -952,7 +1038,7 @@ def merge_sweeps(folders, out, *, force: bool = False, figures: bool = True) -> 
         for i in range(meta["n_chunks"]):
             found = None
             for f in folders:
-                status, data = _read_chunk(chunk_path(f, case, i), key)
+                status, data = _read_chunk(chunk_path(f, case, i), key, chunk_rows(_members_of(meta), int(meta["chunk"]), i))
                 if status == "damaged":
                     raise SweepConflict(f"{chunk_path(f, case, i)}: damaged ({data}); delete it and run that part again")
                 if status == "ok":
@@ -963,7 +1049,7 @@ def merge_sweeps(folders, out, *, force: bool = False, figures: bool = True) -> 
                 continue
             src, dst = chunk_path(found[0], case, i), chunk_path(out, case, i)
             if src.resolve() != dst.resolve():
-                tmp = dst.with_name(f"{dst.name}.tmp{os.getpid()}")
+                tmp = tmp_path(dst, ".npz")
                 try:
                     shutil.copyfile(src, tmp)
                     os.replace(tmp, dst)

@@ -214,6 +214,9 @@ def load_study_file(path, tables, study_keys, option: str = "--config") -> dict:
     bad = set(d) - set(tables)
     if bad:
         raise ValueError(f"{option} {path}: unknown table(s) {sorted(bad)}; allowed: {sorted(tables)}")
+    for name in tables:
+        if name in d and not isinstance(d[name], dict):
+            raise ValueError(f"{option} {path}: [{name}] must be a table of keys, got {type(d[name]).__name__} {d[name]!r}")  # noqa: TRY004 (bad input is a ValueError everywhere)
     d["study"] = dict(d.get("study", {}))
     bad = set(d["study"]) - set(study_keys)
     if bad:
@@ -225,7 +228,10 @@ def _table(d: dict, path) -> dict:
     unknown = set(d) - {"distributions", "grid"}
     if unknown:
         raise ValueError(f"{Path(path)}: unknown table(s) or key(s) {sorted(unknown)}; expected [distributions] and [grid] tables")
-    return d.get("distributions", {})
+    t = d.get("distributions", {})
+    if not isinstance(t, dict):
+        raise ValueError(f"{Path(path)}: [distributions] must be a table of keys, got {type(t).__name__} {t!r}")  # noqa: TRY004
+    return t
 
 
 class ScenarioFactors(NamedTuple):

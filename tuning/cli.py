@@ -41,6 +41,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from uvms_jax import progress, runtime
 
@@ -167,6 +168,8 @@ def config_defaults(path) -> dict:
     d = load_toml(path, "--config")
     if set(d) - {"tune"}:
         raise ValueError(f"{path}: unknown table(s) {sorted(set(d) - {'tune'})}; expected a [tune] table")
+    if not isinstance(d.get("tune", {}), dict):
+        raise ValueError(f"{path}: [tune] must be a table of keys, got {type(d['tune']).__name__} {d['tune']!r}")  # noqa: TRY004
     t = dict(d.get("tune", {}))
     bad = set(t) - set(CONFIG_KEYS)
     if bad:
@@ -215,6 +218,7 @@ class Plan:
     out: Path
     toml: dict  # tuned_gains.toml as it is (merged into)
     table: dict  # before_after.json's cases as they are (merged into)
+    lock: Any = None  # the output folder's `uvms_jax._io.FolderLock`, held until the run ends
 
 
 def _read_previous(path: Path, read, fresh: bool) -> dict:
@@ -231,7 +235,6 @@ def _read_previous(path: Path, read, fresh: bool) -> dict:
 def prepare(args) -> Plan:
     """Check every option, the output folder, the checkpoints and the earlier results of the
     output folder; `UsageError` (one line) on the first problem. Compiles nothing."""
-    from uvms_jax import load_toml
     from uvms_jax.files import check_output_dir
 
     cases = parse_cases(args.case)
@@ -241,10 +244,28 @@ def prepare(args) -> Plan:
             configs.append(TuneConfig(case=c, **_tune_kwargs(vars(args))))
         except OptionError as e:
             raise UsageError(f"{option_flag(e.field)} {e.detail}") from None
+    from uvms_jax._io import FolderBusy, FolderLock, remove_if_empty, remove_stale_temporaries
+
+    existed = Path(args.out).exists()
     try:
         out = check_output_dir(args.out, "--out")
-    except ValueError as e:
+        lock = FolderLock(out, "uvms-tune").acquire()
+    except (ValueError, FolderBusy) as e:
         raise UsageError(str(e)) from None
+    try:
+        remove_stale_temporaries(out, alone=lock.alone)
+        for tc in configs:
+            remove_stale_temporaries(out / f"case{tc.case}", alone=lock.alone)
+        return _prepare(args, configs, out, lock)
+    except BaseException:
+        lock.release()
+        remove_if_empty(out, existed)
+        raise
+
+
+def _prepare(args, configs, out, lock) -> Plan:
+    from uvms_jax import load_toml
+
     from .checkpoint import check_checkpoint
 
     if not args.fresh:
@@ -265,7 +286,7 @@ def prepare(args) -> Plan:
                 "choose another --out or rerun with --force to replace them"
             )
         toml, doc = {}, {}
-    return Plan(configs=configs, out=out, toml=toml, table=dict(doc.get("cases", {})))
+    return Plan(configs=configs, out=out, toml=toml, table=dict(doc.get("cases", {})), lock=lock)
 
 
 def model_tables(tc: TuneConfig) -> dict:
@@ -298,11 +319,18 @@ def _describe(model: dict) -> str:
 
 def main(argv=None, *, callback=None) -> int:
     """Entry point of ``uvms-tune``; returns the exit status (0, 1: a result file could not
-    be written, 2: a usage error, reported before anything is compiled).
+    be written, 2: a usage error, reported before anything is compiled; 130 after Ctrl-C,
+    with one line saying how many steps were checkpointed).
 
     **Arguments:** `argv`: arguments (default ``sys.argv[1:]``); `callback`: passed to
     `tuning.train.tune_case` (tests use it to interrupt a run).
     """
+    from uvms_jax._io import run_command
+
+    return run_command("uvms-tune", lambda intr: _main(argv, callback), hard_exit=argv is None)
+
+
+def _main(argv, callback) -> int:
     try:
         args = parse_args(argv)
     except SystemExit as e:  # argparse: --help (0) or a usage error (2, already printed)
@@ -320,6 +348,11 @@ def main(argv=None, *, callback=None) -> int:
     except ResultWriteError as e:
         print(f"uvms-tune: error: {e}", file=sys.stderr)
         return 1
+    except CheckpointError as e:  # a checkpoint that passed the header check but does not fit
+        print(f"uvms-tune: error: {e}", file=sys.stderr)
+        return 2
+    finally:
+        plan.lock.release()
 
 
 def _run(args, plan: Plan, callback) -> int:

@@ -45,6 +45,7 @@ import numpy as np
 import optax
 
 from uvms_jax import progress
+from uvms_jax._io import BudgetError, report_progress
 from uvms_jax.control import CASES, gains_to_dict, paper_gains, validate_gains
 from uvms_jax.kinematics import paper_clik_gains
 from uvms_jax.simulation import SimConfig, actuated_loop, metrics_window, paper_scenario, validate_config
@@ -182,10 +183,14 @@ class TuneConfig:
         ):
             try:
                 validate_config(build())
+            except BudgetError as e:  # the steps duration / dt: named by the duration
+                name = f"{field}_duration"
+                raise OptionError(name, f"{getattr(self, name)!r} (at {field}_dt = {getattr(self, field + '_dt')!r}): {e}") from None
             except ValueError as e:
                 which = "dt" if "config.dt" in str(e) else "duration"
                 name = f"{field}_{which}"
                 raise OptionError(name, f"{getattr(self, name)!r}: {e}") from None
+        self._check_budget()
         if self.distributions is not None:
             try:
                 load_distributions(self.distributions, None)
@@ -193,6 +198,25 @@ class TuneConfig:
                 where = str(self.distributions)
                 msg = str(e) if str(e).startswith(where) else f"{where}: {e}"  # file errors name it already
                 raise OptionError("distributions", msg) from None
+
+    def _check_budget(self):
+        """The size rule of `uvms_jax._io.check_budget` for both batches, before anything is
+        allocated: reverse-mode differentiation keeps, per training step and scenario, the
+        four RK4 stages of the loop state (about 2 (26 + 20 N + 2 N^2) values each); the
+        evaluation keeps per scenario about 64 such vectors (its metrics are accumulated)."""
+        from uvms_jax._io import BudgetError, check_budget
+
+        per = 2 * (26 + 20 * N_DOF + 2 * N_DOF * N_DOF)
+        steps = self.train_duration / self.train_dt
+        for field, args in (
+            ("batch", (steps, 4 * steps, per, self.batch)),
+            ("eval_batch", (self.eval_duration / self.eval_dt, 64, per, self.eval_batch)),
+        ):
+            try:
+                check_budget(*args, option="budget", batch_option="batch")
+            except BudgetError as e:
+                name = field if str(e).startswith("batch") else ("train_duration" if field == "batch" else "eval_duration")
+                raise OptionError(name, f"{getattr(self, name)!r}: {str(e).split(': ', 1)[1]}") from None
 
     def _check_preset(self):
         from uvms_jax.actuators import ALLOCATIONS
@@ -417,6 +441,7 @@ def tune_case(tc: TuneConfig, out_dir, *, log: Callable | None = None, callback:
             log(f"[case {tc.case}] warning: {nd} training scenarios diverge with the initial gains; their normalisers are unreliable")
     t_loop = time.perf_counter()
     pbar = progress.bar(total=tc.steps, initial=min(step, tc.steps), desc=f"case {tc.case} tuning", unit="step", quiet=quiet)
+    report_progress(min(step, tc.steps), tc.steps, f"steps of case {tc.case} (checkpointed)")
     try:
         while step <= tc.steps:
             t0 = time.perf_counter()
@@ -458,6 +483,7 @@ def tune_case(tc: TuneConfig, out_dir, *, log: Callable | None = None, callback:
                     meta=meta,
                     options=tc.training_options(),
                 )
+                report_progress(step, tc.steps, f"steps of case {tc.case} (checkpointed)")
             if callback is not None:
                 callback(step, rec)
     finally:
