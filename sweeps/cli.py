@@ -254,14 +254,14 @@ def _main(argv) -> int:
 
     runtime.enable_precision(args.precision)
     runtime.enable_compilation_cache(not args.no_cache)
-    from uvms_jax._io import FolderBusy, FolderLock, remove_if_empty
+    from uvms_jax._io import FolderBusy, FolderLock, exists, remove_if_empty
     from uvms_jax.files import check_output_dir
 
     from .grid import parse_grid_args
     from .run import Sweep, check_folder, member_range_chunks, merge_sweeps, run_sweep
 
     t0 = time.perf_counter()
-    lock, existed, ok = None, args.out.exists(), False
+    lock, existed, ok = None, exists(args.out), False
     try:
         check_output_dir(args.out, "--out")  # a bad or busy folder is named before the initial-pose solve
         part = None if args.shard is None else "shard-{}-of-{}".format(*_parse_shard(args.shard))

@@ -101,8 +101,12 @@ def parse_grid_spec(name: str, spec, where: str = "--grid") -> np.ndarray:
                 count = int(parts[2])
             except ValueError:
                 raise ValueError(f"{where} {name}={spec}: count {parts[2]!r} is not an integer") from None
-            if not 1 <= count <= MAX_GRID_POINTS:
-                raise ValueError(f"{where} {name}={spec}: count = {count}: allowed range is [1, {MAX_GRID_POINTS}]")
+            if count < 1:
+                raise ValueError(f"{where} {name}={spec}: count = {count}: allowed range is [1, inf)")
+            if count > MAX_GRID_POINTS:  # refused before the values are formed
+                raise ValueError(
+                    f"{where} {name}={spec}: count = {count}: at most {MAX_GRID_POINTS} grid points; allowed range is [1, {MAX_GRID_POINTS}]"
+                )
             if count > 1 and start == stop:
                 raise ValueError(f"{where} {name}={spec}: empty range (start = stop = {start:g}) for {count} values")
             if log and (start <= 0 or stop <= 0):

@@ -244,9 +244,9 @@ def prepare(args) -> Plan:
             configs.append(TuneConfig(case=c, **_tune_kwargs(vars(args))))
         except OptionError as e:
             raise UsageError(f"{option_flag(e.field)} {e.detail}") from None
-    from uvms_jax._io import FolderBusy, FolderLock, remove_if_empty, remove_stale_temporaries
+    from uvms_jax._io import FolderBusy, FolderLock, exists, remove_if_empty, remove_stale_temporaries
 
-    existed = Path(args.out).exists()
+    existed = exists(args.out)
     try:
         out = check_output_dir(args.out, "--out")
         lock = FolderLock(out, "uvms-tune").acquire()

@@ -59,6 +59,7 @@ __all__ = [
     "atomic_write",
     "check_budget",
     "check_input_file",
+    "exists",
     "holder",
     "remove_if_empty",
     "host_name",
@@ -318,6 +319,15 @@ class FolderLock:
 
     def __exit__(self, *exc) -> None:
         self.release()
+
+
+def exists(path) -> bool:
+    """Whether `path` exists; False for a name the system cannot even look up (too long)."""
+    try:
+        os.stat(path)
+    except (OSError, ValueError):
+        return False
+    return True
 
 
 def remove_if_empty(folder, existed: bool) -> None:

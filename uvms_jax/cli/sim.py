@@ -182,7 +182,7 @@ def main(argv=None) -> int:
 
 
 def _main(argv) -> int:
-    from .._io import FolderBusy, FolderLock, remove_if_empty, remove_stale_temporaries
+    from .._io import FolderBusy, FolderLock, exists, remove_if_empty, remove_stale_temporaries
 
     args = build_parser().parse_args(argv)
     try:
@@ -195,7 +195,7 @@ def _main(argv) -> int:
         runtime.enable_compilation_cache()
     from .job import SimJob, conflict_message, run_job
 
-    lock, existed = None, args.out.exists()
+    lock, existed = None, exists(args.out)
     try:
         if args.write_config is not None:
             _check_write_config(args.write_config, args.force)
