@@ -248,6 +248,14 @@ def run_study(spec: dict, out, *, force: bool = False, quiet: bool = False) -> d
 
 
 def main(argv=None) -> int:
+    """Entry point; returns the exit status (130 after Ctrl-C, with one line saying how far
+    it got)."""
+    from uvms_jax._io import run_command
+
+    return run_command("current_study", lambda intr: _main(argv), hard_exit=argv is None)
+
+
+def _main(argv) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m sweeps.current_study",
         description=__doc__.split("\n\n")[0],
@@ -276,9 +284,12 @@ def main(argv=None) -> int:
     except ValueError as e:
         print("current_study: error: " + " ".join(str(e).split()), file=sys.stderr)
         return 2
+    from uvms_jax._io import FolderBusy, FolderLock
+
     try:
-        res = run_study(spec, args.out, force=args.force, quiet=args.quiet)
-    except (SweepConflict, ValueError) as e:
+        with FolderLock(args.out, "current_study"):
+            res = run_study(spec, args.out, force=args.force, quiet=args.quiet)
+    except (SweepConflict, ValueError, FolderBusy) as e:
         print("current_study: error: " + " ".join(str(e).split()), file=sys.stderr)
         return 2
     for r in res["rows"]:

@@ -449,6 +449,7 @@ def run_study(cfg: StudyConfig, out, *, force: bool = False, quiet: bool = False
     "computed": n, "reused": n, "diverged": list}``.
     """
     import uvms_jax.progress as progress
+    from uvms_jax._io import report_progress
     from uvms_jax.cli.job import SimJob
     from uvms_jax.files import atomic_savez, atomic_write, json_default
 
@@ -486,6 +487,7 @@ def run_study(cfg: StudyConfig, out, *, force: bool = False, quiet: bool = False
             bar.update(work(b))
             bar.refresh()
             results.append((b, data))
+            report_progress(len(results), len(batches), "batches")
             return data
 
         halving = []
@@ -878,6 +880,14 @@ def build_parser():
 
 
 def main(argv=None) -> int:
+    """Entry point; returns the exit status (130 after Ctrl-C, with one line saying how far
+    it got)."""
+    from uvms_jax._io import run_command
+
+    return run_command("eps1-study", lambda intr: _main(argv), hard_exit=argv is None)
+
+
+def _main(argv) -> int:
     args = build_parser().parse_args(argv)
     err = lambda msg: print(f"eps1-study: error: {msg}", file=sys.stderr)
     if not args.config.is_file():
@@ -902,9 +912,12 @@ def main(argv=None) -> int:
             f"eps1-study: {n} points (case x sat x eps1) in {len(plan(cfg))} batches, {cfg.study['duration']:g} s each -> {args.out}/",
             file=sys.stderr,
         )
+    from uvms_jax._io import FolderBusy, FolderLock
+
     try:
-        res = run_study(cfg, args.out, force=args.force, quiet=args.quiet, figures=not args.no_figures)
-    except (ValueError, OSError) as e:
+        with FolderLock(args.out, "eps1-study"):
+            res = run_study(cfg, args.out, force=args.force, quiet=args.quiet, figures=not args.no_figures)
+    except (ValueError, OSError, FolderBusy) as e:
         err(e)
         return EXIT_USAGE
     wall = time.perf_counter() - t0

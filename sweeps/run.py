@@ -691,16 +691,15 @@ def _run_sweep(sw, out, done, mine, *, stop_after, shard, on_chunk, figures, pro
     key = jax.random.key(sw.seed)
     computed, reused, budget = [], [], stop_after
     total = len(mine) * len(sw.cases)
-    n_done = sum((case, i) in done for case in sw.cases for i in mine) if len(done) < total else total
+    # counted over the chunks found (not over every chunk: a sweep may have millions)
+    n_done = sum(1 for c, i in done if c in sw.cases and i in mine)
     report_progress(n_done, total, "chunks")
     for case in sw.cases:
         cfg = _config_for(sw, case)
         ckey = sw.chunk_key(case)
-        todo = [i for i in mine if (case, i) not in done]
+        n_there = sum(1 for c, i in done if c == case and i in mine)
         exe = None
-        with progress_report.bar(
-            total=len(mine), desc=f"case {case}", unit="chunk", quiet=not progress, initial=len(mine) - len(todo)
-        ) as bar:
+        with progress_report.bar(total=len(mine), desc=f"case {case}", unit="chunk", quiet=not progress, initial=n_there) as bar:
             for i in mine:
                 path = chunk_path(out, case, i)
                 if (case, i) in done:

@@ -81,6 +81,9 @@ CHECKPOINT_FORMAT = 2
 RESUMABLE_CHANGES = ("steps", "eval_batch", "eval_duration", "eval_dt", "checkpoint_every")
 #: Generalised coordinates of the paper's UVMS (4 vehicle DOFs + 6 joints, Section 4).
 N_DOF = 10
+#: Largest learning rate: Adam moves each unconstrained parameter (the log of a gain) by about
+#: lr per step, so lr = 1 already multiplies a gain by e per step.
+MAX_LR = 1.0
 #: alpha2 of Table 4 (the initial value of a tuning run).
 TABLE4_ALPHA2 = 0.95
 #: The thrust allocation of a preset when none is given (that of ``uvms-sim --preset``).
@@ -161,6 +164,10 @@ class TuneConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise OptionError(name, f"{v!r}: allowed range is (0, inf)")
+        if self.lr > MAX_LR:  # Adam's step is about lr on the log of each gain: e^lr per step
+            raise OptionError(
+                "lr", f"{self.lr!r}: allowed range is (0, {MAX_LR:g}] (a step of lr on the log of a gain multiplies it by e^lr)"
+            )
         w = self.train_window_start
         if isinstance(w, bool) or not (isinstance(w, (int, float)) and 0 <= w < self.train_duration):
             raise OptionError("train_window_start", f"{w!r}: allowed range is [0, train_duration = {self.train_duration!r})")

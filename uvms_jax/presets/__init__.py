@@ -217,6 +217,14 @@ def preset_scenario(name: str = "bluerov2-alpha5", params: UVMSParams | None = N
 
     d = load_preset(name)
     p = preset_params(name, dtype) if params is None else params
+    if params is not None:  # the preset's zeta0 is ordered by its own coordinates
+        own = tuple(preset_params(name, dtype).dof_names)
+        if tuple(p.dof_names) != own:
+            raise ValueError(
+                f"preset_scenario({name!r}, params): params has the coordinates {list(p.dof_names)}, the preset's "
+                f"[initial] zeta0 is given in its own {list(own)}; pass params of that model (preset_params({name!r}), "
+                "changed as needed) or build the scenario with uvms_jax.paper_scenario(params, zeta0=...)"
+            )
     sc = paper_scenario(p, dtype, zeta0=d["initial"]["zeta0"])
     return sc.replace(trajectory=pytree_from_dict(paper_trajectory(dtype), d["trajectory"], "trajectory"))
 

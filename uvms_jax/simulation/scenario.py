@@ -149,8 +149,9 @@ def paper_scenario(
             z0 = solve_ik(p, x_E0, q_guess)
         except ValueError as e:
             raise ValueError(
-                f"paper_scenario: the initial end-effector pose {tuple(x_E0)} is not reached from "
-                f"q_guess {tuple(np.round(q_guess, 4))} ({e}); pass zeta0=({n},) or a reachable x_E0 / q_guess"
+                f"paper_scenario: the initial end-effector pose {tuple(np.asarray(x_E0, float).round(6).tolist())} is not reached "
+                f"from q_guess {tuple(np.round(np.asarray(q_guess, float), 4).tolist())} ({e}); pass zeta0=({n},) or a reachable "
+                "x_E0 / q_guess"
             ) from None
     else:
         z0 = np.asarray(zeta0, float)
