@@ -688,3 +688,29 @@ def test_edge_inputs_named(tmp_path):
         load_study(f)
     rc, _, err = _sim(["--cases", "1", "--duration", "1", "--control-rate", "100", "--sensor-delay", "1000", "--out", str(tmp_path / "o")])
     assert rc == 2 and "config.sensor_delay = 1000" in err and "never see a measurement; allowed range is 0 .. 99" in err
+
+
+def test_silent_accepts_refused():
+    """A learning rate that moves each log-gain by more than 1 per step, and a preset's task
+    built on a model of other coordinates (its zeta0 read in the wrong order), are refused."""
+    import uvms_jax as uv
+    from tuning.errors import OptionError
+    from tuning.train import TuneConfig
+    from uvms_jax import presets
+
+    with pytest.raises(OptionError, match=r"^lr = 1e\+300: allowed range is \(0, 1\]"):
+        TuneConfig(lr=1e300)
+    with pytest.raises(ValueError, match=r"params has the coordinates \['x', 'y', 'z', 'psi', 'q1'.*its own \['x', 'y', 'z', 'phi'"):
+        presets.preset_scenario("bluerov2-alpha5", uv.paper_params())
+
+
+def test_sweep_of_millions_of_chunks_starts_at_once(tmp_path):
+    """A sweep of 10^9 scenarios (62.5 million chunks) answers ``--max-chunks 0`` at once: the
+    folder is listed once, no list over every chunk is formed."""
+    from sweeps.run import Sweep, run_sweep
+
+    sw = Sweep.from_args(10**9, chunk=16, cases=(4,), duration=1.0, dt=0.01, mesh=None)
+    t0 = time.perf_counter()
+    res = run_sweep(sw, tmp_path, stop_after=0, figures=False, progress=False)
+    assert not res["complete"] and res["computed"] == [] and sw.n_chunks == 62_500_000
+    assert time.perf_counter() - t0 < 5.0
