@@ -149,7 +149,7 @@ def build_parser():
 def _check_file(path: Path | None, option: str) -> None:
     if path is None:
         return
-    from uvms_jax._io import check_input_file
+    from uvms_jax.reliability import check_input_file
 
     try:  # a regular file of bounded size, UTF-8 text (a FIFO or /dev/zero is never read)
         check_input_file(path, option)
@@ -235,7 +235,7 @@ def _print_summary(summary) -> None:
 def main(argv=None) -> int:
     """Entry point of ``uvms-sweep``; returns the exit status (130 after Ctrl-C, with one
     line saying how many chunks were done)."""
-    from uvms_jax._io import run_command
+    from uvms_jax.reliability import run_command
 
     return run_command("uvms-sweep", lambda intr: _main(argv), hard_exit=argv is None)
 
@@ -254,8 +254,8 @@ def _main(argv) -> int:
 
     runtime.enable_precision(args.precision)
     runtime.enable_compilation_cache(not args.no_cache)
-    from uvms_jax._io import FolderBusy, FolderLock, exists, remove_if_empty
     from uvms_jax.files import check_output_dir
+    from uvms_jax.reliability import FolderBusy, FolderLock, exists, remove_if_empty
 
     from .grid import parse_grid_args
     from .run import Sweep, check_folder, member_range_chunks, merge_sweeps, run_sweep

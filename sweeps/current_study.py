@@ -250,7 +250,7 @@ def run_study(spec: dict, out, *, force: bool = False, quiet: bool = False) -> d
 def main(argv=None) -> int:
     """Entry point; returns the exit status (130 after Ctrl-C, with one line saying how far
     it got)."""
-    from uvms_jax._io import run_command
+    from uvms_jax.reliability import run_command
 
     return run_command("current_study", lambda intr: _main(argv), hard_exit=argv is None)
 
@@ -284,7 +284,7 @@ def _main(argv) -> int:
     except ValueError as e:
         print("current_study: error: " + " ".join(str(e).split()), file=sys.stderr)
         return 2
-    from uvms_jax._io import FolderBusy, FolderLock
+    from uvms_jax.reliability import FolderBusy, FolderLock
 
     try:
         with FolderLock(args.out, "current_study"):

@@ -139,9 +139,9 @@ class StudyConfig:
         }
 
     def fingerprint(self) -> str:
-        """Hash of `describe` in canonical decimals (`uvms_jax._io.stable_key`): equal on
+        """Hash of `describe` in canonical decimals (`uvms_jax.reliability.stable_key`): equal on
         every machine and NumPy build (``np.geomspace`` may differ in the last bit)."""
-        from uvms_jax._io import stable_key
+        from uvms_jax.reliability import stable_key
 
         return stable_key(self.describe())
 
@@ -309,7 +309,7 @@ def _point_key(cfg: StudyConfig, b: dict) -> str:
         "dt": b["dt"],
         "eps1": b["eps1"],
     }
-    from uvms_jax._io import stable_key
+    from uvms_jax.reliability import stable_key
 
     return stable_key(blob)
 
@@ -348,10 +348,10 @@ def _read_point(path: Path, key: str, cfg: StudyConfig | None = None, b: dict | 
     A file whose key is not `key` is accepted when it carries the older (raw-float) key of
     the same batch (`_legacy_point_key`) and eps1 values equal to the batch's to 1e-12.
 
-    **Raises:** ``ValueError`` for a file of other options; `uvms_jax._io.DamagedFile`
+    **Raises:** ``ValueError`` for a file of other options; `uvms_jax.reliability.DamagedFile`
     naming a damaged one (not an archive, a flipped byte, a field missing or of the wrong
     shape) and the remedy."""
-    from uvms_jax._io import read_npz
+    from uvms_jax.reliability import read_npz
 
     if not path.exists():
         return None
@@ -385,7 +385,7 @@ def check_folder(cfg: StudyConfig, out, force: bool = False) -> Path:
                 raise ValueError("not a JSON object")
         except (OSError, ValueError):
             raise ValueError(f"{f}: damaged; delete it or use --force") from None
-        from uvms_jax._io import canonical
+        from uvms_jax.reliability import canonical
 
         # The same options: its fingerprint, or (written before the fingerprints were canonical)
         # its description equal to this study's in canonical decimals.
@@ -449,9 +449,9 @@ def run_study(cfg: StudyConfig, out, *, force: bool = False, quiet: bool = False
     "computed": n, "reused": n, "diverged": list}``.
     """
     import uvms_jax.progress as progress
-    from uvms_jax._io import report_progress
     from uvms_jax.cli.job import SimJob
     from uvms_jax.files import atomic_savez, atomic_write, json_default
+    from uvms_jax.reliability import report_progress
 
     out = check_folder(cfg, out, force)
     (out / "points").mkdir(exist_ok=True)
@@ -882,7 +882,7 @@ def build_parser():
 def main(argv=None) -> int:
     """Entry point; returns the exit status (130 after Ctrl-C, with one line saying how far
     it got)."""
-    from uvms_jax._io import run_command
+    from uvms_jax.reliability import run_command
 
     return run_command("eps1-study", lambda intr: _main(argv), hard_exit=argv is None)
 
@@ -912,7 +912,7 @@ def _main(argv) -> int:
             f"eps1-study: {n} points (case x sat x eps1) in {len(plan(cfg))} batches, {cfg.study['duration']:g} s each -> {args.out}/",
             file=sys.stderr,
         )
-    from uvms_jax._io import FolderBusy, FolderLock
+    from uvms_jax.reliability import FolderBusy, FolderLock
 
     try:
         with FolderLock(args.out, "eps1-study"):

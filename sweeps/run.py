@@ -36,17 +36,6 @@ import numpy as np
 from jax.sharding import Mesh
 
 import uvms_jax.progress as progress_report
-from uvms_jax._io import (
-    DamagedFile,
-    FolderLock,
-    check_budget,
-    holder,
-    read_npz,
-    remove_stale_temporaries,
-    report_progress,
-    stable_key,
-    tmp_path,
-)
 from uvms_jax.cli.job import SimJob
 from uvms_jax.control import CASE_NAMES, CASES
 from uvms_jax.files import (
@@ -56,6 +45,17 @@ from uvms_jax.files import (
     json_default,
     load_npz,
     save_npz,
+)
+from uvms_jax.reliability import (
+    DamagedFile,
+    FolderLock,
+    check_budget,
+    holder,
+    read_npz,
+    remove_stale_temporaries,
+    report_progress,
+    stable_key,
+    tmp_path,
 )
 from uvms_jax.simulation import EE_NAMES, SimConfig, loop_state_names
 
@@ -500,7 +500,7 @@ _CHUNK = re.compile(r"^case(\d+)_chunk(\d+)\.npz$")
 
 
 def _remove_stale_temporaries(folder: Path) -> None:
-    """Remove temporary files left by a killed process (`uvms_jax._io.remove_stale_temporaries`:
+    """Remove temporary files left by a killed process (`uvms_jax.reliability.remove_stale_temporaries`:
     this host's, of processes that are gone; older unnamed-host ones only when this process
     holds the folder alone)."""
     lock = holder(folder.parent if folder.name == "chunks" else folder)

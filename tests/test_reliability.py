@@ -1,5 +1,5 @@
 """Reliability of the commands under concurrency, interrupts, hostile sizes and damaged files
-(`uvms_jax._io` and its use by ``uvms-sim``, ``uvms-sweep``, ``uvms-tune`` and the studies).
+(`uvms_jax.reliability` and its use by ``uvms-sim``, ``uvms-sweep``, ``uvms-tune`` and the studies).
 
 - One writer per output folder: two processes started together, the second refused (status
   2, the holder named); a lock of a killed holder is taken over; parts of a sweep share.
@@ -29,8 +29,8 @@ import numpy as np
 import pytest
 
 import uvms_jax
-from uvms_jax import _io
-from uvms_jax._io import DamagedFile, FolderBusy, FolderLock, canonical, read_npz, remove_stale_temporaries, stable_key
+from uvms_jax import reliability as _io
+from uvms_jax.reliability import DamagedFile, FolderBusy, FolderLock, canonical, read_npz, remove_stale_temporaries, stable_key
 
 BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]
@@ -64,7 +64,7 @@ def _sim(argv):
 # in a fraction of a second: acquire, say so, hold for HOLD_S seconds.
 _HOLDER = f"""
 import importlib.util, sys, time
-spec = importlib.util.spec_from_file_location("uio", {str(REPO / "uvms_jax" / "_io.py")!r})
+spec = importlib.util.spec_from_file_location("uio", {str(REPO / "uvms_jax" / "reliability.py")!r})
 m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m)
 folder, command, part, hold = sys.argv[1], sys.argv[2], sys.argv[3] or None, float(sys.argv[4])
 try:

@@ -218,7 +218,7 @@ class Plan:
     out: Path
     toml: dict  # tuned_gains.toml as it is (merged into)
     table: dict  # before_after.json's cases as they are (merged into)
-    lock: Any = None  # the output folder's `uvms_jax._io.FolderLock`, held until the run ends
+    lock: Any = None  # the output folder's `uvms_jax.reliability.FolderLock`, held until the run ends
 
 
 def _read_previous(path: Path, read, fresh: bool) -> dict:
@@ -244,7 +244,7 @@ def prepare(args) -> Plan:
             configs.append(TuneConfig(case=c, **_tune_kwargs(vars(args))))
         except OptionError as e:
             raise UsageError(f"{option_flag(e.field)} {e.detail}") from None
-    from uvms_jax._io import FolderBusy, FolderLock, exists, remove_if_empty, remove_stale_temporaries
+    from uvms_jax.reliability import FolderBusy, FolderLock, exists, remove_if_empty, remove_stale_temporaries
 
     existed = exists(args.out)
     try:
@@ -325,7 +325,7 @@ def main(argv=None, *, callback=None) -> int:
     **Arguments:** `argv`: arguments (default ``sys.argv[1:]``); `callback`: passed to
     `tuning.train.tune_case` (tests use it to interrupt a run).
     """
-    from uvms_jax._io import run_command
+    from uvms_jax.reliability import run_command
 
     return run_command("uvms-tune", lambda intr: _main(argv, callback), hard_exit=argv is None)
 

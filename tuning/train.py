@@ -45,9 +45,9 @@ import numpy as np
 import optax
 
 from uvms_jax import progress
-from uvms_jax._io import BudgetError, report_progress
 from uvms_jax.control import CASES, gains_to_dict, paper_gains, validate_gains
 from uvms_jax.kinematics import paper_clik_gains
+from uvms_jax.reliability import BudgetError, report_progress
 from uvms_jax.simulation import SimConfig, actuated_loop, metrics_window, paper_scenario, validate_config
 
 from .checkpoint import config_key, load_checkpoint, save_checkpoint
@@ -207,11 +207,11 @@ class TuneConfig:
                 raise OptionError("distributions", msg) from None
 
     def _check_budget(self):
-        """The size rule of `uvms_jax._io.check_budget` for both batches, before anything is
+        """The size rule of `uvms_jax.reliability.check_budget` for both batches, before anything is
         allocated: reverse-mode differentiation keeps, per training step and scenario, the
         four RK4 stages of the loop state (about 2 (26 + 20 N + 2 N^2) values each); the
         evaluation keeps per scenario about 64 such vectors (its metrics are accumulated)."""
-        from uvms_jax._io import BudgetError, check_budget
+        from uvms_jax.reliability import BudgetError, check_budget
 
         per = 2 * (26 + 20 * N_DOF + 2 * N_DOF * N_DOF)
         steps = self.train_duration / self.train_dt

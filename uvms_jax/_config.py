@@ -52,11 +52,11 @@ _STATIC_ARM = ("n_joints",)
 def load_toml(path, option: str | None = None) -> dict:
     """Parse a TOML file into a dict.
 
-    A missing file, a folder, a FIFO or device, a file over ``uvms_jax._io.MAX_INPUT_BYTES``,
+    A missing file, a folder, a FIFO or device, a file over ``uvms_jax.reliability.MAX_INPUT_BYTES``,
     one that is not UTF-8 text, an unreadable file or a syntax error raises a one-line
     ``ValueError`` naming the file (and `option`, the command-line option that gave it).
     """
-    from ._io import check_input_file
+    from .reliability import check_input_file
 
     name = f"{option} {os.fspath(path)}" if option else os.fspath(path)
     # A regular file of bounded size, UTF-8 text: a FIFO or /dev/zero is refused before any read.

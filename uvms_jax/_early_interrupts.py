@@ -5,7 +5,7 @@ would end in a ``KeyboardInterrupt`` traceback of the import machinery. When the
 one of the commands, this module (imported first by ``uvms_jax``) installs a SIGINT handler
 that prints the one line ``PROG: interrupted before anything was done; rerun to start`` and
 ends the process with status 130; nothing has been written yet. The command replaces it with
-`uvms_jax._io.Interrupts` as soon as it starts.
+`uvms_jax.reliability.Interrupts` as soon as it starts.
 """
 
 from __future__ import annotations

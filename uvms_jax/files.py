@@ -55,7 +55,7 @@ class Labelled(NamedTuple):
 
 
 def _tmp_path(path: Path, suffix: str = "") -> Path:
-    from ._io import tmp_path
+    from .reliability import tmp_path
 
     return tmp_path(path, suffix)
 
@@ -106,16 +106,16 @@ def save_npz(path, arrays: dict, labels: dict, meta: dict | None = None) -> None
 def load_npz(path, *, remedy: str = "rerun the command with --force to recompute it") -> tuple[dict, dict]:
     """Read a labelled NPZ archive written by `save_npz`.
 
-    The archive is checked before its data is read (`uvms_jax._io.read_npz`: a regular file,
+    The archive is checked before its data is read (`uvms_jax.reliability.read_npz`: a regular file,
     its expanded size bounded, every member an array) and after (the label header a JSON
     object naming arrays that are there).
 
     **Returns:** ``(arrays, meta)``: name -> `Labelled`, and the stored metadata.
 
-    **Raises:** ``ValueError`` (`uvms_jax._io.DamagedFile` for a damaged archive: one line
+    **Raises:** ``ValueError`` (`uvms_jax.reliability.DamagedFile` for a damaged archive: one line
     naming the file and `remedy`), also for an archive without labels.
     """
-    from ._io import DamagedFile, read_npz
+    from .reliability import DamagedFile, read_npz
 
     path = Path(path)
     z = read_npz(path, remedy=remedy)

@@ -21,8 +21,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ._io import MAX_ARCHIVE_BYTES, MAX_INPUT_BYTES, DamagedFile, check_input_file, read_npz
 from .files import LABELS_KEY, Labelled, load_npz
+from .reliability import MAX_ARCHIVE_BYTES, MAX_INPUT_BYTES, DamagedFile, check_input_file, read_npz
 
 __all__ = ["Labelled", "Results", "Table", "column_name", "load_results", "split_column"]
 
@@ -96,7 +96,7 @@ def load_results(folder) -> Results:
     configuration).
 
     **Raises:** ``ValueError`` when `folder` is not a folder or holds no result, and
-    ``uvms_jax._io.DamagedFile`` (a ``ValueError``) naming a damaged file: not an archive,
+    ``uvms_jax.reliability.DamagedFile`` (a ``ValueError``) naming a damaged file: not an archive,
     a flipped byte, an archive whose arrays would expand over the size limit, a FIFO or
     device under a result's name.
     """

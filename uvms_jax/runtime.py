@@ -73,7 +73,7 @@ def enable_compilation_cache(enabled: bool = True) -> Path | None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     guard_cache_entries()
-    from ._io import remove_stale_temporaries
+    from .reliability import remove_stale_temporaries
 
     remove_stale_temporaries(path, alone=False)  # entries a killed process was writing
     return path
@@ -122,7 +122,7 @@ def guard_cache_entries() -> bool:
     def guarded_put(self, key, value):
         if not key or getattr(self, "eviction_enabled", True):
             return put(self, key, value)
-        from ._io import tmp_path
+        from .reliability import tmp_path
 
         path = self.path / f"{key}{suffix}"
         if path.exists():

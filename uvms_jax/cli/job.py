@@ -54,7 +54,6 @@ from .._config import (
     pytree_to_dict,
     write_toml,
 )
-from .._io import FolderLock, read_npz, remove_stale_temporaries, report_progress, stable_key
 from .._params import _is_real_numbers, check_field_types
 from ..actuators import ALLOCATIONS
 from ..control import (
@@ -73,6 +72,7 @@ from ..kinematics._clik import (
     paper_trajectory,
     solve_ik,
 )
+from ..reliability import FolderLock, read_npz, remove_stale_temporaries, report_progress, stable_key
 from ..runtime import PRECISIONS
 from ..simulation.closed_loop import actuated_loop, loop_state_names, make_rollout, paper_loop
 from ..simulation.labels import flatten_record, record_labels
@@ -453,8 +453,8 @@ def _read_case_file(path: Path, n_records: int | None = None):
     the health a table of ``diverged``, ``fail_time`` and ``fail_index`` and every array one
     row per record sample.
 
-    **Raises:** `uvms_jax._io.DamagedFile` naming the file, what is wrong and the remedy."""
-    from .._io import DamagedFile
+    **Raises:** `uvms_jax.reliability.DamagedFile` naming the file, what is wrong and the remedy."""
+    from ..reliability import DamagedFile
 
     def bad(why):
         return DamagedFile(f"{path}: damaged ({why}); {_CASE_REMEDY}")

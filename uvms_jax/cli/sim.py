@@ -176,13 +176,13 @@ def _check_write_config(path: Path, force: bool) -> None:
 def main(argv=None) -> int:
     """Entry point of ``uvms-sim``; returns the exit status (see `EPILOG`; 130 after Ctrl-C,
     with one line saying how many cases were done)."""
-    from .._io import run_command
+    from ..reliability import run_command
 
     return run_command("uvms-sim", lambda intr: _main(argv), hard_exit=argv is None)
 
 
 def _main(argv) -> int:
-    from .._io import FolderBusy, FolderLock, exists, remove_if_empty, remove_stale_temporaries
+    from ..reliability import FolderBusy, FolderLock, exists, remove_if_empty, remove_stale_temporaries
 
     args = build_parser().parse_args(argv)
     try:

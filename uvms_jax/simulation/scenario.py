@@ -297,7 +297,7 @@ def validate_config(cfg: SimConfig) -> SimConfig:
 
 
 def check_config_budget(cfg: SimConfig, n_dof: int | None = None, batch: int = 1, itemsize: int = 8) -> int:
-    """The size rule of one run (`uvms_jax._io.check_budget`), before anything is allocated:
+    """The size rule of one run (`uvms_jax.reliability.check_budget`), before anything is allocated:
     at most ``MAX_STEPS`` RK4 steps ``duration / dt`` per rollout (a ``dt`` of ``5e-324``
     gives ``inf`` steps, refused), and the record (``duration / record_dt + 1`` samples) and
     the sensor ring buffer (``sensor_delay`` samples of the state) of `batch` members within
@@ -308,7 +308,7 @@ def check_config_budget(cfg: SimConfig, n_dof: int | None = None, batch: int = 1
 
     **Returns:** the planned bytes. **Raises:** ``ValueError`` naming the fields.
     """
-    from .._io import MAX_STEPS, BudgetError, check_budget
+    from ..reliability import MAX_STEPS, BudgetError, check_budget
 
     n_steps = cfg.duration / cfg.dt
     if not n_steps <= MAX_STEPS:
