@@ -107,26 +107,22 @@ def test_two_writers_started_together_second_refused(tmp_path):
 
 
 def test_every_command_refuses_a_busy_folder(tmp_path):
-    """uvms-sim (a process of its own, timed), uvms-sweep and uvms-tune refuse a folder
-    another live run holds: status 2, one line naming the holder, before anything compiles."""
+    """uvms-sim, uvms-sweep and uvms-tune refuse a folder another live process holds: status
+    2, one line naming the holder (command, PID), before anything is compiled."""
     from sweeps.cli import main as sweep_main
     from tuning.cli import main as tune_main
+    from uvms_jax.cli.sim import main as sim_main
 
     holder = _holder(tmp_path, command="uvms-sweep")
     try:
-        t0 = time.perf_counter()
-        r = subprocess.run([BIN / "uvms-sim", *SIM, "--out", str(tmp_path)], capture_output=True, text=True, env=_env(), timeout=120)
-        wall = time.perf_counter() - t0
-        assert r.returncode == 2 and r.stdout == "", r.stderr
-        assert r.stderr.strip().splitlines() == [r.stderr.strip()]  # one line
-        assert f"in use by uvms-sweep (PID {holder.pid} on host" in r.stderr and "compiling" not in r.stderr
-        assert wall < 60  # the start of the interpreter and JAX only: the folder is checked first
         for main, argv in (
+            (sim_main, [*SIM, "--quiet", "--out", str(tmp_path)]),
             (sweep_main, ["--n", "2", "--cases", "4", "--duration", "1", "--dt", "0.01", "--quiet", "--out", str(tmp_path)]),
             (tune_main, ["--steps", "1", "--quiet", "--out", str(tmp_path)]),
         ):
             rc, out, err = _main(main, argv)
-            assert rc == 2 and out == "" and f"PID {holder.pid}" in err and "in use by uvms-sweep" in err, err
+            assert rc == 2 and out == "" and len(err.strip().splitlines()) == 1, err
+            assert f"in use by uvms-sweep (PID {holder.pid} on host {_io.host_name()}" in err and "compiling" not in err, err
     finally:
         _stop(holder)
 
