@@ -710,3 +710,27 @@ def test_sweep_of_millions_of_chunks_starts_at_once(tmp_path):
     res = run_sweep(sw, tmp_path, stop_after=0, figures=False, progress=False)
     assert not res["complete"] and res["computed"] == [] and sw.n_chunks == 62_500_000
     assert time.perf_counter() - t0 < 5.0
+
+
+def test_allocation_inputs_checked_outside_jit():
+    """Called with concrete arrays, the allocations refuse a configuration matrix of
+    deficient row rank (their minimum-norm solve would be all NaN) and ``u_min > u_max``,
+    and `thruster_configuration` a zero direction (a NaN column); under ``jit`` nothing is
+    checked (the loop validates its thrusters once, before compiling)."""
+    import jax
+
+    from uvms_jax.actuators.allocation import allocate_box_lsq, allocate_clipped, allocate_pinv, allocate_redistributed
+    from uvms_jax.actuators.thrusters import thruster_configuration
+
+    T, w, lo, hi = np.eye(6, 8), np.ones(6), -np.ones(8), np.ones(8)
+    deficient = T.copy()
+    deficient[5] = deficient[4]  # two equal rows: rank 5
+    with pytest.raises(ValueError, match=r"^allocate_pinv: the configuration matrix T \(6, 8\) has rank 5 < 6 rows"):
+        allocate_pinv(deficient, w)
+    for f in (allocate_clipped, allocate_redistributed, allocate_box_lsq):
+        with pytest.raises(ValueError, match=rf"^{f.__name__}: u_min\[0\] = 1 > u_max\[0\] = -1 N"):
+            f(T, w, hi, lo)
+        assert np.allclose(f(T, w, lo, hi), np.r_[np.ones(6), 0.0, 0.0])  # T u = w within the limits
+    with pytest.raises(ValueError, match=r"directions\[1\] has zero length"):
+        thruster_configuration(np.zeros((2, 3)), np.array([[1.0, 0, 0], [0, 0, 0]]))
+    assert jax.jit(allocate_pinv)(deficient, w).shape == (8,)  # traced: not checked, no error raised

@@ -22,6 +22,9 @@
 - `check_input_file`, `read_npz`: input files are read only when they are regular files
   under a size limit; an archive is checked member by member (names, shapes, expanded size)
   and a damaged one is named with its file and the remedy (`DamagedFile`).
+- `canonical`, `stable_key`: resume keys hash canonical decimals (`KEY_DIGITS` significant
+  digits, so two NumPy builds that differ in the last bit of ``np.geomspace`` agree) and the
+  package version (results of another version are recomputed, not reused).
 """
 
 from __future__ import annotations

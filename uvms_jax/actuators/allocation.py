@@ -86,6 +86,37 @@ def _min_norm(T, w, damping=0.0):
     return T.T @ S.spd_solve(A, w)
 
 
+def _concrete(*xs) -> bool:
+    return not any(isinstance(x, jax.core.Tracer) for x in xs)
+
+
+def _check_inputs(where: str, T, u_min=None, u_max=None) -> None:
+    """Concrete inputs (a call outside ``jit``/``grad``) are checked: T of full row rank (the
+    minimum-norm solve ``T^T (T T^T)^-1`` is all NaN otherwise) and ``u_min <= u_max``.
+    Traced inputs are not: the loop validates its thrusters once, before compiling
+    (`uvms_jax.actuators.validate_thrusters`)."""
+    import numpy as np
+
+    if not _concrete(T, u_min, u_max):
+        return
+    t = np.asarray(T, float)
+    if t.ndim == 2 and t.size and np.all(np.isfinite(t)):
+        rank = int(np.linalg.matrix_rank(t, tol=1e-9 * max(1.0, float(np.abs(t).max()))))
+        if rank < t.shape[0]:
+            raise ValueError(
+                f"{where}: the configuration matrix T {t.shape} has rank {rank} < {t.shape[0]} rows: some wrench "
+                "components cannot be produced; give T of full row rank (only the rows of the free axes)"
+            )
+    if u_min is not None and u_max is not None:
+        lo, hi = np.broadcast_arrays(np.asarray(u_min, float), np.asarray(u_max, float))
+        bad = np.flatnonzero(~(lo <= hi))
+        if bad.size:
+            i = int(bad[0])
+            raise ValueError(
+                f"{where}: u_min[{i}] = {lo.flat[i]:g} > u_max[{i}] = {hi.flat[i]:g} N: the lower limit must not exceed the upper"
+            )
+
+
 def allocate_pinv(T, w):
     """The unconstrained pseudo-inverse allocation u = T^+ w = T^T (T T^T)^-1 w
     (unweighted); exact for T of full row rank.
@@ -94,6 +125,7 @@ def allocate_pinv(T, w):
 
     **Returns:** thrusts, shape (m,).
     """
+    _check_inputs("allocate_pinv", T)
     return _min_norm(T, w)
 
 
@@ -102,6 +134,7 @@ def allocate_clipped(T, w, u_min, u_max, sharpness=None):
 
     **Returns:** thrusts, shape (m,), within the limits.
     """
+    _check_inputs("allocate_clipped", T, u_min, u_max)
     return saturate(allocate_pinv(T, w), u_min, u_max, sharpness)
 
 
@@ -124,6 +157,7 @@ def allocate_redistributed(T, w, u_min, u_max, n_iter=8, sharpness=None):
 
     **Returns:** thrusts, shape (m,), within the limits.
     """
+    _check_inputs("allocate_redistributed", T, u_min, u_max)
     u = allocate_pinv(T, w)
     lam = (_DAMPING if sharpness is None else _DAMPING_SMOOTH) * jnp.trace(T @ T.T) / T.shape[-2]
 
@@ -156,6 +190,7 @@ def allocate_box_lsq(T, w, u_min, u_max, n_iter=200, sharpness=None):
 
     **Returns:** thrusts, shape (m,), within the limits.
     """
+    _check_inputs("allocate_box_lsq", T, u_min, u_max)
     step = 1.0 / jnp.sum(T * T)
     x0 = allocate_clipped(T, w, u_min, u_max, sharpness)
 

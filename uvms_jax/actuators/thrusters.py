@@ -108,6 +108,10 @@ def thruster_configuration(positions, directions):
     """
     r = jnp.asarray(positions)
     d = jnp.asarray(directions)
+    if _concrete(d) and d.ndim == 2:  # outside jit: a zero direction would give a NaN column
+        zero = np.flatnonzero(np.linalg.norm(np.asarray(d, float), axis=-1) <= 1e-12)
+        if zero.size:
+            raise ValueError(f"thruster_configuration: directions[{int(zero[0])}] has zero length (a thrust direction must be non-zero)")
     d = d / jnp.linalg.norm(d, axis=-1, keepdims=True)
     return jnp.concatenate([d, jnp.cross(r, d)], -1).T
 
