@@ -49,6 +49,7 @@ from .dynamics import (
     plant_terms,
     potential_energy,
 )
+from .dynamics.prescribed import JointMotion, prescribed_accelerations, prescribed_rollout, vehicle_acceleration
 from .integrators import EULER, HEUN, RK4, Integrator
 from .kinematics import (
     ClikGains,
@@ -142,6 +143,7 @@ __all__ = [
     "identity_actuator",
     "init_state",
     "Integrator",
+    "JointMotion",
     "k_ee",
     "kinetic_energy",
     "load_results",
@@ -166,6 +168,8 @@ __all__ = [
     "pytree_to_dict",
     "plant_terms",
     "potential_energy",
+    "prescribed_accelerations",
+    "prescribed_rollout",
     "quaternion_error",
     "Record",
     "record_columns",
@@ -190,6 +194,7 @@ __all__ = [
     "validate_gains",
     "validate_params",
     "vector_field",
+    "vehicle_acceleration",
     "VehicleParams",
     "write_toml",
 ]

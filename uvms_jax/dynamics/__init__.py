@@ -38,3 +38,11 @@ from ._multibody import (
     scale_terms,
     terms_from_kinematics,
 )
+from .prescribed import (
+    JointMotion,
+    PrescribedResult,
+    prescribed_accelerations,
+    prescribed_rollout,
+    prescribed_vector_field,
+    vehicle_acceleration,
+)
