@@ -2,8 +2,12 @@
 
 ``bluerov2-alpha5`` (file ``bluerov2_alpha5.toml``): a BlueROV2 Heavy (13.5 kg, 6 DOF,
 8 Blue Robotics T200 thrusters) carrying a Reach Robotics Alpha 5 arm (4 revolute joints,
-jaw fixed). The file records every number with its source and, where sources disagree, the
-alternatives and the reason for the choice. Its tables:
+jaw fixed). ``bluerov2-alpha5-hinsdale`` (file ``bluerov2_alpha5_hinsdale.toml``): the BlueROV2
+with foam, lead weights, a DVL and an Alpha 5 of the Hinsdale 2023 free-floating trials
+(`uvms_jax.data`), with the source simulator's arm, mount and the map from the logged hardware
+axes to its joint angles (``[joint_map]``, `preset_joint_map`). Each file records every number
+with its source and, where sources disagree, the alternatives and the reason for the choice.
+Their tables:
 
 - ``[model]``, ``[vehicle]``, ``[fluid]``: keys of `uvms_jax.UVMSParams`' groups
   (`VehicleParams` with Fossen's negative added-mass and damping signs).
@@ -55,6 +59,7 @@ __all__ = [
     "dh_from_urdf",
     "load_preset",
     "preset_arm_joints",
+    "preset_joint_map",
     "preset_actuators",
     "preset_motors",
     "preset_params",
@@ -69,7 +74,7 @@ __all__ = [
 ]
 
 #: Preset names and their files in this package.
-PRESETS = {"bluerov2-alpha5": "bluerov2_alpha5.toml"}
+PRESETS = {"bluerov2-alpha5": "bluerov2_alpha5.toml", "bluerov2-alpha5-hinsdale": "bluerov2_alpha5_hinsdale.toml"}
 
 
 def preset_path(name: str) -> str:
@@ -144,6 +149,20 @@ def preset_arm_joints(name: str = "bluerov2-alpha5", dtype=None):
     joints = urdf_joints(a["xyz"], a["rpy"], a["axis"], a["tool_xyz"], a["tool_rpy"], dtype=dtype)
     f = lambda x: jnp.asarray(x, dtype=dtype if dtype is not None else jnp.result_type(float))
     return joints, (rzyx(f(m["rpy"])), f(m["position"]))
+
+
+def preset_joint_map(name: str = "bluerov2-alpha5-hinsdale"):
+    """The preset's ``[joint_map]`` as a `uvms_jax.data.JointMap` (model joint angle
+    ``q_i = sign_i axis_i + offset_i`` of the logged hardware axes); the identity for a preset
+    without that table."""
+    from ..data.logs import JOINT_AXES, JointMap
+
+    d = load_preset(name).get("joint_map")
+    if d is None:
+        return JointMap()
+    if tuple(d["axes"]) != JOINT_AXES:
+        raise ValueError(f"preset {name!r} [joint_map] axes = {d['axes']}: must be {list(JOINT_AXES)}")
+    return JointMap(tuple(float(x) for x in d["sign"]), tuple(float(x) for x in d["offset"]))
 
 
 def preset_params(name: str = "bluerov2-alpha5", dtype=None) -> UVMSParams:
