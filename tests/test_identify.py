@@ -1,0 +1,153 @@
+"""Identification through the prescribed-motion rollout (`uvms_jax.identify`): the loss's
+gradient against central differences and over masked gaps, recovery of known parameters from
+data the package simulated (with noise like the logs'), and the command's bad inputs."""
+
+import gzip
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from uvms_jax.data import Trial, hinsdale_dir, load_trial
+from uvms_jax.identify import LossConfig, make_replays, make_windows, parameter_specs, replay, residuals, window_loss
+from uvms_jax.identify.cli import main
+from uvms_jax.presets import preset_joint_map, preset_params
+
+EPS = np.finfo(np.float64).eps
+DT, T = 0.1, 5.0
+# the parameters fitted in the recovery test: (group, entry)
+FREE = [("net_buoyancy", 0), ("r_b", 0), ("r_b", 1), ("wet_weight", 1), ("mocap_align", 0), ("mocap_align", 1), ("linear_damping", 3)]
+TRUE_SHIFT = np.array([2.0, 0.004, -0.003, 0.05, 0.01, -0.008, 0.3])  # truth - prior, in the FREE units
+NOISE_ANGLE, NOISE_POS = np.radians(0.1), 0.0005  # rad, m: within the logs' 0.04-0.25 deg, 0.2-1 mm
+
+
+@pytest.fixture(scope="module")
+def setup():
+    prior = preset_params("bluerov2-alpha5-hinsdale")
+    specs = parameter_specs(prior)
+    d = hinsdale_dir() / "trials"
+    jm = preset_joint_map()
+    real = [load_trial(d, n, dt=DT, joint_map=jm, duration=T) for n in ("_alt_001-1", "012-0")]
+    return prior, specs, real
+
+
+def theta_of(specs, x):
+    """The prior with the FREE entries shifted by x (a JAX vector)."""
+    th = {k: jnp.asarray(s.prior) for k, s in specs.items()}
+    for i, (k, j) in enumerate(FREE):
+        th[k] = th[k].at[j].add(x[i])
+    return th
+
+
+@pytest.fixture(scope="module")
+def synthetic(setup):
+    """Trials simulated with the true parameters from the real trials' first poses and rates
+    under their logged joint motion, with white noise of NOISE_ANGLE and NOISE_POS on every
+    sample but the first (a noisy start biases the fit: 0.1 deg of initial roll rings like a
+    change of roll damping; the real fit meets it with many windows, here two would not)."""
+    prior, specs, real = setup
+    rep = make_replays(real)
+    truth = theta_of(specs, jnp.asarray(TRUE_SHIFT))
+    ang, pos = jax.jit(lambda th: replay(prior, th, rep, DT))(truth)
+    rng = np.random.default_rng(7)
+    out = []
+    for i, tr in enumerate(real):
+        n = len(tr.t)
+        eta = np.concatenate([np.asarray(pos[i, :n]), np.asarray(ang[i, :n])], -1)
+        noise = np.r_[[NOISE_POS] * 3, [NOISE_ANGLE] * 3] * rng.standard_normal(eta.shape)
+        noise[0] = 0.0  # the shooting start is exact: the test isolates the parameters
+        eta = eta + noise
+        mask = np.ones(n, bool)
+        out.append(Trial(tr.name, 0.0, tr.t, eta, tr.quat, mask, tr.t_half, tr.q, tr.q_dot, tr.q_ddot, tr.eta_dot0))
+    return out
+
+
+def test_gradient_matches_central_differences_and_is_finite_over_gaps(setup, synthetic):
+    """d loss / d theta by reverse mode against central differences on two parameters, with
+    the error of the differences estimated from steps h and h/2 (Richardson: |D(h) - D(h/2)|
+    / 3 bounds the truncation of D(h/2)) plus their rounding 4 eps |L| / h. Then a 1 s gap with
+    NaN in the measured poses, masked: the gradient is finite and equals the one with any
+    finite values in the gap (masked samples do not enter)."""
+    prior, specs, _ = setup
+    win = make_windows(synthetic, T - DT)
+    cfg = LossConfig(dt=DT)
+    v0 = jnp.asarray(np.stack([t.eta_dot0 for t in synthetic]))
+    vg = jax.jit(jax.value_and_grad(lambda x, w: window_loss(prior, theta_of(specs, x), v0, w, cfg, specs)))
+    f = lambda x, w: vg(x, w)[0]
+    g = lambda x, w: vg(x, w)[1]
+    x0 = jnp.zeros(len(FREE))
+    L, grad = vg(x0, win)
+    L, grad = float(L), np.asarray(grad)
+    for i, h in ((0, 0.2), (4, 2e-4)):
+        e = np.zeros(len(FREE))
+        e[i] = 1.0
+        d = lambda h, e=e: (float(f(x0 + h * e, win)) - float(f(x0 - h * e, win))) / (2 * h)
+        d1, d2 = d(h), d(h / 2)
+        tol = abs(d1 - d2) + 8 * EPS * abs(L) / (h / 2)
+        assert abs(grad[i] - d2) <= tol + 1e-9 * abs(d2), (i, grad[i], d2, tol)
+        assert abs(grad[i]) > 10 * tol  # a non-trivial check
+
+    gap = slice(20, 30)
+    eta_nan = np.asarray(win.eta).copy()
+    eta_nan[:, gap] = np.nan
+    eta_fill = np.asarray(win.eta).copy()
+    eta_fill[:, gap] = 123.0
+    mask = np.asarray(win.mask).copy()
+    mask[:, gap] = False
+    g_nan = np.asarray(g(x0, win._replace(eta=jnp.asarray(eta_nan), mask=jnp.asarray(mask))))
+    g_fill = np.asarray(g(x0, win._replace(eta=jnp.asarray(eta_fill), mask=jnp.asarray(mask))))
+    assert np.all(np.isfinite(g_nan))
+    np.testing.assert_array_equal(g_nan, g_fill)
+
+
+def test_recovers_known_parameters(setup, synthetic):
+    """Gauss-Newton on the noise-weighted residuals (sigma = the added noise, so J^T J is the
+    Fisher information) from the prior recovers the true shifts within 4 Cramer-Rao standard
+    deviations (sqrt of the diagonal of (J^T J)^-1), each below a tenth of its shift."""
+    prior, specs, _ = setup
+    win = make_windows(synthetic, T - DT)
+    cfg = LossConfig(dt=DT, sigma_angle=NOISE_ANGLE, sigma_pos=NOISE_POS, w_yaw=1.0, w_pos=1.0)
+    v0 = jnp.asarray(np.stack([t.eta_dot0 for t in synthetic]))
+    nf = len(FREE)
+    r_free = lambda y: residuals(prior, theta_of(specs, y), v0, win, cfg).ravel()
+    both = jax.jit(lambda y: (r_free(y), jax.jacfwd(r_free)(y)))
+    y = jnp.zeros(nf)
+    for _ in range(7):  # converged to 1e-7 of a scale unit from the prior (quadratic from the 5th)
+        r, J = (np.asarray(a) for a in both(y))
+        y = y - np.linalg.lstsq(J, r, rcond=None)[0]
+    J = np.asarray(both(y)[1])
+    std = np.sqrt(np.diag(np.linalg.inv(J.T @ J)))
+    err = np.abs(np.asarray(y) - TRUE_SHIFT)
+    assert np.all(err < 4 * std), (err, std)
+    assert np.all(std < 0.1 * np.abs(TRUE_SHIFT)), std  # each shift is resolved by the data
+
+
+def test_bad_inputs_exit_2_before_compiling(tmp_path, capsys):
+    """Bad options, a folder in another format, a damaged log and an existing output each
+    give one line naming the problem and exit status 2."""
+    assert main(["--window", "0.1", "--out", str(tmp_path / "a")]) == 2
+    assert "--window" in capsys.readouterr().err
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "data.csv").write_text("a,b\n1,2\n")
+    assert main(["--data", str(other), "--out", str(tmp_path / "b")]) == 2
+    assert "Hinsdale format" in capsys.readouterr().err
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    src = hinsdale_dir() / "trials"
+    for k in ("joint_states", "mocap", "imu"):
+        (bad / f"traj_alt_001-0_{k}.csv.gz").write_bytes((src / f"traj_alt_001-0_{k}.csv.gz").read_bytes())
+    (bad / "metadata__alt_001-0.yml").write_text("start_time: 3.7\n")
+    (bad / "traj_alt_001-0_mocap.csv.gz").write_bytes(gzip.compress(b"time_secs,x_pose\n0.0,1.0\n"))
+    assert main(["--data", str(bad), "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("uvms-identify: error")]
+    assert len(lines) == 1 and "missing column" in lines[0] and "traj_alt_001-0_mocap" in lines[0], err
+    out = tmp_path / "d"
+    out.mkdir()
+    (out / "errors.json").write_text(json.dumps({"mine": 1}))
+    assert main(["--evaluate", "prior", "--out", str(out)]) == 2
+    assert "--force" in capsys.readouterr().err
+    assert json.loads((out / "errors.json").read_text()) == {"mine": 1}
