@@ -386,7 +386,7 @@ def _fit(a, prior, specs, train, out: Path, quiet: bool):
             leaves, tdef = jax.tree_util.tree_flatten((u, s))
             (u, s) = jax.tree_util.tree_unflatten(tdef, [jnp.asarray(z[f"leaf{i}"]) for i in range(len(leaves))])
             it0 = int(z["iteration"])
-            history = [tuple(r) for r in z["history"].tolist()]
+            history = [(int(i), float(v)) for i, v in z["history"].tolist()]
             log(f"resuming from {ck} at iteration {it0}", quiet=quiet)
     log(
         f"fitting {sum(s_.prior.size for s_ in specs.values()) + v_prior.size} parameters to {len(train)} train trials ({win.eta.shape[0]} windows of {a.window} s)",
