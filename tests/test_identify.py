@@ -151,3 +151,39 @@ def test_bad_inputs_exit_2_before_compiling(tmp_path, capsys):
     assert main(["--evaluate", "prior", "--out", str(out)]) == 2
     assert "--force" in capsys.readouterr().err
     assert json.loads((out / "errors.json").read_text()) == {"mine": 1}
+
+
+def test_evaluate_writes_labelled_errors_and_the_sources_error(tmp_path):
+    """``--evaluate prior`` on a folder of one trial with the source's simulation beside it:
+    errors.json carries the overall roll and pitch RMSE, errors.csv one row per trial and
+    model, a figure per trial; the source's roll and pitch RMSE equal an independent
+    computation from its CSV (NumPy interpolation onto the unmasked grid samples, 1e-9 deg)."""
+    src = hinsdale_dir()
+    data = tmp_path / "set" / "trials"
+    ref = tmp_path / "set" / "reference_sim"
+    data.mkdir(parents=True)
+    ref.mkdir()
+    n = "_alt_008-1"
+    for k in ("joint_states", "mocap", "imu"):
+        (data / f"traj{n}_{k}.csv.gz").write_bytes((src / "trials" / f"traj{n}_{k}.csv.gz").read_bytes())
+    (data / f"metadata_{n}.yml").write_bytes((src / "trials" / f"metadata_{n}.yml").read_bytes())
+    (ref / f"{n}.csv.gz").write_bytes((src / "reference_sim" / f"{n}.csv.gz").read_bytes())
+    out = tmp_path / "out"
+    assert main(["--evaluate", "prior", "--data", str(data), "--out", str(out), "--quiet"]) == 0
+    doc = json.loads((out / "errors.json").read_text())
+    assert doc["trials"] == 1 and doc["roll_rmse_deg"] > 0 and doc["pitch_rmse_deg"] > 0
+    rows = (out / "errors.csv").read_text().splitlines()
+    assert rows[0].startswith("trial,trajectory,split,model,samples,roll_rmse_deg,pitch_rmse_deg") and len(rows) == 3
+    assert (out / "figures" / f"{n}.png").stat().st_size > 10000
+
+    from uvms_jax.data import read_log
+
+    tr = load_trial(data, n, dt=0.1, joint_map=preset_joint_map())
+    r = read_log(ref / f"{n}.csv.gz", ("time_secs", "qs1", "qs2"))
+    tg = tr.t + tr.t0
+    m = tr.mask & (tg >= r["time_secs"][0]) & (tg <= r["time_secs"][-1])
+    roll = np.interp(tg, r["time_secs"], r["qs1"]) - tr.eta[:, 3]
+    pitch = -np.interp(tg, r["time_secs"], r["qs2"]) - tr.eta[:, 4]
+    got = doc["models"]["reference_sim"]["all"]
+    assert abs(got["roll_rmse_deg"] - np.degrees(np.sqrt(np.mean(roll[m] ** 2)))) < 1e-9
+    assert abs(got["pitch_rmse_deg"] - np.degrees(np.sqrt(np.mean(pitch[m] ** 2)))) < 1e-9
