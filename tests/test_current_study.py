@@ -21,7 +21,10 @@ GOOD = '[study]\npreset = "bluerov2-alpha5"\nspeeds = [0.0, 0.4]\nallocations = 
 @pytest.mark.parametrize(
     "text, needle",
     [
-        (GOOD.replace('"bluerov2-alpha5"', '"rov"'), "[study] preset = 'rov': allowed values are ['bluerov2-alpha5']"),
+        (
+            GOOD.replace('"bluerov2-alpha5"', '"rov"'),
+            "[study] preset = 'rov': allowed values are ['bluerov2-alpha5', 'bluerov2-alpha5-hinsdale']",
+        ),
         (GOOD.replace("[0.0, 0.4]", "[0.0, -0.1]"), "[study] speeds = [0.0, -0.1]: expected distinct current speeds in [0, 5] m/s"),
         (GOOD.replace("[0.0, 0.4]", "[0.2, 0.2]"), "expected distinct current speeds"),
         (

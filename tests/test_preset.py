@@ -62,7 +62,7 @@ def test_preset_file_and_unknown_name():
     assert preset_path(NAME).endswith("bluerov2_alpha5.toml")
     d = load_preset(NAME)
     assert set(d) >= {"model", "vehicle", "fluid", "thrusters", "arm_mount", "arm_joints", "arm_links"}
-    with pytest.raises(ValueError, match=r"^preset = 'bluerov3': must be one of \['bluerov2-alpha5'\]$"):
+    with pytest.raises(ValueError, match=r"^preset = 'bluerov3': must be one of \['bluerov2-alpha5', 'bluerov2-alpha5-hinsdale'\]$"):
         preset_path("bluerov3")
 
 

@@ -437,7 +437,7 @@ def _assert_usage_error(res, *needles):
         ("[trajectory]\nomega = 0.1\n", ["[trajectory] omega has shape ()", "6 numbers"]),
         ("[simulation]\nsmooth = true\n", ["[simulation] unknown key(s) ['smooth']"]),
         ("[vehicle\nmass = 1", ["not valid TOML"]),
-        ('[model]\npreset = "bluerov3"\n', ["preset = 'bluerov3'", "allowed values are ['bluerov2-alpha5']"]),
+        ('[model]\npreset = "bluerov3"\n', ["preset = 'bluerov3'", "allowed values are ['bluerov2-alpha5', 'bluerov2-alpha5-hinsdale']"]),
         ('[model]\npreset = "bluerov2-alpha5"\n[actuators]\nallocation = "qp"\n', ["allocation = 'qp'", "'box_lsq'"]),
         ('[actuators]\nallocation = "clip"\n', ["[actuators] allocation", "only with a preset"]),
         ('[model]\npreset = "bluerov2-alpha5"\n[actuators]\nlag = false\n', ["[actuators] unknown key(s) ['lag']"]),
