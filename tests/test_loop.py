@@ -31,16 +31,16 @@ def _steps(loop, params, n):
     return state
 
 
-@pytest.mark.parametrize("control_rate", [None, 20.0])
+@pytest.mark.parametrize("control_rate", [None, 100.0])
 def test_step_is_simulate(world, control_rate):
-    """``init`` then ``step`` k times reaches the state `simulate` records at t = k dt, for
+    """``init`` then ``step`` k times reaches the state `simulate` records at t = k dt (k = 20), for
     the continuous loop and the digital one (both are `_advance`, one function)."""
     sc, g, ck = world
-    loop = uv.paper_loop(4, duration=0.1, dt=0.01, record_dt=0.05, control_rate=control_rate)
+    loop = uv.paper_loop(4, duration=0.1, dt=0.0025, record_dt=0.05, control_rate=control_rate)
     params = uv.LoopParams(sc, g, ck)
     rec = uv.simulate(loop, params).record
-    state = _steps(loop, params, 5)
-    assert int(state.i) == 5
+    state = _steps(loop, params, 20)  # t = 0.05 s, the record's sample 1
+    assert int(state.i) == 20
     for name in ("zeta", "zeta_dot", "zeta_r"):
         a, b = np.asarray(getattr(state.x, name)), np.asarray(getattr(rec, name)[1])
         np.testing.assert_allclose(a, b, rtol=ROUNDING, atol=ROUNDING * np.abs(b).max(), err_msg=name)

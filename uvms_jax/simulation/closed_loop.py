@@ -73,7 +73,7 @@ from ..kinematics import (
     validate_trajectory,
 )
 from .labels import path_name
-from .scenario import Scenario, SimConfig, external_disturbance, validate_config, validate_scenario
+from .scenario import Scenario, SimConfig, check_config_budget, external_disturbance, validate_config, validate_scenario
 
 __all__ = [
     "Loop",
@@ -987,7 +987,7 @@ def _check_params(loop: Loop, params: LoopParams, axes=None) -> None:
         validate_trajectory(params.scenario.trajectory)
     if axes is None or axes[2] is None:
         validate_clik_gains(params.clik)
-    if isinstance(params.gains, Gains) and (axes is None or axes[1] is None):
+    if isinstance(params.gains, Gains):  # per member when batched
         validate_gains(params.gains, params.scenario.params.n_dof)
 
 
@@ -1080,13 +1080,14 @@ def compile_simulate(
         raise ValueError("simulate: loop.controller is None: a loop without a controller is stepped with actions (step)")
     axes = _axes(batch_axes)
     _check_params(loop, params, axes)
+    b = 1 if axes is None else _batch_size(tuple(params), axes)
+    check_config_budget(loop.config(), n_dof=params.scenario.params.n_dof, batch=b)
     opts = None if not compiler_options else tuple(sorted(dict(compiler_options).items()))
     if axes is None:
         fn = _compiled(_resolved(loop), None, None, None, reduce, opts)
         if aot:
             fn = fn.lower(*params).compile()
         return lambda params: fn(*params)
-    b = _batch_size(tuple(params), axes)
     lp = _resolved(loop, b)
     devices = jax.devices() if devices is None else list(devices)
     if not devices:
