@@ -9,8 +9,10 @@ Importing the package changes no JAX setting (float64 is enabled by entry points
 tests, see `uvms_jax.enable_precision`) and does not import matplotlib.
 """
 
-from . import _early_interrupts  # Ctrl-C while a command imports: one line, status 130
-from . import export  # to_mjcf, to_urdf (NumPy only)
+from . import (
+    _early_interrupts,  # Ctrl-C while a command imports: one line, status 130
+    export,  # to_mjcf, to_urdf (NumPy only)
+)
 from ._config import load_toml, params_from_dict, params_to_dict, pytree_from_dict, pytree_to_dict, write_toml
 from ._math import safe_sqrt
 from ._params import (

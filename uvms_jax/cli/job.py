@@ -573,15 +573,15 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False, ani
             clash = job.conflicts(out)
             if clash:
                 raise ValueError(conflict_message(out, clash))
-        result = _run_job(job, out, force=force, figures=figures, quiet=quiet)
+        result = _run_job(job, out, force=force, figures=figures, quiet=quiet, animate=animate)
         if force:  # the earlier job's other files go (once this job's are written): one job's results only
             keep = {f"timeseries_case{c}.npz" for c in job.cases} | {"timeseries.npz", "tables.json", "tables.md"}
-            clear_results(out, keep=keep | {Path(f).name for f in result["figures"]})
+            clear_results(out, keep=keep | {Path(f).name for f in result["figures"] + result["animations"]})
         return result
 
 
 #: The files `run_job` writes into its folder (what ``--force`` clears first).
-RESULT_FILES = re.compile(r"^(?:timeseries(?:_case\d+)?\.npz|tables\.(?:json|md)|fig[0-9S][A-Za-z0-9_]*\.png)$")
+RESULT_FILES = re.compile(r"^(?:timeseries(?:_case\d+)?\.npz|tables\.(?:json|md)|fig[0-9S][A-Za-z0-9_]*\.png|animation_case\d+\.gif)$")
 
 
 def clear_results(out, keep=frozenset()) -> list:
@@ -598,7 +598,7 @@ def clear_results(out, keep=frozenset()) -> list:
     return removed
 
 
-def _run_job(job: SimJob, out: Path, *, force, figures, quiet) -> dict:
+def _run_job(job: SimJob, out: Path, *, force, figures, quiet, animate=False) -> dict:
     params = job.scenario.params
     records, tables, diverged, timing = {}, {"table5": {}, "table6": {}, "table7": {}}, {}, {}
     extra = {"settling_time": {}, "chattering": {}}
