@@ -136,7 +136,8 @@ def rollout_terms(cfg: SimConfig, scenario, gains, clik, window, loop=None, actu
     sim = Loop.from_config(cfg, loop)
     params = LoopParams(scenario, gains, clik, actuator_params)
     axes = LoopParams(0, None, None, None) if batched else None
-    return simulate(sim, params, batch_axes=axes, reduce=RolloutTerms(tuple(float(w) for w in window)))
+    # one device: a batch inside the training gradient is not split
+    return simulate(sim, params, batch_axes=axes, reduce=RolloutTerms(tuple(float(w) for w in window)), devices=jax.devices()[:1])
 
 
 def unit_reference(n_batch: int, n_dof: int, dtype=jnp.float64) -> Terms:
@@ -243,7 +244,9 @@ def make_batch_terms(cfg: SimConfig, window, loop=None):
         return rollout_terms(cfg, scenarios, gains, clik, window, loop, actuator_params, batched=True)
 
     def compile(scenarios, gains, clik, actuator_params=None):
-        run = compile_simulate(sim, LoopParams(scenarios, gains, clik, actuator_params), batch_axes=axes, reduce=reduce)
+        run = compile_simulate(
+            sim, LoopParams(scenarios, gains, clik, actuator_params), batch_axes=axes, reduce=reduce, devices=jax.devices()[:1]
+        )
         return lambda scenarios, gains, clik, actuator_params=None: run(LoopParams(scenarios, gains, clik, actuator_params))
 
     call.compile = compile

@@ -179,17 +179,22 @@ def _arm_frames(params):
     return frames
 
 
+#: The shortest link segment written (m): twice MuJoCo's mjMINVAL for a geom's fromto.
+MIN_SEGMENT = 2e-15
+
+
 def _segments(params):
     """Link i's cylinder segments in its DH frame: (tag, from, to) for each segment whose length
-    is more than 4 eps times the link's length. A shorter one (a zero offset that a conversion
-    left at 1e-18 m) holds less than 4 eps of the link's mass, and MuJoCo refuses a cylinder
-    whose end points nearly coincide."""
+    is more than 4 eps times the link's length and more than `MIN_SEGMENT`. A shorter one (a
+    zero offset that a conversion left at 1e-17 m) holds less than 4 eps of the link's mass
+    (or under 2e-15 m of it), and MuJoCo refuses a cylinder whose end points lie closer than
+    its mjMINVAL = 1e-15 m."""
     d, a = _f(params.arm.d), _f(params.arm.a)
     a_next = np.concatenate([a[1:], [0.0]])
     segs = []
     for i in range(params.n_joints):
         s = []
-        tiny = 4.0 * np.finfo(np.float64).eps * (abs(d[i]) + abs(a_next[i]))
+        tiny = max(4.0 * np.finfo(np.float64).eps * (abs(d[i]) + abs(a_next[i])), MIN_SEGMENT)
         if abs(d[i]) > tiny:
             s.append(("d", np.array([0.0, 0.0, -d[i]]), np.zeros(3)))
         if abs(a_next[i]) > tiny:
