@@ -1,7 +1,8 @@
-"""The README's figures from the studies that take minutes or hours against the committed
-results files they come from; nothing is simulated here.
+"""The documentation's figures from the studies that take minutes or hours against the
+committed results files they come from; nothing is simulated here.
 
-Each test locates its sentence or table row in README.md, parses the numbers and asserts
+Each test locates its sentence or table row in the pages (README.md and docs/*.md, where
+the studies are written up), parses the numbers and asserts
 that every one is the file's value at the precision the README prints it (the file's value
 is within half a unit of the last printed digit), so that changing a figure in the README or
 regenerating a results file without updating the other fails. Bounds the README states as
@@ -31,6 +32,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
+PAGES = (README, *sorted((ROOT / "docs").glob("*.md")))
 EPS1 = ROOT / "sweeps" / "studies" / "results"
 TUNING = ROOT / "tuning" / "results"
 PRESET = ROOT / "sweeps" / "results" / "preset_case4"
@@ -41,9 +43,12 @@ NUM = r"[-+]?\d[\d.]*(?:e[-+]?\d+)?"  # a number as the README prints it
 
 # ------------------------------------------------------------------------------ reading
 def _section(heading: str) -> str:
-    """The README text under `heading` (a whole line, e.g. ``### The integration step``) up
-    to the next heading of the same or a higher level (a line in a code block is none)."""
-    lines = README.read_text().splitlines()
+    """The text under `heading` (a whole line, e.g. ``### The integration step``) in the one
+    page of `PAGES` that has it, up to the next heading of the same or a higher level (a
+    line in a code block is none)."""
+    found = [p for p in PAGES if heading in p.read_text().splitlines()]
+    assert len(found) == 1, f"the heading {heading!r} is on {len(found)} pages: {[p.name for p in found]}"
+    lines = found[0].read_text().splitlines()
     start = lines.index(heading)
     level = len(heading) - len(heading.lstrip("#"))
     fenced = False
@@ -59,7 +64,7 @@ def _section(heading: str) -> str:
 def _find(pattern: str, text: str) -> re.Match:
     """`pattern` in `text` with its line breaks and runs of spaces read as one space."""
     m = re.search(pattern, " ".join(text.split()))
-    assert m, f"README: no sentence matching {pattern!r}"
+    assert m, f"no sentence matching {pattern!r}"
     return m
 
 
@@ -423,7 +428,7 @@ def test_continuous_sat_change(eps1):
 def test_tuning_outcome():
     """The default tuning run's held-out outcome, options and timings as printed, from
     ``before_after_case4.json``; the tuned file holds 9 changed gains, one value each."""
-    text = _section("## Gain tuning: `uvms-tune`")
+    text = _section("# Gain tuning: `uvms-tune`")
     doc = json.loads((TUNING / "before_after_case4.json").read_text())
     c = doc["cases"]["case4"]
     o, t = c["options"], c["timing"]
@@ -640,7 +645,7 @@ def test_current_study_sentences(current):
 def test_mujoco_agreement_is_a_measurement():
     """MuJoCo is only in the ``bench`` extra, so the agreement of its model is stated as the
     benchmark run's measurement, with the command that repeats it; the run's file holds it."""
-    text = _section("## Speed: `benchmarks/`")
+    text = _section("# Speed: `benchmarks/`")
     m = _find(
         rf"its mass matrix and restoring forces agreed with ours to ({NUM}) relative at zeta\(0\) in the run of `benchmarks/results.json`, "
         r"a measurement of `benchmarks.mujoco_model.check_model`, repeated by `python -m benchmarks.run --quick --skip "
