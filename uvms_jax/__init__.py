@@ -9,6 +9,8 @@ Importing the package changes no JAX setting (float64 is enabled by entry points
 tests, see `uvms_jax.enable_precision`) and does not import matplotlib.
 """
 
+# The sub-package of sourced vehicles, reachable as `uvms_jax.presets` after `import uvms_jax`.
+from . import presets
 from ._config import load_toml, params_from_dict, params_to_dict, pytree_from_dict, pytree_to_dict, write_toml
 from ._math import safe_sqrt
 from ._params import (

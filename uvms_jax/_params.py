@@ -212,6 +212,10 @@ def paper_params(
     _check_structure(vehicle_dofs, fluid, n_quad, "paper_params: ")
     if dtype is not None:
         check_float_dtype(dtype, "paper_params: dtype")
+    else:
+        from .runtime import warn_if_float32
+
+        warn_if_float32()
     f = lambda x: jnp.asarray(x, dtype=dtype if dtype is not None else jnp.result_type(float))
     vehicle = VehicleParams(
         mass=f(180.0),

@@ -1,6 +1,7 @@
 """Process-level settings made by entry points (never on ``import uvms_jax``).
 
-- `enable_precision`: float64 (or float32) for JAX.
+- `enable_precision`: float64 (or float32) for JAX; `warn_if_float32`: the one-time warning
+  when float32 is in effect and nobody chose it (`paper_params` and `preset_params` call it).
 - `enable_compilation_cache`: JAX's persistent compilation cache in a per-user folder, so a
   second run of a command (or of the test suite) loads its compiled programs instead of
   compiling them again. Off with the environment variable ``UVMS_JAX_NO_CACHE=1`` or the
@@ -11,11 +12,14 @@
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 
 __all__ = [
     "PRECISIONS",
     "enable_precision",
+    "warn_if_float32",
+    "Float32Warning",
     "enable_compilation_cache",
     "cache_dir",
     "usable_cores",
@@ -27,13 +31,49 @@ __all__ = [
 PRECISIONS = ("float64", "float32")
 
 
+_PRECISION_CHOSEN = False  # enable_precision was called: float32, if in effect, was asked for
+_FLOAT32_WARNED = False
+
+
 def enable_precision(precision: str = "float64") -> None:
-    """Enable float64 in JAX for ``"float64"`` (entry points and tests call this)."""
+    """Enable float64 in JAX for ``"float64"``, or keep JAX's float32 for ``"float32"``
+    (entry points and tests call this; importing the package does not). Either call
+    also records that the precision was chosen, which silences `warn_if_float32`."""
+    global _PRECISION_CHOSEN
     import jax
 
     if precision not in PRECISIONS:
         raise ValueError(f"precision = {precision!r}: allowed values are {PRECISIONS}")
     jax.config.update("jax_enable_x64", precision == "float64")
+    _PRECISION_CHOSEN = True
+
+
+class Float32Warning(UserWarning):
+    """The process computes in float32 without having asked for it."""
+
+
+def warn_if_float32() -> bool:
+    """Warn once per process when JAX computes in float32 and nobody chose it: neither
+    `enable_precision` was called nor ``JAX_ENABLE_X64`` set. The paper's tables and the
+    suite's bounds hold in float64; float32 rounding (about 1e-7 relative) grows through
+    the discontinuous sat and sign of the controllers over a 50 s rollout.
+
+    **Returns:** True when it warned (this call), else False.
+    """
+    global _FLOAT32_WARNED
+    import jax
+
+    if _FLOAT32_WARNED or _PRECISION_CHOSEN or "JAX_ENABLE_X64" in os.environ or jax.config.read("jax_enable_x64"):
+        return False
+    _FLOAT32_WARNED = True
+    warnings.warn(
+        "uvms_jax is computing in float32, JAX's default: call uvms_jax.enable_precision('float64') before building "
+        "parameters (as uvms-sim, uvms-sweep and uvms-tune do), or enable_precision('float32') to keep float32 "
+        "and silence this warning",
+        Float32Warning,
+        stacklevel=3,
+    )
+    return True
 
 
 def cache_dir() -> Path:

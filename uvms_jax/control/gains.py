@@ -120,17 +120,33 @@ _RANGES = {
 }
 
 
-def paper_gains(n: int = 10, dtype=None) -> Gains:
-    """The gains of Table 4 (with the assumed ``c4 = 4`` of NOTES.md).
+def paper_gains(model=None, dtype=None, *, n: int | None = None) -> Gains:
+    """The gains of Table 4 (with the assumed ``c4 = 4`` of NOTES.md), one value per
+    generalised coordinate for the per-coordinate gains. Table 4 is shared by the four
+    cases, so no case is an argument.
 
     **Arguments:**
-    - `n`: number of generalised coordinates (10 in Section 4).
+    - `model`: the model the gains are for, a `UVMSParams` or a `Scenario` (their
+      coordinate count is taken), or an integer coordinate count; default: the 10
+      coordinates of Section 4.
     - `dtype`: floating dtype of the leaves (default: JAX's default float).
+    - `n`: the coordinate count by name, instead of `model`.
 
     **Returns:** a `Gains`.
+
+    **Raises:** ``ValueError`` for a count below 1, or for both `model` and `n`.
     """
-    if isinstance(n, bool) or not (isinstance(n, int) and n >= 1):
-        raise ValueError(f"n = {n!r}: must be an integer >= 1")
+    if model is not None and n is not None:
+        raise ValueError(f"paper_gains: give the model or n, not both (got {type(model).__name__} and n = {n!r})")
+    if n is None:
+        n = 10 if model is None else model
+    if hasattr(n, "params") and hasattr(n.params, "n_dof"):  # a Scenario
+        n = n.params.n_dof
+    elif hasattr(n, "n_dof"):  # a UVMSParams
+        n = n.n_dof
+    if isinstance(n, bool) or not (isinstance(n, (int, np.integer)) and n >= 1):
+        raise ValueError(f"paper_gains: n = {n!r}: the coordinate count must be an integer >= 1 (or pass the model, paper_gains(params))")
+    n = int(n)
     # An explicit dtype makes the leaves strongly typed: a later replacement by an array of
     # the same dtype then hits the same compiled program (a weak-typed default would not).
     dtype = jnp.result_type(float) if dtype is None else check_float_dtype(dtype, "paper_gains: dtype")

@@ -142,6 +142,14 @@ def validate_trajectory(tr: TrajectoryParams) -> TrajectoryParams:
 
 
 def paper_clik_gains(dtype=None) -> ClikGains:
+    """The CLIKA gains of Section 4 (Eqs. 9-11): K_E = diag(K_p, K_o) with K_p = K_o = I
+    (1/s; the paper gives no value, NOTES.md takes 1.0, with which the reference reaches
+    0.01 m in about 5 s) and no damping of the pseudo-inverse (Eq. 8's J^+ exactly).
+
+    **Arguments:** `dtype`: floating dtype of the leaves (default: JAX's default float).
+
+    **Returns:** a `ClikGains`.
+    """
     f = lambda x: jnp.asarray(x, dtype=dtype if dtype is not None else jnp.result_type(float))
     return ClikGains(k_p=f([1.0, 1.0, 1.0]), k_o=f([1.0, 1.0, 1.0]), damping=f(0.0))
 

@@ -36,6 +36,7 @@ from .._config import load_toml, pytree_from_dict
 from .._params import ArmParams, FluidParams, UncertaintyParams, UVMSParams, VehicleParams, paper_params, validate_params
 from ..actuators import MotorParams, ThrusterParams, UVMSActuatorParams, motor_params, thruster_params
 from ..kinematics import rzyx
+from ..runtime import warn_if_float32
 from .urdf import (
     DHArm,
     URDFJoints,
@@ -160,6 +161,8 @@ def preset_params(name: str = "bluerov2-alpha5", dtype=None) -> UVMSParams:
     **Returns:** `UVMSParams` with ``vehicle_dofs`` and ``fluid`` from ``[model]``.
     """
     d = load_preset(name)
+    if dtype is None:
+        warn_if_float32()
     f = lambda x: jnp.asarray(x, dtype=dtype if dtype is not None else jnp.result_type(float))
     with jax.enable_x64(True):  # the table is a float64 constant whatever the run's precision
         joints, (R0, p0) = preset_arm_joints(name, dtype=np.float64)

@@ -57,6 +57,11 @@ class Metrics(NamedTuple):
       +-`band` (s; inf if it never settles).
     - `chattering` (N,): total variation of the body-frame input per second over the
       window, sum |tau_{k+1} - tau_k| / (t1 - t0) (N/s, N m/s).
+
+    Named access beside the vectors, as the tables name the entries: ``m.E_x`` ..
+    ``m.E_psi`` are the components of `E_ee` (``m.E_ee[..., 0]`` .. ``[..., 5]``, so a
+    batch of metrics gives a batch of each), and `table` gives Tables 5-7 as
+    ``{"E_x": ..., "E_tau1": ..., "E_d1": ...}``.
     """
 
     E_ee: jnp.ndarray
@@ -64,6 +69,46 @@ class Metrics(NamedTuple):
     E_d: jnp.ndarray
     settling: jnp.ndarray
     chattering: jnp.ndarray
+
+    @property
+    def E_x(self):
+        """Table 5's E_x: RMS end-effector x error over the window, m."""
+        return self.E_ee[..., 0]
+
+    @property
+    def E_y(self):
+        """Table 5's E_y: RMS end-effector y error over the window, m."""
+        return self.E_ee[..., 1]
+
+    @property
+    def E_z(self):
+        """Table 5's E_z: RMS end-effector z error over the window, m."""
+        return self.E_ee[..., 2]
+
+    @property
+    def E_phi(self):
+        """Table 5's E_phi: RMS end-effector roll error over the window, rad."""
+        return self.E_ee[..., 3]
+
+    @property
+    def E_theta(self):
+        """Table 5's E_theta: RMS end-effector pitch error over the window, rad."""
+        return self.E_ee[..., 4]
+
+    @property
+    def E_psi(self):
+        """Table 5's E_psi: RMS end-effector yaw error over the window, rad."""
+        return self.E_ee[..., 5]
+
+    def table(self) -> dict:
+        """Tables 5-7 by the tables' names: ``E_x`` .. ``E_psi`` (m, rad), ``E_tau1`` ..
+        ``E_tauN`` (N, N m) and, where the controller estimates a disturbance, ``E_d1`` ..
+        ``E_dN``; each value keeps any leading batch axes."""
+        out = {f"E_{k}": self.E_ee[..., i] for i, k in enumerate(EE_NAMES)}
+        out.update({f"E_tau{j + 1}": self.E_tau[..., j] for j in range(self.E_tau.shape[-1])})
+        if self.E_d is not None:
+            out.update({f"E_d{j + 1}": self.E_d[..., j] for j in range(self.E_d.shape[-1])})
+        return out
 
 
 def metrics_window(duration: float, start: float | None = None, end: float | None = None) -> tuple:
