@@ -82,7 +82,13 @@ def test_paper_gains_takes_the_model():
 
 @pytest.mark.parametrize(
     "args, kwargs, match",
-    [((0,), {}, "integer >= 1"), ((2.5,), {}, "integer >= 1"), ((True,), {}, "integer >= 1"), (("4",), {}, "integer >= 1"), ((10,), {"n": 10}, "not both")],
+    [
+        ((0,), {}, "integer >= 1"),
+        ((2.5,), {}, "integer >= 1"),
+        ((True,), {}, "integer >= 1"),
+        (("4",), {}, "integer >= 1"),
+        ((10,), {"n": 10}, "not both"),
+    ],
 )
 def test_paper_gains_refuses_bad_input(args, kwargs, match):
     with pytest.raises(ValueError, match=match):
