@@ -60,6 +60,21 @@ def test_streams(run):
     assert "compiling case 4 ..." in stderr and "1/1" in stderr
 
 
+def test_paper_values_only_beside_the_papers_window(run):
+    """The paper's values stand beside ours only for its model over its window, (10, 50] s:
+    the 1 s run prints "-" in the paper's column, and a 50 s run's window gets them."""
+    from uvms_jax.cli.job import paper_values
+    from uvms_jax.simulation.paper_values import PAPER_TABLES
+
+    _, stdout, _ = run
+    row = next(line for line in stdout.splitlines() if line.strip().startswith("E_x "))
+    assert row.split("|")[1].strip() == "-", row
+    assert paper_values(None, uv.metrics_window(50.0), 10, (4,)) == (PAPER_TABLES, PAPER_TABLES)
+    for preset, duration in ((None, 5.0), (None, 30.0), ("bluerov2-alpha5", 50.0)):
+        shown, stored = paper_values(preset, uv.metrics_window(duration), 10, (4,))
+        assert stored is None and shown["table5"]["case4"] == dict.fromkeys(PAPER_TABLES["table5"]["case4"])
+
+
 def test_load_results_names_units_shapes(run):
     out, _, _ = run
     res = uv.load_results(out)
@@ -147,7 +162,7 @@ def test_tables_json_against_numpy(run):
         assert doc["table7"]["case4"][f"E_d{j + 1}"] == pytest.approx(v, rel=1e-12)
     assert doc["window"] == [0.2, 1.0] and "(0.2, 1] s" in doc["window_rule"]
     assert doc["precision"] == "float64" and doc["dof_names"] == list(DOF)
-    assert doc["diverged"] == {} and set(doc["paper"]) == {"table5", "table6", "table7"}
+    assert doc["diverged"] == {} and doc["paper"] is None  # not the paper's window, (10, 50] s
     assert doc["config"]["simulation"]["dt"] == 0.01 and len(doc["job_key"]) == 16
     assert "RMS over (0.2, 1] s" in (out / "tables.md").read_text()
 

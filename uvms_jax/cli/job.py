@@ -74,7 +74,7 @@ from ..kinematics._clik import (
 from ..runtime import PRECISIONS
 from ..simulation.closed_loop import actuated_loop, loop_state_names, make_rollout, paper_loop
 from ..simulation.labels import flatten_record, record_labels
-from ..simulation.metrics import EE_NAMES, compute_metrics, metrics_window
+from ..simulation.metrics import EE_NAMES, TABLE_WINDOW, compute_metrics, metrics_window
 from ..simulation.scenario import (
     SimConfig,
     paper_disturbance,
@@ -600,10 +600,7 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
             extra["chattering"][f"case{case}"] = {f"TV_tau{j + 1}": float(v) for j, v in enumerate(np.asarray(m.chattering))}
     finally:
         bar.close()
-    from ..simulation.paper_values import PAPER_TABLES
-
-    # The paper's values belong to its model: none beside a preset's.
-    paper = PAPER_TABLES if job.preset is None else no_paper_values(params.n_dof, job.cases)
+    paper, paper_doc = paper_values(job.preset, window, params.n_dof, job.cases)
     record_dt = job.configs[job.cases[0]].record_dt
     doc = dict(
         tables,
@@ -618,7 +615,7 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False) -> 
         if job.actuator_params is not None
         else None,
         diverged=diverged,
-        paper=PAPER_TABLES if job.preset is None else None,
+        paper=paper_doc,
         preset=job.preset,
         timing=timing,
         config=job.raw,
@@ -663,6 +660,23 @@ def conflict_message(out: Path, clash: list) -> str:
     """One line saying which files of `out` another job made and how to proceed."""
     files = ", ".join(f"{name} ({why})" for name, why in clash)
     return f"--out {out} holds results this run would replace: {files}; pass --force to replace them or choose another --out"
+
+
+def paper_values(preset, window, n_dof: int, cases) -> tuple[dict, dict | None]:
+    """The paper's Tables 5-7 to print beside ours, and to store in ``tables.json``.
+
+    They belong to the paper's model and its window, (10, 50] s (Eq. 54): beside a preset's
+    tables, or a run over another window (a 5 s run's RMS errors are those of the
+    transient and would read as off by orders of magnitude), the printed tables get "-" and
+    ``tables.json`` gets None.
+
+    **Returns:** ``(tables to print, tables for tables.json or None)``.
+    """
+    from ..simulation.paper_values import PAPER_TABLES
+
+    if preset is None and tuple(float(t) for t in window) == TABLE_WINDOW:
+        return PAPER_TABLES, PAPER_TABLES
+    return no_paper_values(n_dof, cases), None
 
 
 def no_paper_values(n_dof: int, cases) -> dict:
