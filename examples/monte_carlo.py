@@ -1,0 +1,75 @@
+"""A Monte Carlo over the plant's model parameters, in one compiled batched rollout.
+
+The controller keeps the paper's nominal model (`Scenario.params`); the true plant
+(`Scenario.plant_params`) gets a random vehicle mass, added mass, linear damping, link drag
+coefficient and link added-mass coefficient per member, each scaled by a factor drawn
+uniformly from [1 - spread, 1 + spread]. `uv.simulate_batch` runs the whole batch in one
+program (on a CPU the members run one after another inside it, split over the devices it
+is given), and `uv.compute_metrics` gives each member's Table 5.
+
+    python examples/monte_carlo.py [--n 16] [--spread 0.3] [--duration 10] [--case 4] [--seed 0]
+"""
+
+import argparse
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import uvms_jax as uv
+
+#: The plant parameters varied, each by its own factor (paths for `uv.tree_replace`).
+VARIED = (
+    "plant_params.vehicle.mass",
+    "plant_params.vehicle.added_mass",
+    "plant_params.vehicle.linear_damping",
+    "plant_params.fluid_params.drag_coefficient",
+    "plant_params.fluid_params.added_mass_coefficient",
+)
+
+
+def sample_plants(key, n: int, scenario, spread: float):
+    """`n` copies of `scenario` with the `VARIED` plant parameters scaled by factors in
+    [1 - spread, 1 + spread], stacked along a leading batch axis; and the factors (n, k)."""
+    factors = jax.random.uniform(key, (n, len(VARIED)), minval=1.0 - spread, maxval=1.0 + spread)
+
+    def one(f):
+        base = {path: scenario for path in VARIED}
+        new = {}
+        for i, path in enumerate(VARIED):
+            leaf = base[path]
+            for name in path.split("."):
+                leaf = getattr(leaf, name)
+            new[path] = f[i] * jnp.asarray(leaf)
+        return uv.tree_replace(scenario, new)
+
+    return jax.vmap(one)(factors), factors
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=16, help="members")
+    ap.add_argument("--spread", type=float, default=0.3, help="relative half-width of each factor")
+    ap.add_argument("--duration", type=float, default=10.0, help="horizon, s")
+    ap.add_argument("--dt", type=float, default=0.0025, help="RK4 step, s")
+    ap.add_argument("--case", type=int, default=4, choices=(1, 2, 3, 4))
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    uv.enable_precision("float64")
+    cfg = uv.SimConfig(case=args.case, duration=args.duration, dt=args.dt)
+    sc, g, clik = uv.paper_scenario(), uv.paper_gains(), uv.paper_clik_gains()
+    scenarios, factors = sample_plants(jax.random.PRNGKey(args.seed), args.n, sc, args.spread)
+    res = uv.simulate_batch(cfg, scenarios, g, clik)  # in_axes=(0, None, None, None)
+    window = uv.metrics_window(args.duration)
+    metrics = jax.vmap(lambda r: uv.compute_metrics(r, window=window))(res.record)
+    e_pos = np.linalg.norm(np.asarray(metrics.E_ee[:, :3]), axis=1)  # RMS position error per member
+    print(f"{args.n} plants, factors in [{1 - args.spread:g}, {1 + args.spread:g}], case {args.case}, window {window} s")
+    print(f"diverged: {int(np.sum(res.diverged))} of {args.n}")
+    print(
+        f"RMS end-effector position error [m]: median {np.median(e_pos):.3e}, 5-95 %: {np.percentile(e_pos, 5):.3e} - {np.percentile(e_pos, 95):.3e}"
+    )
+    return {"scenarios": scenarios, "factors": factors, "result": res, "metrics": metrics, "window": window}
+
+
+if __name__ == "__main__":
+    main()
