@@ -388,3 +388,35 @@ def test_cases_side_by_side_equal_their_rollouts_alone(run, tmp_path, cpu_device
     assert list(tables["table5"]) == ["case1", "case4"]
     assert tables["table5"]["case1"] != tables["table5"]["case4"]
     assert tables["table5"]["case4"] == json.loads((run[0] / "tables.json").read_text())["table5"]["case4"]
+
+
+def test_to_xarray_of_a_run(run, tmp_path):
+    """A `uvms-sim` folder as xarray Datasets: every labelled array a variable with its
+    axis names, entry names and units; time a coordinate; an axis name reused with another
+    length renamed, never silently broadcast."""
+    xr = pytest.importorskip("xarray", reason='xarray is not installed (pip install -e ".[xarray]")')
+    from uvms_jax.files import save_npz
+    from uvms_jax.results import to_xarray
+
+    out, _, _ = run
+    res = uv.load_results(out)
+    ds = to_xarray(res, "timeseries_case4")
+    assert isinstance(ds, xr.Dataset) and ds.attrs["meta"] == res.meta["timeseries_case4"]
+    z = res.arrays["timeseries_case4"]["zeta"]
+    np.testing.assert_array_equal(ds["zeta"].values, z.data)
+    assert ds["zeta"].dims == z.dims and list(ds.coords[z.dims[1]].values) == list(z.coords[1])
+    assert ds["zeta"].attrs["units"] == list(z.units)
+    if "t" in res.arrays["timeseries_case4"]:
+        np.testing.assert_array_equal(ds.coords["t"].values, res.arrays["timeseries_case4"]["t"].data)
+    assert set(to_xarray(out)) == set(res.arrays)  # a folder, every archive
+
+    save_npz(
+        tmp_path / "two.npz",
+        {"a": np.zeros((3, 2)), "b": np.ones((4,))},
+        {"a": {"dims": ["k", "j"], "coords": [None, ["p", "q"]], "units": "m"}, "b": {"dims": ["k"], "units": "s"}},
+    )
+    ds = to_xarray(tmp_path, "two")
+    assert ds["a"].dims == ("k", "j") and ds["b"].dims == ("b.k",) and ds["b"].attrs["units"] == "s"
+    assert list(ds.coords["j"].values) == ["p", "q"]
+    with pytest.raises(KeyError, match="no archive 'nope'"):
+        to_xarray(tmp_path, "nope")

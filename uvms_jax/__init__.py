@@ -70,7 +70,7 @@ from .kinematics import (
     solve_ik,
 )
 from .observer import ESOState, Observer, eso_dynamics, eso_init, fixed_time_eso
-from .results import load_results
+from .results import load_results, to_xarray
 from .runtime import enable_precision
 from .simulation import (
     Actuator,
@@ -193,6 +193,7 @@ __all__ = [
     "solve_ik",
     "state_names",
     "step",
+    "to_xarray",
     "TrajectoryParams",
     "tree_replace",
     "UncertaintyParams",

@@ -23,7 +23,7 @@ import numpy as np
 
 from .files import LABELS_KEY, Labelled, load_npz
 
-__all__ = ["Labelled", "Results", "Table", "column_name", "load_results", "split_column"]
+__all__ = ["Labelled", "Results", "Table", "column_name", "load_results", "split_column", "to_xarray"]
 
 _UNIT_RE = re.compile(r"^(?P<name>.*?)\s*\[(?P<unit>[^\[\]]*)\]\s*$")
 
@@ -125,3 +125,55 @@ def load_results(folder) -> Results:
     if not (arrays or tables or docs):
         raise ValueError(f"load_results: {folder} holds no labelled result (NPZ, CSV or JSON)")
     return Results(arrays, meta, tables, docs, config, unlabelled)
+
+
+def to_xarray(results, stem: str | None = None):
+    """A result folder's labelled archives as ``xarray.Dataset`` objects (xarray is an
+    optional dependency: ``pip install -e ".[xarray]"``).
+
+    Each array becomes a variable with its axis names as dimensions, its entry names
+    (``x`` .. ``q6``) as coordinates and its unit as the ``units`` attribute (a list where
+    the unit differs per coordinate); a one-axis array named after its own axis (``t``)
+    becomes that axis' coordinate. An axis name used with another length or other entry
+    names in the same archive is renamed ``ARRAY.AXIS``. The archive's metadata (window,
+    configuration) is the dataset's ``meta`` attribute.
+
+    **Arguments:**
+    - `results`: a `Results` (`load_results`) or a folder.
+    - `stem`: one archive's file stem (e.g. ``"timeseries_case4"``); default: all.
+
+    **Returns:** a ``Dataset`` for `stem`, else ``{stem: Dataset}``.
+
+    **Raises:** ``ImportError`` naming the extra when xarray is missing; ``KeyError``
+    naming the archives when `stem` is not one of them.
+    """
+    try:
+        import xarray as xr
+    except ImportError as e:
+        raise ImportError('to_xarray needs xarray: pip install xarray (or the extra: pip install -e ".[xarray]")') from e
+    if not isinstance(results, Results):
+        results = load_results(results)
+    if stem is not None and stem not in results.arrays:
+        raise KeyError(f"to_xarray: no archive {stem!r}; the folder holds {sorted(results.arrays)}")
+    out = {}
+    for s in [stem] if stem is not None else list(results.arrays):
+        axes: dict = {}  # dimension -> (length, entry names)
+        variables, coords = {}, {}
+        for name, a in results.arrays[s].items():
+            dims = []
+            for k, dim in enumerate(a.dims):
+                key = (a.data.shape[k], None if a.coords[k] is None else tuple(a.coords[k]))
+                if axes.setdefault(dim, key) != key:
+                    dim = f"{name}.{dim}"
+                    axes.setdefault(dim, key)
+                if key[1] is not None:
+                    coords[dim] = list(key[1])
+                dims.append(dim)
+            attrs = {} if a.units is None else {"units": a.units if isinstance(a.units, str) else list(a.units)}
+            var = xr.Variable(dims, a.data, attrs)
+            if a.data.ndim == 1 and dims == [name]:
+                coords[name] = var
+            else:
+                variables[name] = var
+        out[s] = xr.Dataset(variables, coords=coords, attrs={"source": s, "meta": results.meta.get(s, {})})
+    return out[stem] if stem is not None else out
