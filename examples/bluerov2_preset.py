@@ -4,7 +4,8 @@ thrusters and its joint motors.
 The preset's model, task and actuators come from ``uvms_jax/presets/bluerov2_alpha5.toml``;
 the loop is the paper's controller (case 4 by default, Table 4's gains) with the thrusters'
 allocation, thrust limits and lag and the joint motors' torque limits between the command and
-the plant (`uvms_jax.simulation.actuated_loop`). Prints Table 5 and the actuators' metrics
+the plant (`uvms_jax.actuators.thrusters_and_motors` as the `Loop`'s actuator, its
+parameters the `LoopParams`' actuator field). Prints Table 5 and the actuators' metrics
 (time at a limit, peak thrust, RMS wrench error, energy proxy).
 
     python examples/bluerov2_preset.py [--duration 10] [--allocation box_lsq|redistributed|clip] [--case 4]
@@ -15,9 +16,8 @@ import argparse
 import numpy as np
 
 import uvms_jax as uv
-from uvms_jax.actuators import actuator_metric_columns, actuator_metrics
+from uvms_jax.actuators import actuator_metric_columns, actuator_metrics, thrusters_and_motors
 from uvms_jax.presets import preset_actuators, preset_params, preset_scenario
-from uvms_jax.simulation import actuated_loop
 
 
 def main(argv=None) -> dict:
@@ -31,8 +31,8 @@ def main(argv=None) -> dict:
     p = preset_params()  # 6-DOF vehicle + the Alpha 5's joints
     sc = preset_scenario(params=p)
     act = preset_actuators(allocation=args.allocation, model_params=p)
-    cfg = uv.SimConfig(case=args.case, duration=args.duration, dt=args.dt)
-    res = uv.simulate(cfg, sc, uv.paper_gains(p.n_dof), uv.paper_clik_gains(), act, loop=actuated_loop(cfg))
+    loop = uv.Loop(controller=uv.make_controller(args.case), actuator=thrusters_and_motors(), duration=args.duration, dt=args.dt)
+    res = uv.simulate(loop, uv.LoopParams(sc, uv.paper_gains(p), uv.paper_clik_gains(), act))
     m = uv.compute_metrics(res.record)
     cols = actuator_metric_columns(actuator_metrics(res.record.actuator, res.record.t), p.vehicle_dofs, p.dof_names[p.n_vehicle :])
     print(f"{p.n_dof} DOF ({', '.join(p.dof_names)}), case {args.case}, {args.duration:g} s, allocation {args.allocation}")

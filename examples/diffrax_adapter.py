@@ -1,8 +1,9 @@
 """The closed loop under diffrax: the package's vector field on its own state, solved by
 `diffrax.diffeqsolve` with the classical RK4 tableau, against the built-in RK4.
 
-`uv.vector_field(cfg, scenario, gains, clik)` is the loop's f(t, y) on the `SimState` of
-`uv.init_state`. Two things adapt it to diffrax:
+`uv.vector_field(loop.config(), scenario, gains, clik, loop=loop)` is the loop's f(t, y)
+on the state of `uv.init(loop, params)` (a `SimState`); the built-in side steps the same
+loop with `uv.step(loop, params, state)`. Two things adapt the field to diffrax:
 
 - the paper's loop has no actuator state (``SimState.actuator == ()``), and diffrax rejects
   an empty tuple as a state leaf ("Only arrays can be treated as buffers"): the adapter hands
@@ -62,10 +63,11 @@ def main(argv=None) -> dict:
     ap.add_argument("--case", type=int, default=4, choices=(1, 2, 3, 4))
     args = ap.parse_args(argv)
     uv.enable_precision("float64")
-    cfg = uv.SimConfig(case=args.case, duration=args.duration, dt=args.dt)
-    sc, g, clik = uv.paper_scenario(), uv.paper_gains(), uv.paper_clik_gains()
-    f = uv.vector_field(cfg, sc, g, clik)
-    y0 = uv.init_state(cfg, sc, g)
+    loop = uv.paper_loop(args.case, duration=args.duration, dt=args.dt)
+    params = uv.LoopParams(uv.paper_scenario(), uv.paper_gains(), uv.paper_clik_gains())
+    f = uv.vector_field(loop.config(), *params[:3], loop=loop)
+    state0 = uv.init(loop, params)  # LoopState(i=0, x=the SimState at t = 0)
+    y0 = state0.x
     n = round(args.duration / args.dt)
 
     @jax.jit
@@ -84,13 +86,10 @@ def main(argv=None) -> dict:
         return from_diffrax(jax.tree_util.tree_map(lambda x: x[-1], sol.ys))
 
     @jax.jit
-    def with_builtin(y0):  # the package's RK4, one `uv.step` per step
-        def body(y, i):
-            return uv.step(cfg, sc, g, clik, i * args.dt, y), None
+    def with_builtin(state):  # the package's RK4, one `uv.step` per step
+        return jax.lax.scan(lambda s, _: (uv.step(loop, params, s), None), state, None, length=n)[0].x
 
-        return jax.lax.scan(body, y0, jnp.arange(n))[0]
-
-    a, b = with_diffrax(y0), with_builtin(y0)
+    a, b = with_diffrax(y0), with_builtin(state0)
     diff = max(float(jnp.max(jnp.abs(x - z))) for x, z in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
     scale = max(float(jnp.max(jnp.abs(z))) for z in jax.tree_util.tree_leaves(b))
     print(f"{n} steps of {args.dt} s, case {args.case}: largest difference diffrax - built-in RK4 = {diff:.3e} (state scale {scale:.3g})")

@@ -3,9 +3,10 @@
 The controller keeps the paper's nominal model (`Scenario.params`); the true plant
 (`Scenario.plant_params`) gets a random vehicle mass, added mass, linear damping, link drag
 coefficient and link added-mass coefficient per member, each scaled by a factor drawn
-uniformly from [1 - spread, 1 + spread]. `uv.simulate_batch` runs the whole batch in one
-program (on a CPU the members run one after another inside it, split over the devices it
-is given), and `uv.compute_metrics` gives each member's Table 5.
+uniformly from [1 - spread, 1 + spread]. `uv.simulate` with ``batch_axes`` runs the whole
+batch in one program (on a CPU the members run one after another inside it, split over the
+devices it is given), and its ``reduce`` computes each member's Table 5 inside that program,
+so the batch returns the metrics instead of the records.
 
     python examples/monte_carlo.py [--n 16] [--spread 0.3] [--duration 10] [--case 4] [--seed 0]
 """
@@ -56,19 +57,24 @@ def main(argv=None) -> dict:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     uv.enable_precision("float64")
-    cfg = uv.SimConfig(case=args.case, duration=args.duration, dt=args.dt)
-    sc, g, clik = uv.paper_scenario(), uv.paper_gains(), uv.paper_clik_gains()
-    scenarios, factors = sample_plants(jax.random.PRNGKey(args.seed), args.n, sc, args.spread)
-    res = uv.simulate_batch(cfg, scenarios, g, clik)  # in_axes=(0, None, None, None)
+    loop = uv.paper_loop(args.case, duration=args.duration, dt=args.dt)
+    params = uv.LoopParams(uv.paper_scenario(), uv.paper_gains(), uv.paper_clik_gains())
+    scenarios, factors = sample_plants(jax.random.PRNGKey(args.seed), args.n, params.scenario, args.spread)
     window = uv.metrics_window(args.duration)
-    metrics = jax.vmap(lambda r: uv.compute_metrics(r, window=window))(res.record)
+
+    def table5(result, params):  # per member, inside the compiled program
+        return uv.compute_metrics(result.record, window=window), result.diverged
+
+    metrics, diverged = uv.simulate(
+        loop, params._replace(scenario=scenarios), batch_axes=uv.LoopParams(scenario=0, gains=None), reduce=table5
+    )
     e_pos = np.linalg.norm(np.asarray(metrics.E_ee[:, :3]), axis=1)  # RMS position error per member
     print(f"{args.n} plants, factors in [{1 - args.spread:g}, {1 + args.spread:g}], case {args.case}, window {window} s")
-    print(f"diverged: {int(np.sum(res.diverged))} of {args.n}")
+    print(f"diverged: {int(np.sum(diverged))} of {args.n}")
     print(
         f"RMS end-effector position error [m]: median {np.median(e_pos):.3e}, 5-95 %: {np.percentile(e_pos, 5):.3e} - {np.percentile(e_pos, 95):.3e}"
     )
-    return {"scenarios": scenarios, "factors": factors, "result": res, "metrics": metrics, "window": window}
+    return {"scenarios": scenarios, "factors": factors, "diverged": diverged, "metrics": metrics, "window": window}
 
 
 if __name__ == "__main__":

@@ -1,9 +1,11 @@
 """Your own controller on the paper's plant, vmapped over its gains and differentiated.
 
 A PD computed-torque law, u = zeta_r_ddot - kd z1 - kp e1 - F, written as a `Controller`
-(two pure functions) and run by `uv.simulate` without an edit of the library. The gain
-sweep is one compiled `jax.vmap`; the derivative of the loss with respect to the gain scale
-is `jax.grad` through the whole rollout, printed beside a central difference.
+(two pure functions) and put in a `Loop` (static: the pieces and the horizon); the arrays
+it runs on are a `LoopParams` (scenario, gains, CLIKA gains). `uv.simulate(loop, params)`
+runs it without an edit of the library. The gain sweep is one compiled `jax.vmap`; the
+derivative of the loss with respect to the gain scale is `jax.grad` through the whole
+rollout, printed beside a central difference.
 
     python examples/own_controller.py [--duration 1.0] [--dt 0.01]
 """
@@ -31,7 +33,7 @@ def pd_dynamics(gains, state, inputs):
     return u, (), {"u": u}  # command, state derivative, diagnostics (Record.aux)
 
 
-PD_LOOP = uv.ClosedLoop(controller=uv.Controller(pd_init, pd_dynamics))
+PD = uv.Controller(pd_init, pd_dynamics)
 
 
 def pd_gains(scale, n=10):
@@ -44,11 +46,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--dt", type=float, default=0.01, help="RK4 step, s")
     args = ap.parse_args(argv)
     uv.enable_precision("float64")
-    cfg = uv.SimConfig(duration=args.duration, dt=args.dt)
+    loop = uv.Loop(controller=PD, duration=args.duration, dt=args.dt)
     sc, clik = uv.paper_scenario(), uv.paper_clik_gains()
 
     def loss(scale):  # mean squared end-effector error after the first 0.05 s
-        return jnp.mean(uv.simulate(cfg, sc, pd_gains(scale), clik, loop=PD_LOOP).record.e_E[1:] ** 2)
+        rec = uv.simulate(loop, uv.LoopParams(sc, pd_gains(scale), clik)).record
+        return jnp.mean(rec.e_E[1:] ** 2)
 
     scales = jnp.array([0.5, 1.0, 2.0])
     values = jax.jit(jax.vmap(loss))(scales)  # a gain sweep in one compiled call

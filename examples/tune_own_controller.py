@@ -3,7 +3,8 @@
 The law is a PD computed-torque controller with one stiffness and one damping gain for the
 vehicle's coordinates and one of each for the arm's joints (four numbers). They are tuned in
 log space, so every step gives positive gains, by Adam on the mean squared end-effector
-error of one rollout, with `jax.value_and_grad` through `uv.simulate`.
+error of one rollout, with `jax.value_and_grad` through `uv.simulate(loop, params)`: the
+gains are a field of `uv.LoopParams`, so the gradient reaches them.
 
     python examples/tune_own_controller.py [--steps 10] [--lr 0.1] [--duration 2.0] [--dt 0.01]
 """
@@ -48,16 +49,15 @@ def main(argv=None) -> dict:
     ap.add_argument("--dt", type=float, default=0.01, help="RK4 step, s")
     args = ap.parse_args(argv)
     uv.enable_precision("float64")
-    cfg = uv.SimConfig(duration=args.duration, dt=args.dt)
+    loop = uv.Loop(controller=split_pd(), duration=args.duration, dt=args.dt)
     sc, clik = uv.paper_scenario(), uv.paper_clik_gains()
-    loop = uv.ClosedLoop(controller=split_pd())
     p = sc.params
     n_vehicle = len(p.vehicle_dofs)
 
     @jax.jit
     def loss_and_grad(theta):
         def loss(theta):
-            rec = uv.simulate(cfg, sc, gains_from_theta(theta, n_vehicle, p.n_dof), clik, loop=loop).record
+            rec = uv.simulate(loop, uv.LoopParams(sc, gains_from_theta(theta, n_vehicle, p.n_dof), clik)).record
             return jnp.mean(rec.e_E[1:] ** 2)
 
         return jax.value_and_grad(loss)(theta)
