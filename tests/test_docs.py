@@ -72,6 +72,11 @@ def test_readme_is_a_front_page():
     assert size <= 15 * 1024, f"README.md is {size} bytes; at most 15 KB (move the rest into docs/)"
 
 
+#: The paths outside the repository that no file may name (joined here, so that this file
+#: does not name them itself).
+NEEDLES = ("/".join(("..", "shared")), "/".join(("", "work", "shared")))
+
+
 def test_nothing_points_outside_the_repository():
     """The project's files stand alone: the reading notes are docs/NOTES.md, not a path
     beside the repository."""
@@ -81,7 +86,7 @@ def test_nothing_points_outside_the_repository():
         if not rel.endswith((".py", ".md", ".toml", ".yml", ".cfg", ".txt")):
             continue
         text = (ROOT / rel).read_text(errors="replace")
-        for needle in ("../shared", "/work/shared"):
+        for needle in NEEDLES:
             if needle in text:
                 bad.append(f"{rel}: {needle}")
     assert not bad, "\n".join(bad)
