@@ -60,6 +60,21 @@ def test_streams(run):
     assert "compiling case 4 ..." in stderr and "1/1" in stderr
 
 
+def test_paper_values_only_beside_the_papers_window(run):
+    """The paper's values stand beside ours only for its model over its window, (10, 50] s:
+    the 1 s run prints "-" in the paper's column, and a 50 s run's window gets them."""
+    from uvms_jax.cli.job import paper_values
+    from uvms_jax.simulation.paper_values import PAPER_TABLES
+
+    _, stdout, _ = run
+    row = next(line for line in stdout.splitlines() if line.strip().startswith("E_x "))
+    assert row.split("|")[1].strip() == "-", row
+    assert paper_values(None, uv.metrics_window(50.0), 10, (4,)) == (PAPER_TABLES, PAPER_TABLES)
+    for preset, duration in ((None, 5.0), (None, 30.0), ("bluerov2-alpha5", 50.0)):
+        shown, stored = paper_values(preset, uv.metrics_window(duration), 10, (4,))
+        assert stored is None and shown["table5"]["case4"] == dict.fromkeys(PAPER_TABLES["table5"]["case4"])
+
+
 def test_load_results_names_units_shapes(run):
     out, _, _ = run
     res = uv.load_results(out)
@@ -147,7 +162,7 @@ def test_tables_json_against_numpy(run):
         assert doc["table7"]["case4"][f"E_d{j + 1}"] == pytest.approx(v, rel=1e-12)
     assert doc["window"] == [0.2, 1.0] and "(0.2, 1] s" in doc["window_rule"]
     assert doc["precision"] == "float64" and doc["dof_names"] == list(DOF)
-    assert doc["diverged"] == {} and set(doc["paper"]) == {"table5", "table6", "table7"}
+    assert doc["diverged"] == {} and doc["paper"] is None  # not the paper's window, (10, 50] s
     assert doc["config"]["simulation"]["dt"] == 0.01 and len(doc["job_key"]) == 16
     assert "RMS over (0.2, 1] s" in (out / "tables.md").read_text()
 
@@ -373,3 +388,35 @@ def test_cases_side_by_side_equal_their_rollouts_alone(run, tmp_path, cpu_device
     assert list(tables["table5"]) == ["case1", "case4"]
     assert tables["table5"]["case1"] != tables["table5"]["case4"]
     assert tables["table5"]["case4"] == json.loads((run[0] / "tables.json").read_text())["table5"]["case4"]
+
+
+def test_to_xarray_of_a_run(run, tmp_path):
+    """A `uvms-sim` folder as xarray Datasets: every labelled array a variable with its
+    axis names, entry names and units; time a coordinate; an axis name reused with another
+    length renamed, never silently broadcast."""
+    xr = pytest.importorskip("xarray", reason='xarray is not installed (pip install -e ".[xarray]")')
+    from uvms_jax.files import save_npz
+    from uvms_jax.results import to_xarray
+
+    out, _, _ = run
+    res = uv.load_results(out)
+    ds = to_xarray(res, "timeseries_case4")
+    assert isinstance(ds, xr.Dataset) and ds.attrs["meta"] == res.meta["timeseries_case4"]
+    z = res.arrays["timeseries_case4"]["zeta"]
+    np.testing.assert_array_equal(ds["zeta"].values, z.data)
+    assert ds["zeta"].dims == z.dims and list(ds.coords[z.dims[1]].values) == list(z.coords[1])
+    assert ds["zeta"].attrs["units"] == list(z.units)
+    if "t" in res.arrays["timeseries_case4"]:
+        np.testing.assert_array_equal(ds.coords["t"].values, res.arrays["timeseries_case4"]["t"].data)
+    assert set(to_xarray(out)) == set(res.arrays)  # a folder, every archive
+
+    save_npz(
+        tmp_path / "two.npz",
+        {"a": np.zeros((3, 2)), "b": np.ones((4,))},
+        {"a": {"dims": ["k", "j"], "coords": [None, ["p", "q"]], "units": "m"}, "b": {"dims": ["k"], "units": "s"}},
+    )
+    ds = to_xarray(tmp_path, "two")
+    assert ds["a"].dims == ("k", "j") and ds["b"].dims == ("b.k",) and ds["b"].attrs["units"] == "s"
+    assert list(ds.coords["j"].values) == ["p", "q"]
+    with pytest.raises(KeyError, match="no archive 'nope'"):
+        to_xarray(tmp_path, "nope")

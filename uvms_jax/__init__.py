@@ -12,6 +12,7 @@ tests, see `uvms_jax.enable_precision`) and does not import matplotlib.
 from . import (
     _early_interrupts,  # Ctrl-C while a command imports: one line, status 130
     export,  # to_mjcf, to_urdf (NumPy only)
+    presets,  # the sourced vehicles, reachable as uvms_jax.presets after import uvms_jax
 )
 from ._config import load_toml, params_from_dict, params_to_dict, pytree_from_dict, pytree_to_dict, write_toml
 from ._math import safe_sqrt
@@ -73,7 +74,7 @@ from .kinematics import (
     solve_ik,
 )
 from .observer import ESOState, Observer, eso_dynamics, eso_init, fixed_time_eso
-from .results import load_results
+from .results import load_results, to_xarray
 from .runtime import enable_precision
 from .simulation import (
     Actuator,
@@ -199,6 +200,7 @@ __all__ = [
     "solve_ik",
     "state_names",
     "step",
+    "to_xarray",
     "TrajectoryParams",
     "tree_replace",
     "UncertaintyParams",
