@@ -299,34 +299,31 @@ def _point_path(out: Path, b: dict) -> Path:
     return out / "points" / f"case{b['case']}_{b['sat_mode']}_dt{b['dt']:.8g}_{b['role']}.npz"
 
 
-def _point_key(cfg: StudyConfig, b: dict) -> str:
-    blob = {
+def _point_blob(cfg: StudyConfig, b: dict, eps1) -> dict:
+    """What a point file's key covers: the study's horizon and record, the point's case,
+    saturation, step and eps1 values."""
+    return {
         "format": POINT_FORMAT,
         "duration": cfg.study["duration"],
         "record_dt": cfg.study["record_dt"],
         "case": b["case"],
         "sat_mode": b["sat_mode"],
         "dt": b["dt"],
-        "eps1": b["eps1"],
+        "eps1": eps1,
     }
+
+
+def _point_key(cfg: StudyConfig, b: dict) -> str:
     from uvms_jax.reliability import stable_key
 
-    return stable_key(blob)
+    return stable_key(_point_blob(cfg, b, b["eps1"]))
 
 
 def _legacy_point_key(cfg: StudyConfig, b: dict, eps1) -> str:
     """The key of a point file written before the keys were canonical (raw floats, no package
     version), computed with the eps1 values the file holds: it proves a file was made with
     this study's options up to the last bit of those values."""
-    blob = {
-        "format": POINT_FORMAT,
-        "duration": cfg.study["duration"],
-        "record_dt": cfg.study["record_dt"],
-        "case": b["case"],
-        "sat_mode": b["sat_mode"],
-        "dt": b["dt"],
-        "eps1": [float(v) for v in eps1],
-    }
+    blob = _point_blob(cfg, b, [float(v) for v in eps1])
     return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
 
 
