@@ -29,6 +29,7 @@ from uvms_jax.simulation import (
     simulate,
     simulate_batch,
     validate_config,
+    vector_field,
 )
 from uvms_jax.simulation.metrics import record_field
 
@@ -252,7 +253,7 @@ def test_control_period_matches_rollout(world, noisy, hold_run):
         init_state(CFG_HOLD, noisy, g, loop=PROBE)
     for call in (
         lambda: closed_loop.step(CFG_HOLD, noisy, g, ck, 0.0, y, loop=PROBE),
-        lambda: closed_loop.vector_field(CFG_HOLD, noisy, g, ck, loop=PROBE),
+        lambda: vector_field(CFG_HOLD, noisy, g, ck, loop=PROBE),
     ):
         with pytest.raises(ValueError, match="config.control_rate = 100.0 makes the controller digital"):
             call()

@@ -74,7 +74,7 @@ from ..kinematics._clik import (
 )
 from ..reliability import FolderLock, read_npz, remove_stale_temporaries, report_progress, stable_key
 from ..runtime import PRECISIONS
-from ..simulation.closed_loop import actuated_loop, loop_state_names, make_rollout, paper_loop
+from ..simulation import actuated_loop, loop_state_names, make_rollout, paper_loop
 from ..simulation.labels import flatten_record, record_labels
 from ..simulation.metrics import EE_NAMES, TABLE_WINDOW, compute_metrics, metrics_window
 from ..simulation.scenario import (

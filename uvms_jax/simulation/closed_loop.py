@@ -1,9 +1,9 @@
-"""The closed loop of Section 4 (Fig. 3), assembled from pieces passed as values.
-
-A `ClosedLoop` holds the controller (any ``(init, dynamics)`` pair, `Controller`), the
-actuator stage between the controller and the plant (`Actuator`, identity by default) and
-the integrator (`uvms_jax.integrators.Integrator`, RK4 by default). With a `SimConfig` (the
-static settings) and a `Scenario` (the world) the loop's vector field is
+"""The closed loop of Section 4 (Fig. 3) as MJX shapes a simulator: a static `Loop` (its
+pieces, passed as values, and its settings; one compilation per loop) and the arrays it
+runs on, `LoopParams` (a pytree). The pieces: the controller (any ``(init, dynamics)``
+pair, `Controller`, or None for a loop driven by actions), the actuator stage between the
+controller and the plant (`Actuator`, identity by default) and the integrator
+(`uvms_jax.integrators.Integrator`, RK4 by default). The loop's vector field is
 
     zeta_r_dot, zeta_r_ddot = CLIKA(zeta_r, t)                       (Eqs. 10/9, Remark 1)
     F = -M_hat^-1 (C_hat zeta_dot + D_hat zeta_dot + G_hat)          (Eq. 19, nominal model)
@@ -12,24 +12,25 @@ static settings) and a `Scenario` (the world) the loop's vector field is
                                                                       a "force" controller: u itself)
     zeta_ddot = true plant(tau_zeta, tau_zeta,d = -M_hat d_zeta(t))  (Eq. 17 with current)
 
-and the public pieces, in the style of MJX ``step(model, data)`` and brax ``reset``/``step``:
-
-- `init_state` -> `SimState`; `vector_field` -> ``f(t, y) -> y_dot`` (for any ODE solver,
-  e.g. ``diffrax.ODETerm(lambda t, y, args: f(t, y))``); `step`: one integrator step;
-- `simulate`: the scanned rollout with the record sampled every ``record_dt``, the
-  divergence guard and the checkpointing, jit-compiled with its static configuration;
-  `simulate_batch` maps it over a batch with per-argument axes.
+and the public functions, in the style of MJX ``step(model, data)`` and brax
+``reset``/``step``: `init` -> `LoopState`; `step` (one integrator step, by the controller
+or by an external action); `simulate` (the scanned rollout with the record sampled every
+``record_dt``, the divergence guard and the checkpointing; batched by `batch_axes` and
+reduced per member by `reduce`, the one batching rule); `compile_simulate` (its program
+ahead of time). The loop's data types are `uvms_jax.simulation.state`; the `SimConfig`
+forms (``simulate(cfg, scenario, gains, clik)``, `simulate_batch`, `make_rollout`,
+`init_state`, `vector_field`, ...) are `uvms_jax.simulation.compat`.
 
 The true lumped disturbance of Eq. (18) is recorded as d = zeta_ddot - F - u.
 
-A digital controller (``cfg.control_rate`` set; continuous when None, the default): the
+A digital controller (``loop.control_rate`` set; continuous when None, the default): the
 CLIKA, the nominal model F and the controller are evaluated once per control period
 T = 1 / control_rate on the sample of the plant taken at the period's start (measurement
-noise added to the sample, delayed by ``cfg.sensor_delay`` periods through a ring buffer
+noise added to the sample, delayed by ``loop.sensor_delay`` periods through a ring buffer
 in the loop's state); the commanded M_hat u is held (zero-order hold) while the
 integrator steps the plant and the actuators with ``dt`` inside the period; the reference
 zeta_r and the controller's state are advanced by forward Euler of their own dynamics at
-the period T (`DigitalState`, `control_period`). Both loops are one scan body: the one
+the period T (`DigitalState`). Both loops are one scan body: the one
 vector field either evaluates the control stage in every integrator stage (continuous) or
 takes the held sample (digital), and one step function (`_advance`) adds the digital
 loop's sample stage after the step that ends a period; one guard, one record, one noise
@@ -60,7 +61,6 @@ from ..control import COMMANDS, ControlInputs, Controller, Gains, make_controlle
 from ..dynamics import model_and_plant_ops
 from ..integrators import RK4, Integrator
 from ..kinematics import (
-    ClikGains,
     clik_acceleration,
     desired_pose,
     ee_jacobian,
@@ -74,6 +74,7 @@ from ..kinematics import (
 )
 from .labels import path_name
 from .scenario import Scenario, SimConfig, check_config_budget, external_disturbance, validate_config, validate_scenario
+from .state import DigitalState, Hold, Record, RolloutResult, SensorBuffer, SimState, state_names
 
 __all__ = [
     "Loop",
@@ -83,46 +84,15 @@ __all__ = [
     "Actuator",
     "ActuatorRequest",
     "identity_actuator",
-    "ClosedLoop",
     "paper_loop",
-    "SimState",
-    "DigitalState",
-    "Hold",
-    "SensorBuffer",
-    "control_period",
-    "Record",
-    "RolloutResult",
-    "init_state",
-    "vector_field",
     "step",
     "simulate",
     "compile_simulate",
-    "simulate_batch",
-    "make_rollout",
-    "compiled_rollout",
-    "rollout",
-    "state_names",
     "loop_state_names",
     "body_input",
     "sigma_min",
     "ee_error",
 ]
-
-
-@dataclasses.dataclass(frozen=True)
-class ClosedLoop:
-    """The pieces of a closed loop alone (static, hashable), for the `SimConfig` form of the
-    functions below; a `Loop` carries the same three pieces with the loop's settings.
-
-    - `controller`: a `Controller` ``(init, dynamics)``; its gains are an argument of
-      `simulate`, so ``grad`` and ``vmap`` reach them.
-    - `actuator`: an `Actuator` (default `identity_actuator()`).
-    - `integrator`: an `Integrator` (default `uvms_jax.integrators.RK4`).
-    """
-
-    controller: Controller
-    actuator: Actuator = dataclasses.field(default_factory=identity_actuator)
-    integrator: Integrator = RK4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,11 +139,11 @@ class Loop:
         return self.evaluation
 
     @classmethod
-    def from_config(cls, cfg: SimConfig, pieces: ClosedLoop | Loop | None = None) -> Loop:
+    def from_config(cls, cfg: SimConfig, pieces: Any = None) -> Loop:
         """The `Loop` of a `SimConfig` (its settings) with the pieces of `pieces` (default:
         the paper's controller for ``cfg.case``, `paper_loop`)."""
         if pieces is None:
-            pieces = ClosedLoop(controller=make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth))
+            pieces = cls(controller=make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth))
         return cls(
             controller=pieces.controller,
             actuator=pieces.actuator,
@@ -240,156 +210,7 @@ def paper_loop(case: int | SimConfig = 4, **settings) -> Loop:
     return Loop(controller=make_controller(case, sat_mode=sat_mode, smooth=smooth), **settings)
 
 
-def actuated_loop(cfg: SimConfig) -> ClosedLoop:
-    """The controller of ``cfg.case`` (as `paper_loop`) through thrusters and joint motors
-    (`uvms_jax.actuators.thrusters_and_motors`): the loop of a vehicle preset, whose
-    `UVMSActuatorParams` are the rollout's ``actuator_params``."""
-    from ..actuators import thrusters_and_motors
-
-    return ClosedLoop(controller=make_controller(cfg.case, sat_mode=cfg.sat_mode, smooth=cfg.smooth), actuator=thrusters_and_motors())
-
-
-class SimState(NamedTuple):
-    """The augmented closed-loop state: plant, CLIKA reference, controller, actuators."""
-
-    zeta: Any
-    zeta_dot: Any
-    zeta_r: Any
-    controller: Any
-    actuator: Any = ()
-
-
-class Hold(NamedTuple):
-    """What one control sample computes and the zero-order hold keeps over its period.
-
-    - `tau_zeta`: the commanded generalised input M_hat(zeta_m) u, held (the actuator
-      stage's request); `u`: the commanded acceleration (Eq. 19's u);
-    - `zeta_r_dot`, `zeta_r_ddot`, `clik_error`: the CLIKA at the sample (Eqs. 9-11);
-    - `controller_dot`: the controller state's derivative at the sample (the Euler step
-      taken at the next sample);
-    - `zeta_m`, `zeta_dot_m`: the measurement the controller used (noisy, delayed);
-    - `aux`: the controller's diagnostics at the sample.
-    """
-
-    tau_zeta: Any
-    u: Any
-    zeta_r_dot: Any
-    zeta_r_ddot: Any
-    clik_error: Any
-    controller_dot: Any
-    zeta_m: Any
-    zeta_dot_m: Any
-    aux: Any
-
-
-class SensorBuffer(NamedTuple):
-    """The sensor delay line: the last K samples, oldest first, each (K, N)."""
-
-    zeta: Any
-    zeta_dot: Any
-
-
-class DigitalState(NamedTuple):
-    """The state of the loop with a digital controller (``cfg.control_rate`` set).
-
-    - `zeta`, `zeta_dot`, `actuator`: the plant and the actuators (continuous, integrated
-      with ``dt``);
-    - `zeta_r`, `controller`: the CLIKA reference and the controller's state at the last
-      sample instant t_k (advanced by forward Euler at t_k+1, from `hold`);
-    - `hold`: the `Hold` of the last sample;
-    - `sensor`: the `SensorBuffer` of the last K = ``cfg.sensor_delay`` samples, oldest
-      first (``()`` without delay).
-    """
-
-    zeta: Any
-    zeta_dot: Any
-    zeta_r: Any
-    controller: Any
-    actuator: Any
-    hold: Any
-    sensor: Any
-
-
-class Record(NamedTuple):
-    """Time series sampled every ``record_dt`` (leading axis: samples at t = 0 ... duration).
-
-    - `t`; `x_d`, `x_E`: desired and actual end-effector pose [p, phi, theta, psi] (6,);
-      `e_E`: x_E - x_d with angle differences wrapped to (-pi, pi];
-    - `zeta`, `zeta_dot`, `zeta_r`, `zeta_r_dot`, `zeta_r_ddot`: (N,);
-    - `tau_zeta`: the generalised input the plant receives; `tau`: its body-frame form
-      J^-T tau_zeta (Table 6);
-    - `d`: the true lumped disturbance (Eq. 18);
-    - `sigma_min`: smallest singular value of J_E(zeta_r) (CLIKA conditioning);
-    - `clik_error`: the CLIKA reconstruction error (6,);
-    - `controller`: the controller's state (for the paper's cases a `ControllerState`: the
-      adaptive chi_hat is ``controller.chi_hat``);
-    - `aux`: the controller's diagnostics (for the paper's cases a `ControllerAux`: the
-      ESO estimate ``aux.d_hat``, the sliding variable ``aux.s``, ``aux.z2``, ...);
-    - `actuator`: the actuator stage's diagnostics (``()`` for the identity).
-
-    With a digital controller (`DigitalState`) `zeta_r`, `zeta_r_dot`, `zeta_r_ddot`,
-    `clik_error`, `controller` and `aux` are those of the last control sample at or before
-    `t`, `tau_zeta` is the held command through the actuators, and `d` is Eq. (18) with the
-    held u and F at the true state.
-    """
-
-    t: Any
-    x_d: Any
-    x_E: Any
-    e_E: Any
-    zeta: Any
-    zeta_dot: Any
-    zeta_r: Any
-    zeta_r_dot: Any
-    zeta_r_ddot: Any
-    tau_zeta: Any
-    tau: Any
-    d: Any
-    sigma_min: Any
-    clik_error: Any
-    controller: Any
-    aux: Any
-    actuator: Any
-
-
-class RolloutResult(NamedTuple):
-    """A rollout's record and its health.
-
-    - `record`: `Record`.
-    - `diverged`: bool; `fail_time`: time of the first failing step, s (-1 if none);
-      `fail_index`: index into `state_names(...)` of the first bad component (-1 if none).
-      After a failure the state is frozen, so the record stays finite; a state that is not
-      finite from the start gives a record of zeros, flagged diverged at t = 0.
-    """
-
-    record: Record
-    diverged: Any
-    fail_time: Any
-    fail_index: Any
-
-
-def state_names(state, dof_names=None) -> list[str]:
-    """Names of the flattened components of a pytree (e.g. a `SimState`, or its shapes from
-    ``jax.eval_shape``), in the order of ``ravel_pytree``: the pytree path, and an index
-    per entry, with the coordinate names (`dof_names`) on every axis of length N.
-
-    E.g. ``zeta[psi]``, ``controller.eso.d_hat[q3]``, ``controller.chi_hat[q1,x]``.
-    """
-    names = []
-    n = None if dof_names is None else len(dof_names)
-    for path, leaf in jax.tree_util.tree_flatten_with_path(state)[0]:
-        base = path_name(path)
-        shape = tuple(np.shape(leaf))
-        if not shape:
-            names.append(base)
-            continue
-        for idx in np.ndindex(*shape):
-            labels = [dof_names[i] if n is not None and size == n else str(i) for i, size in zip(idx, shape)]
-            names.append(f"{base}[{','.join(labels)}]")
-    return names
-
-
-def loop_state_names(cfg, scenario=None, gains=None, actuator_params=None, *, loop: ClosedLoop | Loop | None = None) -> list[str]:
+def loop_state_names(cfg, scenario=None, gains=None, actuator_params=None, *, loop: Any = None) -> list[str]:
     """`state_names` of the loop's state: the names that ``RolloutResult.fail_index``
     indexes (nothing is computed, only shapes). ``loop_state_names(loop, params)`` for a
     `Loop`; ``loop_state_names(cfg, scenario, gains, actuator_params, loop=None)`` for a
@@ -484,18 +305,6 @@ def init(loop: Loop, params: LoopParams) -> LoopState:
     return LoopState(jnp.asarray(0, jnp.int32), _state_jit(_resolved(loop), params))
 
 
-def init_state(
-    cfg: SimConfig, scenario: Scenario, gains, actuator_params=None, *, loop: ClosedLoop | Loop | None = None, clik: ClikGains | None = None
-) -> SimState:
-    """The `SimConfig` form of `init`: the `SimState` (with a control rate the `DigitalState`,
-    which needs `clik`) for `cfg`'s loop with the pieces of `loop` (default: the paper's)."""
-    if cfg.control_rate is not None and clik is None:
-        raise ValueError("init_state: with config.control_rate set, the first control sample needs clik (ClikGains)")
-    lp = _resolved(Loop.from_config(cfg, loop))
-    params = LoopParams(scenario, gains, clik, actuator_params)
-    return _state(lp, params) if cfg.control_rate is None else _state_jit(lp, params)
-
-
 def _control_stage(loop: Loop, params: LoopParams, t, zeta_r, controller, zeta_m, zeta_dot_m, nom) -> Hold:
     """The controller's side of the loop at t: the CLIKA at the reference (Eqs. 9-11), the
     nominal model's F at the measurement (Eq. 19, from `nom`) and the control law; the
@@ -578,31 +387,6 @@ def _field(loop: Loop, params: LoopParams, t, y: SimState, noise=None, hold=None
         actuator=a_aux,
     )
     return y_dot, aux
-
-
-def vector_field(
-    cfg: SimConfig,
-    scenario: Scenario,
-    gains,
-    clik: ClikGains,
-    actuator_params=None,
-    *,
-    loop: ClosedLoop | Loop | None = None,
-    method: str | None = None,
-):
-    """The closed loop's vector field ``f(t, y) -> y_dot`` on `SimState` (measured state
-    exact), for any ODE solver: with diffrax,
-    ``diffrax.diffeqsolve(diffrax.ODETerm(lambda t, y, args: f(t, y)), ...)`` from
-    `init_state`. `method`: the evaluation (default: ``cfg.dynamics_method`` for one
-    member)."""
-    _continuous_only(cfg, "vector_field")
-    lp = _resolved(Loop.from_config(cfg if method is None else dataclasses.replace(cfg, dynamics_method=method), loop))
-    params = LoopParams(scenario, gains, clik, actuator_params)
-
-    def f(t, y):
-        return _field(lp, params, t, y)[0]
-
-    return f
 
 
 def _noise(loop: Loop, scenario: Scenario, index, dtype):
@@ -697,6 +481,8 @@ def step(loop, /, params, state=None, *args, action=None, **kwargs):
     loop=None, method=None, noise=None) -> SimState`` steps a continuous loop from (t, y).
     """
     if isinstance(loop, SimConfig):
+        from .compat import _config_step
+
         return _config_step(loop, params, state, *args, **kwargs)
     if len(args) == 1 and action is None:
         (action,), args = args, ()
@@ -706,30 +492,6 @@ def step(loop, /, params, state=None, *args, action=None, **kwargs):
     if loop.controller is None and action is None:
         raise ValueError("step: loop.controller is None: give the action (the generalised input tau_zeta)")
     return _step_jit(_resolved(loop), params, state, action)
-
-
-def _config_step(
-    cfg: SimConfig,
-    scenario: Scenario,
-    gains,
-    clik: ClikGains,
-    t,
-    y: SimState,
-    actuator_params=None,
-    *,
-    loop: ClosedLoop | Loop | None = None,
-    method: str | None = None,
-    noise=None,
-) -> SimState:
-    _continuous_only(cfg, "step")
-    lp = _resolved(Loop.from_config(cfg if method is None else dataclasses.replace(cfg, dynamics_method=method), loop))
-    params = LoopParams(scenario, gains, clik, actuator_params)
-    h = jnp.asarray(cfg.dt, jnp.asarray(y.zeta).dtype)
-
-    def f(s, x):
-        return _field(lp, params, s, x, noise)[0]
-
-    return lp.integrator.step(f, t, y, h)
 
 
 def _scan_records(loop: Loop, record_interval, y0, bad0, k_steps: int, h, dtype) -> RolloutResult:
@@ -830,14 +592,6 @@ def _simulate(loop: Loop, params: LoopParams) -> RolloutResult:
 # --- the digital controller (control_rate set) --------------------------------------------
 
 
-def _continuous_only(cfg, name: str):
-    if cfg.control_rate is not None:
-        raise ValueError(
-            f"{name}: config.control_rate = {cfg.control_rate!r} makes the controller digital; its loop "
-            "has no continuous vector field: use control_period or simulate"
-        )
-
-
 def _checked(y):
     """The part of a loop state the divergence guard checks (and `loop_state_names` names):
     a `SimState` whole, a `DigitalState` without its hold, which the next step recomputes
@@ -871,43 +625,6 @@ def _euler(y: DigitalState, T) -> DigitalState:
     return y._replace(zeta_r=y.zeta_r + T * y.hold.zeta_r_dot, controller=c)
 
 
-def control_period(
-    cfg: SimConfig,
-    scenario: Scenario,
-    gains,
-    clik: ClikGains,
-    k,
-    y: DigitalState,
-    actuator_params=None,
-    *,
-    loop: ClosedLoop | Loop | None = None,
-    method: str | None = None,
-) -> DigitalState:
-    """One control period [t_k, t_k+1) of the digital loop, T = 1 / ``cfg.control_rate``:
-    the plant and the actuators are integrated over ``T / cfg.dt`` steps under the held
-    command of ``y.hold``; at t_k+1 the reference and the controller's state take their
-    forward-Euler step (x_k+1 = x_k + T f(x_k, sample_k), for the paper's ESO Eqs. 26-27 on
-    z2, Eqs. 45-46 on z1) and the sample k+1 is taken (noise, sensor delay). The steps are
-    those of `simulate` (`_advance`), without its divergence guard.
-
-    **Arguments:** `cfg` (with ``control_rate``), `scenario`, `gains`, `clik`, `actuator_params`,
-    `loop` as in `simulate`; `k`: the index of the period (t_k = k T); `y`: the
-    `DigitalState` at t_k (`init_state` for k = 0).
-
-    **Returns:** the `DigitalState` at t_k+1.
-    """
-    lp = _resolved(Loop.from_config(cfg if method is None else dataclasses.replace(cfg, dynamics_method=method), loop))
-    params = LoopParams(scenario, gains, clik, actuator_params)
-    h = jnp.asarray(cfg.dt, jnp.asarray(y.zeta).dtype)
-    n_sub = cfg.steps_per_period
-    i0 = jnp.asarray(k, jnp.int32) * n_sub
-
-    def sub_step(j, y):
-        return _advance(lp, params, i0 + j, y, h, False)[0]
-
-    return jax.lax.fori_loop(0, n_sub, sub_step, y)
-
-
 def _member(loop: Loop, reduce, params: LoopParams):
     res = _simulate(loop, params)
     return res if reduce is None else reduce(res, params)
@@ -928,20 +645,6 @@ def _compiled(loop: Loop, axes: tuple | None, mode: str | None, mesh, reduce, co
     if axes is None:
         return jax.jit(fn, compiler_options=opts)
     return sharded_over_batch(fn, axes, mode, mesh, opts)
-
-
-def compiled_rollout(
-    cfg: SimConfig, loop: ClosedLoop | Loop | None, method: str, in_axes: tuple | None = None, mode: str | None = None, mesh=None
-):
-    """The `SimConfig` form of the compiled rollout: ``f(scenario, gains, clik,
-    actuator_params=None) -> RolloutResult`` for `cfg`'s loop with the pieces of `loop`
-    and the evaluation `method`; with `in_axes` over the batch (`mode` "vmap" or "map",
-    default `batch_mode`), split over `mesh`. No argument validation here."""
-    lp = _resolved(Loop.from_config(dataclasses.replace(cfg, dynamics_method=method), loop))
-    if in_axes is not None:
-        in_axes = tuple(in_axes)
-        mode = batch_mode(lp.evaluation) if mode is None else mode
-    return _compiled(lp, in_axes, mode, mesh, None, None)
 
 
 def _is_concrete(tree) -> bool:
@@ -989,12 +692,6 @@ def _check_params(loop: Loop, params: LoopParams, axes=None) -> None:
         validate_clik_gains(params.clik)
     if isinstance(params.gains, Gains):  # per member when batched
         validate_gains(params.gains, params.scenario.params.n_dof)
-
-
-def _validate(cfg, loop, scenario, gains, clik):
-    lp = Loop.from_config(validate_config(cfg), loop)
-    _check_loop(lp)
-    _check_params(lp, LoopParams(scenario, gains, clik))
 
 
 def _axes(batch_axes) -> tuple | None:
@@ -1116,44 +813,3 @@ def compile_simulate(
         return jax.tree_util.tree_map(lambda x: x[:b], res) if pad else res
 
     return run
-
-
-def simulate_batch(
-    cfg: SimConfig,
-    scenarios,
-    gains,
-    clik,
-    actuator_params=None,
-    *,
-    loop: ClosedLoop | Loop | None = None,
-    in_axes=(0, None, None, None),
-    devices=None,
-) -> RolloutResult:
-    """The `SimConfig` form of a batched `simulate`: `in_axes` says which of (scenarios,
-    gains, clik, actuator_params) carry a leading batch axis (0) and which are shared
-    (None), as `simulate`'s `batch_axes`; the same batching rule and devices.
-
-    **Returns:** `RolloutResult` with a leading batch axis.
-    """
-    in_axes = tuple(in_axes)
-    if len(in_axes) != 4 or any(ax not in (0, None) for ax in in_axes):
-        raise ValueError(
-            f"simulate_batch: in_axes = {in_axes!r}: expected four entries, each 0 (batched) or None (shared), "
-            "for (scenarios, gains, clik, actuator_params)"
-        )
-    lp = Loop.from_config(validate_config(cfg), loop)
-    return simulate(lp, LoopParams(scenarios, gains, clik, actuator_params), batch_axes=LoopParams(*in_axes), devices=devices)
-
-
-def make_rollout(cfg: SimConfig, *, batch: bool = False, loop: ClosedLoop | Loop | None = None):
-    """The compiled ``f(scenario, gains, clik) -> RolloutResult`` for `cfg` and `loop`
-    (default the paper's): the compiled program of `simulate` without validation (``.lower``
-    works on it). ``batch=True`` maps all three arguments over a leading axis."""
-    validate_config(cfg)
-    return compiled_rollout(cfg, loop, resolve_method(cfg.dynamics_method, 1), (0, 0, 0) if batch else None)
-
-
-def rollout(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains) -> RolloutResult:
-    """Simulate the closed loop of Section 4 for one scenario (`simulate` with the paper's
-    loop for ``cfg.case``)."""
-    return simulate(cfg, scenario, gains, clik)
