@@ -16,18 +16,26 @@ import dataclasses
 from typing import Any, NamedTuple
 
 import jax
-import numpy as np
 from jax.sharding import Mesh
 
 from uvms_jax.actuators import actuator_metric_columns, actuator_metrics
 from uvms_jax.dynamics import batch_mesh, batch_mode, place_on_mesh
-from uvms_jax.simulation import Loop, LoopParams, SimConfig, compile_simulate, compute_metrics, metrics_window, simulate, validate_config
+from uvms_jax.simulation import (
+    Loop,
+    LoopParams,
+    SimConfig,
+    batch_size,
+    compile_simulate,
+    compute_metrics,
+    metrics_window,
+    simulate,
+    validate_config,
+)
 
 __all__ = [
     "SCENARIO_AXES",
     "Health",
     "batch_mesh",
-    "batch_size",
     "batched_rollout",
     "chunk_batching",
     "SweepMetrics",
@@ -120,22 +128,6 @@ def compile_batched_rollout(
     return lambda scenarios, gains, clik, actuator_params=None: run(LoopParams(scenarios, gains, clik, actuator_params))
 
 
-def batch_size(args, in_axes=SCENARIO_AXES) -> int:
-    """The common leading length of the batched arguments (``ValueError`` if they differ)."""
-    sizes = {}
-    for name, a, ax in zip(("scenarios", "gains", "clik"), args, _check_axes(in_axes)):
-        if ax is not None:
-            shapes = {np.shape(x)[0] if np.ndim(x) else None for x in jax.tree_util.tree_leaves(a)}
-            if len(shapes) != 1 or None in shapes:
-                raise ValueError(
-                    f"{name}: every leaf of a batched argument needs the same leading batch axis, got lengths {sorted(map(str, shapes))}"
-                )
-            sizes[name] = shapes.pop()
-    if len(set(sizes.values())) > 1:
-        raise ValueError(f"batched arguments of different lengths: {sizes}")
-    return next(iter(sizes.values()))
-
-
 def place_batch(args, in_axes=SCENARIO_AXES, mesh: Mesh | None = None):
     """Lay `(scenarios, gains, clik)` out over `mesh` as the compiled program would (batched
     arguments split along its ``"batch"`` axis, shared ones replicated), e.g. to time the
@@ -181,7 +173,7 @@ def batched_rollout(
     reported in `health` and does not affect the others.
     """
     args = (scenarios, gains, clik)
-    b = batch_size(args, in_axes)
+    b = batch_size(LoopParams(*args, None), LoopParams(*_check_axes(in_axes), None))
     if mesh is not None and b % mesh.size:
         raise ValueError(f"batch size {b}: must be a multiple of the mesh's {mesh.size} devices")
     sim, axes, reduce = _simulation(cfg, window, in_axes, loop)

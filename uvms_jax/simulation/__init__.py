@@ -6,6 +6,7 @@ from .closed_loop import (
     Loop,
     LoopParams,
     LoopState,
+    batch_size,
     body_input,
     compile_simulate,
     ee_error,

@@ -88,6 +88,7 @@ __all__ = [
     "step",
     "simulate",
     "compile_simulate",
+    "batch_size",
     "loop_state_names",
     "body_input",
     "sigma_min",
@@ -711,11 +712,20 @@ def _axes(batch_axes) -> tuple | None:
     return axes
 
 
-def _batch_size(args, in_axes) -> int:
-    sizes = {np.shape(x)[0] if np.ndim(x) else None for a, ax in zip(args, in_axes) if ax is not None for x in jax.tree_util.tree_leaves(a)}
-    if len(sizes) != 1 or None in sizes:
-        raise ValueError(f"batch_axes: the batched fields must share one leading size, got {sorted(map(str, sizes))}")
-    return sizes.pop()
+def batch_size(params: LoopParams, batch_axes) -> int:
+    """The number of members of a batch: the common leading size of the fields of `params`
+    that `batch_axes` (as for `simulate`) marks batched. **Raises:** ``ValueError`` naming
+    each batched field's leading sizes when they differ (or a leaf has none)."""
+    axes = _axes(batch_axes)
+    per_field = {
+        name: sorted({str(np.shape(x)[0]) if np.ndim(x) else "none" for x in jax.tree_util.tree_leaves(a)})
+        for name, a, ax in zip(LoopParams._fields, params, axes)
+        if ax is not None
+    }
+    sizes = {v for vs in per_field.values() for v in vs}
+    if len(sizes) != 1 or "none" in sizes:
+        raise ValueError(f"batch_axes: the batched fields must share one leading size, got {per_field}")
+    return int(sizes.pop())
 
 
 def simulate(loop, /, params=None, *args, batch_axes=None, reduce=None, devices=None, compiler_options=None, **kwargs):
@@ -777,7 +787,7 @@ def compile_simulate(
         raise ValueError("simulate: loop.controller is None: a loop without a controller is stepped with actions (step)")
     axes = _axes(batch_axes)
     _check_params(loop, params, axes)
-    b = 1 if axes is None else _batch_size(tuple(params), axes)
+    b = 1 if axes is None else batch_size(params, axes)
     check_config_budget(loop.config(), n_dof=params.scenario.params.n_dof, batch=b)
     opts = None if not compiler_options else tuple(sorted(dict(compiler_options).items()))
     if axes is None:
