@@ -61,6 +61,7 @@ from uvms_jax.simulation import EE_NAMES, SimConfig, loop_state_names
 
 from .batch import batch_mesh, chunk_batching, compile_batched_rollout, place_batch, sweep_window
 from .grid import gain_grid
+from .paths import check_paths, needs_separate_kinematics, path_unit
 from .sampling import (
     ScenarioFactors,
     SweepDistributions,
@@ -223,6 +224,8 @@ class Sweep:
             preset=preset,
             allocation=allocation,
         )
+        if sampled:
+            check_paths(dist.paths, job.scenario)  # every path exists, every draw in its leaf's range
         table = None
         if axes:
             for case in job.cases:  # every case's grid must be valid (the base gains may differ per case)
@@ -403,8 +406,18 @@ def column_units(meta) -> dict:
     units.update({"diverged": None, "fail_time": "s", "fail_state": None})
     if meta["sampled"]:
         units.update(FACTOR_UNITS)
+        units.update(_path_units(meta))
     units.update({"window_t0": "s", "window_t1": "s"})
     return units
+
+
+def _path_units(meta) -> dict:
+    """Units of the path keys' columns (``key``; a draw per element: ``key[j]``, the same unit)."""
+    out = {}
+    for k, v in meta["distributions"].items():
+        if "." in k:
+            out[k] = path_unit(k, v.get("apply", "set") if isinstance(v, dict) else "set")
+    return out
 
 
 def _header(name, unit) -> str:
@@ -619,8 +632,9 @@ def _chunk_inputs(sw: Sweep, case: int, i: int, key):
 
 def _config_for(sw: Sweep, case):
     cfg = sw.job.configs[case]
-    if sw.sampled and (sw.dist.noise_zeta > 0 or sw.dist.noise_zeta_dot > 0):
-        # the controller sees noisy measurements only with this static switch on
+    if sw.sampled and (sw.dist.noise_zeta > 0 or sw.dist.noise_zeta_dot > 0 or needs_separate_kinematics(sw.dist.paths)):
+        # the controller sees noisy measurements only with this static switch on; with it the
+        # plant's kinematics is computed apart from the model's (a path key may make them differ)
         cfg = dataclasses.replace(cfg, measurement_noise=True)
     return cfg
 
@@ -770,7 +784,8 @@ def chunk_data(indices, metrics, health, factors, valid=None, *, grid_index=None
     data.update({f"actuator_{k}": np.asarray(v)[:valid] for k, v in (actuators or {}).items()})
     data.update({f"health_{f}": np.asarray(v)[:valid] for f, v in health._asdict().items()})
     if factors is not None:
-        data.update({f"factor_{f}": np.asarray(v)[:valid] for f, v in factors._asdict().items()})
+        data.update({f"factor_{f}": np.asarray(v)[:valid] for f, v in factors._asdict().items() if f != "paths"})
+        data.update({f"path_{k}": np.asarray(v)[:valid] for k, v in (factors.paths or {}).items()})
     data["index"] = np.asarray(indices)[:valid]
     if grid_index is not None:
         data["grid_index"] = np.asarray(grid_index)[:valid]
@@ -806,7 +821,8 @@ def per_scenario_columns(sw, results: dict) -> dict:
         cols["fail_time"] = r["health_fail_time"].astype(float)
         cols["fail_state"] = np.asarray([names[k] if d else "" for k, d in zip(r["health_fail_index"], div)], dtype=object)
         if meta["sampled"]:
-            fac = ScenarioFactors(**{f: r[f"factor_{f}"] for f in ScenarioFactors._fields})
+            paths = {k[len("path_") :]: v for k, v in r.items() if k.startswith("path_")}
+            fac = ScenarioFactors(**{f: r[f"factor_{f}"] for f in ScenarioFactors._fields if f != "paths"}, paths=paths)
             cols.update(factor_columns(fac))
         cols["window_t0"] = np.full(m, float(w0))
         cols["window_t1"] = np.full(m, float(w1))
@@ -920,6 +936,7 @@ def write_outputs(sw, out, results: dict, *, figures: bool = True) -> dict:
     summary = summarize(meta, per_scenario)
     units = column_units(meta)
     keys = list(next(iter(per_scenario.values())).keys())
+    units.update({k: units.get(k.split("[")[0]) for k in keys if k not in units and "[" in k})  # a path drawn per element
     rows = [[_header(k, units.get(k)) for k in keys]]
     for c in per_scenario.values():
         rows += [[_cell(c[k][r]) for k in keys] for r in range(len(c["index"]))]

@@ -6,8 +6,10 @@ from a PRNG key, `apply_factors` turns them into a batched `Scenario`, and
 `sample_scenarios` does both. Scenario ``i`` is drawn from ``fold_in(key, i)`` only, so the
 numbers do not depend on how a sweep is cut into chunks.
 
-Only the true plant (``Scenario.plant_params``) is perturbed; the controller's nominal
-model (``Scenario.params``, the hats of Eq. 19) keeps the paper's values.
+The named factors perturb only the true plant (``Scenario.plant_params``); the controller's
+nominal model (``Scenario.params``, the hats of Eq. 19) keeps the paper's values. Keys that
+name a tree path (``"plant.vehicle.mass"``, ``"model.vehicle.mass"``,
+``"model+plant.vehicle.added_mass"``; `sweeps.paths`) vary any leaf of either.
 """
 
 from __future__ import annotations
@@ -25,8 +27,18 @@ import numpy as np
 from uvms_jax import load_toml, tree_replace
 from uvms_jax.simulation import Scenario
 
+from .paths import (
+    PathDistribution,
+    apply_path_draws,
+    check_paths,
+    draw_paths,
+    is_path_key,
+    path_distribution,
+)
+
 __all__ = [
     "ZETA_R0_MODES",
+    "PathDistribution",
     "ScenarioFactors",
     "SweepDistributions",
     "apply_factors",
@@ -89,6 +101,11 @@ class SweepDistributions:
       is an initial tracking error); ``"initial"`` sets zeta_r(0) = the perturbed zeta(0).
     - `noise_zeta`, `noise_zeta_dot`: fixed standard deviations of the measurement noise on
       every coordinate (0: none); each scenario gets its own random ``noise_seed``.
+    - `paths`: `PathDistribution` s, one per key that names a tree path
+      (``"plant.vehicle.mass" = [150, 210]``; `sweeps.paths`); applied after the factors above.
+    - `only_paths`: True: the factors above are not applied (the scenario keeps its
+      plant scales, current, disturbance and initial state; the noise levels still apply),
+      so only the path keys vary.
     """
 
     current_speed: tuple = (0.0, 0.3)
@@ -107,13 +124,26 @@ class SweepDistributions:
     zeta_r0: str = "nominal"
     noise_zeta: float = 0.0
     noise_zeta_dot: float = 0.0
+    paths: tuple = ()
+    only_paths: bool = False
 
     def replace(self, **kw) -> SweepDistributions:
         return dataclasses.replace(self, **kw)
 
     def to_dict(self) -> dict:
-        """Plain-Python form (lists for ranges), as written to TOML and hashed."""
-        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in dataclasses.fields(self)}
+        """Plain-Python form (lists for ranges), as written to TOML and hashed: a
+        ``[distributions]`` table (`distributions_from_dict` reads it back). The path keys
+        and `only_paths` appear only when given, so a sweep without them hashes as before."""
+        d = {}
+        for f in dataclasses.fields(self):
+            if f.name in ("paths", "only_paths"):
+                continue
+            v = getattr(self, f.name)
+            d[f.name] = list(v) if isinstance(v, tuple) else v
+        if self.only_paths:
+            d["only_paths"] = True
+        d.update({pd.key: pd.to_dict() for pd in self.paths})
+        return d
 
 
 def validate_distributions(dist: SweepDistributions) -> SweepDistributions:
@@ -146,18 +176,56 @@ def validate_distributions(dist: SweepDistributions) -> SweepDistributions:
             raise ValueError(f"distributions.{name} = {v!r}: a standard deviation, allowed range is [0, inf)")
     if dist.zeta_r0 not in ZETA_R0_MODES:
         raise ValueError(f"distributions.zeta_r0 = {dist.zeta_r0!r}: allowed values are {ZETA_R0_MODES}")
+    if not isinstance(dist.only_paths, bool):
+        raise ValueError(f"distributions.only_paths = {dist.only_paths!r}: expected true or false")  # noqa: TRY004
+    if not isinstance(dist.paths, tuple) or not all(isinstance(pd, PathDistribution) for pd in dist.paths):
+        raise ValueError("distributions.paths: expected a tuple of PathDistribution (give path keys through distributions_from_dict)")
+    keys = [pd.key for pd in dist.paths]
+    if len(set(keys)) != len(keys):
+        raise ValueError(f"distributions: a path key is given twice ({sorted(k for k in set(keys) if keys.count(k) > 1)})")
+    leaves = {}
+    for pd in dist.paths:  # one leaf varied by two keys (e.g. model.x and model+plant.x) is ambiguous
+        for side in ("model", "plant"):
+            if side in pd.target.split("+"):
+                other = leaves.setdefault((side, pd.path), pd.key)
+                if other != pd.key:
+                    raise ValueError(
+                        f'distributions."{pd.key}": {side}.{".".join(pd.path)} is also varied by "{other}"; give one key per leaf'
+                    )
     return dist
+
+
+def _flatten_paths(d: dict, prefix: str = "") -> dict:
+    """Path keys of a ``[distributions]`` table: quoted (``"plant.vehicle.mass" = ...``) or
+    written as TOML dotted keys (``plant.vehicle.mass = ...``, parsed as nested tables)."""
+    out = {}
+    for k, v in d.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, dict) and "dist" not in v:
+            out.update(_flatten_paths(v, name + "."))
+        else:
+            out[name] = v
+    return out
 
 
 def distributions_from_dict(d: dict, base: SweepDistributions | None = None) -> SweepDistributions:
     """`base` (default: the defaults) with the keys of `d` replaced; validated."""
     base = SweepDistributions() if base is None else base
-    names = {f.name for f in dataclasses.fields(SweepDistributions)}
-    unknown = set(d) - names
+    names = {f.name for f in dataclasses.fields(SweepDistributions)} - {"paths"}
+    nested = {k: v for k, v in d.items() if k not in names and isinstance(v, dict) and "dist" not in v}
+    d = {**{k: v for k, v in d.items() if k not in nested}, **_flatten_paths(nested)}
+    unknown = {k for k in d if k not in names and not is_path_key(k)}
     if unknown:
-        raise ValueError(f"[distributions] unknown key(s) {sorted(unknown)}; allowed keys: {sorted(names)}")
-    kw = {}
+        raise ValueError(
+            f"[distributions] unknown key(s) {sorted(unknown)}; allowed keys: {sorted(names)}, or a parameter by its path "
+            '("plant.vehicle.mass", "model.arm.link_radius", "model+plant.vehicle.added_mass")'
+        )
+    paths = {pd.key: pd for pd in base.paths}
+    paths.update({k: path_distribution(k, v) for k, v in d.items() if is_path_key(k)})
+    kw = {"paths": tuple(paths.values())}
     for k, v in d.items():
+        if is_path_key(k):
+            continue
         if k in _RANGE_FIELDS:
             if not (isinstance(v, (list, tuple)) and len(v) == 2):
                 raise ValueError(f"distributions.{k} = {v!r}: expected a pair [low, high] of numbers")
@@ -244,6 +312,8 @@ class ScenarioFactors(NamedTuple):
     - `drag_scale`: (13,), 6 linear, 6 quadratic vehicle damping terms, then C_D.
     - `amplitude_scale`, `omega_scale`, `phase_offset`: (N,), per disturbance component.
     - `zeta0_offset`: (N,); `noise_seed`: () uint32.
+    - `paths`: ``{key: draw}`` of the path keys (`sweeps.paths`): () per leaf, the leaf's
+      shape per element; the value set, or the factor of ``apply = "scale"``.
     """
 
     current_speed: Any
@@ -256,6 +326,7 @@ class ScenarioFactors(NamedTuple):
     phase_offset: Any
     zeta0_offset: Any
     noise_seed: Any
+    paths: Any = None
 
 
 def _sample_one(key, n_vehicle: int, n_joints: int, dist: SweepDistributions, dtype) -> ScenarioFactors:
@@ -314,16 +385,31 @@ def sample_factors(key, indices, base_scenario: Scenario, dist: SweepDistributio
     """
     p = base_scenario.params
     dtype = jnp.asarray(base_scenario.zeta0).dtype
-    one = lambda i: _sample_one(jax.random.fold_in(key, i), p.n_vehicle, p.n_joints, dist, dtype)
+
+    def one(i):
+        k = jax.random.fold_in(key, i)
+        f = _sample_one(k, p.n_vehicle, p.n_joints, dist, dtype)
+        return f._replace(paths=draw_paths(k, dist.paths, base_scenario, dtype))
+
     return jax.vmap(one)(jnp.asarray(indices, jnp.uint32))
 
 
 def apply_factors(base_scenario: Scenario, factors: ScenarioFactors, dist: SweepDistributions) -> Scenario:
     """The batched `Scenario` of `factors` (leading axis as `factors`): the perturbed plant,
-    disturbance, initial state and noise; the controller's nominal `params` are unchanged
-    (broadcast along the batch axis)."""
+    disturbance, initial state and noise, then the path draws (`sweeps.paths`); every leaf
+    gets the batch axis (the controller's nominal `params`, unchanged without ``model``
+    paths, are broadcast along it)."""
 
     def one(f: ScenarioFactors) -> Scenario:
+        sc = _named(f) if not dist.only_paths else _noise_only(f)
+        return apply_path_draws(sc, dist.paths, f.paths or {})
+
+    def _noise_only(f: ScenarioFactors) -> Scenario:
+        ones = jnp.ones_like(base_scenario.zeta0)
+        new = {"noise_zeta": dist.noise_zeta * ones, "noise_zeta_dot": dist.noise_zeta_dot * ones, "noise_seed": f.noise_seed}
+        return tree_replace(base_scenario, new)
+
+    def _named(f: ScenarioFactors) -> Scenario:
         sc = base_scenario
         pp = sc.plant_params
         dtype = jnp.asarray(sc.zeta0).dtype
@@ -374,7 +460,14 @@ def sample_scenarios(key, n, base_scenario: Scenario, dist: SweepDistributions, 
     ``len(indices)``), ready for a batched rollout.
     """
     idx = jnp.arange(n) if indices is None else indices
+    _check_base(base_scenario, dist)
     return _with_factors_jit(key, jnp.asarray(idx, jnp.uint32), base_scenario, dist)[1]
+
+
+def _check_base(base_scenario: Scenario, dist: SweepDistributions) -> None:
+    """The path keys against the concrete base scenario (`sweeps.paths.check_paths`)."""
+    if dist.paths and not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(base_scenario)):
+        check_paths(dist.paths, base_scenario)
 
 
 def _with_factors(key, idx, base_scenario, dist):
@@ -389,6 +482,7 @@ _with_factors_jit = jax.jit(_with_factors, static_argnums=3, compiler_options={"
 def sample_with_factors(key, indices, base_scenario: Scenario, dist: SweepDistributions):
     """``(factors, scenarios)`` of the scenarios with the given indices (jit-compiled):
     `sample_factors` and `apply_factors` in one call, as the sweep runner uses them."""
+    _check_base(base_scenario, dist)
     return _with_factors_jit(key, jnp.asarray(indices, jnp.uint32), base_scenario, dist)
 
 
@@ -396,9 +490,10 @@ def factor_columns(factors: ScenarioFactors) -> dict:
     """Scalar summaries of the factors per scenario (NumPy), for tables and correlation:
     current speed/heading, the four uncertainty scales, mean added-mass and drag scales,
     mean disturbance amplitude and frequency scales (``disturbance_severity`` is the mean
-    amplitude scale), the largest initial offset and the noise seed."""
-    f = {k: np.asarray(v) for k, v in factors._asdict().items()}
-    return {
+    amplitude scale), the largest initial offset and the noise seed; then each path key's
+    draw (`path_columns`)."""
+    f = {k: np.asarray(v) for k, v in factors._asdict().items() if k != "paths"}
+    cols = {
         "current_speed": f["current_speed"],
         "current_heading": f["current_heading"],
         "unc_mass": f["uncertainty"][:, 0],
@@ -412,3 +507,19 @@ def factor_columns(factors: ScenarioFactors) -> dict:
         "zeta0_offset_max": np.abs(f["zeta0_offset"]).max(-1),
         "noise_seed": f["noise_seed"].astype(np.int64),
     }
+    cols.update(path_columns(factors.paths or {}))
+    return cols
+
+
+def path_columns(draws: dict) -> dict:
+    """One column per path key drawn per leaf (named as the key), one per element
+    (``key[j]``, flat index j) for a draw per element."""
+    out = {}
+    for k, v in draws.items():
+        v = np.asarray(v)
+        if v.ndim == 1:
+            out[k] = v
+        else:
+            flat = v.reshape(len(v), -1)
+            out.update({f"{k}[{j}]": flat[:, j] for j in range(flat.shape[1])})
+    return out
