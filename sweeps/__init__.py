@@ -4,6 +4,8 @@
 
 - `SweepDistributions` / `load_distributions`: how the plant, the current, the disturbance,
   the initial state and the measurement noise vary (defaults: ``sweeps/default.toml``).
+  Keys that name a tree path (``"plant.vehicle.mass" = [150, 210]``, ``"model.<path>"``,
+  ``"model+plant.<path>"``; `sweeps.paths`) vary any leaf of the model or of the plant.
 - `sample_scenarios(key, n, base_scenario, dist)`: a batched `Scenario`, pure JAX.
 - `batched_rollout(cfg, scenarios, gains, clik, *, in_axes=(0, None, None), mesh=None)`:
   one compiled vmapped (optionally sharded) rollout returning per-member `Metrics`,
@@ -37,6 +39,7 @@ from .run import (
     summarize,
 )
 from .sampling import (
+    PathDistribution,
     ScenarioFactors,
     SweepDistributions,
     apply_factors,
@@ -54,6 +57,7 @@ __all__ = [
     "GAIN_NAMES",
     "SCENARIO_AXES",
     "Health",
+    "PathDistribution",
     "ScenarioFactors",
     "Sweep",
     "SweepConflict",
