@@ -3,7 +3,8 @@
 The controller keeps the paper's nominal model (`Scenario.params`); the true plant
 (`Scenario.plant_params`) gets a random vehicle mass, added mass, linear damping, link drag
 coefficient and link added-mass coefficient per member, each scaled by a factor drawn
-uniformly from [1 - spread, 1 + spread]. `uv.simulate` with ``batch_axes`` runs the whole
+uniformly from [1 - spread, 1 + spread] (the sweep's path keys, ``"plant.vehicle.mass"``
+with ``apply = "scale"``; ``"model.vehicle.mass"`` would vary the controller's model). `uv.simulate` with ``batch_axes`` runs the whole
 batch in one program (on a CPU the members run one after another inside it, split over the
 devices it is given), and its ``reduce`` computes each member's Table 5 inside that program,
 so the batch returns the metrics instead of the records.
@@ -17,34 +18,27 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import sweeps
 import uvms_jax as uv
 
-#: The plant parameters varied, each by its own factor (paths for `uv.tree_replace`).
+#: The plant parameters varied, each by its own factor (path keys of `sweeps.paths`).
 VARIED = (
-    "plant_params.vehicle.mass",
-    "plant_params.vehicle.added_mass",
-    "plant_params.vehicle.linear_damping",
-    "plant_params.fluid_params.drag_coefficient",
-    "plant_params.fluid_params.added_mass_coefficient",
+    "plant.vehicle.mass",
+    "plant.vehicle.added_mass",
+    "plant.vehicle.linear_damping",
+    "plant.fluid_params.drag_coefficient",
+    "plant.fluid_params.added_mass_coefficient",
 )
 
 
 def sample_plants(key, n: int, scenario, spread: float):
     """`n` copies of `scenario` with the `VARIED` plant parameters scaled by factors in
-    [1 - spread, 1 + spread], stacked along a leading batch axis; and the factors (n, k)."""
-    factors = jax.random.uniform(key, (n, len(VARIED)), minval=1.0 - spread, maxval=1.0 + spread)
-
-    def one(f):
-        base = {path: scenario for path in VARIED}
-        new = {}
-        for i, path in enumerate(VARIED):
-            leaf = base[path]
-            for name in path.split("."):
-                leaf = getattr(leaf, name)
-            new[path] = f[i] * jnp.asarray(leaf)
-        return uv.tree_replace(scenario, new)
-
-    return jax.vmap(one)(factors), factors
+    [1 - spread, 1 + spread] (one per leaf), stacked along a leading batch axis; and the
+    factors (n, k). Nothing else varies (``only_paths``)."""
+    factor = {"dist": "uniform", "low": 1.0 - spread, "high": 1.0 + spread, "apply": "scale"}
+    dist = sweeps.distributions_from_dict({"only_paths": True, **{path: factor for path in VARIED}})
+    f, scenarios = sweeps.sample_with_factors(key, np.arange(n), scenario, dist)
+    return scenarios, jnp.stack([f.paths[path] for path in VARIED], axis=1)
 
 
 def main(argv=None) -> dict:

@@ -6,7 +6,8 @@
     uvms-sweep --shard 0/2 --out part0 ...; uvms-sweep --shard 1/2 --out part1 ...; uvms-sweep --merge part0 part1 --out all
 
 N random scenarios (plant scales, added mass, drag, current, disturbance, initial offsets,
-noise; see ``sweeps/default.toml``), optionally crossed with a grid of gains, are simulated
+noise; see ``sweeps/default.toml``; and any leaf of the nominal model or the plant by its
+path, ``"model.vehicle.mass" = [150, 210]``), optionally crossed with a grid of gains, are simulated
 for every case in chunks through one compiled batched rollout per case, sharded over all
 devices when there are several (on a CPU the cores are made into XLA devices,
 ``--cpu-devices``). Each chunk is written to ``OUT/chunks/`` as soon as it is done;
@@ -71,7 +72,9 @@ def build_parser():
         dest="config",
         type=Path,
         default=None,
-        help="TOML with a [distributions] table overriding sweeps/default.toml and optionally a [grid] table",
+        help="TOML with a [distributions] table overriding sweeps/default.toml (its keys, or any model or plant "
+        'parameter by its path: "plant.vehicle.mass" = [150, 210], "model.vehicle.mass", "model+plant.<path>"; '
+        "docs/sweeps.md) and optionally a [grid] table",
     )
     ap.add_argument("--gains", type=Path, default=None, help="TOML with [gains] / [gains_caseK] tables (as uvms-sim --config reads)")
     ap.add_argument(

@@ -7,6 +7,8 @@ backend is left alone), as ``uvms_jax.plotting`` does.
 - ``sweep_failure_rate.png``: failure rate against the current speed and against the
   disturbance severity (the mean amplitude scale of the external disturbance).
 - ``sweep_error_cdf.png``: empirical CDFs of the position and orientation error norms.
+- ``sweep_paths.png`` (with path keys, `sweeps.paths`): the RMS position and orientation
+  error norms of every member against each drawn parameter, one column per key.
 - With a gain grid instead: ``sweep_grid_heatmap.png`` (two gains varied: the median RMS
   position and orientation error norms at every grid point, one row per case) or
   ``sweep_grid_lines.png`` (one gain varied).
@@ -18,7 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["fig_ee_errors", "fig_error_cdf", "fig_failure_rate", "fig_grid_heatmap", "fig_grid_lines", "plot_sweep"]
+__all__ = [
+    "fig_ee_errors",
+    "fig_error_cdf",
+    "fig_failure_rate",
+    "fig_grid_heatmap",
+    "fig_grid_lines",
+    "fig_paths",
+    "path_keys",
+    "plot_sweep",
+]
 
 _COLORS = {1: "tab:blue", 2: "tab:orange", 3: "tab:green", 4: "tab:red"}
 _EE = (("x", "m"), ("y", "m"), ("z", "m"), ("phi", "rad"), ("theta", "rad"), ("psi", "rad"))
@@ -222,6 +233,47 @@ def fig_grid_lines(per_scenario: dict, grid: dict, window=None):
     return fig
 
 
+def path_keys(c: dict) -> dict:
+    """``{key: (M,) values}`` of the path draws among the columns `c`: a key drawn per
+    leaf as it is, one drawn per element as the mean over its elements (``key[j]`` columns)."""
+    out, elems = {}, {}
+    for name, v in c.items():
+        if "." not in name or name.startswith("E_"):
+            continue
+        head, sep, _ = name.partition("[")
+        if sep:
+            elems.setdefault(head, []).append(np.asarray(v, float))
+        else:
+            out[name] = np.asarray(v, float)
+    out.update({f"mean of {k}[j]": np.mean(v, axis=0) for k, v in elems.items()})
+    return out
+
+
+def fig_paths(per_scenario: dict, units: dict | None = None, window=None):
+    """The RMS position error norm (m, top) and orientation error norm (rad, bottom) of
+    every member that did not diverge against each path key's draw (`path_keys`), per case."""
+    keys = list(path_keys(next(iter(per_scenario.values()))))
+    units = units or {}
+    fig = _figure(max(7.0, 4.2 * len(keys) + 1), 7)
+    axes = np.asarray(fig.subplots(2, len(keys), squeeze=False))
+    for j, key in enumerate(keys):
+        base = key.removeprefix("mean of ").removesuffix("[j]")
+        unit = units.get(key, units.get(base))
+        for case, c in per_scenario.items():
+            x = path_keys(c)[key]
+            for ax, y in zip(axes[:, j], _norms(c)):
+                ax.plot(x, y, "o", ms=4, alpha=0.7, color=_COLORS.get(case, None), label=f"case {case}")
+        for ax, label in zip(axes[:, j], ("RMS position error norm (m)", "RMS orientation error norm (rad)")):
+            ax.set_xlabel(f"{key}" + (f" ({unit})" if unit else ""))
+            ax.set_ylabel(label)
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize=8)
+    n = len(next(iter(per_scenario.values()))["index"])
+    w = "" if window is None else f" over ({window[0]:g}, {window[1]:g}] s"
+    fig.suptitle(f"End-effector errors{w}\nagainst the drawn parameters, {n} scenarios")
+    return fig
+
+
 def _save(fig, path: Path) -> Path:
     """Write a figure atomically (`uvms_jax.plotting.save_figure`) and close it."""
     import matplotlib.pyplot as plt
@@ -234,10 +286,11 @@ def _save(fig, path: Path) -> Path:
         plt.close(fig)
 
 
-def plot_sweep(per_scenario: dict, out, window=None, grid=None, summary=None) -> list:
+def plot_sweep(per_scenario: dict, out, window=None, grid=None, summary=None, units=None) -> list:
     """Write the sweep figures into `out`; returns their paths. Without a grid: the three
-    scenario figures; with a `grid` (``{gain: (G,) values per grid point}``) of two gains
-    the heat map, of one gain the line plot, of more none."""
+    scenario figures (and `fig_paths` when there are path keys; `units`: column -> unit);
+    with a `grid` (``{gain: (G,) values per grid point}``) of two gains the heat map, of
+    one gain the line plot, of more none."""
     out = Path(out)
     if grid is None:
         figs = (
@@ -245,6 +298,8 @@ def plot_sweep(per_scenario: dict, out, window=None, grid=None, summary=None) ->
             ("sweep_failure_rate.png", lambda: fig_failure_rate(per_scenario)),
             ("sweep_error_cdf.png", lambda: fig_error_cdf(per_scenario, window)),
         )
+        if path_keys(next(iter(per_scenario.values()))):
+            figs += (("sweep_paths.png", lambda: fig_paths(per_scenario, units, window)),)
     elif len(grid) == 2:
         figs = (("sweep_grid_heatmap.png", lambda: fig_grid_heatmap(per_scenario, grid, window)),)
     elif len(grid) == 1:

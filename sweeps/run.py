@@ -1000,7 +1000,7 @@ def write_outputs(sw, out, results: dict, *, figures: bool = True) -> dict:
     if figures:
         from .plots import plot_sweep
 
-        files += plot_sweep(per_scenario, out, window=meta["window"], grid=meta["grid_points"], summary=summary)
+        files += plot_sweep(per_scenario, out, window=meta["window"], grid=meta["grid_points"], summary=summary, units=units)
     return {"per_scenario": per_scenario, "summary": summary, "diverged": diverged_members(per_scenario), "files": files}
 
 

@@ -209,7 +209,8 @@ def test_cli_sweeps_model_and_plant_mass(tmp_path, capsys):
         cfg = tmp_path / f"{name}.toml"
         cfg.write_text(f'[distributions]\nonly_paths = true\n"{key}" = {rng}\n')
         out = tmp_path / name
-        assert sweep_main([*ARGV, "--config", str(cfg), "--out", str(out)]) == 0
+        figures = [] if name == "model" else ["--no-figures"]
+        assert sweep_main([*ARGV[:-1], *figures, "--config", str(cfg), "--out", str(out)]) == 0
         rows = _rows(out)
         assert len(rows) == 4
         mass = np.array([float(r[f"{key} [kg]"]) for r in rows])
@@ -219,6 +220,7 @@ def test_cli_sweeps_model_and_plant_mass(tmp_path, capsys):
         mass, e_x, e_tau = cols[name]
         assert len(set(mass.tolist())) == 4
         assert np.ptp(e_x) > 1e3 * EPS * np.abs(e_x).max() and np.ptp(e_tau) > 1e3 * EPS * np.abs(e_tau).max()
+    assert (tmp_path / "model" / "sweep_paths.png").stat().st_size > 0  # errors against the drawn mass
     mass, e_x, e_tau = cols["fixed"]
     assert np.all(mass == 180) and np.ptp(e_x) == 0 and np.ptp(e_tau) == 0
     # the model's mass scales the commanded surge force: its RMS grows with the model's mass
