@@ -332,7 +332,8 @@ def check_paths(paths, scenario) -> None:
 def needs_separate_kinematics(paths) -> bool:
     """True when a draw changes the arm's kinematics (`KINEMATIC` fields) of the model or of
     the plant alone: the rollout must then evaluate both kinematics
-    (``SimConfig.measurement_noise = True``, with zero noise the same loop)."""
+    (``SimConfig.measurement_noise = True``; with zero noise levels the controller still
+    measures the true state)."""
     return any(pd.target != "model+plant" and pd.path[0] == "arm" and pd.path[-1] in KINEMATIC for pd in paths)
 
 

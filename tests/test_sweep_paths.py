@@ -266,3 +266,22 @@ def test_bad_path_keys_exit_2_before_compiling(line, needles, tmp_path, capsys, 
     for n in needles:
         assert n in err, (n, err)
     assert not (tmp_path / "out").exists()
+
+
+def test_a_kinematic_key_on_one_side_evaluates_both_kinematics(base):
+    """A plant-only key on the DH table makes the plant's kinematics differ from the model's:
+    the sweep turns on the switch that computes both (the rollout refuses the pair without it)."""
+    from sweeps.run import _config_for
+
+    table = {"only_paths": True, "plant.arm.d": {"dist": "uniform", "low": 0.99, "high": 1.01, "apply": "scale"}}
+    sw = sweeps.Sweep.from_args(4, cases=(4,), chunk=4, duration=0.1, dt=0.01, distributions=distributions_from_dict(table))
+    assert _config_for(sw, 4).measurement_noise
+    both = sweeps.Sweep.from_args(
+        4, cases=(4,), chunk=4, duration=0.1, dt=0.01, distributions=distributions_from_dict({"model+plant.arm.d": table["plant.arm.d"]})
+    )
+    assert not _config_for(both, 4).measurement_noise
+    _, sc = _draw(base, table, 4)
+    cfg = sw.job.configs[4]
+    with pytest.raises(ValueError, match=r"plant_params\.arm\.d differs from scenario\.params\.arm\.d"):
+        uv.simulation.validate_scenario(sc, cfg)
+    uv.simulation.validate_scenario(sc, _config_for(sw, 4))
