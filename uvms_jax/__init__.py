@@ -58,7 +58,11 @@ from .dynamics.prescribed import JointMotion, prescribed_accelerations, prescrib
 from .integrators import EULER, HEUN, RK4, Integrator
 from .kinematics import (
     ClikGains,
+    FunctionTrajectory,
+    SplineTrajectory,
+    Trajectory,
     TrajectoryParams,
+    WaypointTrajectory,
     clik_acceleration,
     clik_velocity,
     desired_pose,
@@ -67,11 +71,14 @@ from .kinematics import (
     ee_jacobian_euler,
     ee_pose,
     forward_kinematics,
+    function_trajectory,
     k_ee,
     paper_clik_gains,
     paper_trajectory,
     quaternion_error,
     solve_ik,
+    spline_trajectory,
+    waypoint_trajectory,
 )
 from .observer import ESOState, Observer, eso_dynamics, eso_init, fixed_time_eso
 from .results import load_results, to_xarray
@@ -100,6 +107,7 @@ from .simulation import (
     rollout,
     simulate,
     simulate_batch,
+    start_on_trajectory,
     state_names,
     step,
     vector_field,
@@ -211,4 +219,15 @@ __all__ = [
     "vehicle_acceleration",
     "VehicleParams",
     "write_toml",
+]
+# Trajectories as values (uvms_jax.kinematics): the kinds beside Eq. (42)'s TrajectoryParams.
+__all__ += [
+    "FunctionTrajectory",
+    "SplineTrajectory",
+    "Trajectory",
+    "WaypointTrajectory",
+    "function_trajectory",
+    "spline_trajectory",
+    "start_on_trajectory",
+    "waypoint_trajectory",
 ]

@@ -10,7 +10,12 @@ Configuration files (TOML) may contain the tables of `uvms_jax._config` ([model]
 
 - ``[gains]``: control gains for every case; ``[gains_caseK]``: overrides for case K
   (what ``uvms-tune`` writes);
-- ``[clik]``: k_p, k_o, damping; ``[trajectory]``: offset, cos_amp, sin_amp, omega, rate;
+- ``[clik]``: k_p, k_o, damping;
+- ``[trajectory]`` (`uvms_jax.kinematics.read_trajectory_table`): ``kind = "paper"``
+  (default; Eq. 42's offset, cos_amp, sin_amp, omega, rate), ``"waypoints"`` (times, poses,
+  segment = "min_jerk" | "quintic", velocities, accelerations) or ``"spline"`` (times,
+  poses, bc = "clamped" | "natural"); ``start_on_trajectory = true`` starts the reference
+  and the plant on the trajectory's pose at t = 0;
 - ``[disturbance]``: amplitude, omega, phase (N each);
 - ``[initial]``: x_E0 (initial end-effector pose), q_guess (inverse-kinematics start), or
   zeta0 directly;
@@ -72,6 +77,7 @@ from ..kinematics._clik import (
     paper_trajectory,
     solve_ik,
 )
+from ..kinematics._trajectories import read_trajectory_table, trajectory_to_dict
 from ..reliability import FolderLock, read_npz, remove_stale_temporaries, report_progress, stable_key
 from ..runtime import PRECISIONS
 from ..simulation import actuated_loop, loop_state_names, make_rollout, paper_loop
@@ -82,6 +88,7 @@ from ..simulation.scenario import (
     check_config_budget,
     paper_disturbance,
     paper_scenario,
+    start_on_trajectory,
     validate_config,
     validate_scenario,
 )
@@ -341,7 +348,7 @@ class SimJob:
         if not clik_g.damping >= 0:
             raise ValueError(f"[clik] damping = {float(clik_g.damping)}: allowed range is [0, inf)")
         traj = pytree_from_dict(paper_trajectory(dtype), preset_doc.get("trajectory", {}), "trajectory")
-        traj = pytree_from_dict(traj, d.get("trajectory", {}), "trajectory")
+        traj, start_on = read_trajectory_table(d.get("trajectory", {}), base=traj, dtype=dtype)
         dist = pytree_from_dict(paper_disturbance(params, dtype), d.get("disturbance", {}), "disturbance")
         init = dict(d.get("initial", preset_doc.get("initial", {})))
         bad = set(init) - {"x_E0", "q_guess", "zeta0"}
@@ -360,6 +367,8 @@ class SimJob:
             z0 = np.asarray(sc.zeta0)
         z0 = jnp.asarray(z0, dtype)
         sc = sc.replace(trajectory=traj, disturbance=dist, zeta0=z0, zeta_r0=z0)
+        if start_on:
+            sc = start_on_trajectory(sc)
         validate_scenario(sc)
         actuator_params = None
         if preset is not None:
@@ -375,7 +384,7 @@ class SimJob:
             if f"gains_case{c}" in d:
                 raw[f"gains_case{c}"] = gains_to_dict(gains[c])
         raw["clik"] = pytree_to_dict(clik_g)
-        raw["trajectory"] = pytree_to_dict(traj)
+        raw["trajectory"] = trajectory_to_dict(traj) | ({"start_on_trajectory": True} if start_on else {})
         raw["disturbance"] = pytree_to_dict(dist)
         raw["initial"] = {"zeta0": np.asarray(z0).tolist()}
         raw["simulation"] = {"cases": list(cases), **base}

@@ -43,3 +43,23 @@ from ._rotations import (
     smtrx,
     tzyx,
 )
+from ._trajectories import (
+    SPLINE_BOUNDARIES,
+    TRAJECTORY_KINDS,
+    WAYPOINT_SEGMENTS,
+    FunctionTrajectory,
+    SplineTrajectory,
+    Trajectory,
+    WaypointTrajectory,
+    euler_from_quat,
+    function_trajectory,
+    min_jerk_phase,
+    quat_multiply,
+    quintic_hermite,
+    read_trajectory_table,
+    slerp,
+    spline_trajectory,
+    trajectory_from_dict,
+    trajectory_to_dict,
+    waypoint_trajectory,
+)

@@ -1,8 +1,8 @@
-"""Desired end-effector trajectory (Eq. 42) and the closed-loop inverse kinematics (Eqs. 8-11)."""
+"""The desired end-effector pose and rates of a trajectory (Eq. 42 or another kind,
+`uvms_jax.kinematics._trajectories`) and the closed-loop inverse kinematics (Eqs. 8-11)."""
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import jax
@@ -25,6 +25,7 @@ from ._entries import (
 )
 from ._forward import ee_jacobian, ee_jacobian_euler, ee_pose, forward_kinematics
 from ._rotations import euler_from_rotation, j3, quat_from_euler, quat_from_rotation, quaternion_error
+from ._trajectories import Trajectory, TrajectoryParams, paper_trajectory, validate_trajectory
 
 __all__ = [
     "TrajectoryParams",
@@ -51,46 +52,18 @@ PAPER_X_E0 = (-0.09, 0.4, -1.19, 0.0, 0.0, 0.0)
 PAPER_Q0_GUESS = (-0.5958, -1.0361, -0.2336, 0.0, 1.2697, 0.5958)
 
 
-@_pytree
-class TrajectoryParams:
-    """Desired end-effector pose x_E,d(t), one sinusoid plus a ramp per component (Eq. 42).
-
-    x_d,k(t) = offset_k + cos_amp_k cos(omega_k t) + sin_amp_k sin(omega_k t) + rate_k t
-    for k in [x, y, z, phi, theta, psi] (m, rad, s).
-    """
-
-    offset: Any
-    cos_amp: Any
-    sin_amp: Any
-    omega: Any
-    rate: Any
+def desired_pose(traj: Trajectory, t):
+    """x_E,d(t) = [p_d, eta_d] of any trajectory kind (`Trajectory.pose`; Eq. 42 for
+    `TrajectoryParams`), shape (6,)."""
+    return traj.pose(t)
 
 
-def paper_trajectory(dtype=None) -> TrajectoryParams:
-    """The trajectory of Eq. (42)."""
-    f = lambda x: jnp.asarray(x, dtype=dtype if dtype is not None else jnp.result_type(float))
-    w1, w2 = math.pi / 25, math.pi / 30
-    return TrajectoryParams(
-        offset=f([-2.0, -1.0, -0.5, 0.0, 0.0, 0.0]),
-        cos_amp=f([3.0, 0.0, 0.0, 0.0, 0.1, 0.15]),
-        sin_amp=f([0.0, -5.0, 0.0, 0.2, 0.0, 0.0]),
-        omega=f([w1, w1, w1, w2, w2, w2]),
-        rate=f([0.0, 0.0, 0.03, 0.0, 0.0, 0.0]),
-    )
-
-
-def desired_pose(traj: TrajectoryParams, t):
-    """x_E,d(t) = [p_d, eta_d] of Eq. (42), shape (6,)."""
-    wt = traj.omega * t
-    return traj.offset + traj.cos_amp * jnp.cos(wt) + traj.sin_amp * jnp.sin(wt) + traj.rate * t
-
-
-def desired_rates(traj: TrajectoryParams, t):
+def desired_rates(traj: Trajectory, t):
     """Desired pose, its rate and the twist s_E,d_dot = [p_d_dot, J3(eta_d) eta_d_dot] (Eq. 11).
 
     **Returns:** ``(x_d, x_d_dot, s_d_dot)``, each (6,); rates by forward-mode AD in t.
     """
-    t = jnp.asarray(t, traj.offset.dtype)
+    t = jnp.asarray(t, traj.dtype)
     x_d, x_d_dot = jax.jvp(lambda s: desired_pose(traj, s), (t,), (jnp.ones_like(t),))
     w_d = mv(j3(x_d[3:]), x_d_dot[3:])
     return x_d, x_d_dot, jnp.concatenate([x_d_dot[:3], w_d])
@@ -133,12 +106,6 @@ def validate_clik_gains(g: ClikGains) -> ClikGains:
     leading batch axes allowed); tracers are skipped."""
     _check_leaves(g, "clik", {"k_p": (3,), "k_o": (3,), "damping": ()}, positive=("k_p", "k_o"), nonnegative=("damping",))
     return g
-
-
-def validate_trajectory(tr: TrajectoryParams) -> TrajectoryParams:
-    """Raise ``ValueError`` naming the field: every leaf finite with shape (6,)."""
-    _check_leaves(tr, "trajectory", {k: (6,) for k in ("offset", "cos_amp", "sin_amp", "omega", "rate")})
-    return tr
 
 
 def paper_clik_gains(dtype=None) -> ClikGains:
@@ -282,7 +249,7 @@ def clik_velocity(params: UVMSParams, gains: ClikGains, zeta_r, x_d, x_d_dot, *,
 
 
 def clik_acceleration(
-    params: UVMSParams, gains: ClikGains, traj: TrajectoryParams, zeta_r, t, *, method: str = "quaternion", evaluation: str = "jacobian"
+    params: UVMSParams, gains: ClikGains, traj: Trajectory, zeta_r, t, *, method: str = "quaternion", evaluation: str = "jacobian"
 ):
     """zeta_r_dot and its exact time derivative zeta_r_ddot along the CLIKA (Remark 1).
 

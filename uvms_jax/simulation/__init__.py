@@ -50,6 +50,8 @@ from .scenario import (
     external_disturbance,
     paper_disturbance,
     paper_scenario,
+    start_on_trajectory,
+    with_trajectory_table,
     validate_config,
     validate_scenario,
 )

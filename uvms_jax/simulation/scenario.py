@@ -14,10 +14,12 @@ from ..kinematics._clik import (
     CLIK_METHODS,
     PAPER_Q0_GUESS,
     PAPER_X_E0,
-    TrajectoryParams,
+    desired_pose,
     paper_trajectory,
     solve_ik,
 )
+from ..kinematics._forward import ee_pose
+from ..kinematics._trajectories import Trajectory, read_trajectory_table, validate_trajectory
 
 __all__ = [
     "DisturbanceParams",
@@ -26,6 +28,8 @@ __all__ = [
     "external_disturbance",
     "Scenario",
     "paper_scenario",
+    "start_on_trajectory",
+    "with_trajectory_table",
     "SimConfig",
     "CONTROL_RATE_RANGE",
     "validate_scenario",
@@ -101,7 +105,9 @@ class Scenario:
     - `plant_params`: `UVMSParams` of the true plant; its `uncertainty` scales M, C, D, G
       (Eq. 17) and it sees the current. `paper_scenario` uses the same values as `params`;
       a robustness sweep perturbs this one only (added masses, drag, ...).
-    - `trajectory`: `TrajectoryParams` (Eq. 42).
+    - `trajectory`: the desired end-effector trajectory, any kind of
+      `uvms_jax.kinematics.Trajectory` (`TrajectoryParams`: Eq. 42; `WaypointTrajectory`,
+      `SplineTrajectory`, `FunctionTrajectory`).
     - `disturbance`: `DisturbanceParams`.
     - `zeta0`, `zeta_dot0`: initial state, (N,); zeta_r(0) = `zeta_r0` (NOTES.md: zeta(0)).
     - `zeta_r0`: initial CLIKA state, (N,).
@@ -114,7 +120,7 @@ class Scenario:
 
     params: UVMSParams
     plant_params: UVMSParams
-    trajectory: TrajectoryParams
+    trajectory: Trajectory
     disturbance: DisturbanceParams
     zeta0: Any
     zeta_dot0: Any
@@ -171,6 +177,59 @@ def paper_scenario(
         noise_zeta_dot=zeros,
         noise_seed=jnp.asarray(0, jnp.uint32),
     )
+
+
+def start_on_trajectory(scenario: Scenario, *, plant: bool = True, iters: int = 50) -> Scenario:
+    """The scenario with the CLIKA's reference starting on its trajectory: zeta_r(0) solved
+    so that the end effector of zeta_r(0) is at x_E,d(0) (`desired_pose` of the scenario's
+    trajectory at t = 0), for losses over a short horizon that should measure the
+    controller, not the CLIKA's convergence from a distant start.
+
+    The vehicle's x, y, z (those of its coordinates) are first translated by p_d(0) - p_E
+    (a translation of the vehicle translates the end effector by the same vector, the arm
+    keeps its posture); then the joints are solved by `solve_ik` (Newton on the pose error,
+    the vehicle held) from those of zeta_r(0), to its tolerance (max(1e-12, 10 eps) per
+    component).
+
+    **Arguments:** `scenario`: an unbatched `Scenario`; `plant`: True (default): the plant
+    starts there too (zeta(0) = zeta_r(0), the paper's convention, NOTES.md); False: only
+    the reference moves, and the controller starts with the error zeta(0) - zeta_r(0).
+    **Returns:** the `Scenario` with the new `zeta_r0` (and `zeta0`).
+    **Raises:** ``ValueError`` when the pose is not reached (naming it).
+    """
+    sc = scenario
+    validate_trajectory(sc.trajectory)
+    p = sc.params
+    zr = np.asarray(sc.zeta_r0, float)
+    if zr.shape != (p.n_dof,):
+        raise ValueError(f"start_on_trajectory: scenario.zeta_r0 has shape {zr.shape}, expected ({p.n_dof},) (one scenario, not a batch)")
+    x0 = np.asarray(desired_pose(sc.trajectory, jnp.zeros((), sc.trajectory.dtype)), float)
+    nv = p.n_vehicle
+    zv = zr[:nv].copy()
+    dp = x0[:3] - np.asarray(ee_pose(p, jnp.asarray(zr, sc.trajectory.dtype)), float)[:3]
+    for k, name in enumerate(p.vehicle_dofs):
+        if name in ("x", "y", "z"):
+            zv[k] += dp[("x", "y", "z").index(name)]
+    try:
+        z = solve_ik(p, x0, zr[nv:], vehicle=zv, iters=iters)
+    except ValueError as e:
+        raise ValueError(
+            f"start_on_trajectory: the trajectory's pose at t = 0 {tuple(np.round(x0, 6).tolist())} is not reached from "
+            f"zeta_r0 with the vehicle moved by {tuple(np.round(dp, 6).tolist())} m ({e})"
+        ) from None
+    z = jnp.asarray(z, jnp.asarray(sc.zeta_r0).dtype)
+    return sc.replace(zeta_r0=z, zeta0=z if plant else sc.zeta0)
+
+
+def with_trajectory_table(scenario: Scenario, table: dict, where: str = "trajectory") -> Scenario:
+    """`scenario` with the trajectory of a ``[trajectory]`` table (`read_trajectory_table`:
+    ``kind = "paper"`` keys replace those of the scenario's Eq. 42 trajectory; "waypoints"
+    and "spline" replace it) and, with ``start_on_trajectory = true``, its reference and
+    plant started on it (`start_on_trajectory`). **Raises:** ``ValueError`` naming the key."""
+    dtype = jnp.asarray(scenario.zeta0).dtype
+    traj, start = read_trajectory_table(table, scenario.trajectory, dtype, where)
+    sc = scenario.replace(trajectory=traj)
+    return start_on_trajectory(sc) if start else sc
 
 
 #: Allowed control rates of the digital controller, Hz (`SimConfig.control_rate`).
