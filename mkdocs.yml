@@ -9,6 +9,7 @@ nav:
   - The model: model.md
   - Reading notes on the paper: NOTES.md
   - The closed loop: closed_loop.md
+  - Trajectories: trajectories.md
   - Running uvms-sim: running.md
   - Sweeps: sweeps.md
   - Tuning: tuning.md

@@ -32,10 +32,12 @@ def load(name: str):
 
 
 TESTED = ("own_controller", "monte_carlo", "tune_own_controller", "bluerov2_preset", "diffrax_adapter")
+#: Examples run by the test file of their subject (waypoint_trajectory: tests/test_trajectories.py).
+TESTED_ELSEWHERE = ("waypoint_trajectory",)
 
 
 def test_every_example_is_run_here():
-    assert sorted(p.stem for p in EXAMPLES.glob("*.py")) == sorted(TESTED)
+    assert sorted(p.stem for p in EXAMPLES.glob("*.py")) == sorted(TESTED + TESTED_ELSEWHERE)
 
 
 @pytest.mark.slow

@@ -63,11 +63,16 @@ def _kinds():
 KINDS = _kinds()
 
 
-def _rates(traj, t):
-    """Pose, velocity and acceleration at t by forward-mode AD (as the CLIKA takes them)."""
+@jax.jit
+def _rates_jit(traj, t):
     vel = lambda s: desired_rates(traj, s)[1]
     x, v, _ = desired_rates(traj, t)
-    return np.asarray(x), np.asarray(v), np.asarray(jax.jvp(vel, (jnp.asarray(t),), (jnp.ones(()),))[1])
+    return x, v, jax.jvp(vel, (t,), (jnp.ones_like(t),))[1]
+
+
+def _rates(traj, t):
+    """Pose, velocity and acceleration at t by forward-mode AD (as the CLIKA takes them)."""
+    return tuple(np.asarray(x) for x in _rates_jit(traj, jnp.asarray(t, float)))
 
 
 # ------------------------------------------------------------------------------ Eq. (42)
@@ -139,12 +144,11 @@ def test_spline_matches_scipy_and_hits_waypoint_orientations():
     for bc, scipy_bc in (("clamped", "clamped"), ("natural", "natural")):
         tr = KINDS[f"spline_{bc}"]
         ref = CubicSpline(TIMES, P[:, :3], bc_type=scipy_bc)
-        got = np.asarray(jax.vmap(tr.pose)(jnp.asarray(ts)))
+        got, v, _ = (np.asarray(x) for x in jax.vmap(_rates_jit, (None, 0))(tr, jnp.asarray(ts)))
         np.testing.assert_allclose(got[:, :3], ref(ts), rtol=0, atol=64 * EPS * np.max(np.abs(P)))
-        v = np.asarray(jax.vmap(lambda t, tr=tr: desired_rates(tr, t)[1])(jnp.asarray(ts)))
         np.testing.assert_allclose(v[:, :3], ref(ts, 1), rtol=0, atol=1e3 * EPS * np.max(np.abs(P)))
         for i, t in enumerate(TIMES):
-            np.testing.assert_allclose(np.asarray(tr.pose(t)), P[i], rtol=0, atol=32 * EPS * np.max(np.abs(P)))
+            np.testing.assert_allclose(_rates(tr, t)[0], P[i], rtol=0, atol=32 * EPS * np.max(np.abs(P)))
 
 
 # -------------------------------------------------------------- rates against differences
@@ -154,8 +158,8 @@ def test_rates_and_accelerations_against_central_differences(kind):
     central differences at times inside segments (each kind is C-infinity there)."""
     tr = KINDS[kind]
     ts = [0.4, 1.7, 2.8] if kind != "paper" else [0.4, 17.0, 33.3]
-    pose = lambda t: np.asarray(desired_pose(tr, jnp.asarray(t)))
-    vel = lambda t: np.asarray(desired_rates(tr, jnp.asarray(t))[1])
+    pose = lambda t: _rates(tr, t)[0]
+    vel = lambda t: _rates(tr, t)[1]
     for t in ts:
         _, v, a = _rates(tr, t)
         for name, f, ad in (("velocity", pose, v), ("acceleration", vel, a)):

@@ -53,6 +53,7 @@ from ._trajectories import (
     WaypointTrajectory,
     euler_from_quat,
     function_trajectory,
+    load_trajectory_file,
     min_jerk_phase,
     quat_multiply,
     quintic_hermite,

@@ -49,6 +49,7 @@ __all__ = [
     "trajectory_from_dict",
     "trajectory_to_dict",
     "read_trajectory_table",
+    "load_trajectory_file",
 ]
 
 #: The ``[trajectory] kind`` values of a TOML file (`trajectory_from_dict`).
@@ -602,3 +603,22 @@ def read_trajectory_table(d: dict, base: TrajectoryParams | None = None, dtype=N
     if not isinstance(start, bool):
         raise ValueError(f"[{where}] start_on_trajectory = {start!r}: expected true or false")  # noqa: TRY004 (bad input is a ValueError everywhere)
     return trajectory_from_dict(d, base, dtype, where), start
+
+
+def load_trajectory_file(path, option: str = "--trajectory") -> dict:
+    """The ``[trajectory]`` table of a TOML file, checked (`read_trajectory_table`), for a
+    command that takes the trajectory from a file of its own (``uvms-tune --trajectory``). A
+    ``uvms-sim`` configuration file serves: its other tables are not read here.
+
+    **Raises:** ``ValueError`` naming `option`, the file and the key.
+    """
+    from .._config import load_toml
+
+    d = load_toml(path, option)
+    if "trajectory" not in d:
+        raise ValueError(f"{option} {path}: no [trajectory] table (kind = 'waypoints' | 'spline' | 'paper', times, poses, ...)")
+    try:
+        read_trajectory_table(d["trajectory"])
+    except ValueError as e:
+        raise ValueError(f"{option} {path}: {e}") from None
+    return d["trajectory"]

@@ -51,8 +51,8 @@ from .scenario import (
     paper_disturbance,
     paper_scenario,
     start_on_trajectory,
-    with_trajectory_table,
     validate_config,
     validate_scenario,
+    with_trajectory_table,
 )
 from .state import DigitalState, Hold, Record, RolloutResult, SensorBuffer, SimState, state_names
