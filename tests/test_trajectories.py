@@ -13,6 +13,7 @@ outputs) compile a rollout and are marked slow.
 """
 
 import importlib.util
+import json
 import math
 from pathlib import Path
 
@@ -375,10 +376,7 @@ def test_uvms_sim_runs_a_waypoint_toml(tmp_path, capsys):
     assert rc == 0, capsys.readouterr().err
     for name in ("tables.json", "tables.md", "timeseries.npz", "timeseries_case4.npz"):
         assert (out / name).is_file(), name
-    import json
-
     cfg = json.loads((out / "tables.json").read_text())["config"]["trajectory"]
     assert cfg["kind"] == "waypoints" and cfg["segment"] == "quintic" and cfg["start_on_trajectory"] is True
-    ts = uv.load_results(out)
-    x_d = np.asarray(ts["case4"]["x_d"] if isinstance(ts, dict) and "case4" in ts else np.load(out / "timeseries_case4.npz")["x_d"])
+    x_d = np.load(out / "timeseries_case4.npz")["x_d"]  # the last sample, t = 1 s, is the last waypoint
     np.testing.assert_allclose(x_d[-1], [0.1, 0.5, -1.0, 0.0, 0.0, 0.2], rtol=0, atol=1e-12)
