@@ -380,3 +380,50 @@ def test_uvms_sim_runs_a_waypoint_toml(tmp_path, capsys):
     assert cfg["kind"] == "waypoints" and cfg["segment"] == "quintic" and cfg["start_on_trajectory"] is True
     x_d = np.load(out / "timeseries_case4.npz")["x_d"]  # the last sample, t = 1 s, is the last waypoint
     np.testing.assert_allclose(x_d[-1], [0.1, 0.5, -1.0, 0.0, 0.0, 0.2], rtol=0, atol=1e-12)
+
+
+def test_uvms_sweep_bad_trajectory_is_a_one_line_usage_error(tmp_path, capsys):
+    """``uvms-sweep --gains FILE`` reads the same ``[trajectory]`` table (one reader)."""
+    from sweeps.cli import main
+
+    path = tmp_path / "g.toml"
+    path.write_text('[trajectory]\nkind = "spline"\ntimes = [0.0, 1.0]\n' + _P2 + 'bc = "periodic"\n')
+    rc = main(["--gains", str(path), "--n", "2", "--cases", "4", "--duration", "0.2", "--out", str(tmp_path / "out"), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert err[0].startswith("uvms-sweep: error: ") and "[trajectory] bc = 'periodic'" in err[0], err[0]
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow
+def test_uvms_sweep_runs_on_a_spline(tmp_path, capsys):
+    """A batch of sampled scenarios on a spline trajectory, started on it: every member
+    finishes, and the sweep's configuration records the trajectory."""
+    from sweeps.cli import main
+
+    path = tmp_path / "g.toml"
+    path.write_text(
+        '[trajectory]\nkind = "spline"\nstart_on_trajectory = true\ntimes = [0.0, 0.5, 1.0]\n'
+        "poses = [[-0.09, 0.4, -1.19, 0.0, 0.0, 0.0], [0.0, 0.5, -1.1, 0.0, 0.05, 0.1], [0.1, 0.5, -1.0, 0.0, 0.0, 0.2]]\n"
+    )
+    out = tmp_path / "out"
+    argv = [
+        "--gains",
+        str(path),
+        "--n",
+        "2",
+        "--cases",
+        "4",
+        "--duration",
+        "1.0",
+        "--out",
+        str(out),
+        "--quiet",
+        "--no-figures",
+        "--no-cache",
+    ]
+    rc = main(argv)
+    assert rc == 0, capsys.readouterr().err
+    cfg = json.loads((out / "sweep_config.json").read_text())["job"]["trajectory"]
+    assert cfg["kind"] == "spline" and cfg["start_on_trajectory"] is True
+    assert "0/2" in capsys.readouterr().out  # no member failed
