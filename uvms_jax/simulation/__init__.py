@@ -50,7 +50,9 @@ from .scenario import (
     external_disturbance,
     paper_disturbance,
     paper_scenario,
+    start_on_trajectory,
     validate_config,
     validate_scenario,
+    with_trajectory_table,
 )
 from .state import DigitalState, Hold, Record, RolloutResult, SensorBuffer, SimState, state_names
