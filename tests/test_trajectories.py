@@ -427,3 +427,29 @@ def test_uvms_sweep_runs_on_a_spline(tmp_path, capsys):
     cfg = json.loads((out / "sweep_config.json").read_text())["job"]["trajectory"]
     assert cfg["kind"] == "spline" and cfg["start_on_trajectory"] is True
     assert "0/2" in capsys.readouterr().out  # no member failed
+
+
+def test_uvms_tune_reads_the_trajectory_table(tmp_path, capsys):
+    """``uvms-tune --trajectory FILE``: a bad table is one line and exit status 2 before the
+    output folder exists; a good one replaces the base scenario's trajectory and enters the
+    training key (so a checkpoint of another trajectory is not resumed)."""
+    from tuning.cli import main
+    from tuning.train import TuneConfig, base_scenario
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[trajectory]\nkind = "waypoints"\ntimes = [0.0, 0.0]\n' + _P2)
+    rc = main(["--trajectory", str(bad), "--out", str(tmp_path / "out"), "--quiet", "--no-cache"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert (
+        err[0].startswith("uvms-tune: error: --trajectory ")
+        and "[trajectory] times = [0.0, 0.0]" in err[0]
+        and "strictly increasing" in err[0]
+    )
+    assert not (tmp_path / "out").exists()
+    good = tmp_path / "good.toml"
+    good.write_text("[trajectory]\n" + _WP + _P2)
+    sc = base_scenario(TuneConfig(trajectory=str(good)))
+    assert isinstance(sc.trajectory, uv.WaypointTrajectory)
+    assert TuneConfig(trajectory=str(good)).training_key() != TuneConfig().training_key()
+    assert "trajectory" not in TuneConfig().training_options()  # Eq. (42): the keys of earlier runs

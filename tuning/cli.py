@@ -123,6 +123,13 @@ def build_parser():
         "--distributions", type=Path, default=None, help="TOML file whose [distributions] table overrides those of sweeps/default.toml"
     )
     ap.add_argument(
+        "--trajectory",
+        type=Path,
+        default=None,
+        help="TOML file whose [trajectory] table (kind = waypoints | spline | paper, as uvms-sim --config reads it) "
+        "replaces the scenarios' Eq. (42) trajectory",
+    )
+    ap.add_argument(
         "--preset",
         default=_D.preset,
         help="tune on this vehicle (uvms_jax.presets: bluerov2-alpha5) with its thrusters and joint motors; default: the paper's model",
@@ -154,8 +161,9 @@ def _tune_kwargs(d: dict) -> dict:
     kw = {k: d[k] for k in CONFIG_KEYS if k in d and k != "case"}
     if "tune" in kw:
         kw["tune"] = (kw["tune"],) if isinstance(kw["tune"], str) else tuple(kw["tune"])
-    if kw.get("distributions") is not None:
-        kw["distributions"] = str(kw["distributions"])
+    for k in ("distributions", "trajectory"):
+        if kw.get(k) is not None:
+            kw[k] = str(kw[k])
     return kw
 
 
@@ -191,8 +199,9 @@ def config_defaults(path) -> dict:
             raise ValueError(f"{path}: [tune] {e}") from None
     if "tune" in t and isinstance(t["tune"], str):
         t["tune"] = [t["tune"]]
-    if t.get("distributions") is not None:
-        t["distributions"] = Path(t["distributions"])
+    for k in ("distributions", "trajectory"):
+        if t.get(k) is not None:
+            t[k] = Path(t[k])
     return t
 
 

@@ -46,9 +46,9 @@ import optax
 
 from uvms_jax import progress
 from uvms_jax.control import CASES, gains_to_dict, paper_gains, validate_gains
-from uvms_jax.kinematics import paper_clik_gains
+from uvms_jax.kinematics import load_trajectory_file, paper_clik_gains
 from uvms_jax.reliability import BudgetError, report_progress
-from uvms_jax.simulation import SimConfig, actuated_loop, metrics_window, paper_scenario, validate_config
+from uvms_jax.simulation import SimConfig, actuated_loop, metrics_window, paper_scenario, validate_config, with_trajectory_table
 
 from .checkpoint import config_key, load_checkpoint, save_checkpoint
 from .errors import CheckpointError, OptionError
@@ -114,6 +114,8 @@ class TuneConfig:
     - `w_orientation`, `w_effort`, `w_chatter`: loss weights (`tuning.loss.LossConfig`).
     - `checkpoint_every`: steps between checkpoints (5).
     - `distributions`: TOML file of scenario distributions (None: ``sweeps/default.toml``).
+    - `trajectory`: TOML file whose ``[trajectory]`` table replaces the base scenario's
+      trajectory (`uvms_jax.simulation.with_trajectory_table`; None: Eq. 42).
     - `preset`: a vehicle of `uvms_jax.presets.PRESETS` (None: the paper's model with ideal
       inputs); its model, task, thrusters and joint motors are tuned on.
     - `allocation`: the preset's thrust allocation, one of
@@ -146,6 +148,7 @@ class TuneConfig:
     w_chatter: float = 0.1
     checkpoint_every: int = 5
     distributions: str | None = None
+    trajectory: str | None = None
     preset: str | None = None
     allocation: str | None = None
 
@@ -198,6 +201,11 @@ class TuneConfig:
                 name = f"{field}_{which}"
                 raise OptionError(name, f"{getattr(self, name)!r}: {e}") from None
         self._check_budget()
+        if self.trajectory is not None:
+            try:
+                load_trajectory_file(self.trajectory)
+            except ValueError as e:
+                raise OptionError("trajectory", str(e).removeprefix("--trajectory ")) from None
         if self.distributions is not None:
             try:
                 load_distributions(self.distributions, None)
@@ -265,6 +273,8 @@ class TuneConfig:
         for k in RESUMABLE_CHANGES:
             d.pop(k)
         d["tune"] = list(d["tune"])
+        if d["trajectory"] is None:  # Eq. (42): the options (and key) of its runs as before
+            d.pop("trajectory")
         if d["preset"] is None:  # the paper's model: the options (and key) of its runs as before presets existed
             d.pop("preset"), d.pop("allocation")
         return d
@@ -281,6 +291,8 @@ class TuneConfig:
         d["x64"] = bool(jax.config.jax_enable_x64)
         if d["distributions"] is not None:
             d["distributions"] = Path(d["distributions"]).read_text()
+        if d.get("trajectory") is not None:
+            d["trajectory"] = Path(d["trajectory"]).read_text()
         return config_key(d)
 
 
@@ -304,10 +316,12 @@ def base_scenario(tc: TuneConfig, dtype=None):
     """The scenario both batches are sampled around: Section 4's (`paper_scenario`), or the
     preset's task on its model (`uvms_jax.presets.preset_scenario`)."""
     if tc.preset is None:
-        return paper_scenario(dtype=dtype)
-    from uvms_jax.presets import preset_params, preset_scenario
+        sc = paper_scenario(dtype=dtype)
+    else:
+        from uvms_jax.presets import preset_params, preset_scenario
 
-    return preset_scenario(tc.preset, preset_params(tc.preset, dtype), dtype)
+        sc = preset_scenario(tc.preset, preset_params(tc.preset, dtype), dtype)
+    return sc if tc.trajectory is None else with_trajectory_table(sc, load_trajectory_file(tc.trajectory))
 
 
 def model_actuators(tc: TuneConfig, model_params, *, smooth: bool, dtype=None):
