@@ -13,6 +13,11 @@ tuned gain); `Parameterisation.to_gains` maps any finite ``theta`` to a `Gains` 
   stays derived (Section 3.1);
 - beta1 >= 1 and gamma1 > 1: ``g = 1 + softplus(theta)``.
 
+The map of each gain follows from its declared `uvms_jax.control.Domain` (the one home of
+the ranges: `GAIN_DOMAINS` for Table 4's gains, `Controller.domains` for a controller of
+one's own, `Parameterisation.for_controller`): (0, inf) by exp, (low, inf) and [low, inf)
+by low + softplus, a finite (low, high) by low + (high - low) sigmoid.
+
 Each theta is clipped to a finite interval before the map (`LOG_BOUNDS`, `LOGIT_BOUNDS`),
 so even extreme or huge optimiser steps give gains strictly inside their ranges in float32
 and float64 (``exp``/``sigmoid``/``softplus`` would otherwise round to 0, 1 or inf). Inside
@@ -28,6 +33,7 @@ values of the `base` gains.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import jax
@@ -37,8 +43,12 @@ import numpy as np
 from uvms_jax.control import (
     CASE_NAMES,
     CASES,
+    GAIN_DOMAINS,
     PER_COORDINATE_FIELDS,
+    POSITIVE,
     SCALAR_FIELDS,
+    Controller,
+    Domain,
     Gains,
     make_controller,
     paper_gains,
@@ -66,9 +76,6 @@ CLIK_NAMES = ("clik_k_p", "clik_k_o")
 #: Every name `Parameterisation` accepts.
 TUNABLE = PER_COORDINATE_FIELDS + SCALAR_FIELDS + CLIK_NAMES
 
-_POSITIVE = ("c1", "c2", "c3", "c4", "kd1", "kp1", "k1", "eps1", "rho1", "rho2", "rho3", "rho4", "rho5") + CLIK_NAMES
-_UNIT = ("alpha3", "alpha4")  # (0, 1)
-_ABOVE_ONE = ("beta1", "gamma1")  # 1 + softplus
 
 #: theta interval of the log-space gains: exp(-20) = 2e-9, exp(20) = 4.9e8.
 LOG_BOUNDS = (-20.0, 20.0)
@@ -122,20 +129,23 @@ def default_tuned(case: int) -> tuple[str, ...]:
     }[int(case)]
 
 
-def resolve_tuned(names, case: int) -> tuple[str, ...]:
+def resolve_tuned(names, case) -> tuple[str, ...]:
     """Expand group names ("default", "exponents", "eso", "clik") and check the names.
 
     A gain named explicitly that the case does not use (`USED_GAINS`, e.g. rho5 in case 1)
     is refused: its gradient is exactly zero and tuning it would only rewrite its value. A
     group contributes the members that the case uses.
 
-    **Arguments:** `names`: iterable of gain names and/or group names; `case`: 1-4.
+    **Arguments:** `names`: iterable of gain names and/or group names; `case`: 1-4, or a
+    `Controller` of one's own (its declared `Controller.gains`; "default" is all of them).
 
     **Returns:** the tuned names, in `TUNABLE` order, without duplicates.
 
     **Raises:** `tuning.errors.OptionError` (field ``tune``) naming the bad name and the
     allowed ones.
     """
+    if isinstance(case, Controller):
+        return _resolve_declared(names, case)
     used = USED_GAINS[int(case)]
     if isinstance(names, str):
         names = (names,)
@@ -161,6 +171,25 @@ def resolve_tuned(names, case: int) -> tuple[str, ...]:
     return tuple(n for n in TUNABLE if n in out)
 
 
+def _resolve_declared(names, controller: Controller) -> tuple[str, ...]:
+    """`resolve_tuned` for a controller of one's own: its declared gains."""
+    used = tuple(controller.gains)
+    names = (names,) if isinstance(names, str) else tuple(names)
+    out = set()
+    for name in names:
+        if name == "default":
+            out.update(used)
+        elif name in GROUPS:
+            out.update(n for n in GROUPS[name] if n in used)
+        elif name in used:
+            out.add(name)
+        else:
+            raise OptionError("tune", f"{name!r}: not a gain the controller declares; it declares {', '.join(used) or 'none'}")
+    if not out:
+        raise OptionError("tune", f"{list(names)}: no declared gain of the controller to tune; it declares {', '.join(used) or 'none'}")
+    return tuple(n for n in used if n in out)
+
+
 def _logit(p):
     return np.log(p) - np.log1p(-p)
 
@@ -179,18 +208,38 @@ class Parameterisation:
     - `n`: number of generalised coordinates (10 in Section 4).
     - `alpha2_low`: lower end of alpha2's interval (default `ALPHA2_LOW`).
     - `shared`: tune each per-coordinate gain as one value for all coordinates.
+    - `domains`: ``((name, Domain), ...)`` of gains that are not Table 4's (a controller of
+      one's own, `Controller.domains`); Table 4's take `GAIN_DOMAINS`, the CLIKA's (0, inf).
+    - `shapes`: ``((name, shape), ...)``, the shape of each gain of `domains`.
     """
 
     tuned: tuple = default_tuned(4)
     n: int = 10
     alpha2_low: float = ALPHA2_LOW
     shared: bool = False
+    domains: tuple = ()
+    shapes: tuple = ()
+
+    @classmethod
+    def for_controller(cls, controller: Controller, gains: Any, tuned=None) -> Parameterisation:
+        """The parameterisation of a controller's declared gains (`Controller.gains`, with
+        their `Controller.domains`), shaped like the leaves of `gains` (any NamedTuple or
+        dataclass with those fields, e.g. a law of one's own): ``tuned`` (default: every
+        declared gain) are tuned, elementwise."""
+        names = tuple(controller.gains if tuned is None else tuned)
+        undeclared = [k for k in names if k not in dict(controller.domains)]
+        if undeclared:
+            raise ValueError(f"Parameterisation.for_controller: {undeclared} have no declared domain (Controller.domains)")
+        shapes = tuple((k, tuple(np.shape(getattr(gains, k)))) for k in names)
+        n = max((sh[-1] for _, sh in shapes if sh), default=1)
+        return cls(tuned=names, n=int(n), domains=tuple(controller.domains), shapes=shapes)
 
     def __post_init__(self):
         object.__setattr__(self, "tuned", tuple(self.tuned))
-        bad = [t for t in self.tuned if t not in TUNABLE]
+        allowed = TUNABLE + tuple(k for k, _ in self.domains if k not in TUNABLE)
+        bad = [t for t in self.tuned if t not in allowed]
         if bad:
-            raise ValueError(f"Parameterisation.tuned: unknown name(s) {bad}; allowed: {TUNABLE}")
+            raise ValueError(f"Parameterisation.tuned: unknown name(s) {bad}; allowed: {allowed}")
         if len(set(self.tuned)) != len(self.tuned):
             raise ValueError(f"Parameterisation.tuned = {self.tuned}: duplicate names")
         a = self.alpha2_low
@@ -199,6 +248,8 @@ class Parameterisation:
 
     # -- shapes -------------------------------------------------------------------------
     def shape(self, name: str) -> tuple:
+        if name in dict(self.shapes):
+            return dict(self.shapes)[name]
         if name in PER_COORDINATE_FIELDS:
             return () if self.shared else (self.n,)
         if name in CLIK_NAMES:
@@ -211,43 +262,42 @@ class Parameterisation:
         return int(sum(np.prod(self.shape(t), dtype=int) for t in self.tuned))
 
     # -- elementwise maps ---------------------------------------------------------------
+    def domain(self, name: str) -> Domain:
+        """The interval the gain `name` is mapped onto: its declared `Domain`, alpha2's
+        narrowed to (`alpha2_low`, 1) (Lemma 1)."""
+        if name in dict(self.domains):
+            return dict(self.domains)[name]
+        if name in CLIK_NAMES:
+            return POSITIVE
+        if name == "alpha2":
+            return Domain(self.alpha2_low, 1.0)
+        return GAIN_DOMAINS[name]
+
     def _forward(self, name, theta):
-        if name in _POSITIVE:
+        d = self.domain(name)
+        if d.high == math.inf and d.low == 0.0 and not d.low_closed:
             return jnp.exp(jnp.clip(theta, *LOG_BOUNDS))
         th = jnp.clip(theta, *LOGIT_BOUNDS)
-        if name == "alpha2":
-            lo = self.alpha2_low
-            return lo + (1.0 - lo) * jax.nn.sigmoid(th)
-        if name in _UNIT:
-            return jax.nn.sigmoid(th)
-        if name in _ABOVE_ONE:
-            return 1.0 + jax.nn.softplus(th)
-        raise AssertionError(name)
+        if d.high == math.inf:
+            return d.low + jax.nn.softplus(th)
+        return d.low + (d.high - d.low) * jax.nn.sigmoid(th)
 
     def _inverse(self, name, g):
         g = np.asarray(g, np.float64)
-        if name in _POSITIVE:
+        d = self.domain(name)
+        if d.high == math.inf and d.low == 0.0 and not d.low_closed:
             if np.any(g <= 0):
                 raise ValueError(f"{name} = {g.tolist()}: must be > 0 to be tuned in log space")
-            th = np.log(g)
-            lo, hi = LOG_BOUNDS
-        elif name == "alpha2":
-            lo_a = self.alpha2_low
-            if np.any((g <= lo_a) | (g >= 1)):
-                raise ValueError(f"alpha2 = {g.tolist()}: the parameterisation needs alpha2 in ({lo_a}, 1) (alpha2_low)")
-            th = _logit((g - lo_a) / (1.0 - lo_a))
-            lo, hi = LOGIT_BOUNDS
-        elif name in _UNIT:
-            if np.any((g <= 0) | (g >= 1)):
-                raise ValueError(f"{name} = {g.tolist()}: must be in (0, 1)")
-            th = _logit(g)
-            lo, hi = LOGIT_BOUNDS
-        else:  # beta1, gamma1
-            if np.any(g <= 1):
-                raise ValueError(f"{name} = {g.tolist()}: must be > 1 to be tuned as 1 + softplus(theta)")
-            th = _softplus_inv(g - 1.0)
-            lo, hi = LOGIT_BOUNDS
-        return np.clip(th, lo, hi)
+            return np.clip(np.log(g), *LOG_BOUNDS)
+        inside = (g > d.low) & (g < d.high)
+        if not np.all(inside):
+            why = " (alpha2_low)" if name == "alpha2" else ""
+            raise ValueError(f"{name} = {g.tolist()}: the parameterisation needs {name} in ({d.low:g}, {d.high:g}){why}")
+        if d.high == math.inf:
+            th = _softplus_inv(g - d.low)
+        else:
+            th = _logit((g - d.low) / (d.high - d.low))
+        return np.clip(th, *LOGIT_BOUNDS)
 
     # -- public maps ----------------------------------------------------------------------
     def to_gains(self, theta: dict, base: Gains, base_clik: ClikGains | None = None):
@@ -265,18 +315,20 @@ class Parameterisation:
         missing = [t for t in self.tuned if t not in theta]
         if missing:
             raise ValueError(f"theta lacks {missing}")
-        dtype = jnp.result_type(base.c1, 1.0)
+        dtype = _dtype(base)
         clik = paper_clik_gains(dtype) if base_clik is None else base_clik
         kw, ck = {}, {}
         for name in self.tuned:
             v = self._forward(name, jnp.asarray(theta[name], dtype))
             if name in CLIK_NAMES:
                 ck[name[len("clik_") :]] = v
+            elif name in dict(self.shapes):
+                kw[name] = jnp.broadcast_to(v, jnp.shape(getattr(base, name)))
             elif name in PER_COORDINATE_FIELDS:
                 kw[name] = jnp.broadcast_to(v, (self.n,))
             else:
                 kw[name] = v
-        gains = base.replace(**kw) if kw else base
+        gains = _replace(base, kw) if kw else base
         if ck:
             clik = clik.replace(**ck)
         return gains, clik
@@ -292,7 +344,7 @@ class Parameterisation:
         for name in self.tuned:
             g = getattr(clik, name[len("clik_") :]) if name in CLIK_NAMES else getattr(gains, name)
             g = np.asarray(g, np.float64)
-            if self.shared and name in PER_COORDINATE_FIELDS and g.ndim:
+            if self.shared and name in PER_COORDINATE_FIELDS and name not in dict(self.shapes) and g.ndim:
                 if not np.all(g == g.flat[0]):
                     raise ValueError(f"{name} = {g.tolist()}: shared tuning needs the same value on every coordinate")
                 g = g.flat[0]
@@ -303,8 +355,23 @@ class Parameterisation:
     def init(self, gains: Gains | None = None, clik: ClikGains | None = None, dtype=None) -> dict:
         """theta of `gains` (default the paper's Table 4) as JAX arrays of `dtype`."""
         gains = paper_gains(self.n) if gains is None else gains
-        dtype = dtype if dtype is not None else jnp.result_type(gains.c1, 1.0)
+        dtype = dtype if dtype is not None else _dtype(gains)
         return {k: jnp.asarray(v, dtype) for k, v in self.from_gains(gains, clik).items()}
+
+
+def _dtype(gains):
+    """The floating dtype of a gains pytree (its first leaf's, at least float)."""
+    return jnp.result_type(jax.tree_util.tree_leaves(gains)[0], 1.0)
+
+
+def _replace(gains, kw: dict):
+    """`gains` with the fields of `kw` replaced: ``replace`` (`Gains`), ``_replace``
+    (a NamedTuple) or `dataclasses.replace`."""
+    if hasattr(gains, "replace"):
+        return gains.replace(**kw)
+    if hasattr(gains, "_replace"):
+        return gains._replace(**kw)
+    return dataclasses.replace(gains, **kw)
 
 
 def theta_like(p: Parameterisation, values: Any, dtype=None) -> dict:

@@ -12,8 +12,12 @@ from .controllers import (
     make_controller,
 )
 from .gains import (
+    GAIN_DOMAINS,
     PER_COORDINATE_FIELDS,
+    POSITIVE,
     SCALAR_FIELDS,
+    UNIT,
+    Domain,
     Gains,
     gains_from_dict,
     gains_to_dict,
@@ -24,6 +28,10 @@ from .pid import PIDGains, PIDState, pid_torque
 from .surfaces import s, z0, z0_dot, z2
 
 __all__ = [
+    "Domain",
+    "GAIN_DOMAINS",
+    "POSITIVE",
+    "UNIT",
     "Gains",
     "PER_COORDINATE_FIELDS",
     "SCALAR_FIELDS",

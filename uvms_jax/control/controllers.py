@@ -29,7 +29,7 @@ import jax.numpy as jnp
 from .._math import SAT_MODES, SIGN_WIDTH, SMOOTH_DELTA, norm1, sig, sign
 from ..observer.eso import ESOState, Observer, fixed_time_eso
 from . import surfaces
-from .gains import PER_COORDINATE_FIELDS, SCALAR_FIELDS
+from .gains import GAIN_DOMAINS, PER_COORDINATE_FIELDS, SCALAR_FIELDS, Domain
 
 #: Every field of `Gains`, in the order of its definition (per coordinate, then scalar).
 GAIN_FIELDS = PER_COORDINATE_FIELDS + SCALAR_FIELDS
@@ -151,12 +151,26 @@ class Controller(NamedTuple):
       tau_zeta itself, e.g. a joint-torque PID); `COMMANDS`.
     - `gains`: the names of the gain fields the law and its observer read (empty when not
       declared): `uvms-tune` tunes only these.
+    - `domains`: ``((name, Domain), ...)``, the interval each declared gain lives in
+      (`uvms_jax.control.Domain`); the tuner's unconstrained maps and the checks read it
+      (`domain`). A tuple of pairs, so that the controller stays hashable (a `Loop` is a
+      static argument).
     """
 
     init: Callable[..., Any]
     dynamics: Callable[..., tuple]
     command: str = "acceleration"
     gains: tuple = ()
+    domains: tuple = ()
+
+    def domain(self, name: str) -> Domain:
+        """The declared `Domain` of the gain `name`.
+
+        **Raises:** ``ValueError`` naming the gains that declare one."""
+        for key, dom in self.domains:
+            if key == name:
+                return dom
+        raise ValueError(f"gain {name!r}: the controller declares no domain for it; it declares {[k for k, _ in self.domains]}")
 
 
 def _init(gains, n: int, dtype, observer) -> ControllerState:
@@ -356,7 +370,7 @@ def make_controller(
       `Observer` whose state has a `d_hat` field.
 
     **Returns:** a `Controller` commanding accelerations, whose `gains` are the law's and
-    its observer's (the same arguments give the same object, so the closed loop built from
+    its observer's, with their `domains` (`GAIN_DOMAINS`; the same arguments give the same object, so the closed loop built from
     it compiles once).
     """
     if isinstance(case, bool) or case not in CASES:
@@ -370,4 +384,5 @@ def make_controller(
         return _init(gains, n, dtype, obs)
 
     used = set(law_gains) | set(getattr(obs, "gains", ()))
-    return Controller(init=init, dynamics=dynamics, command="acceleration", gains=tuple(n for n in GAIN_FIELDS if n in used))
+    names = tuple(n for n in GAIN_FIELDS if n in used)
+    return Controller(init, dynamics, "acceleration", names, tuple((n, GAIN_DOMAINS[n]) for n in names))

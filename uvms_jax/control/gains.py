@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -20,6 +20,10 @@ import numpy as np
 from .._params import _is_concrete, _is_real_numbers, check_float_dtype
 
 __all__ = [
+    "Domain",
+    "GAIN_DOMAINS",
+    "POSITIVE",
+    "UNIT",
     "PER_COORDINATE_FIELDS",
     "SCALAR_FIELDS",
     "Gains",
@@ -110,13 +114,39 @@ _PAPER_VALUES = {
     "alpha4": 0.9,
 }
 
-# name -> (lower, upper, lower inclusive, description of the allowed range)
-_RANGES = {
-    **{k: (0.0, math.inf, False, "(0, inf)") for k in ("c1", "c2", "c3", "c4", "kd1", "kp1", "k1", "eps1")},
-    **{k: (0.0, math.inf, False, "(0, inf)") for k in ("rho1", "rho2", "rho3", "rho4", "rho5")},
-    **{k: (0.0, 1.0, False, "(0, 1)") for k in ("alpha2", "alpha3", "alpha4")},
-    "beta1": (1.0, math.inf, True, "[1, inf)"),
-    "gamma1": (1.0, math.inf, False, "(1, inf)"),
+class Domain(NamedTuple):
+    """The interval a gain lives in: ``(low, high)``, closed at `low` when `low_closed`
+    (``high`` is open; ``math.inf`` for none). One declaration serves the checks
+    (`validate_gains`, `contains`) and the tuner's unconstrained maps
+    (``tuning.Parameterisation``: exp on (0, inf), low + softplus on (low, inf), a scaled
+    sigmoid on a finite interval)."""
+
+    low: float = 0.0
+    high: float = math.inf
+    low_closed: bool = False
+
+    def describe(self) -> str:
+        """The interval as text, e.g. ``(0, inf)``, ``[1, inf)``."""
+        return f"{'[' if self.low_closed else '('}{self.low:g}, {self.high:g})"
+
+    def contains(self, x) -> np.ndarray:
+        """Element-wise membership of `x` (NumPy)."""
+        x = np.asarray(x)
+        return ((x >= self.low) if self.low_closed else (x > self.low)) & (x < self.high)
+
+
+#: Positive gains, (0, inf).
+POSITIVE = Domain(0.0)
+#: The exponents in (0, 1).
+UNIT = Domain(0.0, 1.0)
+#: The domain of every field of `Gains` (Section 3, Table 4; Lemma 1 for alpha2): the one
+#: home of the gains' ranges.
+GAIN_DOMAINS = {
+    **{k: POSITIVE for k in ("c1", "c2", "c3", "c4", "kd1", "kp1", "k1", "eps1")},
+    **{k: POSITIVE for k in ("rho1", "rho2", "rho3", "rho4", "rho5")},
+    **{k: UNIT for k in ("alpha2", "alpha3", "alpha4")},
+    "beta1": Domain(1.0, low_closed=True),
+    "gamma1": Domain(1.0),
 }
 
 
@@ -204,10 +234,9 @@ def validate_gains(g: Gains, n: int | None = None) -> Gains:
             raise ValueError(f"gains.{name} has dtype {x.dtype}: must be real")
         if not np.all(np.isfinite(x)):
             raise ValueError(f"gains.{name} = {x.tolist()}: must be finite")
-        lo, hi, lo_incl, desc = _RANGES[name]
-        ok = (x >= lo if lo_incl else x > lo) & (x < hi)
-        if not np.all(ok):
-            raise ValueError(f"gains.{name} = {x.tolist()}: allowed range is {desc}")
+        dom = GAIN_DOMAINS[name]
+        if not np.all(dom.contains(x)):
+            raise ValueError(f"gains.{name} = {x.tolist()}: allowed range is {dom.describe()}")
     return g
 
 

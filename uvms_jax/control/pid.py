@@ -15,6 +15,7 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 
 from .controllers import ControlInputs, Controller
+from .gains import POSITIVE, Domain
 
 __all__ = ["PIDGains", "PIDState", "pid_torque"]
 
@@ -38,7 +39,8 @@ class PIDState(NamedTuple):
 def pid_torque() -> Controller:
     """The PID of this module as a `Controller` commanding generalised forces.
 
-    **Returns:** a `Controller` with ``command = "force"`` and ``gains = ("kp", "ki", "kd")``;
+    **Returns:** a `Controller` with ``command = "force"`` and ``gains = ("kp", "ki", "kd")``
+    (kp, kd in (0, inf), ki in [0, inf): no integral action at 0);
     its `dynamics` returns ``(tau_zeta, PIDState derivative, {"e1": e1, "z1": z1})``.
     """
 
@@ -51,4 +53,5 @@ def pid_torque() -> Controller:
         tau_zeta = -(gains.kp * e1 + gains.ki * state.int_e1 + gains.kd * z1)
         return tau_zeta, PIDState(int_e1=e1), {"e1": e1, "z1": z1}
 
-    return Controller(init=init, dynamics=dynamics, command="force", gains=("kp", "ki", "kd"))
+    domains = (("kp", POSITIVE), ("ki", Domain(0.0, low_closed=True)), ("kd", POSITIVE))
+    return Controller(init=init, dynamics=dynamics, command="force", gains=("kp", "ki", "kd"), domains=domains)
