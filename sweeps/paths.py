@@ -48,8 +48,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from uvms_jax import tree_replace, validate_params
-from uvms_jax._params import _RANGES
+from uvms_jax import parameter_range, tree_replace, validate_params
 
 __all__ = [
     "DISTS",
@@ -259,7 +258,7 @@ def _resolve(pd: PathDistribution, params) -> np.ndarray:
 
 
 def _range_of(path) -> tuple | None:
-    return _RANGES.get(tuple(path)) if len(path) == 2 else None
+    return parameter_range(*path) if len(path) == 2 else None
 
 
 def _value_support(pd: PathDistribution, base: np.ndarray) -> tuple:

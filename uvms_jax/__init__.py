@@ -25,6 +25,7 @@ from ._params import (
     check_field_types,
     check_state,
     paper_params,
+    parameter_range,
     tree_replace,
     validate_params,
 )
@@ -215,6 +216,7 @@ __all__ = [
     "UVMSParams",
     "validate_gains",
     "validate_params",
+    "parameter_range",
     "vector_field",
     "vehicle_acceleration",
     "VehicleParams",

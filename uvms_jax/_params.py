@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = [
+    "parameter_range",
     "VEHICLE_DOF_NAMES",
     "ArmParams",
     "FluidParams",
@@ -495,6 +496,13 @@ def _check_common_batch(batches: dict) -> None:
         if b != common:
             expect = shape if common == () else common + shape
             raise ValueError(f"{what} has shape {b + shape}, expected {expect} (a leading batch axis must be shared by every leaf)")
+
+
+def parameter_range(group: str, field: str) -> tuple | None:
+    """The validated range of the model leaf ``group.field`` (e.g. ``("vehicle", "mass")``)
+    that `validate_params` enforces: ``(low, high, low_inclusive, description)`` (high
+    open), or None for a leaf without one (signs free, or checked otherwise)."""
+    return _RANGES.get((group, field))
 
 
 def validate_params(p: UVMSParams) -> UVMSParams:

@@ -168,7 +168,7 @@ def check_output_dir(path, option: str = "--out") -> Path:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise ValueError(
-            f"{option} {str(path)[:80]}{'...' if len(str(path)) > 80 else ''}: cannot be created ({e.strerror or e})"
+            f"{option} {str(path)[:240]}{'...' if len(str(path)) > 240 else ''}: cannot be created ({e.strerror or e})"
         ) from None
     probe = _tmp_path(path / ".write_check")
     try:

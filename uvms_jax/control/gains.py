@@ -114,6 +114,7 @@ _PAPER_VALUES = {
     "alpha4": 0.9,
 }
 
+
 class Domain(NamedTuple):
     """The interval a gain lives in: ``(low, high)``, closed at `low` when `low_closed`
     (``high`` is open; ``math.inf`` for none). One declaration serves the checks
