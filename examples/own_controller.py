@@ -54,8 +54,8 @@ def main(argv=None) -> dict:
         return jnp.mean(rec.e_E[1:] ** 2)
 
     scales = jnp.array([0.5, 1.0, 2.0])
-    values = jax.jit(jax.vmap(loss))(scales)  # a gain sweep in one compiled call
-    value, grad = jax.jit(jax.value_and_grad(loss))(1.0)  # differentiated through the rollout
+    values = jax.vmap(loss)(scales)  # a gain sweep: uv.simulate compiles the batched rollout once
+    value, grad = jax.value_and_grad(loss)(1.0)  # differentiated through the rollout
     h = 1e-3
     central = (loss(1.0 + h) - loss(1.0 - h)) / (2 * h)
     for s, v in zip(scales, values):

@@ -42,7 +42,7 @@ def test_every_example_is_run_here():
 
 @pytest.mark.slow
 def test_own_controller_vmapped_and_differentiated(capsys):
-    out = load("own_controller").main(["--duration", "0.2", "--dt", "0.01"])
+    out = load("own_controller").main(["--duration", "1.0", "--dt", "0.01"])  # the loop of test_closed_loop and the README: its programs are shared through the compilation cache
     assert "d loss / d scale" in capsys.readouterr().out
     values = np.asarray(out["values"])
     assert values.shape == (3,) and np.all(np.isfinite(values))
