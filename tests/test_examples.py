@@ -42,7 +42,9 @@ def test_every_example_is_run_here():
 
 @pytest.mark.slow
 def test_own_controller_vmapped_and_differentiated(capsys):
-    out = load("own_controller").main(["--duration", "1.0", "--dt", "0.01"])  # the loop of test_closed_loop and the README: its programs are shared through the compilation cache
+    # the loop of test_closed_loop and the README (1 s at 10 ms): the same programs, shared
+    # through the compilation cache
+    out = load("own_controller").main(["--duration", "1.0", "--dt", "0.01"])
     assert "d loss / d scale" in capsys.readouterr().out
     values = np.asarray(out["values"])
     assert values.shape == (3,) and np.all(np.isfinite(values))

@@ -442,6 +442,14 @@ def _assert_usage_error(res, *needles):
         ('[actuators]\nallocation = "clip"\n', ["[actuators] allocation", "only with a preset"]),
         ('[model]\npreset = "bluerov2-alpha5"\n[actuators]\nlag = false\n', ["[actuators] unknown key(s) ['lag']"]),
         ('[model]\npreset = "bluerov2-alpha5"\n[initial]\nzeta0 = [0.0, 0.0]\n', ["[initial] zeta0", "10 numbers"]),
+        (
+            '[model]\npreset = "bluerov2-alpha5"\n[arm]\nd = [0.1, 0.1, 0.1, 0.1, 0.1, 0.1]\n',
+            ["[arm] d has 6 rows, the model's arm has 4 joints", "alpha, a, theta_offset, link_radius, density with 6 rows"],
+        ),
+        (
+            '[model]\npreset = "bluerov2-alpha5"\nvehicle_dofs = ["x", "y", "z", "psi"]\n',
+            ["[initial] zeta0: the preset's has 10 numbers, the model has 8 coordinates", "give [initial] zeta0 with 8 numbers"],
+        ),
     ],
 )
 def test_bad_config_file(sim, tmp_path, toml, needles):

@@ -253,6 +253,15 @@ def params_from_dict(d: dict, base: UVMSParams | None = None) -> UVMSParams:
                 raise ValueError(f"[arm] d = {sub['d']!r}: expected a list of numbers, one per joint")
             n = len(sub["d"])
             shapes = {k: (n,) for k in _PER_JOINT}
+            arm = getattr(p, group)
+            stale = [
+                k for k in (*_PER_JOINT, "density") if k not in sub and np.ndim(getattr(arm, k)) == 1 and np.shape(getattr(arm, k))[0] != n
+            ]
+            if stale:
+                raise ValueError(
+                    f"[arm] d has {n} rows, the model's arm has {arm.n_joints} joints: give {', '.join(stale)} "
+                    f"with {n} rows too (one per joint), or d with {arm.n_joints}"
+                )
         new = pytree_from_dict(getattr(p, group), sub, table, static=_STATIC_ARM if table == "arm" else (), shapes=shapes)
         if shapes is not None:
             new = tree_replace(new, "n_joints", len(sub["d"]))

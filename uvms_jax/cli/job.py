@@ -356,6 +356,11 @@ class SimJob:
             raise ValueError(f"[initial] unknown key(s) {sorted(bad)}; allowed: ['q_guess', 'x_E0', 'zeta0']")
         if "zeta0" in init and set(init) - {"zeta0"}:
             raise ValueError("[initial]: give zeta0 or x_E0/q_guess, not both")
+        if "initial" not in d and "zeta0" in init and np.shape(init["zeta0"]) != (n,):
+            raise ValueError(
+                f"[initial] zeta0: the preset's has {np.size(init['zeta0'])} numbers, the model has {n} coordinates "
+                f"({', '.join(params.dof_names)}); give [initial] zeta0 with {n} numbers, or x_E0 and q_guess"
+            )
         z0 = _vector(init, "zeta0", n) if "zeta0" in init else None
         x_e0 = _vector(init, "x_E0", 6) if "x_E0" in init else None
         q_g = _vector(init, "q_guess", params.n_joints) if "q_guess" in init else None
