@@ -354,7 +354,7 @@ def test_own_controller_on_waypoints_and_grad_wrt_a_waypoint(capsys):
     rec = out["record"]
     assert float(jnp.max(jnp.abs(rec.e_E[0]))) <= 1.5 * max(1e-12, 10 * EPS)  # started on the trajectory
     assert np.all(np.isfinite(np.asarray(rec.e_E)))
-    loss = jax.jit(out["loss"])
+    loss = out["loss"]  # not jitted again: uv.simulate's own program, compiled by the example, runs it
     x1 = np.asarray(out["x1"])
     cd = central_difference(lambda x: loss(jnp.asarray(x)), x1, [np.ones(())], 1e-3, noise_ulps=2.0**10)
     assert_matches_central_difference("d loss / d x_1", np.asarray(out["grad"])[None], cd)
