@@ -236,3 +236,15 @@ def assert_matches_central_difference(name, ad, cd, *, floor=0.0, scale=None, re
         f"{rel_bound_max:g} x the scale {scale[loose]}: the check would say nothing (a step too large or too small for this function)"
     )
     return float(np.max(err / np.where(bound > 0, bound, np.inf)))
+
+
+def assert_usage_error(res, *needles, prog: str = "uvms-sim"):
+    """A command's ``(rc, out, err)`` is a usage error: exit status 2, nothing on standard
+    output, one line ``PROG: error: ...`` on standard error containing every needle."""
+    rc, out, err = res
+    assert rc == 2, (rc, err)
+    assert out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"{prog}: error: "), err
+    for n in needles:
+        assert n in lines[0], (n, lines[0])

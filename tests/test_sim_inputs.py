@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import assert_usage_error
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -404,16 +405,6 @@ def _toml(tmp_path, text, name="c.toml"):
     return p
 
 
-def _assert_usage_error(res, *needles):
-    rc, out, err = res
-    assert rc == 2, (rc, err)
-    assert out == ""
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("uvms-sim: error: "), err
-    for n in needles:
-        assert n in lines[0], (n, lines[0])
-
-
 @pytest.mark.parametrize(
     "toml, needles",
     [
@@ -454,7 +445,7 @@ def _assert_usage_error(res, *needles):
 )
 def test_bad_config_file(sim, tmp_path, toml, needles):
     cfg = _toml(tmp_path, toml)
-    _assert_usage_error(sim("--config", str(cfg), "--out", str(tmp_path / "o")), *needles)
+    assert_usage_error(sim("--config", str(cfg), "--out", str(tmp_path / "o")), *needles)
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
 
 
@@ -471,7 +462,7 @@ def test_bad_config_file(sim, tmp_path, toml, needles):
     ],
 )
 def test_bad_options(sim, tmp_path, argv, needles):
-    _assert_usage_error(sim(*argv, "--out", str(tmp_path / "o")), *needles)
+    assert_usage_error(sim(*argv, "--out", str(tmp_path / "o")), *needles)
 
 
 def test_argparse_errors_exit_2(tmp_path):
@@ -483,17 +474,17 @@ def test_argparse_errors_exit_2(tmp_path):
 
 
 def test_files_and_folders(sim, tmp_path):
-    _assert_usage_error(
+    assert_usage_error(
         sim("--config", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")), "--config", "missing.toml: no such file"
     )
     (tmp_path / "adir").mkdir()
-    _assert_usage_error(sim("--config", str(tmp_path / "adir"), "--out", str(tmp_path / "o")), "is a folder")
+    assert_usage_error(sim("--config", str(tmp_path / "adir"), "--out", str(tmp_path / "o")), "is a folder")
     afile = tmp_path / "afile"
     afile.write_text("mine")
-    _assert_usage_error(sim("--duration", "1", "--dt", "0.01", "--cases", "4", "--out", str(afile)), f"--out {afile}: is a file")
-    _assert_usage_error(sim("--duration", "1", "--dt", "0.01", "--cases", "4", "--out", str(afile / "sub")), "--out", "cannot be created")
-    _assert_usage_error(sim("--write-config", str(tmp_path / "nofolder" / "x.toml")), "--write-config", "does not exist")
-    _assert_usage_error(sim("--write-config", str(afile)), "--write-config", "exists; pass --force")
+    assert_usage_error(sim("--duration", "1", "--dt", "0.01", "--cases", "4", "--out", str(afile)), f"--out {afile}: is a file")
+    assert_usage_error(sim("--duration", "1", "--dt", "0.01", "--cases", "4", "--out", str(afile / "sub")), "--out", "cannot be created")
+    assert_usage_error(sim("--write-config", str(tmp_path / "nofolder" / "x.toml")), "--write-config", "does not exist")
+    assert_usage_error(sim("--write-config", str(afile)), "--write-config", "exists; pass --force")
     assert afile.read_text() == "mine"
 
 
@@ -511,7 +502,7 @@ def test_unwritable_out(sim, tmp_path, monkeypatch):
     monkeypatch.setattr(pathlib.Path, "write_bytes", refuse)
     out = tmp_path / "ro"
     out.mkdir()
-    _assert_usage_error(
+    assert_usage_error(
         sim("--duration", "1", "--dt", "0.01", "--cases", "4", "--out", str(out)), f"--out {out}: cannot be written (Permission denied)"
     )
 
@@ -530,7 +521,7 @@ def test_other_options_refused_without_force(sim, tmp_path):
         meta={"key": "another-key", "health": {"diverged": False}},
     )
     (out / "timeseries_case2.npz").write_bytes(b"PK\x03\x04 truncated")
-    _assert_usage_error(
+    assert_usage_error(
         sim("--cases", "4", "2", "--duration", "1", "--dt", "0.01", "--out", str(out)),
         "timeseries_case4.npz (other options)",
         "timeseries_case2.npz (damaged)",

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import assert_matches_central_difference, central_difference
+from conftest import assert_matches_central_difference, assert_usage_error, central_difference
 
 import uvms_jax as uv
 from uvms_jax.kinematics import (
@@ -324,13 +324,7 @@ _P2 = "poses = [[0, 0, 0, 0, 0, 0], [1, 0, 0, 0, 0, 0]]\n"
 def test_bad_trajectory_toml_is_a_one_line_usage_error(sim, tmp_path, table, needles):
     path = tmp_path / "c.toml"
     path.write_text("[trajectory]\n" + table)
-    rc, out, err = sim("--config", str(path), "--cases", "4", "--duration", "0.1", "--out", str(tmp_path / "out"))
-    assert rc == 2, (rc, err)
-    assert out == ""
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("uvms-sim: error: "), err
-    for n in needles:
-        assert n in lines[0], (n, lines[0])
+    assert_usage_error(sim("--config", str(path), "--cases", "4", "--duration", "0.1", "--out", str(tmp_path / "out")), *needles)
     assert not (tmp_path / "out").exists()
 
 

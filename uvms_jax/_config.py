@@ -31,6 +31,7 @@ from ._params import (
     VEHICLE_DOF_NAMES,
     UVMSParams,
     _is_real_numbers,
+    _read_numbers,
     tree_replace,
     validate_params,
 )
@@ -148,16 +149,7 @@ def pytree_from_dict(base, d: dict, where: str, static=(), shapes=None):
         old = jnp.asarray(getattr(base, k))
         want = tuple(shapes.get(k, old.shape))
         desc = "a number" if want == () else f"{want[0]} numbers" if len(want) == 1 else f"an array of shape {want}"
-        if not _is_real_numbers(v):
-            raise ValueError(f"[{where}] {k} = {v!r}: expected {desc}")
-        try:
-            x = np.asarray(v, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"[{where}] {k} = {v!r}: expected {desc}") from None
-        if x.shape != want:
-            raise ValueError(f"[{where}] {k} has shape {x.shape}: expected {desc} (shape {want})")
-        if not np.all(np.isfinite(x)):
-            raise ValueError(f"[{where}] {k} = {x.tolist()}: must be finite")
+        x = _read_numbers(v, f"[{where}] {k}", want, desc, f"{desc} (shape {want})")
         kw[k] = jnp.asarray(x, dtype=old.dtype)
     return base.replace(**kw)
 

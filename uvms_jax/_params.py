@@ -321,6 +321,24 @@ def _is_concrete(tree) -> bool:
     return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
 
 
+def _read_numbers(v, label: str, shape: tuple, desc: str, shape_desc: str | None = None) -> np.ndarray:
+    """A TOML value as a float64 array of `shape` (``None``: any length on that axis), or a
+    one-line ``ValueError`` naming `label` (e.g. ``"[arm] d"``): "expected `desc`" for a
+    value that is no array of real numbers, "has shape ...: expected `shape_desc`" (default
+    `desc`) for another shape, "must be finite"."""
+    if not _is_real_numbers(v):
+        raise ValueError(f"{label} = {v!r}: expected {desc}")
+    try:
+        x = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{label} = {v!r}: expected {desc}") from None
+    if x.ndim != len(shape) or any(s is not None and s != w for s, w in zip(shape, x.shape)):
+        raise ValueError(f"{label} has shape {x.shape}: expected {shape_desc or desc}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"{label} = {x.tolist()}: must be finite")
+    return x
+
+
 def _is_real_numbers(v) -> bool:
     """A real number (not a bool, not a string) or a (nested) list or array of them."""
     if isinstance(v, (bool, np.bool_, str, bytes)):

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._params import _is_concrete, _is_real_numbers, _pytree
+from .._params import _is_concrete, _pytree, _read_numbers
 from ._entries import euler_from_rotation_entries
 from ._rotations import quat_from_euler
 
@@ -484,19 +484,8 @@ SCENARIO_KEYS = ("start_on_trajectory",)
 
 
 def _numbers(d: dict, key: str, where: str, shape: tuple, what: str):
-    v = d[key]
     desc = f"{what} (shape {tuple('K' if s is None else s for s in shape)})"
-    if not _is_real_numbers(v):
-        raise ValueError(f"[{where}] {key} = {v!r}: expected {desc}")
-    try:
-        x = np.asarray(v, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"[{where}] {key} = {v!r}: expected {desc}") from None
-    if x.ndim != len(shape) or any(s is not None and s != w for s, w in zip(shape, x.shape)):
-        raise ValueError(f"[{where}] {key} has shape {x.shape}: expected {desc}")
-    if not np.all(np.isfinite(x)):
-        raise ValueError(f"[{where}] {key} = {x.tolist()}: must be finite")
-    return x
+    return _read_numbers(d[key], f"[{where}] {key}", shape, desc)
 
 
 def _string(d: dict, key: str, where: str, allowed: tuple, default: str) -> str:
