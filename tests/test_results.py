@@ -189,6 +189,23 @@ def test_record_columns(run):
     assert split_column("zeta.x [m]") == ("zeta.x", "m") and split_column("E_x") == ("E_x", None)
 
 
+def test_time_series_csv(run):
+    """``timeseries_case4.csv``: every physical signal of the NPZ record as a labelled column
+    (name.coordinate [unit]), read back exactly (17 significant digits round-trip a float64),
+    and the controller's internal states left to the NPZ."""
+    out, _, _ = run
+    arrays, _ = load_npz(out / "timeseries_case4.npz")
+    flat = {k: v.data for k, v in arrays.items()}
+    cols = uv.record_columns(flat, uv.paper_params())
+    table = uv.load_results(out).tables["timeseries_case4"]
+    kept = [k for k in cols if k.split(" ")[0].split(".")[0] not in ("controller", "aux")]
+    assert list(table.columns) == kept and len(kept) < len(cols)
+    assert {"t [s]", "zeta.x [m]", "tau.q1 [N m]", "e_E.psi [rad]", "sigma_min [mixed]"} <= set(kept)
+    for k in kept:
+        np.testing.assert_array_equal(table.columns[k], cols[k], err_msg=k)
+    assert table.units["zeta.x [m]"] == "m" and table.units["t [s]"] == "s"
+
+
 def test_resume_reuses_and_force_recomputes(run, no_rollout):
     out, _, _ = run
     case = out / "timeseries_case4.npz"

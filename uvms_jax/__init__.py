@@ -82,7 +82,7 @@ from .kinematics import (
     waypoint_trajectory,
 )
 from .observer import ESOState, Observer, eso_dynamics, eso_init, fixed_time_eso
-from .results import load_results, to_xarray
+from .results import load_results, to_xarray, write_record_csv
 from .runtime import enable_precision
 from .simulation import (
     Actuator,
@@ -169,6 +169,7 @@ __all__ = [
     "k_ee",
     "kinetic_energy",
     "load_results",
+    "write_record_csv",
     "load_toml",
     "make_controller",
     "pid_torque",

@@ -14,6 +14,7 @@ folder, and returns them with names, units and the run's configuration:
 from __future__ import annotations
 
 import csv
+import io
 import json
 import re
 from pathlib import Path
@@ -21,10 +22,10 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .files import LABELS_KEY, Labelled, load_npz
+from .files import LABELS_KEY, Labelled, atomic_write, load_npz
 from .reliability import MAX_ARCHIVE_BYTES, MAX_INPUT_BYTES, DamagedFile, check_input_file, read_npz
 
-__all__ = ["Labelled", "Results", "Table", "column_name", "load_results", "split_column", "to_xarray"]
+__all__ = ["Labelled", "Results", "Table", "column_name", "load_results", "split_column", "to_xarray", "write_record_csv"]
 
 _UNIT_RE = re.compile(r"^(?P<name>.*?)\s*\[(?P<unit>[^\[\]]*)\]\s*$")
 
@@ -85,6 +86,33 @@ def _read_csv(path: Path) -> Table:
         columns[h] = arr
         names[h], units[h] = split_column(h)
     return Table(columns, names, units)
+
+
+#: The record's internal states that `write_record_csv` leaves to the NPZ archive by
+#: default: the controller's own states and its diagnostics (hundreds of columns: chi_hat
+#: alone is 2 N x N).
+CSV_SKIP = ("controller", "aux")
+
+
+def write_record_csv(path, record, params, skip=CSV_SKIP) -> Path:
+    """One unbatched record as a labelled CSV: a header of ``name.coordinate [unit]``
+    columns (`uvms_jax.record_columns`, e.g. ``t [s]``, ``zeta.x [m]``, ``tau.q1 [N m]``),
+    one row per sample, every value with 17 significant digits (float64 read back exactly).
+    The fields whose top-level name is in `skip` stay out (default `CSV_SKIP`). Written
+    atomically; `load_results` reads it back as a `Table`.
+
+    **Returns:** `path`."""
+    from .simulation.labels import record_columns
+
+    cols = {k: v for k, v in record_columns(record, params).items() if k.split(" ")[0].split(".")[0] not in skip}
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+    for row in zip(*(np.asarray(v) for v in cols.values())):
+        w.writerow([f"{float(x):.17g}" for x in row])
+    path = Path(path)
+    atomic_write(path, buf.getvalue())
+    return path
 
 
 def load_results(folder) -> Results:

@@ -79,6 +79,7 @@ from ..kinematics._clik import (
 )
 from ..kinematics._trajectories import read_trajectory_table, trajectory_to_dict
 from ..reliability import FolderLock, read_npz, remove_stale_temporaries, report_progress, stable_key
+from ..results import write_record_csv
 from ..runtime import PRECISIONS
 from ..simulation import actuated_loop, loop_state_names, make_rollout, paper_loop
 from ..simulation.labels import flatten_record, record_labels
@@ -589,13 +590,15 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False, ani
                 raise ValueError(conflict_message(out, clash))
         result = _run_job(job, out, force=force, figures=figures, quiet=quiet, animate=animate)
         if force:  # the earlier job's other files go (once this job's are written): one job's results only
-            keep = {f"timeseries_case{c}.npz" for c in job.cases} | {"timeseries.npz", "tables.json", "tables.md"}
+            keep = {f"timeseries_case{c}.{x}" for c in job.cases for x in ("npz", "csv")} | {"timeseries.npz", "tables.json", "tables.md"}
             clear_results(out, keep=keep | {Path(f).name for f in result["figures"] + result["animations"]})
         return result
 
 
 #: The files `run_job` writes into its folder (what ``--force`` clears first).
-RESULT_FILES = re.compile(r"^(?:timeseries(?:_case\d+)?\.npz|tables\.(?:json|md)|fig[0-9S][A-Za-z0-9_]*\.png|animation_case\d+\.gif)$")
+RESULT_FILES = re.compile(
+    r"^(?:timeseries(?:_case\d+)?\.npz|timeseries_case\d+\.csv|tables\.(?:json|md)|fig[0-9S][A-Za-z0-9_]*\.png|animation_case\d+\.gif)$"
+)
 
 
 def clear_results(out, keep=frozenset()) -> list:
@@ -710,6 +713,8 @@ def _run_job(job: SimJob, out: Path, *, force, figures, quiet, animate=False) ->
         job_key=job.job_key(),
     )
     atomic_write(out / "tables.json", json.dumps(doc, indent=1, allow_nan=False, default=json_default))
+    for case, rec in records.items():  # the physical signals as labelled CSV, beside each case's NPZ
+        write_record_csv(out / f"timeseries_case{case}.csv", rec, params)
     flat = {f"case{c}/{k}": v for c, r in records.items() for k, v in r.items()}
     save_npz(
         out / "timeseries.npz",

@@ -3,7 +3,8 @@
     uvms-sim                      # all four cases, 50 s, results in ./uvms_out/
     uvms-sim --cases 4 --duration 20 --out run1 --config my.toml
 
-Each case's time series is written to ``DIR/timeseries_caseK.npz`` as soon as it finishes;
+Each case's time series is written to ``DIR/timeseries_caseK.npz`` as soon as it finishes
+(and its physical signals as labelled columns to ``DIR/timeseries_caseK.csv``);
 re-running with the same options and output folder reuses the finished cases (``--force``
 recomputes). ``tables.json`` holds Tables 5-7 in SI units with the paper's values beside.
 Standard output carries the tables and the final ``wrote`` line only; progress goes to
