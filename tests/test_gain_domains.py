@@ -6,20 +6,12 @@ against the same declarations, and the tuner's unconstrained maps follow them
 
 import math
 import re
-import sys
-from pathlib import Path
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-try:
-    import tuning  # noqa: F401
-except ImportError:  # an editable install made before tuning/ existed maps uvms_jax only
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 from conftest import assert_matches_central_difference, central_difference
 
 import uvms_jax as uv

@@ -11,18 +11,11 @@ import csv
 import json
 import math
 import os
-import sys
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-try:
-    import sweeps
-except ImportError:  # an editable install made before sweeps/ existed maps uvms_jax only
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import sweeps
 import uvms_jax as uv

@@ -10,7 +10,6 @@ import dataclasses
 import json
 import math
 import re
-import sys
 from pathlib import Path
 
 import jax
@@ -18,12 +17,6 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
-
-try:
-    import tuning  # noqa: F401
-except ImportError:  # an editable install made before tuning/ existed maps uvms_jax only
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 from conftest import assert_matches_central_difference, central_difference
 
 from sweeps import load_distributions, sample_scenarios
