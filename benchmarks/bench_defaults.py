@@ -20,6 +20,7 @@ rollout at the default step, and the ``uvms-sim`` command from a cold and a warm
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -84,7 +85,7 @@ def run_batching(batch: int, duration: float = 2.0, *, min_time: float = 0.5) ->
         mode = batch_mode(method, batch)
         vec = None
         if mode == "map":  # the same run's vectorised form of the same batch: the baseline of the mapped one
-            f = compiled_rollout(cfg, paper_loop(cfg), method, (0, None, None, None), mode="vmap")
+            f = compiled_rollout(dataclasses.replace(cfg, dynamics_method=method), paper_loop(cfg), (0, None, None, None), mode="vmap")
             t0 = time.perf_counter()
             jax.block_until_ready(f(sc, gains, clik, None))
             vec_first_s = time.perf_counter() - t0

@@ -62,16 +62,17 @@ def make_jax_plant(n_steps: int, dt: float = DT, *, unrolled: bool = False, meth
     import jax
     import jax.numpy as jnp
 
-    from uvms_jax import forward_dynamics
+    from uvms_jax import forward_dynamics, with_evaluation
     from uvms_jax.integrators import rk4_step
 
     step_fn = rk4_step if unrolled else _rk4_scan
 
     def one(params, zeta0, zeta_dot0, tau):
         h = jnp.asarray(dt, zeta0.dtype)
+        params = with_evaluation(params, method)
 
         def f(t, y):
-            return (y[1], forward_dynamics(params, y[0], y[1], tau, true_plant=True, method=method))
+            return (y[1], forward_dynamics(params, y[0], y[1], tau, true_plant=True))
 
         def body(y, i):
             return step_fn(f, i.astype(zeta0.dtype) * h, y, h), None

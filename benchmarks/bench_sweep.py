@@ -54,7 +54,6 @@ def main(argv=None) -> int:
 
     import sweeps
     from uvms_jax.control import paper_gains
-    from uvms_jax.dynamics import resolve_method
     from uvms_jax.kinematics import paper_clik_gains
     from uvms_jax.simulation import SimConfig, compiled_rollout, compute_metrics, paper_loop, paper_scenario
 
@@ -76,7 +75,7 @@ def main(argv=None) -> int:
     )
 
     # ---- baseline: Python loop over single jitted rollouts (metrics inside, as the batch does)
-    rollout = compiled_rollout(cfg, paper_loop(cfg), resolve_method(cfg.dynamics_method))
+    rollout = compiled_rollout(cfg, paper_loop(cfg))
     single = jax.jit(lambda sc: compute_metrics(rollout(sc, gains, clik).record, window=window), compiler_options=opts)
     scs = sweeps.sample_scenarios(key, max(args.loop, 1), base, dist)
     one = lambda i: jax.tree_util.tree_map(lambda x: x[i], scs)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import dataclasses
 import re
 import time
 
@@ -265,17 +266,17 @@ def component_timings(
         parts = {
             "vector_field (whole vector field)": (lambda t, y, c: vector_field(cfg, c[0], c[1], c[2])(t, y), (t, y), (sc, gains, clik)),
             "vector_field, dynamics_method='recursive'": (
-                lambda t, y, c: vector_field(cfg, c[0], c[1], c[2], method="recursive")(t, y),
+                lambda t, y, c: vector_field(dataclasses.replace(cfg, dynamics_method="recursive"), c[0], c[1], c[2])(t, y),
                 (t, y),
                 (sc, gains, clik),
             ),
             "clik_acceleration evaluation='recursive'": (
-                lambda zr, t, c: U.clik_acceleration(c[0].params, c[1], c[0].trajectory, zr, t, evaluation="recursive"),
+                lambda zr, t, c: U.clik_acceleration(U.with_evaluation(c[0].params, "recursive"), c[1], c[0].trajectory, zr, t),
                 (y.zeta_r, t),
                 (sc, clik),
             ),
-            "model_and_plant_terms method='recursive'": (
-                lambda z, zd, c: model_and_plant_terms(c[0], c[1], z, zd, method="recursive"),
+            "model_and_plant_terms evaluation='recursive'": (
+                lambda z, zd, c: model_and_plant_terms(U.with_evaluation(c[0], "recursive"), U.with_evaluation(c[1], "recursive"), z, zd),
                 (y.zeta, y.zeta_dot),
                 (sc.params, sc.plant_params),
             ),

@@ -70,10 +70,10 @@ def sweep_window(duration: float, start: float | None = None) -> tuple:
 SCENARIO_AXES = (0, None, None)
 
 
-def chunk_batching(method: str, batch: int, mesh: Mesh | None) -> str:
-    """How a batch of `batch` members of `method` runs (`uvms_jax.dynamics.batch_mode`) on
+def chunk_batching(evaluation: str, batch: int, mesh: Mesh | None) -> str:
+    """How a batch of `batch` members of the evaluation `evaluation` runs (`uvms_jax.dynamics.batch_mode`) on
     the platform of `mesh`'s devices (the default backend's without a mesh)."""
-    return batch_mode(method, batch, None if mesh is None else mesh.devices.flat[0].platform)
+    return batch_mode(evaluation, batch, None if mesh is None else mesh.devices.flat[0].platform)
 
 
 def _check_axes(in_axes) -> tuple:

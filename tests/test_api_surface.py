@@ -147,3 +147,23 @@ def test_fresh_import_presets_and_the_float32_warning():
     for src in (code, chosen):
         out = subprocess.run([sys.executable, "-c", src], capture_output=True, text=True, env=env)
         assert out.returncode == 0, out.stderr[-3000:]
+
+
+#: The functions about the evaluation itself: they take or return the choice.
+_EVALUATION_TOOLS = {"with_evaluation", "is_recursive", "resolve_method", "calls_lapack", "batch_mode", "check_method", "chunk_batching"}
+
+
+def test_no_public_function_takes_the_evaluation_as_an_argument():
+    """The evaluation is one field, ``UVMSParams.evaluation`` (a closed loop sets it from
+    ``Loop.evaluation``): no public function of the package takes it, or any other
+    ``method`` string, as a parameter; only the functions about the choice itself do."""
+    bad = []
+    for m in PUBLIC_MODULES:
+        module = importlib.import_module(m)
+        for name in getattr(module, "__all__", None) or [n for n in dir(module) if not n.startswith("_")]:
+            obj = getattr(module, name)
+            if not inspect.isfunction(obj) or name in _EVALUATION_TOOLS:
+                continue
+            taken = {"method", "dynamics_method", "evaluation"} & set(inspect.signature(obj).parameters)
+            bad += [f"{m}.{name}({p}=...)" for p in sorted(taken)]
+    assert not bad, "public functions taking the evaluation as an argument:\n" + "\n".join(bad)

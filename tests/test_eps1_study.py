@@ -2,6 +2,7 @@
 against a single rollout, resume and --force."""
 
 import csv
+import dataclasses
 import math
 
 import numpy as np
@@ -156,7 +157,7 @@ def test_tiny_study_outputs_and_single_rollout(tiny_run):
     cfg = uv.SimConfig(case=4, duration=1.0, dt=0.01)
     sc, g, c = uv.paper_scenario(), uv.paper_gains(10), uv.paper_clik_gains()
     g = g.replace(eps1=np.full(10, 0.001))
-    res = compiled_rollout(cfg, paper_loop(cfg), "jacobian")(sc, g, c)
+    res = compiled_rollout(dataclasses.replace(cfg, dynamics_method="jacobian"), paper_loop(cfg))(sc, g, c)
     m = compute_metrics(res.record, window=metrics_window(1.0))
     j = int(np.flatnonzero(arrays["eps1"].data == 0.001)[0])  # full precision from the NPZ
     ours = np.asarray([arrays[f"E_{k}"].data[j] for k in ("x", "y", "z", "phi", "theta", "psi")])

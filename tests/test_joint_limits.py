@@ -98,7 +98,7 @@ def test_smooth_law_gradient_matches_central_differences(s_over_w):
 
 def test_the_true_plant_feels_the_stops_and_the_nominal_model_does_not():
     """forward_dynamics of the true plant with stops equals the one without plus
-    M^-1 tau_lim (same evaluation, both methods); inside the range they are equal bit for
+    M^-1 tau_lim (same evaluation, both forms); inside the range they are equal bit for
     bit; the nominal model (true_plant=False) ignores the stops."""
     p0 = U.paper_params()
     n = p0.n_joints
@@ -112,13 +112,14 @@ def test_the_true_plant_feels_the_stops_and_the_nominal_model_does_not():
     assert np.all(np.asarray(tau_lim)[:4] == 0) and np.any(np.asarray(tau_lim)[4:] != 0)
     M = np.asarray(U.mass_matrix(p0, zeta)) * float(p0.uncertainty.mass)
     for method in ("jacobian", "recursive"):
-        a = np.asarray(U.forward_dynamics(p, zeta, zd, tau, method=method))
-        a0 = np.asarray(U.forward_dynamics(p0, zeta, zd, tau, method=method))
+        pe, pe0 = U.with_evaluation(p, method), U.with_evaluation(p0, method)
+        a = np.asarray(U.forward_dynamics(pe, zeta, zd, tau))
+        a0 = np.asarray(U.forward_dynamics(pe0, zeta, zd, tau))
         want = np.linalg.solve(M, np.asarray(tau_lim))
         tol = 64 * np.linalg.cond(M) * EPS * (np.max(np.abs(a)) + np.max(np.abs(a0)))
         np.testing.assert_allclose(a - a0, want, rtol=0, atol=tol)
-        nom = U.forward_dynamics(p, zeta, zd, tau, true_plant=False, method=method)
-        np.testing.assert_array_equal(np.asarray(nom), np.asarray(U.forward_dynamics(p0, zeta, zd, tau, true_plant=False, method=method)))
+        nom = U.forward_dynamics(pe, zeta, zd, tau, true_plant=False)
+        np.testing.assert_array_equal(np.asarray(nom), np.asarray(U.forward_dynamics(pe0, zeta, zd, tau, true_plant=False)))
     inside = zeta.at[4:].set(0.1)
     np.testing.assert_array_equal(np.asarray(U.forward_dynamics(p, inside, zd, tau)), np.asarray(U.forward_dynamics(p0, inside, zd, tau)))
 

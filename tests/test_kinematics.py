@@ -7,6 +7,7 @@ import pytest
 from conftest import assert_matches_central_difference, central_difference, random_state
 
 from uvms_jax import kinematics as K
+from uvms_jax import with_evaluation
 from uvms_jax._params import paper_params
 
 
@@ -124,13 +125,13 @@ def test_clik_acceleration_is_exact():
     p = paper_params()
     g, tr = K.paper_clik_gains(), K.paper_trajectory()
     z = jnp.asarray(K.solve_ik(p, K.PAPER_X_E0, K.PAPER_Q0_GUESS))
-    for method in K.CLIK_METHODS:
-        zd, zdd, _ = K.clik_acceleration(p, g, tr, z, 3.0, method=method)
+    for law in K.CLIK_LAWS:
+        zd, zdd, _ = K.clik_acceleration(p, g, tr, z, 3.0, law=law)
         # d/dt of zeta_r_dot along the CLIKA (zeta_r moving with zeta_r_dot, t with 1), against
         # central differences with their error estimate (`conftest.central_difference`)
-        f = jax.jit(lambda zt, method=method: K.clik_acceleration(p, g, tr, zt[0], zt[1], method=method)[0])
+        f = jax.jit(lambda zt, law=law: K.clik_acceleration(p, g, tr, zt[0], zt[1], law=law)[0])
         cd = central_difference(f, (np.asarray(z), np.float64(3.0)), [(np.asarray(zd), 1.0)], 1e-4)
-        assert_matches_central_difference(f"zeta_r_ddot ({method})", np.asarray(zdd)[None], cd, scale=np.abs(np.asarray(zdd)).max())
+        assert_matches_central_difference(f"zeta_r_ddot ({law})", np.asarray(zdd)[None], cd, scale=np.abs(np.asarray(zdd)).max())
 
 
 def _count_primitive(jaxpr, name: str) -> int:
@@ -145,8 +146,8 @@ def _count_primitive(jaxpr, name: str) -> int:
 
 
 @pytest.mark.parametrize("evaluation, primal_op", [("jacobian", "lu"), ("recursive", "sqrt")])
-@pytest.mark.parametrize("method", K.CLIK_METHODS)
-def test_clik_acceleration_evaluates_the_law_once(method, evaluation, primal_op):
+@pytest.mark.parametrize("law", K.CLIK_LAWS)
+def test_clik_acceleration_evaluates_the_law_once(law, evaluation, primal_op):
     """zeta_r_ddot comes from the linearisation of the one evaluation that gives zeta_r_dot:
     `clik_acceleration` holds as many of an operation that only the law's primal has as
     `clik_velocity` does. In the Jacobian form that is the LU factorisation of the Gram
@@ -158,17 +159,18 @@ def test_clik_acceleration_evaluates_the_law_once(method, evaluation, primal_op)
     p = paper_params()
     g, tr = K.paper_clik_gains(), K.paper_trajectory()
     z = jnp.asarray(K.solve_ik(p, K.PAPER_X_E0, K.PAPER_Q0_GUESS))
-    acc = jax.make_jaxpr(lambda z, t: K.clik_acceleration(p, g, tr, z, t, method=method, evaluation=evaluation))(z, 3.0)
-    vel = jax.make_jaxpr(lambda z, t: K.clik_velocity(p, g, z, *K.desired_rates(tr, t)[:2], method=method, evaluation=evaluation))(z, 3.0)
+    p = with_evaluation(p, evaluation)
+    acc = jax.make_jaxpr(lambda z, t: K.clik_acceleration(p, g, tr, z, t, law=law))(z, 3.0)
+    vel = jax.make_jaxpr(lambda z, t: K.clik_velocity(p, g, z, *K.desired_rates(tr, t)[:2], law=law))(z, 3.0)
     n = _count_primitive(vel.jaxpr, primal_op)
     assert n > 0
     assert _count_primitive(acc.jaxpr, primal_op) == n
 
 
-def test_clik_rejects_unknown_method():
+def test_clik_rejects_unknown_law():
     p = paper_params()
-    with pytest.raises(ValueError, match="method"):
-        K.clik_velocity(p, K.paper_clik_gains(), jnp.zeros(10), jnp.zeros(6), jnp.zeros(6), method="rpy")
+    with pytest.raises(ValueError, match=r"law = 'rpy': allowed values are \('quaternion', 'euler'\)"):
+        K.clik_velocity(p, K.paper_clik_gains(), jnp.zeros(10), jnp.zeros(6), jnp.zeros(6), law="rpy")
 
 
 def test_damped_pinv_reduces_to_pinv():
@@ -177,8 +179,8 @@ def test_damped_pinv_reduces_to_pinv():
     assert np.all(np.isfinite(K.damped_pinv(jnp.zeros((6, 10)), 0.1)))
 
 
-@pytest.mark.parametrize("method", K.CLIK_METHODS)
-def test_clik_converges_along_eq42(method):
+@pytest.mark.parametrize("law", K.CLIK_LAWS)
+def test_clik_converges_along_eq42(law):
     """CLIKA alone: starting 0.1 m or more away, the reference's error is below 1e-3 (m in
     position, rad in orientation) from 15 s on, over the 50 s of Section 4.
 
@@ -190,7 +192,7 @@ def test_clik_converges_along_eq42(method):
     g, tr = K.paper_clik_gains(), K.paper_trajectory()
     z0 = jnp.asarray(K.solve_ik(p, K.PAPER_X_E0, K.PAPER_Q0_GUESS))
     h = 0.025
-    f = lambda z, t: K.clik_acceleration(p, g, tr, z, t, method=method)[0]
+    f = lambda z, t: K.clik_acceleration(p, g, tr, z, t, law=law)[0]
 
     # RK4 with its four stages as a scan, so the CLIKA is compiled once, not four times:
     # stage i evaluates f at z + c_i h k_{i-1} and adds b_i k_i.

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from uvms_jax.dynamics import JointMotion, dynamics_terms, forward_dynamics, prescribed_accelerations, prescribed_rollout
+from uvms_jax.dynamics import JointMotion, dynamics_terms, forward_dynamics, prescribed_accelerations, prescribed_rollout, with_evaluation
 from uvms_jax.presets import preset_params
 
 EPS = np.finfo(np.float64).eps
@@ -37,8 +37,8 @@ def test_inverse_then_forward_dynamics_returns_the_motion(params, method):
     other = {"jacobian": "recursive", "recursive": "jacobian"}[method]
     eta, eta_dot, q, q_dot, q_ddot = states(4)
     tau_v = np.array([1.0, -2.0, 0.5, 0.1, -0.2, 0.05])
-    inv = lambda *a: prescribed_accelerations(params, *a, tau_v, method=method)
-    fwd = lambda z, zd, tau: forward_dynamics(params, z, zd, tau, true_plant=False, method=other)
+    inv = lambda *a: prescribed_accelerations(with_evaluation(params, method), *a, tau_v)
+    fwd = lambda z, zd, tau: forward_dynamics(with_evaluation(params, other), z, zd, tau, true_plant=False)
     terms = lambda z, zd: dynamics_terms(params, z, zd)
     for i in range(2):  # op by op: faster here than compiling three programs
         a_v, tau_q = inv(eta[i], eta_dot[i], q[i], q_dot[i], q_ddot[i])

@@ -1,5 +1,5 @@
-"""The entry-wise recursion (method="recursive") against the Jacobian form of the dynamics,
-and the entry-wise CLIKA (evaluation="recursive") against its array form.
+"""The entry-wise recursion (``UVMSParams.evaluation = "recursive"``) against the Jacobian
+form of the dynamics, and the entry-wise CLIKA against its array form.
 
 Most of it runs eagerly (op by op): the recursion is thousands of scalar operations,
 cheaper to execute a few times than to compile (its jitted gradient compiles for ~40 s).
@@ -16,7 +16,7 @@ from conftest import random_state as _state
 
 from uvms_jax import _scalar as S
 from uvms_jax import dynamics as D
-from uvms_jax._params import paper_params
+from uvms_jax._params import paper_params, validate_params
 from uvms_jax.control import paper_gains
 from uvms_jax.kinematics import (
     clik_acceleration,
@@ -28,13 +28,18 @@ from uvms_jax.kinematics import (
     paper_trajectory,
 )
 from uvms_jax.kinematics._entries import ee_entries
-from uvms_jax.simulation import LoopParams, SimConfig, init_state, paper_loop, paper_scenario, validate_config
+from uvms_jax.simulation import LoopParams, SimConfig, init_state, paper_loop, paper_scenario, simulate, validate_config
 from uvms_jax.simulation.closed_loop import _field
 
 
 def _rel(a, b):
     a, b = np.asarray(a), np.asarray(b)
     return np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300)
+
+
+def _rec(p):
+    """`p` evaluated in the recursive form."""
+    return D.with_evaluation(p, "recursive")
 
 
 def _perturbed_plant(p):
@@ -53,7 +58,7 @@ def test_terms_match_jacobian_form(name):
     z, zd = _state(p, 0)
     for current in (False, True):
         ref = D.dynamics_terms(p, z, zd, current=current)
-        rec = D.dynamics_terms(p, z, zd, current=current, method="recursive")
+        rec = D.dynamics_terms(_rec(p), z, zd, current=current)
         assert _rel(rec.mass_matrix, ref.mass_matrix) < 1e-13
         for a, b in zip(rec.bias, ref.bias):
             assert _rel(a, b) < 1e-12
@@ -64,7 +69,7 @@ def test_model_and_plant_and_forward_dynamics_match():
     plant = _perturbed_plant(model)
     z, zd = _state(model, 5)
     ref = D.model_and_plant_terms(model, plant, z, zd)
-    rec = D.model_and_plant_terms(model, plant, z, zd, method="recursive")
+    rec = D.model_and_plant_terms(_rec(model), _rec(plant), z, zd)
     for r, q in zip(rec, ref):
         assert _rel(r.mass_matrix, q.mass_matrix) < 1e-13
         for a, b in zip(r.bias, q.bias):
@@ -73,7 +78,7 @@ def test_model_and_plant_and_forward_dynamics_match():
     tau, dist = jnp.asarray(rng.normal(size=10) * 50), jnp.asarray(rng.normal(size=10) * 5)
     for true_plant in (True, False):
         a_ref = D.forward_dynamics(plant, z, zd, tau, dist, true_plant=true_plant)
-        a_rec = D.forward_dynamics(plant, z, zd, tau, dist, true_plant=true_plant, method="recursive")
+        a_rec = D.forward_dynamics(_rec(plant), z, zd, tau, dist, true_plant=true_plant)
         assert _rel(a_rec, a_ref) < 1e-11
 
 
@@ -83,14 +88,14 @@ def test_vmap_and_derivatives_match():
     zs, zds = jnp.asarray(rng.uniform(-1, 1, (2, 10))), jnp.asarray(rng.normal(size=(2, 10)))
     tau = jnp.asarray(rng.normal(size=10) * 20)
     # jitted: the batched recursion compiles faster than it runs op by op (12 s against 21 s)
-    fd = jax.jit(lambda m: jax.vmap(lambda z, zd: D.forward_dynamics(p, z, zd, tau, method=m))(zs, zds), static_argnums=0)
+    fd = jax.jit(lambda m: jax.vmap(lambda z, zd: D.forward_dynamics(D.with_evaluation(p, m), z, zd, tau))(zs, zds), static_argnums=0)
     assert _rel(fd("recursive"), fd("jacobian")) < 1e-11
 
     # Directional derivative in (zeta, vehicle mass) (forward mode: the reverse mode is its
     # transpose, op by op).
     def f(z, mass, m):
         q = p.replace(vehicle=p.vehicle.replace(mass=mass))
-        return D.forward_dynamics(q, z, zds[0], tau, method=m)
+        return D.forward_dynamics(D.with_evaluation(q, m), z, zds[0], tau)
 
     tangents = (zds[1], jnp.asarray(3.0))
     d_ref = jax.jvp(lambda z, m_: f(z, m_, "jacobian"), (zs[0], p.vehicle.mass), tangents)[1]
@@ -135,17 +140,17 @@ def test_entrywise_kinematics_and_clik_match(name):
     # adds the same order. 100 covers c(6) and that second term.
     jac = {"quaternion": ee_jacobian, "euler": ee_jacobian_euler}
     eps = float(np.finfo(np.float64).eps)
-    for method in ("quaternion", "euler"):
+    for law in ("quaternion", "euler"):
         for damping in (0.0, 0.2):
             g = paper_clik_gains().replace(k_o=jnp.asarray([0.5, 1.0, 2.0]), damping=jnp.asarray(damping))
-            J = np.asarray(jac[method](p, z))
+            J = np.asarray(jac[law](p, z))
             bound = 100.0 * np.linalg.cond(J @ J.T + damping**2 * np.eye(6)) * eps
-            ref = clik_acceleration(p, g, traj, z, 3.1, method=method)
-            ent = clik_acceleration(p, g, traj, z, 3.1, method=method, evaluation="recursive")
+            ref = clik_acceleration(p, g, traj, z, 3.1, law=law)
+            ent = clik_acceleration(_rec(p), g, traj, z, 3.1, law=law)
             for a, b in zip(ent, ref):
-                assert _rel(a, b) < bound, (method, damping, _rel(a, b), bound)
-    with pytest.raises(ValueError, match="method = 'rpy'"):
-        clik_velocity(p, paper_clik_gains(), z, jnp.zeros(6), jnp.zeros(6), method="rpy", evaluation="recursive")
+                assert _rel(a, b) < bound, (law, damping, _rel(a, b), bound)
+    with pytest.raises(ValueError, match="law = 'rpy'"):
+        clik_velocity(_rec(p), paper_clik_gains(), z, jnp.zeros(6), jnp.zeros(6), law="rpy")
 
 
 def test_spd_solve_matches_numpy():
@@ -165,13 +170,19 @@ def test_structural_zeros_are_skipped():
     assert S.cross((1.0, 0.0, 0.0), (0.0, 1.0, 0.0)) == (0.0, 0.0, 1.0)
 
 
-def test_bad_method_is_rejected():
+def test_bad_evaluation_is_rejected():
     p = paper_params()
     z = jnp.zeros(10)
-    with pytest.raises(ValueError, match="method = 'rnea'.*jacobian"):
-        D.forward_dynamics(p, z, z, z, method="rnea")
+    with pytest.raises(ValueError, match="params.evaluation = 'rnea'.*jacobian"):
+        validate_params(dataclasses.replace(p, evaluation="rnea"))
+    with pytest.raises(ValueError, match="evaluation = 'rnea'.*jacobian"):
+        D.with_evaluation(p, "rnea")
+    with pytest.raises(ValueError, match="model.evaluation = 'jacobian', plant.evaluation = 'recursive'"):
+        D.model_and_plant_ops(p, _rec(p), z, z)
     with pytest.raises(ValueError, match="config.dynamics_method = 'fast'"):
         validate_config(SimConfig(dynamics_method="fast"))
+    with pytest.raises(ValueError, match=r"loop\.evaluation = 'fast': allowed values are \('auto', 'jacobian', 'recursive'\)"):
+        simulate(paper_loop(4, duration=0.1, evaluation="fast"), LoopParams(paper_scenario(), paper_gains(10), paper_clik_gains()))
 
 
 def test_eigvalsh_jacobi_matches_numpy():
@@ -209,8 +220,8 @@ def test_lapack_free_record_terms_match():
     s_E = np.linalg.svd(np.asarray(ee_jacobian(p, z)), compute_uv=False)
     J_inv_T = np.asarray(jax.jacfwd(lambda t: body_input(p, z, t))(tau_zeta))  # tau = J^-T tau_zeta is linear
     cond_J = np.linalg.cond(J_inv_T)
-    assert _rel(body_input(p, z, tau_zeta, method="recursive"), body_input(p, z, tau_zeta)) < 100.0 * cond_J**2 * eps
-    assert _rel(sigma_min(p, z, method="recursive"), sigma_min(p, z)) < 100.0 * (s_E[0] / s_E[-1]) ** 2 * eps
+    assert _rel(body_input(_rec(p), z, tau_zeta), body_input(p, z, tau_zeta)) < 100.0 * cond_J**2 * eps
+    assert _rel(sigma_min(_rec(p), z), sigma_min(p, z)) < 100.0 * (s_E[0] / s_E[-1]) ** 2 * eps
 
 
 def test_recursive_rollout_calls_no_lapack_and_records_the_first_stage():
@@ -219,7 +230,7 @@ def test_recursive_rollout_calls_no_lapack_and_records_the_first_stage():
 
     - Batched LAPACK custom calls can deadlock when the CPU is split into several XLA
       devices: the paper model's recursive rollout must contain none (the Jacobian form has
-      LU and SVD), so `method` reaches every part of it (init, steps, record).
+      LU and SVD), so the evaluation reaches every part of it (init, steps, record).
     - The recursive form takes the record's diagnostics from the integrator's first stage
       (`Integrator.has_aux`); the Jacobian form evaluates the field again at each recorded
       (t, state). Every recorded leaf (states, tau_zeta, d, zeta_r_dot, zeta_r_ddot, the

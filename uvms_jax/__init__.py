@@ -54,6 +54,7 @@ from .dynamics import (
     mass_matrix,
     plant_terms,
     potential_energy,
+    with_evaluation,
 )
 from .dynamics.prescribed import JointMotion, prescribed_accelerations, prescribed_rollout, vehicle_acceleration
 from .integrators import EULER, HEUN, RK4, Integrator
@@ -157,6 +158,7 @@ __all__ = [
     "FluidParams",
     "forward_dynamics",
     "forward_kinematics",
+    "with_evaluation",
     "Gains",
     "gains_from_dict",
     "gains_to_dict",

@@ -9,8 +9,11 @@ The body-level physics is written once (`uvms_jax.dynamics._wrenches`,
   zeros dropped and unrolled Cholesky solves, no LAPACK call: the faster form under
   ``vmap`` over many states (each entry becomes one contiguous batch array).
 
-``SimConfig.dynamics_method`` may also be ``"auto"``: `resolve_method` picks "recursive"
-for batches of at least `AUTO_BATCH` members and "jacobian" otherwise.
+The choice is one static field of the model, ``UVMSParams.evaluation``, and the physics
+reads it through one predicate, `is_recursive` (as MJX reads ``Model.opt.jacobian``). A
+closed loop sets it on its model and plant from ``Loop.evaluation``, which may also be
+``"auto"``: `resolve_method` picks "recursive" for batches of at least `AUTO_BATCH`
+members and "jacobian" otherwise.
 
 A batch of members runs in one of two ways (`batch_mode`, `over_batch`): ``"vmap"``, one
 program vectorised over the batch, or ``"map"``, the one-member program applied to the
@@ -28,6 +31,8 @@ bitwise at XLA's optimisation level 0).
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -38,6 +43,8 @@ __all__ = [
     "AUTO_BATCH",
     "BATCH_MODES",
     "check_method",
+    "is_recursive",
+    "with_evaluation",
     "resolve_method",
     "calls_lapack",
     "batch_mode",
@@ -55,11 +62,24 @@ DYNAMICS_METHODS = ("jacobian", "recursive")
 AUTO_BATCH = 64
 
 
-def check_method(method, name: str = "method") -> str:
-    """Raise ``ValueError`` naming `name` unless `method` is one of `DYNAMICS_METHODS`."""
-    if method not in DYNAMICS_METHODS:
-        raise ValueError(f"{name} = {method!r}: allowed values are {DYNAMICS_METHODS}")
-    return method
+def check_method(evaluation, name: str = "evaluation") -> str:
+    """Raise ``ValueError`` naming `name` unless `evaluation` is one of `DYNAMICS_METHODS`."""
+    if evaluation not in DYNAMICS_METHODS:
+        raise ValueError(f"{name} = {evaluation!r}: allowed values are {DYNAMICS_METHODS}")
+    return evaluation
+
+
+def is_recursive(params) -> bool:
+    """The one predicate of the evaluation: whether `params` (a `UVMSParams`) is evaluated
+    in the recursive form (``params.evaluation == "recursive"``, a static field)."""
+    return params.evaluation == "recursive"
+
+
+def with_evaluation(params, evaluation: str):
+    """`params` evaluated in `evaluation` ("jacobian" or "recursive"): the same leaves with
+    the static field ``evaluation`` set (`params` itself when it already is)."""
+    check_method(evaluation, "evaluation")
+    return params if params.evaluation == evaluation else dataclasses.replace(params, evaluation=evaluation)
 
 
 def batched_like(tree, *refs):
@@ -81,15 +101,15 @@ def batched_like(tree, *refs):
     return jax.tree_util.tree_map(lambda x: jnp.where(flag, x, x), tree)
 
 
-def resolve_method(method: str, batch: int = 1) -> str:
-    """The evaluation to use: `method` itself, or for ``"auto"`` "recursive" when `batch`
+def resolve_method(evaluation: str, batch: int = 1) -> str:
+    """The evaluation to use: `evaluation` itself, or for ``"auto"`` "recursive" when `batch`
     (the number of members simulated together) is at least `AUTO_BATCH`, else "jacobian"."""
-    if method == "auto":
+    if evaluation == "auto":
         return "recursive" if batch >= AUTO_BATCH else "jacobian"
-    return check_method(method, "dynamics_method")
+    return check_method(evaluation, "evaluation")
 
 
-def calls_lapack(method: str, batch: int = 1) -> bool:
+def calls_lapack(evaluation: str, batch: int = 1) -> bool:
     """Whether the evaluation calls LAPACK routines: the Jacobian form solves with LU and
     takes sigma_min from an SVD; the recursive form calls none. Batched LAPACK calls split
     over XLA's thread pool, and on a CPU split into several devices those splits can wait
@@ -97,21 +117,21 @@ def calls_lapack(method: str, batch: int = 1) -> bool:
     Jacobian form make only unbatched calls there (`batch_mode` maps them on a CPU), a
     hand-written ``jax.vmap`` of it does not. `batch`: the members simulated together
     (resolves ``"auto"``)."""
-    return resolve_method(method, batch) == "jacobian"
+    return resolve_method(evaluation, batch) == "jacobian"
 
 
 #: The two ways a batch runs: vectorised (``jax.vmap``) or member by member (``jax.lax.map``).
 BATCH_MODES = ("vmap", "map")
 
 
-def batch_mode(method: str, batch: int = 1, platform: str | None = None) -> str:
-    """How a batch of `batch` members of the evaluation `method` runs on `platform`
+def batch_mode(evaluation: str, batch: int = 1, platform: str | None = None) -> str:
+    """How a batch of `batch` members of the evaluation `evaluation` runs on `platform`
     (default ``jax.default_backend()``): ``"map"`` for the Jacobian form on a CPU (see the
     module docstring; measured at batches 16 and 32 against a loop of unbatched calls), and
     ``"vmap"`` otherwise: the recursive form is written to be vectorised, and on an
     accelerator the vectorised program fills the device."""
     platform = jax.default_backend() if platform is None else platform
-    return "map" if platform == "cpu" and resolve_method(method, batch) == "jacobian" else "vmap"
+    return "map" if platform == "cpu" and resolve_method(evaluation, batch) == "jacobian" else "vmap"
 
 
 def over_batch(fn, in_axes: tuple, mode: str):

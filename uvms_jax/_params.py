@@ -2,7 +2,7 @@
 
 Array values are pytree leaves (differentiable and batchable); sizes and structure
 (which vehicle degrees of freedom are free, the number of joints, whether the fluid acts,
-the quadrature order) are static fields, so Python ``if`` on them is legal under ``jit``.
+the quadrature order, the evaluation) are static fields, so Python ``if`` on them is legal under ``jit``.
 
 ``paper_params()`` carries every value of Section 4 and the defaults of NOTES.md.
 ``validate_params`` checks concrete values and raises ``ValueError`` naming the field and
@@ -18,6 +18,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from ._evaluation import check_method
 
 __all__ = [
     "parameter_range",
@@ -153,7 +155,7 @@ class UncertaintyParams:
     restoring: Any
 
 
-@_pytree(static=("vehicle_dofs", "fluid", "n_quad"))
+@_pytree(static=("vehicle_dofs", "fluid", "n_quad", "evaluation"))
 class UVMSParams:
     """All plant parameters.
 
@@ -169,6 +171,12 @@ class UVMSParams:
     - `joint_limits`: None (no stops, the paper's model) or a
       `uvms_jax.dynamics.JointLimits`: the joint stops of the true plant (a stiff, damped
       limit torque; the controller's nominal model ignores it).
+    - `evaluation`: static, how Eq. (13) and the CLIKA of this model are evaluated:
+      "jacobian" (arrays and LAPACK solves, the faster form for one state) or "recursive"
+      (entry-wise Newton-Euler and unrolled Cholesky solves, the faster form under ``vmap``);
+      the same numbers to rounding (`uvms_jax._evaluation`). The one field every function
+      of the model reads; a closed loop sets it from ``Loop.evaluation``
+      (``dataclasses.replace(p, evaluation="recursive")`` by hand).
     """
 
     vehicle: VehicleParams
@@ -179,6 +187,7 @@ class UVMSParams:
     fluid: bool = True
     n_quad: int = 6
     joint_limits: Any = None
+    evaluation: str = "jacobian"
 
     @property
     def n_vehicle(self) -> int:
@@ -539,6 +548,7 @@ def validate_params(p: UVMSParams) -> UVMSParams:
     if not isinstance(p, UVMSParams):
         raise TypeError(f"params must be a UVMSParams, got {type(p).__name__}")
     _check_structure(p.vehicle_dofs, p.fluid, p.n_quad, "params.")
+    check_method(p.evaluation, "params.evaluation")
     dofs = tuple(p.vehicle_dofs)
     if len(dofs) == 0 or any(d not in VEHICLE_DOF_NAMES for d in dofs) or len(set(dofs)) != len(dofs):
         raise ValueError(f"params.vehicle_dofs = {dofs!r}: must be a non-empty subsequence without repeats of {VEHICLE_DOF_NAMES}")

@@ -205,15 +205,15 @@ def allocate_box_lsq(T, w, u_min, u_max, n_iter=200, sharpness=None):
     return x
 
 
-def allocate(method: str, T, w, u_min, u_max, n_iter: int, sharpness=None):
+def allocate(allocation: str, T, w, u_min, u_max, n_iter: int, sharpness=None):
     """Dispatch on the static method name (one of `ALLOCATIONS`).
 
     **Returns:** thrusts, shape (m,), within the limits.
     """
-    if method == "clip":
+    if allocation == "clip":
         return allocate_clipped(T, w, u_min, u_max, sharpness)
-    if method == "redistributed":
+    if allocation == "redistributed":
         return allocate_redistributed(T, w, u_min, u_max, n_iter, sharpness)
-    if method == "box_lsq":
+    if allocation == "box_lsq":
         return allocate_box_lsq(T, w, u_min, u_max, n_iter, sharpness)
-    raise ValueError(f"allocation = {method!r}: must be one of {ALLOCATIONS}")
+    raise ValueError(f"allocation = {allocation!r}: must be one of {ALLOCATIONS}")

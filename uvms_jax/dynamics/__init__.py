@@ -14,10 +14,12 @@ from .._evaluation import (
     batch_mode,
     batched_like,
     calls_lapack,
+    is_recursive,
     over_batch,
     place_on_mesh,
     resolve_method,
     sharded_over_batch,
+    with_evaluation,
 )
 from ._bodies import SEGMENT_AXES, BodyMasses, LinkGeometry, body_mass_matrices, link_geometry, rigid_body_mass
 from ._limits import (

@@ -22,7 +22,8 @@ zeta_dot_c = zeta_dot - v_c (Eq. 15). Uncertainty (Eq. 17, NOTES.md): the true p
 M, C, D and G of this nominal model by ``params.uncertainty``; the controller's model
 (the hats) is the nominal one without current.
 
-Two evaluations of the same model, selected by ``method``:
+Two evaluations of the same model, selected by the model's static field
+``params.evaluation`` (read through the one predicate `uvms_jax._evaluation.is_recursive`):
 
 - ``"jacobian"`` (default): every body Jacobian J_b as an array, J_b_dot by forward-mode AD
   (`kinematic_terms`, `terms_from_kinematics`); few, larger XLA kernels, the faster form
@@ -41,7 +42,7 @@ import jax
 import jax.numpy as jnp
 
 from .. import _scalar as S
-from .._evaluation import DYNAMICS_METHODS, check_method
+from .._evaluation import DYNAMICS_METHODS, is_recursive
 from .._linalg import einsum, mv
 from .._params import UVMSParams, check_state
 from .._vec import ARRAY
@@ -202,20 +203,20 @@ def terms_from_kinematics(params: UVMSParams, kt: KinematicTerms, w, bm: BodyMas
     return DynamicsTerms(M, BiasForces(cor, dmp, rst))
 
 
-def dynamics_terms(params: UVMSParams, zeta, zeta_dot, *, current: bool = False, method: str = "jacobian") -> DynamicsTerms:
+def dynamics_terms(params: UVMSParams, zeta, zeta_dot, *, current: bool = False) -> DynamicsTerms:
     """M_zeta and the bias terms of Eq. (13) (or Eq. 15 with ``current=True``) in one pass.
 
     **Arguments:**
     - `params`: `UVMSParams`; `zeta`, `zeta_dot`: (N,).
     - `current`: evaluate C and D at the current-relative velocity zeta_dot - v_c (Eq. 15).
-    - `method`: "jacobian" or "recursive" (module docstring).
+
+    Evaluated as ``params.evaluation`` says (module docstring).
 
     **Returns:** `DynamicsTerms` of the nominal model (no uncertainty scaling).
     """
     check_state(params, "zeta", zeta)
     check_state(params, "zeta_dot", zeta_dot)
-    check_method(method)
-    if method == "recursive":
+    if is_recursive(params):
         zeta_dot = jnp.asarray(zeta_dot)
         return _to_arrays(recursive_terms(params, zeta, zeta_dot, current=current), zeta_dot)
     kt = kinematic_terms(params, zeta, zeta_dot)
@@ -230,17 +231,16 @@ def scale_terms(params: UVMSParams, t: DynamicsTerms) -> DynamicsTerms:
     return DynamicsTerms(M, BiasForces(cor, dmp, rst))
 
 
-def model_and_plant_terms(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot, *, method: str = "jacobian"):
+def model_and_plant_terms(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot):
     """The controller's nominal terms and the true plant's terms at the same state, from one
     kinematics pass (the plant must share the model's kinematic parameters: DH table, base
-    pose and vehicle dofs).
+    pose and vehicle dofs, and its evaluation).
 
     **Returns:** ``(nominal, true)`` `DynamicsTerms`.
     """
     check_state(model, "zeta", zeta)
     check_state(model, "zeta_dot", zeta_dot)
-    check_method(method)
-    if method == "recursive":
+    if _recursive_pair(model, plant):
         zeta_dot = jnp.asarray(zeta_dot)
         nom, tru = model_and_plant_body_terms(model, plant, zeta, zeta_dot)
         return _to_arrays(nom, zeta_dot), _to_arrays(tru, zeta_dot)
@@ -258,7 +258,7 @@ def bias_forces(params: UVMSParams, zeta, zeta_dot, *, current: bool = False) ->
     return dynamics_terms(params, zeta, zeta_dot, current=current).bias
 
 
-def plant_terms(params: UVMSParams, zeta, zeta_dot, *, true_plant: bool = True, method: str = "jacobian") -> DynamicsTerms:
+def plant_terms(params: UVMSParams, zeta, zeta_dot, *, true_plant: bool = True) -> DynamicsTerms:
     """The true plant of Eq. (17) (``true_plant=True``) or the controller's nominal model.
 
     True plant: M, C, D, G of the nominal model each scaled by ``params.uncertainty``
@@ -268,8 +268,8 @@ def plant_terms(params: UVMSParams, zeta, zeta_dot, *, true_plant: bool = True, 
     and `model_and_plant_ops` add their torque to the true plant.
     """
     if not true_plant:
-        return dynamics_terms(params, zeta, zeta_dot, current=False, method=method)
-    return scale_terms(params, dynamics_terms(params, zeta, zeta_dot, current=True, method=method))
+        return dynamics_terms(params, zeta, zeta_dot, current=False)
+    return scale_terms(params, dynamics_terms(params, zeta, zeta_dot, current=True))
 
 
 class ModelOps(NamedTuple):
@@ -319,10 +319,19 @@ def with_joint_limits(ops: ModelOps, plant: UVMSParams, zeta, zeta_dot) -> Model
     return ops._replace(accel=lambda f: accel(tau_lim if f is None else f + tau_lim))
 
 
-def _plant_ops(params: UVMSParams, zeta, zeta_dot, *, true_plant: bool, method: str) -> ModelOps:
+def _recursive_pair(model: UVMSParams, plant: UVMSParams) -> bool:
+    """`is_recursive` of a model and its plant, which are evaluated in one form."""
+    if model.evaluation != plant.evaluation:
+        raise ValueError(
+            f"model.evaluation = {model.evaluation!r}, plant.evaluation = {plant.evaluation!r}: the model and its plant are evaluated in one form; set both"
+        )
+    return is_recursive(model)
+
+
+def _plant_ops(params: UVMSParams, zeta, zeta_dot, *, true_plant: bool) -> ModelOps:
     """`ModelOps` of the true plant (Eq. 17, with its joint stops) or of the nominal model
-    (Eq. 13, ``true_plant=False``) at one state, in the evaluation `method`."""
-    if method == "recursive":
+    (Eq. 13, ``true_plant=False``) at one state, in the evaluation ``params.evaluation``."""
+    if is_recursive(params):
         t = recursive_terms(params, zeta, zeta_dot, current=true_plant, scaled=true_plant)
         ops = _entry_ops(t, jnp.asarray(zeta_dot)[0])
     else:
@@ -330,23 +339,24 @@ def _plant_ops(params: UVMSParams, zeta, zeta_dot, *, true_plant: bool, method: 
     return with_joint_limits(ops, params, zeta, zeta_dot) if true_plant else ops
 
 
-def model_and_plant_ops(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot, zeta_m=None, zeta_dot_m=None, *, method: str = "jacobian"):
+def model_and_plant_ops(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot, zeta_m=None, zeta_dot_m=None):
     """The controller's nominal model at the measured state (`zeta_m`, `zeta_dot_m`; the
     true state when None) and the true plant (Eq. 17: current, uncertainty scales, joint
-    stops of ``plant.joint_limits``) at the true state, as `ModelOps`. This is the one place where the evaluation is chosen:
+    stops of ``plant.joint_limits``) at the true state, as `ModelOps`, in the evaluation of
+    ``model.evaluation`` (the plant's must be the same):
 
-    - ``method="jacobian"``: `model_and_plant_terms` (one kinematics pass when the state
+    - "jacobian": `model_and_plant_terms` (one kinematics pass when the state
       is measured exactly) and LU solves;
-    - ``method="recursive"``: the entry-wise recursion and unrolled Cholesky solves; M is
+    - "recursive": the entry-wise recursion and unrolled Cholesky solves; M is
       never stacked into an array.
 
     **Returns:** ``(nominal, true)`` `ModelOps`.
     """
-    check_method(method)
+    recursive = _recursive_pair(model, plant)
     if zeta_m is not None:  # measured state: one pass each
-        nom = _plant_ops(model, zeta_m, zeta_dot_m, true_plant=False, method=method)
-        return nom, _plant_ops(plant, zeta, zeta_dot, true_plant=True, method=method)
-    if method == "recursive":
+        nom = _plant_ops(model, zeta_m, zeta_dot_m, true_plant=False)
+        return nom, _plant_ops(plant, zeta, zeta_dot, true_plant=True)
+    if recursive:
         like = jnp.asarray(zeta_dot)[0]
         nom, tru = model_and_plant_body_terms(model, plant, zeta, zeta_dot)
         return _entry_ops(nom, like), with_joint_limits(_entry_ops(tru, like), plant, zeta, zeta_dot)
@@ -354,17 +364,16 @@ def model_and_plant_ops(model: UVMSParams, plant: UVMSParams, zeta, zeta_dot, ze
     return _array_ops(nom), with_joint_limits(_array_ops(tru), plant, zeta, zeta_dot)
 
 
-def forward_dynamics(
-    params: UVMSParams, zeta, zeta_dot, tau_zeta, tau_disturbance=None, *, true_plant: bool = True, method: str = "jacobian"
-):
+def forward_dynamics(params: UVMSParams, zeta, zeta_dot, tau_zeta, tau_disturbance=None, *, true_plant: bool = True):
     """zeta_ddot from Eq. (17) (true plant) or Eq. (13) (nominal, ``true_plant=False``).
 
     **Arguments:**
     - `params`; `zeta`, `zeta_dot`: (N,).
     - `tau_zeta`: generalised input tau_zeta = J^T tau, (N,).
     - `tau_disturbance`: tau_zeta,d, (N,) (default zero).
-    - `method`: "jacobian" (LAPACK solve) or "recursive" (unrolled Cholesky solve); see the
-      module docstring.
+
+    Evaluated as ``params.evaluation`` says: "jacobian" (LAPACK solve) or "recursive"
+    (unrolled Cholesky solve); see the module docstring.
 
     **Returns:** zeta_ddot = M_zeta^-1 (tau_zeta - tau_zeta,d - C zeta_dot - D zeta_dot - G), (N,)
     (`ModelOps.accel`), plus the joint stops' tau_lim in the true plant when
@@ -373,11 +382,10 @@ def forward_dynamics(
     for name, x in (("zeta", zeta), ("zeta_dot", zeta_dot), ("tau_zeta", tau_zeta), ("tau_disturbance", tau_disturbance)):
         if x is not None:
             check_state(params, name, x)
-    check_method(method)
     f = jnp.asarray(tau_zeta)
     if tau_disturbance is not None:
         f = f - tau_disturbance
-    return _plant_ops(params, zeta, zeta_dot, true_plant=true_plant, method=method).accel(f)
+    return _plant_ops(params, zeta, zeta_dot, true_plant=true_plant).accel(f)
 
 
 def kinetic_energy(params: UVMSParams, zeta, zeta_dot):

@@ -10,8 +10,8 @@ With q, q_dot, q_ddot given, the vehicle rows alone fix the vehicle's accelerati
     eta_ddot = M_vv^-1 (tau_v - M_vq q_ddot - n_v),
 
 and the joint rows give the torques the arm needed, tau_q = M_qv eta_ddot + M_qq q_ddot + n_q
-(inverse dynamics). M and n come from `uvms_jax.dynamics.dynamics_terms` in either evaluation
-(``method="jacobian"`` or ``"recursive"``), so everything here is pure and works under
+(inverse dynamics). M and n come from `uvms_jax.dynamics.dynamics_terms` in the model's
+evaluation (``params.evaluation``, "jacobian" or "recursive"), so everything here is pure and works under
 ``jit``, ``vmap`` and ``grad``.
 
 `prescribed_rollout` integrates the vehicle state (eta, eta_dot) over a uniform grid with a
@@ -64,18 +64,16 @@ class PrescribedResult(NamedTuple):
     eta_dot: jnp.ndarray
 
 
-def _split(params: UVMSParams, eta, eta_dot, q, q_dot, q_ddot, current: bool, method: str):
+def _split(params: UVMSParams, eta, eta_dot, q, q_dot, q_ddot, current: bool):
     nv = params.n_vehicle
     zeta = jnp.concatenate([jnp.asarray(eta), jnp.asarray(q)])
     zeta_dot = jnp.concatenate([jnp.asarray(eta_dot), jnp.asarray(q_dot)])
-    t = dynamics_terms(params, zeta, zeta_dot, current=current, method=method)
+    t = dynamics_terms(params, zeta, zeta_dot, current=current)
     M, n = t.mass_matrix, t.bias.total()
     return nv, M, n, jnp.asarray(q_ddot)
 
 
-def prescribed_accelerations(
-    params: UVMSParams, eta, eta_dot, q, q_dot, q_ddot, tau_v=None, *, current: bool = False, method: str = "jacobian"
-):
+def prescribed_accelerations(params: UVMSParams, eta, eta_dot, q, q_dot, q_ddot, tau_v=None, *, current: bool = False):
     """Vehicle accelerations and joint torques under prescribed joint motion (module docstring).
 
     **Arguments:**
@@ -84,11 +82,10 @@ def prescribed_accelerations(
     - `q`, `q_dot`, `q_ddot`: (n_joints,) the prescribed joint motion.
     - `tau_v`: (n_vehicle,) generalised vehicle force (default zero: thrusters off).
     - `current`: C and D at the current-relative velocity (Eq. 15).
-    - `method`: "jacobian" or "recursive".
 
     **Returns:** ``(eta_ddot, tau_q)``: (n_vehicle,) and (n_joints,).
     """
-    nv, M, n, q_ddot = _split(params, eta, eta_dot, q, q_dot, q_ddot, current, method)
+    nv, M, n, q_ddot = _split(params, eta, eta_dot, q, q_dot, q_ddot, current)
     f = -n[:nv] - M[:nv, nv:] @ q_ddot
     if tau_v is not None:
         f = f + jnp.asarray(tau_v)
@@ -97,21 +94,19 @@ def prescribed_accelerations(
     return eta_ddot, tau_q
 
 
-def vehicle_acceleration(
-    params: UVMSParams, eta, eta_dot, q, q_dot, q_ddot, tau_v=None, *, current: bool = False, method: str = "jacobian"
-):
+def vehicle_acceleration(params: UVMSParams, eta, eta_dot, q, q_dot, q_ddot, tau_v=None, *, current: bool = False):
     """eta_ddot = M_vv^-1 (tau_v - M_vq q_ddot - n_v), (n_vehicle,) (`prescribed_accelerations`)."""
-    return prescribed_accelerations(params, eta, eta_dot, q, q_dot, q_ddot, tau_v, current=current, method=method)[0]
+    return prescribed_accelerations(params, eta, eta_dot, q, q_dot, q_ddot, tau_v, current=current)[0]
 
 
-def prescribed_vector_field(params: UVMSParams, motion: JointMotion, tau_v=None, *, current: bool = False, method: str = "jacobian"):
+def prescribed_vector_field(params: UVMSParams, motion: JointMotion, tau_v=None, *, current: bool = False):
     """The vector field ``f(t, (eta, eta_dot)) -> (eta_dot, eta_ddot)`` of the free-floating
     vehicle under `motion` (t on the grid or its midpoints), for an `Integrator`."""
 
     def f(t, y):
         eta, eta_dot = y
         q, q_dot, q_ddot = motion.at(t)
-        return eta_dot, vehicle_acceleration(params, eta, eta_dot, q, q_dot, q_ddot, tau_v, current=current, method=method)
+        return eta_dot, vehicle_acceleration(params, eta, eta_dot, q, q_dot, q_ddot, tau_v, current=current)
 
     return f
 
@@ -125,7 +120,6 @@ def prescribed_rollout(
     *,
     integrator: Integrator = RK4,
     current: bool = False,
-    method: str = "jacobian",
 ) -> PrescribedResult:
     """Integrate the vehicle from ``(eta0, eta_dot0)`` at ``motion.t0`` over the K grid points of
     `motion` (a ``lax.scan`` of `integrator` steps of ``motion.dt``).
@@ -133,7 +127,7 @@ def prescribed_rollout(
     **Returns:** `PrescribedResult` with the K states, the first being the initial one.
     """
     n_steps = (motion.q.shape[0] - 1) // 2
-    f = prescribed_vector_field(params, motion, tau_v, current=current, method=method)
+    f = prescribed_vector_field(params, motion, tau_v, current=current)
     dt = jnp.asarray(motion.dt)
     y0 = (jnp.asarray(eta0), jnp.asarray(eta_dot0))
 

@@ -2,7 +2,7 @@
 (Appendix A), and the closed-loop inverse kinematics (Eqs. 8-11)."""
 
 from ._clik import (
-    CLIK_METHODS,
+    CLIK_LAWS,
     PAPER_Q0_GUESS,
     PAPER_X_E0,
     ClikGains,

@@ -10,12 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _scalar as S
-from .._evaluation import check_method
+from .._evaluation import is_recursive
 from .._linalg import mm, mv
 from .._params import UVMSParams, _is_concrete, _pytree, check_state
 from .._vec import ARRAY, ENTRIES
 from ._entries import (
-    CLIK_METHODS,
+    CLIK_LAWS,
     ee_entries,
     euler_from_rotation_entries,
     j3_entries,
@@ -36,7 +36,7 @@ __all__ = [
     "paper_clik_gains",
     "validate_clik_gains",
     "validate_trajectory",
-    "CLIK_METHODS",
+    "CLIK_LAWS",
     "damped_pinv",
     "clik_law",
     "clik_velocity",
@@ -180,15 +180,12 @@ class _EntryKinematics:
         return tuple(J) + S.barrier(tuple(extra))
 
 
-_CLIK_EVALUATIONS = {"jacobian": _ArrayKinematics, "recursive": _EntryKinematics}
-
-
-def clik_law(kin, ev, K, damping, x_d, x_d_dot, method: str):
+def clik_law(kin, ev, K, damping, x_d, x_d_dot, law: str):
     """The CLIKA law (Eqs. 9-11), written once for both evaluations `ev` of the kinematics.
 
-    - ``method="quaternion"`` (Eq. 10): zeta_r_dot = J_E^+ (s_E,d_dot - K_E e_bar_E),
+    - ``law="quaternion"`` (Eq. 10): zeta_r_dot = J_E^+ (s_E,d_dot - K_E e_bar_E),
       e_bar_E = [p_E - p_d; e_o,Quat], s_E,d_dot = [p_d_dot; J3(eta_d) eta_d_dot] (Eq. 11);
-    - ``method="euler"`` (Eq. 9): zeta_r_dot = J_OE^+ (x_E,d_dot - K_E (x_E - x_d)) with
+    - ``law="euler"`` (Eq. 9): zeta_r_dot = J_OE^+ (x_E,d_dot - K_E (x_E - x_d)) with
       J_OE = diag(I, J3(eta_E)^-1) J_E (A14) from the closed-form inverse of J3;
 
     J^+ r = J^T (J J^T + lambda^2 I)^-1 r (lambda = 0: the paper's pseudo-inverse).
@@ -199,7 +196,7 @@ def clik_law(kin, ev, K, damping, x_d, x_d_dot, method: str):
     """
     ops = ev.ops
     p_E, R_E, J = kin
-    if method == "quaternion":
+    if law == "quaternion":
         e = ops.cat(ops.sub(p_E, x_d[:3]), ev.orientation_error(R_E, x_d[3:]))
         v = ops.cat(x_d_dot[:3], ops.mv(ev.j3(x_d[3:]), x_d_dot[3:]))
     else:  # "euler"
@@ -219,44 +216,42 @@ def clik_law(kin, ev, K, damping, x_d, x_d_dot, method: str):
     return ops.mtv(J, y), e
 
 
-def clik_velocity(params: UVMSParams, gains: ClikGains, zeta_r, x_d, x_d_dot, *, method: str = "quaternion", evaluation: str = "jacobian"):
+def clik_velocity(params: UVMSParams, gains: ClikGains, zeta_r, x_d, x_d_dot, *, law: str = "quaternion"):
     """Reference velocity zeta_r_dot of the CLIKA (`clik_law`, Eqs. 9-11).
 
-    - ``method="quaternion"`` (Eq. 10): zeta_r_dot = J_E^+ (s_E,d_dot - K_E e_bar_E) with
+    - ``law="quaternion"`` (Eq. 10): zeta_r_dot = J_E^+ (s_E,d_dot - K_E e_bar_E) with
       e_bar_E = [p_E,r - p_E,d; e_o,Quat] and s_E,d_dot = [p_d_dot; J3(eta_d) eta_d_dot]
       (Eq. 11).
-    - ``method="euler"`` (Eq. 9): zeta_r_dot = J_OE^+ (x_E,d_dot - K_E (x_E,r - x_E,d)).
+    - ``law="euler"`` (Eq. 9): zeta_r_dot = J_OE^+ (x_E,d_dot - K_E (x_E,r - x_E,d)).
 
     **Arguments:** `params`; `gains`: `ClikGains`; `zeta_r`: (N,); `x_d`, `x_d_dot`: desired
-    pose and its rate, (6,); `evaluation`: how the kinematics are evaluated
-    (`uvms_jax.dynamics.DYNAMICS_METHODS`): "jacobian" (arrays, one LU solve) or
-    "recursive" (entry by entry, unrolled Cholesky solve); same values to rounding.
+    pose and its rate, (6,). The kinematics are evaluated as ``params.evaluation`` says:
+    "jacobian" (arrays, one LU solve) or "recursive" (entry by entry, unrolled Cholesky
+    solve); same values to rounding.
     **Returns:** ``(zeta_r_dot, e)``: (N,) and the reconstruction error used, (6,).
     """
     check_state(params, "zeta_r", zeta_r)
     for name, x in (("x_d", x_d), ("x_d_dot", x_d_dot)):
         if np.shape(x) != (6,):
             raise ValueError(f"{name}: expected shape (6,), got {np.shape(x)}")
-    if method not in CLIK_METHODS:
-        raise ValueError(f"method = {method!r}: allowed values are {CLIK_METHODS}")
-    ev = _CLIK_EVALUATIONS[check_method(evaluation, "evaluation")]
+    if law not in CLIK_LAWS:
+        raise ValueError(f"law = {law!r}: allowed values are {CLIK_LAWS}")
+    ev = _EntryKinematics if is_recursive(params) else _ArrayKinematics
     K = ev.vector(jnp.concatenate([gains.k_p, gains.k_o]))
-    zr_dot, e = clik_law(ev.ee(params, zeta_r), ev, K, gains.damping, ev.vector(x_d), ev.vector(x_d_dot), method)
+    zr_dot, e = clik_law(ev.ee(params, zeta_r), ev, K, gains.damping, ev.vector(x_d), ev.vector(x_d_dot), law)
     if ev is _EntryKinematics:
         like = jnp.asarray(zeta_r)[0]
         return S.stack(zr_dot, like), S.stack(e, like)
     return zr_dot, e
 
 
-def clik_acceleration(
-    params: UVMSParams, gains: ClikGains, traj: Trajectory, zeta_r, t, *, method: str = "quaternion", evaluation: str = "jacobian"
-):
+def clik_acceleration(params: UVMSParams, gains: ClikGains, traj: Trajectory, zeta_r, t, *, law: str = "quaternion"):
     """zeta_r_dot and its exact time derivative zeta_r_ddot along the CLIKA (Remark 1).
 
     zeta_r_ddot = d/dt f(zeta_r(t), t) with f the CLIKA law, computed by forward-mode
     differentiation along (zeta_r_dot, 1), not by finite differences: the law is evaluated
     once (`jax.linearize`) and its linearisation applied to (zeta_r_dot, 1), so the Gram
-    matrix is factorised once. `evaluation`: as in `clik_velocity`.
+    matrix is factorised once. `law` and the evaluation: as in `clik_velocity`.
 
     **Returns:** ``(zeta_r_dot, zeta_r_ddot, e)``.
     """
@@ -264,7 +259,7 @@ def clik_acceleration(
 
     def f(z, s):
         x_d, x_d_dot, _ = desired_rates(traj, s)
-        return clik_velocity(params, gains, z, x_d, x_d_dot, method=method, evaluation=evaluation)
+        return clik_velocity(params, gains, z, x_d, x_d_dot, law=law)
 
     (zr_dot, e), f_lin = jax.linearize(f, zeta_r, t)
     # the tangent in the reference's dtype (a float32 model runs in float32 with x64 enabled too)

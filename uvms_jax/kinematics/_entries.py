@@ -4,8 +4,8 @@ The same quantities as `_forward` and `_clik` (Eqs. A2, A3, A11, 8-11), held as 
 scalar arrays (`uvms_jax._scalar`): the known zeros of the DH rotations, of the joint axes
 and of the fixed vehicle coordinates are dropped at trace time, the 6x6 solve of the
 pseudo-inverse is an unrolled Cholesky factorisation, and under ``vmap`` every entry is one
-contiguous (batch,) array. Used by the closed loop with ``dynamics_method="recursive"``
-(`uvms_jax.simulation.SimConfig`); `clik_velocity(..., evaluation="recursive")` is the public entry.
+contiguous (batch,) array. Used when a model's ``evaluation`` is "recursive" (`uvms_jax.UVMSParams`);
+`clik_velocity` of such a model is the public entry.
 
 The chain of the arm's frames (`arm_mount`, `arm_links`, `chain`, `pose`, `ee_point`) is
 the one home of the forward kinematics' composition: written against a vector namespace
@@ -21,7 +21,7 @@ from .._params import VEHICLE_DOF_NAMES, UVMSParams
 from .._vec import ENTRIES
 
 __all__ = [
-    "CLIK_METHODS",
+    "CLIK_LAWS",
     "cs",
     "rzyx_entries",
     "j2_entries",
@@ -44,7 +44,7 @@ __all__ = [
 ]
 
 #: The CLIKA laws: Eq. (10) ("quaternion") and Eq. (9) ("euler").
-CLIK_METHODS = ("quaternion", "euler")
+CLIK_LAWS = ("quaternion", "euler")
 
 
 def cs(x):

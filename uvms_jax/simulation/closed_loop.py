@@ -54,13 +54,24 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from .. import _scalar as S
-from .._evaluation import batch_mesh, batch_mode, batched_like, calls_lapack, place_on_mesh, resolve_method, sharded_over_batch
+from .._evaluation import (
+    DYNAMICS_METHODS,
+    batch_mesh,
+    batch_mode,
+    batched_like,
+    is_recursive,
+    place_on_mesh,
+    resolve_method,
+    sharded_over_batch,
+    with_evaluation,
+)
 from .._linalg import eigvalsh_jacobi, mm, mv
 from ..actuators._base import Actuator, ActuatorRequest, identity_actuator
 from ..control import COMMANDS, ControlInputs, Controller, Gains, make_controller, validate_gains
 from ..dynamics import model_and_plant_ops
 from ..integrators import RK4, Integrator
 from ..kinematics import (
+    CLIK_LAWS,
     clik_acceleration,
     desired_pose,
     ee_jacobian,
@@ -106,10 +117,11 @@ class Loop:
       external action, ``step(loop, params, state, action)``).
     - `actuator`: an `Actuator` (default `identity_actuator()`); `integrator`: an
       `Integrator` (default RK4).
-    - `clik_method`: the CLIKA law, "quaternion" (Eq. 10) or "euler" (Eq. 9).
+    - `clik_law`: the CLIKA law, "quaternion" (Eq. 10) or "euler" (Eq. 9).
     - `evaluation`: how the model, the plant and the CLIKA are evaluated:
       "jacobian", "recursive", or "auto" (by the number of members simulated together,
-      `uvms_jax.dynamics.resolve_method`). The one place the choice is made.
+      `uvms_jax.dynamics.resolve_method`). The loop sets its model's and its plant's
+      ``UVMSParams.evaluation`` from it (`_evaluated`), the field the physics reads.
 
     **Settings** (as the fields of `SimConfig` of the same names): `duration`, `dt`,
     `record_dt` (s); `control_rate` (Hz, None: continuous) and `sensor_delay` (periods);
@@ -119,7 +131,7 @@ class Loop:
     controller: Controller | None = None
     actuator: Actuator = dataclasses.field(default_factory=identity_actuator)
     integrator: Integrator = RK4
-    clik_method: str = "quaternion"
+    clik_law: str = "quaternion"
     evaluation: str = "auto"
     duration: float = 50.0
     dt: float = 0.0025
@@ -135,10 +147,6 @@ class Loop:
     steps_per_record = SimConfig.steps_per_record
     n_records = SimConfig.n_records
 
-    @property
-    def dynamics_method(self) -> str:
-        return self.evaluation
-
     @classmethod
     def from_config(cls, cfg: SimConfig, pieces: Any = None) -> Loop:
         """The `Loop` of a `SimConfig` (its settings) with the pieces of `pieces` (default:
@@ -149,6 +157,7 @@ class Loop:
             controller=pieces.controller,
             actuator=pieces.actuator,
             integrator=pieces.integrator,
+            clik_law=cfg.clik_method,
             evaluation=cfg.dynamics_method,
             **{f: getattr(cfg, f) for f in _SETTINGS},
         )
@@ -156,11 +165,10 @@ class Loop:
     def config(self) -> SimConfig:
         """The loop's settings as a `SimConfig` (for the functions that take one; the
         controller's own fields, case, sat_mode and smooth, keep their defaults)."""
-        return SimConfig(dynamics_method=self.evaluation, **{f: getattr(self, f) for f in _SETTINGS})
+        return SimConfig(clik_method=self.clik_law, dynamics_method=self.evaluation, **{f: getattr(self, f) for f in _SETTINGS})
 
 
 _SETTINGS = (
-    "clik_method",
     "duration",
     "dt",
     "record_dt",
@@ -224,10 +232,10 @@ def loop_state_names(cfg, scenario=None, gains=None, actuator_params=None, *, lo
     return state_names(shapes, params.scenario.params.dof_names)
 
 
-def body_input(params, zeta, tau_zeta, *, method: str = "jacobian"):
+def body_input(params, zeta, tau_zeta):
     """Body-frame input tau with tau_zeta = J^T tau (Eq. 13, J of Eq. 5 on the free dofs).
 
-    The recursive evaluation solves the normal equations (J J^T) tau = J tau_zeta by the
+    The recursive evaluation (``params.evaluation``) solves the normal equations (J J^T) tau = J tau_zeta by the
     unrolled Cholesky factorisation instead of an LU call (J is invertible; same values to
     rounding).
     """
@@ -237,22 +245,22 @@ def body_input(params, zeta, tau_zeta, *, method: str = "jacobian"):
     Jf = jnp.zeros((6 + n, 6 + n), zeta.dtype)
     Jf = Jf.at[:3, :3].set(j1(eta2)).at[3:6, 3:6].set(j2(eta2)).at[6:, 6:].set(jnp.eye(n, dtype=zeta.dtype))
     J = E.T @ Jf @ E  # rows: body velocities of the free dofs
-    if not calls_lapack(method):
+    if is_recursive(params):
         return S.spd_solve(mm(J, J.T), mv(J, tau_zeta))
     return jnp.linalg.solve(J.T, tau_zeta)
 
 
-def sigma_min(params, zeta_r, *, method: str = "jacobian"):
+def sigma_min(params, zeta_r):
     """Smallest singular value of J_E(zeta_r) (Eq. 8), the distance to a kinematic singularity.
 
-    The recursive evaluation takes sqrt(lambda_min(J_E J_E^T)) by Jacobi rotations
+    The recursive evaluation (``params.evaluation``) takes sqrt(lambda_min(J_E J_E^T)) by Jacobi rotations
     (`eigvalsh_jacobi`) instead of an SVD call; the square loses the relative accuracy of
     the smallest values in float32.
     """
     J = ee_jacobian(params, zeta_r)
-    if calls_lapack(method):
-        return jnp.linalg.svd(J, compute_uv=False)[-1]
-    return jnp.sqrt(jnp.maximum(eigvalsh_jacobi(mm(J, J.T))[..., 0], 0.0))
+    if is_recursive(params):
+        return jnp.sqrt(jnp.maximum(eigvalsh_jacobi(mm(J, J.T))[..., 0], 0.0))
+    return jnp.linalg.svd(J, compute_uv=False)[-1]
 
 
 def _wrap(a):
@@ -270,6 +278,18 @@ def _resolved(loop: Loop, batch: int = 1) -> Loop:
     to "jacobian" or "recursive")."""
     ev = resolve_method(loop.evaluation, batch)
     return loop if ev == loop.evaluation else dataclasses.replace(loop, evaluation=ev)
+
+
+def _evaluated(loop: Loop, params: LoopParams) -> LoopParams:
+    """`params` with the scenario's model and plant evaluated as `loop` says (their static
+    ``UVMSParams.evaluation`` set from ``loop.evaluation``, "auto" as for one member): where
+    the loop's choice reaches the physics."""
+    ev = resolve_method(loop.evaluation)
+    sc = params.scenario
+    if sc.params.evaluation == ev and sc.plant_params.evaluation == ev:
+        return params
+    sc = dataclasses.replace(sc, params=with_evaluation(sc.params, ev), plant_params=with_evaluation(sc.plant_params, ev))
+    return params._replace(scenario=sc)
 
 
 def _state(loop: Loop, params: LoopParams):
@@ -314,9 +334,7 @@ def _control_stage(loop: Loop, params: LoopParams, t, zeta_r, controller, zeta_m
     evaluates it inside every stage of its integrator; the digital loop once per control
     sample, then holds it."""
     sc = params.scenario
-    zr_dot, zr_ddot, e_clik = clik_acceleration(
-        sc.params, params.clik, sc.trajectory, zeta_r, t, method=loop.clik_method, evaluation=loop.evaluation
-    )
+    zr_dot, zr_ddot, e_clik = clik_acceleration(sc.params, params.clik, sc.trajectory, zeta_r, t, law=loop.clik_law)
     inputs = ControlInputs(
         e1=zeta_m - zeta_r,
         z1=zeta_dot_m - zr_dot,
@@ -359,6 +377,7 @@ def _field(loop: Loop, params: LoopParams, t, y: SimState, noise=None, hold=None
 
     d = zeta_ddot - F - u is Eq. (18), F of the model the controller saw.
     """
+    params = _evaluated(loop, params)
     sc = params.scenario
     p = sc.params
     if hold is None:
@@ -367,11 +386,11 @@ def _field(loop: Loop, params: LoopParams, t, y: SimState, noise=None, hold=None
         else:
             zeta_m, zeta_dot_m = y.zeta + noise[0], y.zeta_dot + noise[1]
             measured = (zeta_m, zeta_dot_m)
-        nom, tru = model_and_plant_ops(p, sc.plant_params, y.zeta, y.zeta_dot, *measured, method=loop.evaluation)
+        nom, tru = model_and_plant_ops(p, sc.plant_params, y.zeta, y.zeta_dot, *measured)
         hold = _control_stage(loop, params, t, y.zeta_r, y.controller, zeta_m, zeta_dot_m, nom)
         zr_dot, c_dot = hold.zeta_r_dot, hold.controller_dot
     else:
-        nom, tru = model_and_plant_ops(p, sc.plant_params, y.zeta, y.zeta_dot, method=loop.evaluation)
+        nom, tru = model_and_plant_ops(p, sc.plant_params, y.zeta, y.zeta_dot)
         zr_dot, c_dot = (), ()
     request = ActuatorRequest(t=t, zeta=y.zeta, zeta_dot=y.zeta_dot, tau_zeta=hold.tau_zeta)
     tau_zeta, a_dot, a_aux = loop.actuator.dynamics(params.actuator, y.actuator, request, p)
@@ -479,7 +498,7 @@ def step(loop, /, params, state=None, *args, action=None, **kwargs):
     `action`.
 
     The `SimConfig` form ``step(cfg, scenario, gains, clik, t, y, actuator_params=None, *,
-    loop=None, method=None, noise=None) -> SimState`` steps a continuous loop from (t, y).
+    loop=None, noise=None) -> SimState`` steps a continuous loop from (t, y).
     """
     if isinstance(loop, SimConfig):
         from .compat import _config_step
@@ -521,6 +540,7 @@ def _simulate(loop: Loop, params: LoopParams) -> RolloutResult:
     """The rollout of both loops, continuous and digital (``loop.control_rate``): one scan
     over the record samples, each a scan over its integration steps (`_advance`) behind one
     divergence guard, and one record."""
+    params = _evaluated(loop, params)
     sc = params.scenario
     p = sc.params
     # Batched under vmap as soon as any input is (`batched_like`): one batching round of the scans.
@@ -529,7 +549,6 @@ def _simulate(loop: Loop, params: LoopParams) -> RolloutResult:
     h = jnp.asarray(loop.dt, dtype)
     k_steps = loop.steps_per_record
     thr = jnp.asarray(loop.divergence_threshold, dtype)
-    method = loop.evaluation
 
     def bad_components(y):
         flat, _ = ravel_pytree(_checked(y))
@@ -540,7 +559,7 @@ def _simulate(loop: Loop, params: LoopParams) -> RolloutResult:
     # from that stage (`Integrator.has_aux`), which keeps one copy of the vector field in the
     # program; with record_from_stage False the Jacobian form evaluates the field once more
     # per sample (the same values to rounding: Tables 5-7 move by at most 3e-5 relative).
-    stage_aux = (method == "recursive" or loop.record_from_stage) and loop.integrator.has_aux
+    stage_aux = (loop.evaluation == "recursive" or loop.record_from_stage) and loop.integrator.has_aux
 
     def guarded_step(carry, _):
         y, i, alive, fail_step, fail_idx = carry
@@ -575,9 +594,9 @@ def _simulate(loop: Loop, params: LoopParams) -> RolloutResult:
             zeta_r_dot=aux["zeta_r_dot"],
             zeta_r_ddot=aux["zeta_r_ddot"],
             tau_zeta=aux["tau_zeta"],
-            tau=body_input(p, y.zeta, aux["tau_zeta"], method=method),
+            tau=body_input(p, y.zeta, aux["tau_zeta"]),
             d=aux["d"],
-            sigma_min=sigma_min(p, y.zeta_r, method=method),
+            sigma_min=sigma_min(p, y.zeta_r),
             clik_error=aux["clik_error"],
             controller=y.controller,
             aux=aux["aux"],
@@ -604,6 +623,7 @@ def _sample(loop: Loop, params: LoopParams, t, y: DigitalState, noise):
     """Control sample at the instant t: measure (noise, then the delay line), then the
     control stage (`_control_stage`) at the held reference with the nominal model at the
     measurement; returns the state with the new `Hold` and the pushed sensor buffer."""
+    params = _evaluated(loop, params)
     p = params.scenario.params
     zeta_s, zeta_dot_s = (y.zeta, y.zeta_dot) if noise is None else (y.zeta + noise[0], y.zeta_dot + noise[1])
     if loop.sensor_delay:
@@ -612,7 +632,7 @@ def _sample(loop: Loop, params: LoopParams, t, y: DigitalState, noise):
         sensor = SensorBuffer(jnp.concatenate([buf_z[1:], zeta_s[None]]), jnp.concatenate([buf_zd[1:], zeta_dot_s[None]]))
     else:
         zeta_m, zeta_dot_m, sensor = zeta_s, zeta_dot_s, ()
-    nom = model_and_plant_ops(p, p, zeta_m, zeta_dot_m, method=loop.evaluation)[0]  # the model at the measurement
+    nom = model_and_plant_ops(p, p, zeta_m, zeta_dot_m)[0]  # the model at the measurement
     hold = _control_stage(loop, params, t, y.zeta_r, y.controller, zeta_m, zeta_dot_m, nom)
     return y._replace(hold=hold, sensor=sensor)
 
@@ -670,6 +690,10 @@ def _check_loop(loop: Loop) -> None:
     """The loop's settings (as `validate_config` checks a `SimConfig`'s) and its pieces."""
     if not isinstance(loop, Loop):
         raise TypeError(f"loop: expected a Loop, got {type(loop).__name__}")
+    if loop.evaluation not in ("auto", *DYNAMICS_METHODS):
+        raise ValueError(f"loop.evaluation = {loop.evaluation!r}: allowed values are {('auto', *DYNAMICS_METHODS)}")
+    if loop.clik_law not in CLIK_LAWS:
+        raise ValueError(f"loop.clik_law = {loop.clik_law!r}: allowed values are {CLIK_LAWS}")
     validate_config(loop.config())
     if loop.controller is not None:
         command = getattr(loop.controller, "command", "acceleration")

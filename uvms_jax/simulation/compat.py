@@ -17,7 +17,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from .._evaluation import batch_mode, resolve_method
+from .._evaluation import batch_mode
 from ..actuators._base import Actuator, identity_actuator
 from ..control import Controller, make_controller
 from ..integrators import RK4, Integrator
@@ -84,15 +84,13 @@ def vector_field(
     actuator_params=None,
     *,
     loop: ClosedLoop | Loop | None = None,
-    method: str | None = None,
 ):
     """The closed loop's vector field ``f(t, y) -> y_dot`` on `SimState` (measured state
     exact), for any ODE solver: with diffrax,
     ``diffrax.diffeqsolve(diffrax.ODETerm(lambda t, y, args: f(t, y)), ...)`` from
-    `init_state`. `method`: the evaluation (default: ``cfg.dynamics_method`` for one
-    member)."""
+    `init_state`; evaluated as ``cfg.dynamics_method`` says ("auto": as for one member)."""
     _continuous_only(cfg, "vector_field")
-    lp = _resolved(Loop.from_config(cfg if method is None else dataclasses.replace(cfg, dynamics_method=method), loop))
+    lp = _resolved(Loop.from_config(cfg, loop))
     params = LoopParams(scenario, gains, clik, actuator_params)
 
     def f(t, y):
@@ -111,11 +109,10 @@ def _config_step(
     actuator_params=None,
     *,
     loop: ClosedLoop | Loop | None = None,
-    method: str | None = None,
     noise=None,
 ) -> SimState:
     _continuous_only(cfg, "step")
-    lp = _resolved(Loop.from_config(cfg if method is None else dataclasses.replace(cfg, dynamics_method=method), loop))
+    lp = _resolved(Loop.from_config(cfg, loop))
     params = LoopParams(scenario, gains, clik, actuator_params)
     h = jnp.asarray(cfg.dt, jnp.asarray(y.zeta).dtype)
 
@@ -143,7 +140,6 @@ def control_period(
     actuator_params=None,
     *,
     loop: ClosedLoop | Loop | None = None,
-    method: str | None = None,
 ) -> DigitalState:
     """One control period [t_k, t_k+1) of the digital loop, T = 1 / ``cfg.control_rate``:
     the plant and the actuators are integrated over ``T / cfg.dt`` steps under the held
@@ -158,7 +154,7 @@ def control_period(
 
     **Returns:** the `DigitalState` at t_k+1.
     """
-    lp = _resolved(Loop.from_config(cfg if method is None else dataclasses.replace(cfg, dynamics_method=method), loop))
+    lp = _resolved(Loop.from_config(cfg, loop))
     params = LoopParams(scenario, gains, clik, actuator_params)
     h = jnp.asarray(cfg.dt, jnp.asarray(y.zeta).dtype)
     n_sub = cfg.steps_per_period
@@ -170,14 +166,12 @@ def control_period(
     return jax.lax.fori_loop(0, n_sub, sub_step, y)
 
 
-def compiled_rollout(
-    cfg: SimConfig, loop: ClosedLoop | Loop | None, method: str, in_axes: tuple | None = None, mode: str | None = None, mesh=None
-):
+def compiled_rollout(cfg: SimConfig, loop: ClosedLoop | Loop | None, in_axes: tuple | None = None, mode: str | None = None, mesh=None):
     """The `SimConfig` form of the compiled rollout: ``f(scenario, gains, clik,
     actuator_params=None) -> RolloutResult`` for `cfg`'s loop with the pieces of `loop`
-    and the evaluation `method`; with `in_axes` over the batch (`mode` "vmap" or "map",
+    (evaluated as ``cfg.dynamics_method`` says, "auto" as for one member); with `in_axes` over the batch (`mode` "vmap" or "map",
     default `batch_mode`), split over `mesh`. No argument validation here."""
-    lp = _resolved(Loop.from_config(dataclasses.replace(cfg, dynamics_method=method), loop))
+    lp = _resolved(Loop.from_config(cfg, loop))
     if in_axes is not None:
         in_axes = tuple(in_axes)
         mode = batch_mode(lp.evaluation) if mode is None else mode
@@ -216,7 +210,7 @@ def make_rollout(cfg: SimConfig, *, batch: bool = False, loop: ClosedLoop | Loop
     (default the paper's): the compiled program of `simulate` without validation (``.lower``
     works on it). ``batch=True`` maps all three arguments over a leading axis."""
     validate_config(cfg)
-    return compiled_rollout(cfg, loop, resolve_method(cfg.dynamics_method, 1), (0, 0, 0) if batch else None)
+    return compiled_rollout(cfg, loop, (0, 0, 0) if batch else None)
 
 
 def rollout(cfg: SimConfig, scenario: Scenario, gains, clik: ClikGains) -> RolloutResult:

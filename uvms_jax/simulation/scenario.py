@@ -11,7 +11,7 @@ import numpy as np
 
 from .._params import UVMSParams, _pytree, paper_params, validate_params
 from ..kinematics._clik import (
-    CLIK_METHODS,
+    CLIK_LAWS,
     PAPER_Q0_GUESS,
     PAPER_X_E0,
     desired_pose,
@@ -336,8 +336,8 @@ def validate_config(cfg: SimConfig) -> SimConfig:
     m = cfg.duration / cfg.record_dt
     if abs(m - round(m)) > 1e-9 * max(m, 1):
         raise ValueError(f"config.duration = {cfg.duration!r}: must be a whole multiple of config.record_dt = {cfg.record_dt!r}")
-    if cfg.clik_method not in CLIK_METHODS:
-        raise ValueError(f"config.clik_method = {cfg.clik_method!r}: allowed values are {CLIK_METHODS}")
+    if cfg.clik_method not in CLIK_LAWS:
+        raise ValueError(f"config.clik_method = {cfg.clik_method!r}: allowed values are {CLIK_LAWS}")
     if cfg.sat_mode not in SAT_MODES:
         raise ValueError(f"config.sat_mode = {cfg.sat_mode!r}: allowed values are {SAT_MODES}")
     from ..dynamics._multibody import DYNAMICS_METHODS
