@@ -187,3 +187,50 @@ def test_evaluate_writes_labelled_errors_and_the_sources_error(tmp_path):
     got = doc["models"]["reference_sim"]["all"]
     assert abs(got["roll_rmse_deg"] - np.degrees(np.sqrt(np.mean(roll[m] ** 2)))) < 1e-9
     assert abs(got["pitch_rmse_deg"] - np.degrees(np.sqrt(np.mean(pitch[m] ** 2)))) < 1e-9
+
+
+def _two_trials(tmp_path):
+    """A data folder of two arm trials of the shipped subset (two trajectories: one to fit, one held out)."""
+    src = hinsdale_dir() / "trials"
+    data = tmp_path / "data" / "trials"
+    data.mkdir(parents=True)
+    for n in ("_alt_008-0", "_alt_009-0"):
+        for k in ("joint_states", "mocap", "imu"):
+            (data / f"traj{n}_{k}.csv.gz").write_bytes((src / f"traj{n}_{k}.csv.gz").read_bytes())
+        (data / f"metadata_{n}.yml").write_bytes((src / f"metadata_{n}.yml").read_bytes())
+    return data
+
+
+@pytest.mark.slow
+def test_interrupted_fit_resumes_to_the_uninterrupted_result(tmp_path):
+    """A fit stopped after its checkpoint at iteration 2 (its outputs gone, as when killed
+    before writing them) and started again with 4 iterations resumes at 2 and ends with the
+    parameters and the loss history of an uninterrupted 4-iteration fit, bitwise (the same
+    compiled step applied to the same state)."""
+    data = _two_trials(tmp_path)
+    opts = [
+        "--data",
+        str(data),
+        "--window",
+        "2",
+        "--dt",
+        "0.2",
+        "--held-out",
+        "_alt_009",
+        "--checkpoint-every",
+        "2",
+        "--no-figures",
+        "--quiet",
+    ]
+    whole, part = tmp_path / "whole", tmp_path / "part"
+    assert main([*opts, "--iterations", "4", "--out", str(whole)]) == 0
+    assert main([*opts, "--iterations", "2", "--out", str(part)]) == 0
+    assert int(np.load(part / "checkpoint.npz")["iteration"]) == 2
+    for f in part.iterdir():  # killed after the checkpoint: only it is left
+        if f.name != "checkpoint.npz":
+            f.unlink() if f.is_file() else None
+    assert main([*opts, "--iterations", "4", "--out", str(part)]) == 0
+    a, b = json.loads((whole / "params.json").read_text()), json.loads((part / "params.json").read_text())
+    assert a == b
+    ha, hb = np.load(whole / "checkpoint.npz")["history"], np.load(part / "checkpoint.npz")["history"]
+    assert ha.shape == (4, 2) and np.array_equal(ha, hb)
