@@ -151,6 +151,32 @@ def test_bad_option_is_refused_before_compiling(argv, flag, allowed, earlier, ca
     _refused(argv + ["--out", str(earlier)], capsys, earlier, flag, allowed)
 
 
+OWN = ROOT / "tests" / "data" / "own_law.py"
+#: A controller of one's own given wrongly: the message names --controller and what is wrong.
+BAD_CONTROLLER = [
+    ("own_law", "expected MODULE:FACTORY"),
+    ("no_such_module_xyz:pd", "cannot import it"),
+    (f"{OWN.parent / 'missing.py'}:pd", "no such file"),
+    (f"{OWN}:nothing", "has no function 'nothing'"),
+    (f"{OWN}:not_a_pair", "must return (Controller, gains)"),
+    (f"{OWN}:raises", "raised RuntimeError: no law today"),
+    (f"{OWN}:undeclared", "['zeta'] have no domain"),
+    (f"{OWN}:pd_outside", "its initial gains"),
+]
+
+
+@pytest.mark.parametrize("spec, needle", BAD_CONTROLLER, ids=[b[1] for b in BAD_CONTROLLER])
+def test_bad_controller_is_refused_before_compiling(spec, needle, earlier, capsys):
+    _refused(["--controller", spec, "--out", str(earlier)], capsys, earlier, "--controller", needle)
+
+
+def test_controller_takes_one_case_and_its_own_gain_names(earlier, capsys):
+    """The law is the user's: one case (its loop settings), and --tune names its declared gains."""
+    spec = f"{OWN}:pd"
+    _refused(["--controller", spec, "--case", "3", "4", "--out", str(earlier)], capsys, earlier, "--case 3 4", "give one case")
+    _refused(["--controller", spec, "--tune", "c1", "--out", str(earlier)], capsys, earlier, "--tune 'c1'", "it declares kp, zeta")
+
+
 def test_bad_distributions_file(tmp_path, earlier, capsys):
     f = tmp_path / "d.toml"
     f.write_text("[distributions]\ncurrent_speed = [0.5, 0.1]\n")

@@ -789,3 +789,40 @@ def test_default_toml_is_the_default_configuration(tmp_path):
     f.write_text("[tune]\nstep = 7\n")
     with pytest.raises(SystemExit):
         parse_args(["--config", str(f)])
+
+
+# -------------------------------------------------------------------------------------
+# A controller of one's own through uvms-tune (--controller MODULE:FACTORY)
+
+OWN_LAW = Path(__file__).parent / "data" / "own_law.py"
+
+
+@pytest.mark.slow
+def test_uvms_tune_tunes_a_controller_of_ones_own(tmp_path):
+    """``uvms-tune --controller FILE:pd`` tunes the law's declared gains (kp per coordinate,
+    zeta) in their declared domains, with the command's loss, checkpoints and held-out
+    evaluation: the tuned gains are written as ``[gains_controller]`` beside the factory,
+    they lie inside (0, inf) and (0, 2), the loss went down, and an extended run resumes
+    from the checkpoint with the first steps' history unchanged."""
+    from uvms_jax import load_toml
+
+    out = tmp_path / "own"
+    short = CLI_ARGS[2 : CLI_ARGS.index("--tune")] + ["--seed", "3"]  # the paper-law test's options, its law's names aside
+    # (and with the compilation cache: the resumed run reuses the first run's programs)
+    args = short + ["--controller", f"{OWN_LAW}:pd", "--quiet", "--no-plot", "--out", str(out)]
+    assert tune_main(args) == 0
+    t = load_toml(out / "tuned_gains.toml")
+    assert t["controller"] == {"factory": f"{OWN_LAW}:pd"} and set(t["gains_controller"]) == {"kp", "zeta"}
+    kp, zeta = np.asarray(t["gains_controller"]["kp"]), float(t["gains_controller"]["zeta"])
+    assert kp.shape == (10,) and np.all(kp > 0) and 0 < zeta < 2
+    h = json.loads((out / "controller" / "history.json").read_text())
+    assert h["tuned"] == ["kp", "zeta"] and [r["step"] for r in h["history"]] == [0, 1, 2, 3, 4]
+    assert h["history"][-1]["loss"] < h["history"][0]["loss"]
+    assert (kp != 4.0).any() and zeta != 0.9  # the gains moved
+    doc = json.loads((out / "before_after.json").read_text())["cases"]
+    assert set(doc) == {"controller"} and doc["controller"]["n_scenarios"] == 2
+    # more steps: resumed from the checkpoint at step 4, the first steps as they were
+    assert tune_main([*args, "--steps", "5"]) == 0
+    h2 = json.loads((out / "controller" / "history.json").read_text())
+    assert [r["step"] for r in h2["history"]] == [0, 1, 2, 3, 4, 5]
+    assert [r["loss"] for r in h2["history"][:4]] == [r["loss"] for r in h["history"][:4]]

@@ -8,7 +8,8 @@
   `OptionError` names a bad option, `CheckpointError` a checkpoint that cannot be resumed.
 - `USED_GAINS`: the gains that act in each case (only those can be tuned).
 - `uvms-tune` (`tuning.cli.main`): the command line; ``--preset`` tunes on a vehicle of
-  `uvms_jax.presets` with its thrusters and joint motors in the loop.
+  `uvms_jax.presets` with its thrusters and joint motors in the loop, ``--controller
+  MODULE:FACTORY`` a controller of one's own (`load_controller`).
 """
 
 from .checkpoint import check_checkpoint, load_checkpoint, save_checkpoint
@@ -24,6 +25,7 @@ from .loss import (
     scenario_loss,
     unit_reference,
 )
+from .own import OwnController, load_controller
 from .parameterisation import (
     GROUPS,
     TUNABLE,
@@ -42,6 +44,7 @@ __all__ = [
     "CheckpointError",
     "LossConfig",
     "OptionError",
+    "OwnController",
     "Parameterisation",
     "Terms",
     "TuneConfig",
@@ -54,6 +57,7 @@ __all__ = [
     "evaluate_terms",
     "format_table",
     "load_checkpoint",
+    "load_controller",
     "make_batch_terms",
     "make_optimizer",
     "make_value_and_grad",

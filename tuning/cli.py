@@ -139,6 +139,13 @@ def build_parser():
         default=_D.allocation,
         help="thrust allocation of the preset: clip, redistributed or box_lsq (default box_lsq; only with --preset)",
     )
+    ap.add_argument(
+        "--controller",
+        default=_D.controller,
+        metavar="MODULE:FACTORY",
+        help="tune a controller of your own: FACTORY() in MODULE (a module name or a .py file) returns (Controller, gains); "
+        "its declared gains are tuned in their declared domains (--tune names them), in the loop of --case's settings",
+    )
     ap.add_argument("--out", type=Path, default=Path("tune_out"), help="output folder")
     ap.add_argument(
         "--fresh",
@@ -247,6 +254,8 @@ def prepare(args) -> Plan:
     from uvms_jax.files import check_output_dir
 
     cases = parse_cases(args.case)
+    if getattr(args, "controller", None) is not None and len(cases) > 1:
+        raise UsageError(f"--case {' '.join(map(str, cases))}: with --controller give one case (its loop settings; the law is yours)")
     configs = []
     for c in cases:
         try:
@@ -264,7 +273,7 @@ def prepare(args) -> Plan:
     try:
         remove_stale_temporaries(out, alone=lock.alone)
         for tc in configs:
-            remove_stale_temporaries(out / f"case{tc.case}", alone=lock.alone)
+            remove_stale_temporaries(out / tc.label, alone=lock.alone)
         return _prepare(args, configs, out, lock)
     except BaseException:
         lock.release()
@@ -280,7 +289,7 @@ def _prepare(args, configs, out, lock) -> Plan:
     if not args.fresh:
         for tc in configs:
             try:
-                check_checkpoint(out / f"case{tc.case}" / "checkpoint.npz", key=tc.training_key(), options=tc.training_options())
+                check_checkpoint(out / tc.label / "checkpoint.npz", key=tc.training_key(), options=tc.training_options())
             except CheckpointError as e:
                 raise UsageError(str(e)) from None
     toml = _read_previous(out / "tuned_gains.toml", load_toml, args.fresh)
@@ -369,6 +378,7 @@ def _run(args, plan: Plan, callback) -> int:
     from uvms_jax.files import atomic_write, json_default
 
     from .evaluate import format_table, write_table
+    from .own import gains_dict
     from .train import tune_case
 
     runtime.enable_compilation_cache(not args.no_cache)
@@ -380,12 +390,16 @@ def _run(args, plan: Plan, callback) -> int:
     t0 = time.perf_counter()
     done, clik_cases = [], []
     for tc in plan.configs:
-        case_dir = out / f"case{tc.case}"
+        case_dir = out / tc.label
         ck = case_dir / "checkpoint.npz"
         if args.fresh and ck.exists():
             ck.unlink()
         res = tune_case(tc, case_dir, log=log, callback=callback, quiet=args.quiet)
-        toml[f"gains_case{tc.case}"] = gains_to_dict(res["gains"])
+        if tc.controller is None:
+            toml[f"gains_case{tc.case}"] = gains_to_dict(res["gains"])
+        else:
+            toml["controller"] = {"factory": tc.controller}
+            toml["gains_controller"] = gains_dict(res["gains"])
         if any(t.startswith("clik_") for t in res["tuned"]):
             clik_cases.append(tc.case)
             toml["clik"] = {f.name: _plain(getattr(res["clik"], f.name)) for f in dataclasses.fields(res["clik"])}
@@ -415,18 +429,18 @@ def _run(args, plan: Plan, callback) -> int:
 
             plot_loss_curve(
                 res["history"],
-                out / f"loss_curve_case{tc.case}.png",
-                f"uvms-tune case {tc.case}{'' if tc.preset is None else ' on ' + tc.preset}: training loss",
+                out / f"loss_curve_{tc.label}.png",
+                f"uvms-tune {tc.name}{'' if tc.preset is None else ' on ' + tc.preset}: training loss",
             )
         if res["summary"] is not None:
-            table[f"case{tc.case}"] = {
+            table[tc.label] = {
                 **res["summary"],
                 "window": list(res["window"]),
                 "best_step": res["best_step"],
                 "options": {**dataclasses.asdict(tc), "tune": list(tc.tune)},
                 "timing": res["timing"],
             }
-            done.append((tc.case, res))
+            done.append((tc, res))
         # Written after every case, so finished cases survive an interruption of a later one.
         _write_toml(out / "tuned_gains.toml", toml)
         if table:
@@ -438,11 +452,10 @@ def _run(args, plan: Plan, callback) -> int:
         + (f", {', '.join(str(f) for f in files)}" if table else "")
         + f"; total {time.perf_counter() - t0:.0f} s"
     )
-    for case, res in done:
+    for tc, res in done:
         w = res["window"]
-        print(
-            format_table(res["summary"], f"case {case}: held-out batch, before (Table 4 gains) / after (tuned, step {res['best_step']})", w)
-        )
+        before = "Table 4 gains" if tc.controller is None else "initial gains"
+        print(format_table(res["summary"], f"{tc.name}: held-out batch, before ({before}) / after (tuned, step {res['best_step']})", w))
         print()
     print(f"tuned gains: {out / 'tuned_gains.toml'}")
     return 0

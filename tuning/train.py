@@ -48,12 +48,13 @@ from uvms_jax import progress
 from uvms_jax.control import CASES, gains_to_dict, paper_gains, validate_gains
 from uvms_jax.kinematics import load_trajectory_file, paper_clik_gains
 from uvms_jax.reliability import BudgetError, report_progress
-from uvms_jax.simulation import SimConfig, actuated_loop, metrics_window, paper_scenario, validate_config, with_trajectory_table
+from uvms_jax.simulation import Loop, SimConfig, actuated_loop, metrics_window, paper_scenario, validate_config, with_trajectory_table
 
 from .checkpoint import config_key, load_checkpoint, save_checkpoint
 from .errors import CheckpointError, OptionError
 from .evaluate import compare, compile_batch_terms, eval_config, evaluate_terms
 from .loss import LossConfig, Terms, make_value_and_grad, unit_reference
+from .own import load_controller
 from .parameterisation import Parameterisation, resolve_tuned
 from .scenarios import load_distributions, sample_scenarios
 
@@ -121,6 +122,11 @@ class TuneConfig:
     - `allocation`: the preset's thrust allocation, one of
       `uvms_jax.actuators.ALLOCATIONS` (None with a preset: "box_lsq", as ``uvms-sim``;
       only with a preset).
+    - `controller`: None (the paper's law of `case`), or ``"MODULE:FACTORY"``, a controller
+      of one's own (`tuning.own.load_controller`): its declared gains are tuned from the
+      factory's initial gains in their declared domains (`tune` names them; "default":
+      all), in the closed loop of `case`'s settings; `per_coordinate` and `alpha2_low`
+      do not apply.
 
     Every field is checked on construction (nothing is compiled): a bad value raises
     `tuning.errors.OptionError` naming the field and its allowed range or values; `tune`
@@ -151,6 +157,7 @@ class TuneConfig:
     trajectory: str | None = None
     preset: str | None = None
     allocation: str | None = None
+    controller: str | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "tune", (self.tune,) if isinstance(self.tune, str) else tuple(self.tune))
@@ -178,7 +185,7 @@ class TuneConfig:
             raise OptionError("train_mode", f"{self.train_mode!r}: allowed values are {', '.join(TRAIN_MODES)}")
         if not isinstance(self.per_coordinate, bool):
             raise OptionError("per_coordinate", f"{self.per_coordinate!r}: expected true or false")
-        tuned = resolve_tuned(self.tune, self.case)
+        tuned = self._check_controller()
         self.parameterisation(N_DOF)  # alpha2_low in [0, 1)
         a2 = TABLE4_ALPHA2
         if "alpha2" in tuned and not self.alpha2_low < a2:
@@ -251,10 +258,49 @@ class TuneConfig:
         if not isinstance(self.allocation, str) or self.allocation not in ALLOCATIONS:
             raise OptionError("allocation", f"{self.allocation!r}: allowed values are {', '.join(ALLOCATIONS)}")
 
+    def _check_controller(self) -> tuple:
+        """The tuned names, resolved against the case's law or the controller of one's own
+        (loaded and checked here, its initial gains inside their domains)."""
+        if self.controller is None:
+            return resolve_tuned(self.tune, self.case)
+        own = load_controller(self.controller)
+        tuned = resolve_tuned(self.tune, own.controller)
+        try:
+            Parameterisation.for_controller(own.controller, own.gains, tuned).init(own.gains)
+        except ValueError as e:
+            raise OptionError("controller", f"{self.controller!r}: its initial gains: {e}") from None
+        return tuned
+
+    @property
+    def name(self) -> str:
+        """How messages name the run: ``case K``, or the controller's ``MODULE:FACTORY``."""
+        return f"case {self.case}" if self.controller is None else self.controller
+
+    @property
+    def label(self) -> str:
+        """The run's name in the output folder: ``"caseK"``, or ``"controller"`` for a
+        controller of one's own (its folder, its ``[gains_controller]`` table)."""
+        return f"case{self.case}" if self.controller is None else "controller"
+
+    def own(self):
+        """The `tuning.own.OwnController` of `controller` (None for the paper's laws)."""
+        return None if self.controller is None else load_controller(self.controller)
+
     def parameterisation(self, n: int | None = None) -> Parameterisation:
-        """The `Parameterisation` of this run for `n` coordinates (default that of Section 4)."""
+        """The `Parameterisation` of this run for `n` coordinates (default that of Section 4);
+        for a controller of one's own that of its declared gains and domains."""
+        own = self.own()
+        if own is not None:
+            return Parameterisation.for_controller(own.controller, own.gains, resolve_tuned(self.tune, own.controller))
         n = N_DOF if n is None else n
         return Parameterisation(resolve_tuned(self.tune, self.case), n, self.alpha2_low, shared=not self.per_coordinate)
+
+    def initial_gains(self, n: int, dtype=None):
+        """The gains training starts from: Table 4's (`paper_gains`), or the factory's."""
+        own = self.own()
+        if own is None:
+            return paper_gains(n, dtype)
+        return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), own.gains)
 
     def loss_config(self) -> LossConfig:
         """The training `LossConfig`: window (train_window_start, train_duration] and weights."""
@@ -277,6 +323,8 @@ class TuneConfig:
             d.pop("trajectory")
         if d["preset"] is None:  # the paper's model: the options (and key) of its runs as before presets existed
             d.pop("preset"), d.pop("allocation")
+        if d["controller"] is None:  # the paper's laws: the options (and key) of their runs as before
+            d.pop("controller")
         return d
 
     def replace(self, **kw) -> TuneConfig:
@@ -293,6 +341,8 @@ class TuneConfig:
             d["distributions"] = Path(d["distributions"]).read_text()
         if d.get("trajectory") is not None:
             d["trajectory"] = Path(d["trajectory"]).read_text()
+        if d.get("controller") is not None:  # the law's own text: an edited law starts over
+            d["controller_source"] = self.own().source
         return config_key(d)
 
 
@@ -339,8 +389,12 @@ def model_actuators(tc: TuneConfig, model_params, *, smooth: bool, dtype=None):
 def model_loop(tc: TuneConfig, cfg: SimConfig):
     """The closed loop of a rollout with `cfg`: None (`tuning.loss.rollout_terms` then uses
     ``paper_loop(cfg)``), or with a preset `uvms_jax.simulation.actuated_loop` (the loop of
-    ``uvms-sim --preset``)."""
-    return None if tc.preset is None else actuated_loop(cfg)
+    ``uvms-sim --preset``); with a controller of one's own, that loop with its controller."""
+    own = tc.own()
+    if own is None:
+        return None if tc.preset is None else actuated_loop(cfg)
+    pieces = Loop(controller=own.controller) if tc.preset is None else actuated_loop(cfg)
+    return dataclasses.replace(pieces, controller=own.controller)
 
 
 def eval_window(duration: float) -> tuple:
@@ -408,7 +462,7 @@ def tune_case(tc: TuneConfig, out_dir, *, log: Callable | None = None, callback:
     sim_cfg = train_sim_config(tc)
     param = tc.parameterisation(n)
     lc = tc.loss_config()
-    init_gains = paper_gains(n, dtype)
+    init_gains = tc.initial_gains(n, dtype)
     init_clik = paper_clik_gains(dtype)
     theta0 = param.init(init_gains, init_clik, dtype)
     opt = make_optimizer(tc.lr, tc.clip_norm)
@@ -419,7 +473,7 @@ def tune_case(tc: TuneConfig, out_dir, *, log: Callable | None = None, callback:
     ck_path = out / "checkpoint.npz"
     on = "" if tc.preset is None else f" of {tc.preset} (smooth thrusters, {tc.allocation} allocation, and joint motors)"
     log(
-        f"[case {tc.case}] tuning {param.size} parameters ({', '.join(param.tuned)}) on {tc.batch} scenarios{on}, "
+        f"[{tc.name}] tuning {param.size} parameters ({', '.join(param.tuned)}) on {tc.batch} scenarios{on}, "
         f"{tc.train_duration:g} s at dt = {tc.train_dt:g} s ({tc.train_mode} functions), loss window ({lc.window[0]:g}, {lc.window[1]:g}] s"
     )
     ck = load_checkpoint(ck_path, key=key, opt_state_template=opt.init(theta0), ref_type=Terms, options=tc.training_options())
@@ -437,16 +491,16 @@ def tune_case(tc: TuneConfig, out_dir, *, log: Callable | None = None, callback:
                 f"{ck_path}: its RNG state does not match --seed {tc.seed}; delete it or rerun with --fresh to start over"
             )
         history, best_loss, best_step = meta["history"], meta["best_loss"], meta["best_step"]
-        log(f"[case {tc.case}] resuming from {ck_path} at step {step}")
+        log(f"[{tc.name}] resuming from {ck_path} at step {step}")
         if step <= tc.steps:
-            with progress.compiling(f"case {tc.case} training gradient", quiet=quiet) as info:
+            with progress.compiling(f"{tc.name} training gradient", quiet=quiet) as info:
                 vg.compile(*args_of(theta, ref))
             timing["compile_s"] = info["seconds"]
     else:
         step, theta, best, history, best_loss, best_step = 0, theta0, theta0, [], math.inf, -1
         opt_state = opt.init(theta0)
         unit = unit_reference(tc.batch, n, dtype)
-        with progress.compiling(f"case {tc.case} training gradient", quiet=quiet) as info:
+        with progress.compiling(f"{tc.name} training gradient", quiet=quiet) as info:
             vg.compile(*args_of(theta0, unit))
         timing["compile_s"] = info["seconds"]
         t0 = time.perf_counter()
@@ -455,14 +509,14 @@ def tune_case(tc: TuneConfig, out_dir, *, log: Callable | None = None, callback:
         timing["reference_s"] = time.perf_counter() - t0
         nd = int(np.sum(np.asarray(ref.diverged)))
         log(
-            f"[case {tc.case}] initial gains: RMS pos {float(np.mean(ref.pos)):.4g} m, ori {float(np.mean(ref.ori)):.4g} rad "
+            f"[{tc.name}] initial gains: RMS pos {float(np.mean(ref.pos)):.4g} m, ori {float(np.mean(ref.ori)):.4g} rad "
             f"(training batch mean), {nd} diverged ({timing['reference_s']:.1f} s)"
         )
         if nd:
-            log(f"[case {tc.case}] warning: {nd} training scenarios diverge with the initial gains; their normalisers are unreliable")
+            log(f"[{tc.name}] warning: {nd} training scenarios diverge with the initial gains; their normalisers are unreliable")
     t_loop = time.perf_counter()
-    pbar = progress.bar(total=tc.steps, initial=min(step, tc.steps), desc=f"case {tc.case} tuning", unit="step", quiet=quiet)
-    report_progress(min(step, tc.steps), tc.steps, f"steps of case {tc.case} (checkpointed)")
+    pbar = progress.bar(total=tc.steps, initial=min(step, tc.steps), desc=f"{tc.name} tuning", unit="step", quiet=quiet)
+    report_progress(min(step, tc.steps), tc.steps, f"steps of {tc.name} (checkpointed)")
     try:
         while step <= tc.steps:
             t0 = time.perf_counter()
@@ -504,7 +558,7 @@ def tune_case(tc: TuneConfig, out_dir, *, log: Callable | None = None, callback:
                     meta=meta,
                     options=tc.training_options(),
                 )
-                report_progress(step, tc.steps, f"steps of case {tc.case} (checkpointed)")
+                report_progress(step, tc.steps, f"steps of {tc.name} (checkpointed)")
             if callback is not None:
                 callback(step, rec)
     finally:
@@ -513,11 +567,13 @@ def tune_case(tc: TuneConfig, out_dir, *, log: Callable | None = None, callback:
     if history:
         h = history[-1]
         log(
-            f"[case {tc.case}] step {h['step']}/{tc.steps}: loss {h['loss']:.5f} (best {best_loss:.5f} at step {best_step}), "
+            f"[{tc.name}] step {h['step']}/{tc.steps}: loss {h['loss']:.5f} (best {best_loss:.5f} at step {best_step}), "
             f"pos {h['pos']:.3f} ori {h['ori']:.3f} effort {h['effort']:.4f} chatter {h['chatter']:.3f} of the initial"
         )
     gains, clik = param.to_gains(best, init_gains, init_clik)
-    gains = validate_gains(jax.tree_util.tree_map(jnp.asarray, gains), n)
+    gains = jax.tree_util.tree_map(jnp.asarray, gains)
+    if tc.controller is None:
+        gains = validate_gains(gains, n)
     result = {
         "case": tc.case,
         "gains": gains,
@@ -538,14 +594,14 @@ def tune_case(tc: TuneConfig, out_dir, *, log: Callable | None = None, callback:
         window = eval_window(tc.eval_duration)
         eval_sc = sample_scenarios(k_eval, tc.eval_batch, base_sc, dist)
         log(
-            f"[case {tc.case}] held-out evaluation: {tc.eval_batch} scenarios, {tc.eval_duration:g} s at dt = {tc.eval_dt:g} s, "
+            f"[{tc.name}] held-out evaluation: {tc.eval_batch} scenarios, {tc.eval_duration:g} s at dt = {tc.eval_dt:g} s, "
             f"paper functions{'' if tc.preset is None else ', hard thruster and motor limits'}, window ({window[0]:g}, {window[1]:g}] s"
         )
-        with progress.compiling(f"case {tc.case} held-out evaluation", quiet=quiet) as info:
+        with progress.compiling(f"{tc.name} held-out evaluation", quiet=quiet) as info:
             compile_batch_terms(ecfg, eval_sc, init_gains, init_clik, window, eloop, eact)
         timing["eval_compile_s"] = info["seconds"]
         runs = {}
-        with progress.bar(total=2, desc=f"case {tc.case} held-out evaluation", unit="gain set", quiet=quiet) as eb:
+        with progress.bar(total=2, desc=f"{tc.name} held-out evaluation", unit="gain set", quiet=quiet) as eb:
             for name, (g, c) in (("before", (init_gains, init_clik)), ("after", (gains, clik))):
                 t0 = time.perf_counter()
                 runs[name] = evaluate_terms(ecfg, eval_sc, g, c, window, eloop, eact)
