@@ -144,7 +144,9 @@ def build_parser():
         type=int,
         default=None,
         help="split the host CPU into this many XLA devices so the batch is sharded over the cores "
-        "(default: the number of usable cores; ignored when XLA_FLAGS already sets a device count)",
+        "(default: the number of usable cores, 1 for a part given by --shard or --range, so that parts started "
+        "on one host do not oversubscribe it and every part uses the same count; ignored when XLA_FLAGS already "
+        "sets a device count)",
     )
     return ap
 
@@ -184,6 +186,15 @@ def _parse_range(text):
     if not sep or not 0 <= a < b:
         raise _Usage(f"--range {text}: expected 0 <= START < STOP")
     return a, b
+
+
+def default_cpu_devices(args) -> int:
+    """The CPU device count of a run: ``--cpu-devices``, else 1 for a part of a sweep
+    (``--shard`` or ``--range``: parts started side by side on one host would each take all
+    of its cores, and a merge needs the same count in every part), else the usable cores."""
+    if args.cpu_devices is not None:
+        return args.cpu_devices
+    return 1 if (args.shard is not None or args.member_range is not None) else usable_cores()
 
 
 def _check_args(args) -> None:
@@ -252,7 +263,7 @@ def _main(argv) -> int:
         err(e)
         return EXIT_USAGE
     if args.merge is None:
-        force_cpu_devices(usable_cores() if args.cpu_devices is None else args.cpu_devices)
+        force_cpu_devices(default_cpu_devices(args))
     from uvms_jax import runtime
 
     runtime.enable_precision(args.precision)

@@ -104,3 +104,28 @@ def test_two_processes_equal_one(tmp_path, capsys):
     assert sorted(q.name for q in (tmp_path / "ranged" / "chunks").iterdir()) == ["case4_chunk0000.npz", "case4_chunk0001.npz"]
     assert sweep_main([*ARGS, "--range", "16:24", "--out", str(tmp_path / "ranged")]) == 0
     _same(a.per_scenario[4], load_sweep(tmp_path / "ranged").per_scenario[4])
+
+
+def test_a_part_defaults_to_one_cpu_device(tmp_path):
+    """Without ``--cpu-devices`` (and no device count in XLA_FLAGS) a part of a sweep
+    (``--shard``, ``--range``) runs on one CPU device, so that parts started on one host do
+    not oversubscribe it and all parts agree; an unsplit sweep takes the usable cores."""
+    from uvms_jax.runtime import usable_cores
+
+    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if "device_count" not in f)
+    env = dict(os.environ, XLA_FLAGS=flags, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    chunk = 2 * usable_cores()  # a multiple of every device count below
+    base = [sys.executable, "-m", "sweeps.cli", "--n", str(4 * chunk), "--chunk", str(chunk), "--cases", "4", "--duration", "0.1"]
+    runs = (
+        (["--shard", "0/2"], 1),
+        (["--range", f"0:{2 * chunk}"], 1),
+        ([], usable_cores()),
+        (["--shard", "1/2", "--cpu-devices", str(usable_cores())], usable_cores()),
+    )
+    for k, (extra, want) in enumerate(runs):
+        out = str(tmp_path / f"run{k}")
+        r = subprocess.run(
+            [*base, *extra, "--max-chunks", "0", "--out", out], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300
+        )
+        assert r.returncode == 3, r.stderr  # stopped before the first chunk
+        assert f"chunks of {chunk} on {want} device(s)" in r.stderr, (extra, r.stderr)
