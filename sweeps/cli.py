@@ -137,6 +137,11 @@ def build_parser():
         "--force", action="store_true", help="recompute and replace results already in the output folder, even of other options"
     )
     ap.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    ap.add_argument(
+        "--figures",
+        action="store_true",
+        help="with --merge: draw the figures even though the parts ran with --no-figures (a merge follows the parts by default)",
+    )
     ap.add_argument("--quiet", action="store_true", help="no progress bar or compile times on stderr")
     ap.add_argument("--no-cache", action="store_true", help="do not use JAX's persistent compilation cache (also: UVMS_JAX_NO_CACHE=1)")
     ap.add_argument(
@@ -214,7 +219,9 @@ def _check_args(args) -> None:
     _check_file(args.config, "--config")
     _check_file(args.gains, "--gains")
     if args.merge is not None and (args.shard is not None or args.member_range is not None or args.grid is not None):
-        raise _Usage("--merge: joins finished parts; give it only with --out, --force, --no-figures and --quiet")
+        raise _Usage("--merge: joins finished parts; give it only with --out, --force, --no-figures or --figures, and --quiet")
+    if args.figures and (args.merge is None or args.no_figures):
+        raise _Usage("--figures: only with --merge (a merge follows its parts' --no-figures), and not with --no-figures")
     _parse_shard(args.shard)
     _parse_range(args.member_range)
     if args.shard is not None and args.member_range is not None:
@@ -283,7 +290,9 @@ def _main(argv) -> int:
             part = "members-{}-{}".format(*_parse_range(args.member_range))
         lock = FolderLock(args.out, "uvms-sweep", part=part).acquire()
         if args.merge is not None:
-            res = merge_sweeps(args.merge, args.out, force=args.force, figures=not args.no_figures)
+            res = merge_sweeps(
+                args.merge, args.out, force=args.force, figures=False if args.no_figures else (True if args.figures else None)
+            )
         else:
             from uvms_jax.simulation import SimConfig
 

@@ -489,7 +489,8 @@ def _read_chunk(path: Path, key: str, rows: int | None = None):
 
 
 def _differences(old: dict, new: dict) -> list[str]:
-    keys = [k for k in new if k not in ("job", "state_names", "dof_names", "fingerprint", "chunk_keys", "n_chunks", "grid_points")]
+    skip = ("job", "state_names", "dof_names", "fingerprint", "chunk_keys", "n_chunks", "grid_points", "figures")
+    keys = [k for k in new if k not in skip]
 
     def short(v):
         text = json.dumps(v, default=json_default)
@@ -701,7 +702,9 @@ def part_name(shard) -> str | None:
 def _run_sweep(sw, out, done, mine, *, stop_after, shard, on_chunk, figures, progress) -> dict:
     (out / "chunks").mkdir(exist_ok=True)
     meta = sw.meta()
-    atomic_write(out / CONFIG_FILE, json.dumps(meta, indent=1, default=json_default))
+    # whether this run draws figures: not an option of the numbers (outside the fingerprint);
+    # a --merge of the parts follows it
+    atomic_write(out / CONFIG_FILE, json.dumps({**meta, "figures": bool(figures)}, indent=1, default=json_default))
     key = jax.random.key(sw.seed)
     computed, reused, budget = [], [], stop_after
     total = len(mine) * len(sw.cases)
@@ -1017,12 +1020,15 @@ def _read_config(folder: Path) -> dict:
         raise ValueError(f"{path}: damaged ({e})") from None
 
 
-def merge_sweeps(folders, out, *, force: bool = False, figures: bool = True) -> dict:
+def merge_sweeps(folders, out, *, force: bool = False, figures: bool | None = None) -> dict:
     """The union of the parts of one sweep computed into several folders (``--shard``).
 
     Every folder must hold the same configuration (``sweep_config.json``); together they
     must hold every chunk. The chunk files are copied into ``out/chunks`` (so `out` is a
     complete, resumable sweep folder) and the outputs written from them. Needs no JAX.
+    `figures`: draw the PNG figures (None: as the parts did, so parts run with
+    ``--no-figures`` give a merge without them; a part that drew them, or a folder that
+    does not say, draws them).
 
     **Raises:** ``ValueError`` naming the folder that differs or the chunks none holds;
     `SweepConflict` when `out` holds another sweep (unless `force`).
@@ -1035,6 +1041,8 @@ def merge_sweeps(folders, out, *, force: bool = False, figures: bool = True) -> 
     for f, m in zip(folders[1:], metas[1:]):
         if m.get("fingerprint") != meta.get("fingerprint"):
             raise ValueError(f"--merge {f}: made with other options than {folders[0]} ({'; '.join(_differences(m, meta))})")
+    if figures is None:
+        figures = any(m.get("figures", True) for m in metas)
     out = check_output_dir(out)
     with FolderLock(out, "uvms-sweep --merge"):
         return _merge(folders, meta, out, force=force, figures=figures)

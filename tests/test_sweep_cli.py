@@ -71,6 +71,7 @@ BAD = [
     (["--max-chunks", "-1"], ["--max-chunks = -1"]),
     (["--shard", "2/2"], ["--shard 2/2", "0 <= I < K"]),
     (["--shard", "x"], ["--shard 'x'"]),
+    (["--figures"], ["--figures: only with --merge"]),
     (["--config", "{tmp}/missing.toml"], ["--config", "missing.toml", "no such file"]),
     (["--config", "{tmp}"], ["--config", "is a folder"]),
     (["--gains", "{tmp}/missing.toml"], ["--gains", "missing.toml", "no such file"]),

@@ -70,6 +70,14 @@ def test_two_processes_equal_one(tmp_path, capsys):
         )
         == 0
     )
+    # the merge follows the parts' --no-figures; --figures draws them anyway
+    assert sweep_main(["--merge", str(tmp_path / "part0"), str(tmp_path / "part1"), "--out", str(tmp_path / "follow"), "--quiet"]) == 0
+    assert not list((tmp_path / "follow").rglob("*.png"))
+    assert (
+        sweep_main(["--merge", str(tmp_path / "part0"), str(tmp_path / "part1"), "--out", str(tmp_path / "drawn"), "--quiet", "--figures"])
+        == 0
+    )
+    assert list((tmp_path / "drawn").rglob("*.png"))
     a, b = load_sweep(tmp_path / "one"), load_sweep(tmp_path / "merged")
     _same(a.per_scenario[4], b.per_scenario[4])
     assert a.summary["cases"] == b.summary["cases"]
