@@ -121,7 +121,7 @@ def compile_batched_rollout(
     `SweepMetrics`): call it as ``exe(*args, actuator_params)`` for any chunk of the same
     shapes. The sweep runner compiles through this, so the compile can be timed."""
     sim, axes, reduce = _simulation(cfg, window, in_axes, loop)
-    devices = jax.devices()[:1] if mesh is None else list(mesh.devices.flat)  # no mesh: one device
+    devices = jax.local_devices()[:1] if mesh is None else list(mesh.devices.flat)  # no mesh: one device
     run = compile_simulate(
         sim, LoopParams(*args, actuator_params), batch_axes=axes, reduce=reduce, devices=devices, compiler_options=compiler_options
     )
@@ -177,7 +177,7 @@ def batched_rollout(
     if mesh is not None and b % mesh.size:
         raise ValueError(f"batch size {b}: must be a multiple of the mesh's {mesh.size} devices")
     sim, axes, reduce = _simulation(cfg, window, in_axes, loop)
-    devices = jax.devices()[:1] if mesh is None else list(mesh.devices.flat)  # no mesh: one device
+    devices = jax.local_devices()[:1] if mesh is None else list(mesh.devices.flat)  # no mesh: one device
     return simulate(
         sim, LoopParams(*args, actuator_params), batch_axes=axes, reduce=reduce, devices=devices, compiler_options=compiler_options
     )

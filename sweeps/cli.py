@@ -4,6 +4,7 @@
     uvms-sweep --n 256 --chunk 32 --cases 2 4 --config my_dist.toml --out big
     uvms-sweep --cases 4 --grid rho1=2:10:8 eps1=log:1e-4:0.02:7    # 56 gain sets, nominal scenario
     uvms-sweep --shard 0/2 --out part0 ...; uvms-sweep --shard 1/2 --out part1 ...; uvms-sweep --merge part0 part1 --out all
+    srun uvms-sweep --distributed auto --out shared ...            # one part per process of a SLURM or MPI job
 
 N random scenarios (plant scales, added mass, drag, current, disturbance, initial offsets,
 noise; see ``sweeps/default.toml``; and any leaf of the nominal model or the plant by its
@@ -126,6 +127,14 @@ def build_parser():
         "grid point x scenario, k = g * N + i); like --shard, for schedulers that hand out index ranges",
     )
     ap.add_argument(
+        "--distributed",
+        default=None,
+        metavar="auto|HOST:PORT",
+        help="start JAX's distributed system (jax.distributed) and compute this process's part of the chunks into --out, "
+        "on its own devices: 'auto' finds the processes of a SLURM or Open MPI job (the part is the process index of the "
+        "count); HOST:PORT is the coordinator (process 0's address), with --shard I/K giving this process's index I of K",
+    )
+    ap.add_argument(
         "--merge",
         nargs="+",
         type=Path,
@@ -202,6 +211,23 @@ def default_cpu_devices(args) -> int:
     return 1 if (args.shard is not None or args.member_range is not None) else usable_cores()
 
 
+def start_distributed(where: str, shard) -> str:
+    """Start ``jax.distributed`` for ``--distributed`` and return this process's part as
+    ``"I/K"``: with ``"auto"`` the cluster's processes (SLURM, Open MPI) found by JAX, with
+    ``HOST:PORT`` the coordinator and `shard` ``(I, K)``, this process's index and the count."""
+    import jax
+
+    try:
+        if where == "auto":
+            jax.distributed.initialize()
+        else:
+            jax.distributed.initialize(coordinator_address=where, num_processes=shard[1], process_id=shard[0])
+    except (RuntimeError, ValueError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise _Usage(f"--distributed {where}: JAX's distributed system did not start ({first})") from None
+    return f"{jax.process_index()}/{jax.process_count()}"
+
+
 def _check_args(args) -> None:
     """Everything that needs no JAX, before JAX starts (its device count is set here)."""
     try:
@@ -220,6 +246,17 @@ def _check_args(args) -> None:
     _check_file(args.gains, "--gains")
     if args.merge is not None and (args.shard is not None or args.member_range is not None or args.grid is not None):
         raise _Usage("--merge: joins finished parts; give it only with --out, --force, --no-figures or --figures, and --quiet")
+    if args.distributed is not None:
+        d = args.distributed
+        if args.merge is not None or args.member_range is not None:
+            raise _Usage(f"--distributed {d}: not with --merge or --range (each process computes its part of the chunks)")
+        if d == "auto" and args.shard is not None:
+            raise _Usage("--distributed auto: the part is the process's index in the job; give no --shard")
+        host, sep, port = d.rpartition(":")
+        if d != "auto" and not (sep and host and port.isdigit() and 0 < int(port) < 65536):
+            raise _Usage(f"--distributed {d!r}: expected 'auto' or HOST:PORT (the coordinator, process 0's address)")
+        if d != "auto" and args.shard is None:
+            raise _Usage(f"--distributed {d}: give --shard I/K, this process's index I of the K processes")
     if args.figures and (args.merge is None or args.no_figures):
         raise _Usage("--figures: only with --merge (a merge follows its parts' --no-figures), and not with --no-figures")
     _parse_shard(args.shard)
@@ -271,6 +308,19 @@ def _main(argv) -> int:
         return EXIT_USAGE
     if args.merge is None:
         force_cpu_devices(default_cpu_devices(args))
+    if args.distributed is not None:
+        try:
+            args.shard = start_distributed(args.distributed, _parse_shard(args.shard))
+        except _Usage as e:
+            err(e)
+            return EXIT_USAGE
+        if not args.quiet:
+            import jax
+
+            print(
+                f"uvms-sweep: jax.distributed process {args.shard.replace('/', ' of ')}, {len(jax.local_devices())} local device(s)",
+                file=sys.stderr,
+            )
     from uvms_jax import runtime
 
     runtime.enable_precision(args.precision)

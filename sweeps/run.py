@@ -176,7 +176,7 @@ class Sweep:
         - `grid`: ``{gain name: values}`` (`sweeps.grid.parse_grid_spec`); overrides the
           same names of the file's ``[grid]`` table. Every combination is run.
         - `precision`: "float64" or "float32".
-        - `mesh`: "auto" (shard the batch axis over ``jax.devices()`` when there are several),
+        - `mesh`: "auto" (shard the batch axis over ``jax.local_devices()`` when there are several),
           None (one device) or a one-axis `Mesh` named "batch".
         - `window`: metrics window (t0, t1], default `sweep_window(duration)`.
         - `fast_compile`: compile with `FAST_COMPILE_OPTIONS`.

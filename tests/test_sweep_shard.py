@@ -36,11 +36,12 @@ ARGS = [
 pytestmark = pytest.mark.usefixtures("cpu_devices")
 
 
-def _spawn(*extra):
+def _spawn(*extra, quiet: bool = True):
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     # XLA_FLAGS (4 host devices, set by conftest.py) is inherited: the parts shard as this process does
+    args = ARGS if quiet else [a for a in ARGS if a != "--quiet"]
     return subprocess.Popen(
-        [sys.executable, "-m", "sweeps.cli", *ARGS, *extra], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [sys.executable, "-m", "sweeps.cli", *args, *extra], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
 
 
@@ -137,3 +138,45 @@ def test_a_part_defaults_to_one_cpu_device(tmp_path):
         )
         assert r.returncode == 3, r.stderr  # stopped before the first chunk
         assert f"chunks of {chunk} on {want} device(s)" in r.stderr, (extra, r.stderr)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+def test_jax_distributed_processes_equal_one(tmp_path):
+    """Two processes of one ``jax.distributed`` job (``--distributed HOST:PORT --shard I/2``,
+    started together, one coordinator) compute their parts into one folder, each on its own
+    devices; the folder then holds exactly the one-process sweep: every array bitwise."""
+    one = run_sweep(
+        out=tmp_path / "one", n=24, chunk=8, seed=3, cases=(4,), duration=1.0, dt=0.01, fast_compile=True, figures=False, progress=False
+    )
+    where = f"localhost:{_free_port()}"
+    procs = [_spawn("--distributed", where, "--shard", f"{i}/2", "--out", str(tmp_path / "job"), quiet=False) for i in range(2)]
+    for i, p in enumerate(procs):
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err
+        assert f"jax.distributed process {i} of 2, 4 local device(s)" in err, err
+    assert one["complete"]
+    _same(load_sweep(tmp_path / "one").per_scenario[4], load_sweep(tmp_path / "job").per_scenario[4])
+    assert (tmp_path / "one" / "per_scenario.csv").read_text() == (tmp_path / "job" / "per_scenario.csv").read_text()
+
+
+@pytest.mark.parametrize(
+    "extra, needle",
+    [
+        (["--distributed", "auto", "--shard", "0/2"], "give no --shard"),
+        (["--distributed", "localhost"], "expected 'auto' or HOST:PORT"),
+        (["--distributed", "localhost:1234"], "give --shard I/K"),
+        (["--distributed", "auto", "--range", "0:8"], "not with --merge or --range"),
+    ],
+)
+def test_bad_distributed_options(extra, needle, tmp_path, capsys):
+    assert sweep_main([*ARGS, *extra, "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], err
+    assert not (tmp_path / "x").exists()

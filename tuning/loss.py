@@ -137,7 +137,7 @@ def rollout_terms(cfg: SimConfig, scenario, gains, clik, window, loop=None, actu
     params = LoopParams(scenario, gains, clik, actuator_params)
     axes = LoopParams(0, None, None, None) if batched else None
     # one device: a batch inside the training gradient is not split
-    return simulate(sim, params, batch_axes=axes, reduce=RolloutTerms(tuple(float(w) for w in window)), devices=jax.devices()[:1])
+    return simulate(sim, params, batch_axes=axes, reduce=RolloutTerms(tuple(float(w) for w in window)), devices=jax.local_devices()[:1])
 
 
 def unit_reference(n_batch: int, n_dof: int, dtype=jnp.float64) -> Terms:
@@ -245,7 +245,7 @@ def make_batch_terms(cfg: SimConfig, window, loop=None):
 
     def compile(scenarios, gains, clik, actuator_params=None):
         run = compile_simulate(
-            sim, LoopParams(scenarios, gains, clik, actuator_params), batch_axes=axes, reduce=reduce, devices=jax.devices()[:1]
+            sim, LoopParams(scenarios, gains, clik, actuator_params), batch_axes=axes, reduce=reduce, devices=jax.local_devices()[:1]
         )
         return lambda scenarios, gains, clik, actuator_params=None: run(LoopParams(scenarios, gains, clik, actuator_params))
 

@@ -166,9 +166,10 @@ def over_batch(fn, in_axes: tuple, mode: str):
 
 
 def batch_mesh(devices=None) -> Mesh | None:
-    """A one-axis mesh named ``"batch"`` over `devices` (default ``jax.devices()``); None for
-    a single device."""
-    devices = jax.devices() if devices is None else list(devices)
+    """A one-axis mesh named ``"batch"`` over `devices` (default ``jax.local_devices()``, this
+    process's: in a multi-process run each process simulates its own members); None for a
+    single device."""
+    devices = jax.local_devices() if devices is None else list(devices)
     return Mesh(np.asarray(devices), ("batch",)) if len(devices) > 1 else None
 
 

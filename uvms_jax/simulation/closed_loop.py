@@ -771,7 +771,7 @@ def simulate(loop, /, params=None, *args, batch_axes=None, reduce=None, devices=
       to each member inside the compiled program (metrics, losses: a batch then returns
       small arrays). Static: give a function defined once (a new lambda per call compiles
       again).
-    - `devices` (batched only; default ``jax.devices()``): with more than one, the batch is
+    - `devices` (batched only; default ``jax.local_devices()``, this process's): with more than one, the batch is
       split over min(len(devices), batch) of them, padded to a multiple of that count with
       copies of its last member (computed, then dropped); members then equal their
       one-device values to rounding, not bitwise. `compiler_options`: XLA options (a dict).
@@ -820,9 +820,9 @@ def compile_simulate(
             fn = fn.lower(*params).compile()
         return lambda params: fn(*params)
     lp = _resolved(loop, b)
-    devices = jax.devices() if devices is None else list(devices)
+    devices = jax.local_devices() if devices is None else list(devices)
     if not devices:
-        raise ValueError("simulate: devices = []: give at least one device (default: jax.devices())")
+        raise ValueError("simulate: devices = []: give at least one device (default: jax.local_devices())")
     mode = batch_mode(lp.evaluation, b, devices[0].platform)
     mesh = batch_mesh(devices[:b])
     fn = _compiled(lp, axes, mode, mesh, reduce, opts)
@@ -831,7 +831,7 @@ def compile_simulate(
     def place(params):
         args = tuple(params)
         if mesh is None:
-            return jax.device_put(args, devices[0]) if devices[0] != jax.devices()[0] else args
+            return jax.device_put(args, devices[0]) if devices[0] != jax.local_devices()[0] else args
         if pad:
             args = tuple(
                 a if ax is None else jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]), a)
