@@ -268,7 +268,7 @@ def test_interrupt_mid_run_then_resume_equals_uninterrupted(tmp_path, uninterrup
     _no_half_written(out)
     rc, _, err = _sim([*SIM, "--out", str(out)])
     assert rc == 0 and "reusing" in err, err
-    for name in ("timeseries_case1.npz", "timeseries_case4.npz", "timeseries.npz"):
+    for name in ("timeseries_case1.npz", "timeseries_case4.npz"):
         _arrays_equal(out / name, uninterrupted / name)
     a, b = (json.loads((d / "tables.json").read_text()) for d in (out, uninterrupted))
     assert all(a[t] == b[t] for t in ("table5", "table6", "table7"))

@@ -132,12 +132,8 @@ def test_load_results_names_units_shapes(run):
             else:
                 assert coords is None
     np.testing.assert_allclose(case["t"].data, np.arange(T) * 0.05, atol=1e-12)
-    # the combined archive holds the same arrays under caseK/, with the same labels
-    combined = res.arrays["timeseries"]
-    for k, a in case.items():
-        b = combined[f"case4/{k}"]
-        np.testing.assert_array_equal(a.data, b.data)
-        assert (a.dims, a.units) == (b.dims, b.units)
+    # each case's archive is the one copy of its record: no combined archive repeats it
+    assert not (out / "timeseries.npz").exists() and set(res.arrays) == {"timeseries_case4"}
     assert res.meta["timeseries_case4"]["health"]["diverged"] is False
     assert res.config["simulation"]["duration"] == 1.0 and res.config["simulation"]["cases"] == [4]
     assert res.documents["tables"]["window"] == [0.2, 1.0]

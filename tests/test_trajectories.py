@@ -368,7 +368,7 @@ def test_uvms_sim_runs_a_waypoint_toml(tmp_path, capsys):
     out = tmp_path / "out"
     rc = main(["--config", str(path), "--cases", "4", "--duration", "1.0", "--out", str(out), "--no-cache", "--quiet", "--no-figures"])
     assert rc == 0, capsys.readouterr().err
-    for name in ("tables.json", "tables.md", "timeseries.npz", "timeseries_case4.npz"):
+    for name in ("tables.json", "tables.md", "timeseries_case4.npz", "timeseries_case4.csv"):
         assert (out / name).is_file(), name
     cfg = json.loads((out / "tables.json").read_text())["config"]["trajectory"]
     assert cfg["kind"] == "waypoints" and cfg["segment"] == "quintic" and cfg["start_on_trajectory"] is True

@@ -3,7 +3,9 @@
 A `SimJob` holds everything a run needs (validated before anything is compiled); `run_job`
 runs the cases overlapped (the next case is traced and compiled while the previous one runs,
 on as many devices as there are), writing each case's time series as soon as it is done,
-then ``tables.json``, ``timeseries.npz``, ``tables.md`` and the figures.
+then ``tables.json``, ``tables.md`` and the figures. Each case's file
+(``timeseries_caseK.npz``, with its CSV) is the one copy of its record:
+`uvms_jax.load_results` reads them all.
 
 Configuration files (TOML) may contain the tables of `uvms_jax._config` ([model],
 [vehicle], [arm], [fluid], [uncertainty]) and
@@ -417,7 +419,7 @@ class SimJob:
 
     def job_key(self) -> str:
         """A hash of the whole job (every case's key and the case list): the identity of
-        ``tables.json``, ``tables.md`` and ``timeseries.npz``."""
+        ``tables.json`` and ``tables.md``."""
         blob = {"cases": list(self.cases), "keys": [self.case_key(c) for c in self.cases]}
         return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -590,7 +592,8 @@ def run_job(job: SimJob, out_dir, *, force=False, figures=True, quiet=False, ani
                 raise ValueError(conflict_message(out, clash))
         result = _run_job(job, out, force=force, figures=figures, quiet=quiet, animate=animate)
         if force:  # the earlier job's other files go (once this job's are written): one job's results only
-            keep = {f"timeseries_case{c}.{x}" for c in job.cases for x in ("npz", "csv")} | {"timeseries.npz", "tables.json", "tables.md"}
+            # (a combined timeseries.npz of an earlier version goes too: the case files are the one copy)
+            keep = {f"timeseries_case{c}.{x}" for c in job.cases for x in ("npz", "csv")} | {"tables.json", "tables.md"}
             clear_results(out, keep=keep | {Path(f).name for f in result["figures"] + result["animations"]})
         return result
 
@@ -715,13 +718,6 @@ def _run_job(job: SimJob, out: Path, *, force, figures, quiet, animate=False) ->
     atomic_write(out / "tables.json", json.dumps(doc, indent=1, allow_nan=False, default=json_default))
     for case, rec in records.items():  # the physical signals as labelled CSV, beside each case's NPZ
         write_record_csv(out / f"timeseries_case{case}.csv", rec, params)
-    flat = {f"case{c}/{k}": v for c, r in records.items() for k, v in r.items()}
-    save_npz(
-        out / "timeseries.npz",
-        flat,
-        record_labels(flat, params),
-        meta={"cases": list(records), "window": list(window), "config": job.raw, "job_key": job.job_key()},
-    )
     atomic_write(out / "tables.md", tables_markdown(tables, paper, job.cases, window))
     figs = []
     if figures:

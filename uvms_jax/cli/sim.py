@@ -259,7 +259,7 @@ def _main(argv) -> int:
             f"(|x| <= {info['threshold']:g}); its table entries are omitted."
         )
     print(
-        f"\nwrote {args.out / 'tables.json'}, {args.out / 'timeseries.npz'}"
+        f"\nwrote {args.out / 'tables.json'}, timeseries_case*.npz / .csv"
         + ("" if args.no_figures else f" and {len(result['figures'])} figures")
         + (f", {len(result['animations'])} animation(s)" if result.get("animations") else "")
         + f" into {args.out}/"
