@@ -3,6 +3,8 @@ what each one demonstrates checked against an independent computation:
 
 - own controller: the gradient through the rollout against central differences at two
   step sizes (the error bound is their disagreement, the truncation of the larger);
+- own pieces (observer, actuator, integrator): vmap against one rollout per gain, the
+  gradient against central differences;
 - Monte Carlo: the factors inside their interval, the controller's model untouched, the
   plants different;
 - tuning a controller of one's own: Adam lowers the loss it reports;
@@ -31,13 +33,36 @@ def load(name: str):
     return mod
 
 
-TESTED = ("own_controller", "monte_carlo", "tune_own_controller", "bluerov2_preset", "diffrax_adapter")
+TESTED = ("own_controller", "own_pieces", "monte_carlo", "tune_own_controller", "bluerov2_preset", "diffrax_adapter")
 #: Examples run by the test file of their subject (waypoint_trajectory: tests/test_trajectories.py).
 TESTED_ELSEWHERE = ("waypoint_trajectory",)
 
 
 def test_every_example_is_run_here():
     assert sorted(p.stem for p in EXAMPLES.glob("*.py")) == sorted(TESTED + TESTED_ELSEWHERE)
+
+
+@pytest.mark.slow
+def test_own_pieces_vmapped_and_differentiated(capsys):
+    """A user's controller with its own observer, actuator stage and integrator: the vmapped
+    losses equal one rollout per gain to 1e-10 (the members run the same program); the
+    gradient matches central differences within their error estimate; the pieces act (the
+    lag delivers nothing at t = 0, the observer's estimate leaves zero)."""
+    from conftest import assert_matches_central_difference, central_difference
+
+    mod = load("own_pieces")
+    out = mod.main(["--duration", "0.5", "--dt", "0.01"])
+    assert "d loss / d kp" in capsys.readouterr().out
+    loss = out["loss"]
+    for kp, v in zip((9.0, 16.0, 25.0), np.asarray(out["values"])):
+        assert float(v) == pytest.approx(float(loss(kp)), rel=1e-10, abs=0)
+    cd = central_difference(lambda kp: float(loss(float(kp))), np.float64(16.0), [np.ones(())], 1e-2, noise_ulps=2.0**10)
+    assert_matches_central_difference("d loss / d kp", np.asarray(out["grads"])[1:2], cd)
+    one = np.ones(10)
+    g = mod.Gains(16.0 * one, 8.0 * one, 40.0 * one, 400.0 * one)
+    rec = uv.simulate(out["loop"], uv.LoopParams(out["scenario"], g, uv.paper_clik_gains(), np.asarray(0.02))).record
+    assert np.all(np.asarray(rec.tau_zeta[0]) == 0) and np.any(np.asarray(rec.tau_zeta[-1]) != 0)
+    assert np.all(np.asarray(rec.aux["d_hat"][0]) == 0) and np.any(np.asarray(rec.aux["d_hat"][-1]) != 0)
 
 
 @pytest.mark.slow
