@@ -21,10 +21,8 @@ class Gains(NamedTuple):
 
 
 def law(g, x, inp):  # x = (z1_hat, d_hat), the observer of z1_dot = F + u + d - zeta_r_ddot
-    z_hat, d_hat = x
-    u = inp.zeta_r_ddot - inp.F - g.kd * inp.z1 - g.kp * inp.e1 - d_hat
-    err = inp.z1 - z_hat
-    return u, (inp.F + u - inp.zeta_r_ddot + d_hat + g.l1 * err, g.l2 * err), {"d_hat": d_hat}
+    u, err = inp.zeta_r_ddot - inp.F - g.kd * inp.z1 - g.kp * inp.e1 - x[1], inp.z1 - x[0]
+    return u, (inp.F + u - inp.zeta_r_ddot + x[1] + g.l1 * err, g.l2 * err), {"d_hat": x[1]}
 
 
 def lag(tau_s, a, request, model):  # the plant receives tau_zeta through a lag of tau_s seconds
@@ -35,8 +33,7 @@ def midpoint(f, t, y, h, has_aux=False):  # has_aux: f returns (dy, aux); aux of
     step = lambda y, d, s: jax.tree_util.tree_map(lambda y, d: y + s * d, y, d)
     k1, aux = f(t, y) if has_aux else (f(t, y), None)
     k2 = f(t + h / 2, step(y, k1, h / 2))
-    y1 = step(y, k2[0] if has_aux else k2, h)
-    return (y1, aux) if has_aux else y1
+    return (step(y, k2[0], h), aux) if has_aux else step(y, k2, h)
 
 
 def main(argv=None) -> dict:
