@@ -192,7 +192,7 @@ def _init(gains, n: int, dtype, observer) -> ControllerState:
         int_sig_z1=zeros,
         int_sig_z2_a3=zeros,
         int_sig_z2_b1=zeros,
-        eso=observer.init(n, dtype),
+        eso=observer.init(gains, n, dtype),
         delta_hat=jnp.zeros((), dtype),
         chi_hat=jnp.zeros((2 * n, n), dtype),
         int_sig_phi=zeros,

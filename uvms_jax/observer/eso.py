@@ -106,7 +106,8 @@ class Observer(NamedTuple):
     """An observer as a pure pair (optax-like; gains passed, not closed over).
 
     **Fields:**
-    - `init(n, dtype=None) -> state`: the initial state (zeros, Section 4).
+    - `init(gains, n, dtype=None) -> state`: the initial state (zeros, Section 4); the
+      argument order of every piece's ``init`` (`uvms_jax.control.Controller.init`).
     - `dynamics(gains, state, z, nominal_rate) -> state_dot`: the state's time derivative
       for the measured observed variable `z` and the known part of its rate.
     - `gains`: the names of the gain fields it reads (a controller that composes it
@@ -129,4 +130,7 @@ def fixed_time_eso(*, sat_mode: str = "paper", smooth: bool = False, delta: floa
     def dynamics(gains, state, z, nominal_rate):
         return eso_dynamics(gains, state, z, nominal_rate, sat_mode=sat_mode, smooth=smooth, delta=delta)
 
-    return Observer(init=eso_init, dynamics=dynamics, gains=("eps1", "rho1", "rho2", "rho3", "gamma1"))
+    def init(gains, n, dtype=None):
+        return eso_init(n, dtype)
+
+    return Observer(init=init, dynamics=dynamics, gains=("eps1", "rho1", "rho2", "rho3", "gamma1"))
