@@ -559,7 +559,7 @@ def _simulate(loop: Loop, params: LoopParams) -> RolloutResult:
     # from that stage (`Integrator.has_aux`), which keeps one copy of the vector field in the
     # program; with record_from_stage False the Jacobian form evaluates the field once more
     # per sample (the same values to rounding: Tables 5-7 move by at most 3e-5 relative).
-    stage_aux = (loop.evaluation == "recursive" or loop.record_from_stage) and loop.integrator.has_aux
+    stage_aux = (is_recursive(p) or loop.record_from_stage) and loop.integrator.has_aux
 
     def guarded_step(carry, _):
         y, i, alive, fail_step, fail_idx = carry
