@@ -116,28 +116,37 @@ def test_two_processes_equal_one(tmp_path, capsys):
 
 
 def test_a_part_defaults_to_one_cpu_device(tmp_path):
-    """Without ``--cpu-devices`` (and no device count in XLA_FLAGS) a part of a sweep
-    (``--shard``, ``--range``) runs on one CPU device, so that parts started on one host do
-    not oversubscribe it and all parts agree; an unsplit sweep takes the usable cores."""
+    """Without ``--cpu-devices`` a part of a sweep (``--shard``, ``--range``) runs on one CPU
+    device, so that parts started on one host do not oversubscribe it and all parts agree;
+    an unsplit sweep takes the usable cores; ``--cpu-devices`` wins. The rule for every kind
+    of run, then one part run as a command (no device count in XLA_FLAGS) to show the rule
+    reaches JAX."""
+    from sweeps.cli import build_parser, default_cpu_devices
     from uvms_jax.runtime import usable_cores
 
+    c = usable_cores()
+    for extra, want in (
+        (["--shard", "0/2"], 1),
+        (["--range", "0:16"], 1),
+        ([], c),
+        (["--shard", "1/2", "--cpu-devices", str(c)], c),
+        (["--cpu-devices", "1"], 1),
+    ):
+        assert default_cpu_devices(build_parser().parse_args(extra)) == want, extra
     flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if "device_count" not in f)
     env = dict(os.environ, XLA_FLAGS=flags, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
-    chunk = 2 * usable_cores()  # a multiple of every device count below
-    base = [sys.executable, "-m", "sweeps.cli", "--n", str(4 * chunk), "--chunk", str(chunk), "--cases", "4", "--duration", "0.1"]
-    runs = (
-        (["--shard", "0/2"], 1),
-        (["--range", f"0:{2 * chunk}"], 1),
-        ([], usable_cores()),
-        (["--shard", "1/2", "--cpu-devices", str(usable_cores())], usable_cores()),
+    chunk = 2 * c  # a multiple of every device count
+    cmd = [sys.executable, "-m", "sweeps.cli", "--n", str(4 * chunk), "--chunk", str(chunk), "--cases", "4", "--duration", "0.1"]
+    r = subprocess.run(
+        [*cmd, "--shard", "0/2", "--max-chunks", "0", "--out", str(tmp_path / "part")],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
-    for k, (extra, want) in enumerate(runs):
-        out = str(tmp_path / f"run{k}")
-        r = subprocess.run(
-            [*base, *extra, "--max-chunks", "0", "--out", out], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300
-        )
-        assert r.returncode == 3, r.stderr  # stopped before the first chunk
-        assert f"chunks of {chunk} on {want} device(s)" in r.stderr, (extra, r.stderr)
+    assert r.returncode == 3, r.stderr  # stopped before the first chunk
+    assert f"chunks of {chunk} on 1 device(s)" in r.stderr, r.stderr
 
 
 def _free_port() -> int:
