@@ -52,11 +52,16 @@ def _same(a, b):
         np.testing.assert_array_equal(a[k].data, b[k].data, err_msg=k)  # NaN == NaN here; bitwise otherwise
 
 
-def test_two_processes_equal_one(tmp_path, capsys):
-    one = run_sweep(
-        out=tmp_path / "one", n=24, chunk=8, seed=3, cases=(4,), duration=1.0, dt=0.01, fast_compile=True, figures=False, progress=False
-    )
-    assert one["complete"] and len(one["computed"]) == 3
+@pytest.fixture(scope="module")
+def one(tmp_path_factory):
+    """The one-process sweep that the parts below must reproduce."""
+    out = tmp_path_factory.mktemp("one")
+    res = run_sweep(out=out, n=24, chunk=8, seed=3, cases=(4,), duration=1.0, dt=0.01, fast_compile=True, figures=False, progress=False)
+    assert res["complete"] and len(res["computed"]) == 3
+    return out
+
+
+def test_two_processes_equal_one(one, tmp_path, capsys):
     procs = [_spawn("--shard", f"{i}/2", "--out", str(tmp_path / f"part{i}")) for i in range(2)]
     for p in procs:
         _, err = p.communicate(timeout=600)
@@ -79,10 +84,10 @@ def test_two_processes_equal_one(tmp_path, capsys):
         == 0
     )
     assert list((tmp_path / "drawn").rglob("*.png"))
-    a, b = load_sweep(tmp_path / "one"), load_sweep(tmp_path / "merged")
+    a, b = load_sweep(one), load_sweep(tmp_path / "merged")
     _same(a.per_scenario[4], b.per_scenario[4])
     assert a.summary["cases"] == b.summary["cases"]
-    assert (tmp_path / "one" / "per_scenario.csv").read_text() == (tmp_path / "merged" / "per_scenario.csv").read_text()
+    assert (one / "per_scenario.csv").read_text() == (tmp_path / "merged" / "per_scenario.csv").read_text()
     # a merge with a part missing names the missing chunks; a part of another sweep is refused
     assert sweep_main(["--merge", str(tmp_path / "part1"), "--out", str(tmp_path / "m2"), "--quiet"]) == 2
     assert "case 4 chunk 0 (of 3 chunks per case) in none of the folders" in capsys.readouterr().err
@@ -157,22 +162,18 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_jax_distributed_processes_equal_one(tmp_path):
+def test_jax_distributed_processes_equal_one(one, tmp_path):
     """Two processes of one ``jax.distributed`` job (``--distributed HOST:PORT --shard I/2``,
     started together, one coordinator) compute their parts into one folder, each on its own
     devices; the folder then holds exactly the one-process sweep: every array bitwise."""
-    one = run_sweep(
-        out=tmp_path / "one", n=24, chunk=8, seed=3, cases=(4,), duration=1.0, dt=0.01, fast_compile=True, figures=False, progress=False
-    )
     where = f"localhost:{_free_port()}"
     procs = [_spawn("--distributed", where, "--shard", f"{i}/2", "--out", str(tmp_path / "job"), quiet=False) for i in range(2)]
     for i, p in enumerate(procs):
         _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err
         assert f"jax.distributed process {i} of 2, 4 local device(s)" in err, err
-    assert one["complete"]
-    _same(load_sweep(tmp_path / "one").per_scenario[4], load_sweep(tmp_path / "job").per_scenario[4])
-    assert (tmp_path / "one" / "per_scenario.csv").read_text() == (tmp_path / "job" / "per_scenario.csv").read_text()
+    _same(load_sweep(one).per_scenario[4], load_sweep(tmp_path / "job").per_scenario[4])
+    assert (one / "per_scenario.csv").read_text() == (tmp_path / "job" / "per_scenario.csv").read_text()
 
 
 @pytest.mark.parametrize(
