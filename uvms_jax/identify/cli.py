@@ -32,12 +32,14 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import hashlib
 import io
 import json
 import sys
 import time
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -340,7 +342,7 @@ def _fit(a, prior, specs, train, out: Path, quiet: bool):
 
     from ..files import atomic_savez
     from ..progress import bar, compiling, log
-    from .model import V0_LOWER, V0_SCALE, LossConfig, make_windows, window_loss
+    from .model import V0_LOWER, V0_SCALE, LossConfig, make_windows
 
     win = make_windows(train, a.window)
     used = set(np.asarray(win.trial).tolist())
@@ -357,23 +359,13 @@ def _fit(a, prior, specs, train, out: Path, quiet: bool):
     base = {k: jnp.asarray(s.prior) for k, s in specs.items()}
     base["v0"] = jnp.asarray(v_prior)
 
-    def unpack(u):
-        th = {k: base[k] + scale[k] * u[k] for k in u}
-        return {k: th[k] for k in specs}, th["v0"]
-
-    def loss(u):
-        th, v0 = unpack(u)
-        return window_loss(prior, th, v0, win, cfg, specs)
-
+    pulls = {k: _Pull(jnp.asarray(s_.prior), jnp.asarray(s_.scale)) for k, s_ in specs.items()}
+    data = _FitData(prior, win, base, scale, lo, hi, pulls)
     opt = optax.adam(a.lr)
+    adam = _adam_step()
 
-    @jax.jit
     def step(u, s):
-        val, g = jax.value_and_grad(loss)(u)
-        upd, s = opt.update(g, s, u)
-        u = optax.apply_updates(u, upd)
-        u = {k: jnp.clip(u[k], lo[k], hi[k]) for k in u}
-        return u, s, val
+        return adam(u, s, data, cfg=cfg, lr=a.lr)
 
     u = {k: jnp.zeros_like(base[k]) for k in base}
     s = opt.init(u)
@@ -415,8 +407,57 @@ def _fit(a, prior, specs, train, out: Path, quiet: bool):
                         history=np.asarray(history),
                         **{f"leaf{i}": np.asarray(x) for i, x in enumerate(leaves)},
                     )
-    th, v0 = unpack(u)
+    th, v0 = _unpack(data, u)
     return {k: np.asarray(v) for k, v in th.items()}, np.asarray(v0), history
+
+
+class _Pull(NamedTuple):
+    """A parameter's prior and scale, for the prior pull of `window_loss`."""
+
+    prior: Any
+    scale: Any
+
+
+class _FitData(NamedTuple):
+    """The arrays a fit step reads: the prior model, the windows, the unconstrained map
+    (theta = base + scale u, u clipped to [lo, hi]) and the prior pulls."""
+
+    prior: Any
+    win: Any
+    base: dict
+    scale: dict
+    lo: dict
+    hi: dict
+    pulls: dict
+
+
+def _unpack(d: _FitData, u):
+    th = {k: d.base[k] + d.scale[k] * u[k] for k in u}
+    return {k: th[k] for k in d.pulls}, th["v0"]
+
+
+@functools.cache
+def _adam_step():
+    """One Adam step of the fit, ``step(u, s, data, *, cfg, lr) -> (u, s, loss)``: one
+    jitted function for every fit of the process, the data an argument (a second fit of
+    the same shapes, e.g. a resumed one, reuses its trace)."""
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    from .model import window_loss
+
+    def step(u, s, d: _FitData, *, cfg, lr):
+        def loss(u):
+            th, v0 = _unpack(d, u)
+            return window_loss(d.prior, th, v0, d.win, cfg, d.pulls)
+
+        val, g = jax.value_and_grad(loss)(u)
+        upd, s = optax.adam(lr).update(g, s, u)
+        u = optax.apply_updates(u, upd)
+        return {k: jnp.clip(u[k], d.lo[k], d.hi[k]) for k in u}, s, val
+
+    return jax.jit(step, static_argnames=("cfg", "lr"))
 
 
 def _options_key(a, train):
