@@ -176,7 +176,7 @@ class UVMSParams:
       (entry-wise Newton-Euler and unrolled Cholesky solves, the faster form under ``vmap``);
       the same numbers to rounding (`uvms_jax._evaluation`). The one field every function
       of the model reads; a closed loop sets it from ``Loop.evaluation``
-      (``dataclasses.replace(p, evaluation="recursive")`` by hand).
+      (`uvms_jax.with_evaluation` by hand).
     """
 
     vehicle: VehicleParams
