@@ -170,6 +170,12 @@ def test_bad_controller_is_refused_before_compiling(spec, needle, earlier, capsy
     _refused(["--controller", spec, "--out", str(earlier)], capsys, earlier, "--controller", needle)
 
 
+def test_controller_in_a_config_file_must_be_a_string(tmp_path, earlier, capsys):
+    f = tmp_path / "c.toml"
+    f.write_text('[tune]\ncontroller = ["own_law.py", "pd"]\n')
+    _refused(["--config", str(f), "--out", str(earlier)], capsys, earlier, "controller", "expected MODULE:FACTORY")
+
+
 def test_controller_takes_one_case_and_its_own_gain_names(earlier, capsys):
     """The law is the user's: one case (its loop settings), and --tune names its declared gains."""
     spec = f"{OWN}:pd"

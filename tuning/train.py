@@ -263,6 +263,8 @@ class TuneConfig:
         (loaded and checked here, its initial gains inside their domains)."""
         if self.controller is None:
             return resolve_tuned(self.tune, self.case)
+        if not isinstance(self.controller, str):
+            raise OptionError("controller", f"{self.controller!r}: expected MODULE:FACTORY (a string)")
         own = load_controller(self.controller)
         tuned = resolve_tuned(self.tune, own.controller)
         try:
