@@ -254,7 +254,7 @@ def prepare(args) -> Plan:
     from uvms_jax.files import check_output_dir
 
     cases = parse_cases(args.case)
-    if getattr(args, "controller", None) is not None and len(cases) > 1:
+    if args.controller is not None and len(cases) > 1:
         raise UsageError(f"--case {' '.join(map(str, cases))}: with --controller give one case (its loop settings; the law is yours)")
     configs = []
     for c in cases:

@@ -53,11 +53,7 @@ def gains_dict(gains) -> dict:
     (the TOML form, as `uvms_jax.gains_to_dict` for the paper's `Gains`)."""
     import numpy as np
 
-    out = {}
-    for k in gains_fields(gains):
-        a = np.asarray(getattr(gains, k))
-        out[k] = a.item() if a.ndim == 0 else a.tolist()
-    return out
+    return {k: np.asarray(getattr(gains, k)).tolist() for k in gains_fields(gains)}
 
 
 def _module(name: str):

@@ -41,6 +41,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 __all__ = [
     "DYNAMICS_METHODS",
     "AUTO_BATCH",
+    "LOOP_EVALUATIONS",
     "BATCH_MODES",
     "check_method",
     "is_recursive",
@@ -57,6 +58,10 @@ __all__ = [
 
 #: The two evaluations of Eq. (13) and of the CLIKA.
 DYNAMICS_METHODS = ("jacobian", "recursive")
+
+#: The values of a loop's evaluation (``Loop.evaluation``, ``SimConfig.dynamics_method``):
+#: one of the two, or "auto" (`resolve_method`).
+LOOP_EVALUATIONS = ("auto", *DYNAMICS_METHODS)
 
 #: Batch size from which ``"auto"`` picks the recursive evaluation.
 AUTO_BATCH = 64

@@ -55,7 +55,7 @@ from jax.flatten_util import ravel_pytree
 
 from .. import _scalar as S
 from .._evaluation import (
-    DYNAMICS_METHODS,
+    LOOP_EVALUATIONS,
     batch_mesh,
     batch_mode,
     batched_like,
@@ -690,8 +690,8 @@ def _check_loop(loop: Loop) -> None:
     """The loop's settings (as `validate_config` checks a `SimConfig`'s) and its pieces."""
     if not isinstance(loop, Loop):
         raise TypeError(f"loop: expected a Loop, got {type(loop).__name__}")
-    if loop.evaluation not in ("auto", *DYNAMICS_METHODS):
-        raise ValueError(f"loop.evaluation = {loop.evaluation!r}: allowed values are {('auto', *DYNAMICS_METHODS)}")
+    if loop.evaluation not in LOOP_EVALUATIONS:
+        raise ValueError(f"loop.evaluation = {loop.evaluation!r}: allowed values are {LOOP_EVALUATIONS}")
     if loop.clik_law not in CLIK_LAWS:
         raise ValueError(f"loop.clik_law = {loop.clik_law!r}: allowed values are {CLIK_LAWS}")
     validate_config(loop.config())

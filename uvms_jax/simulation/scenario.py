@@ -340,11 +340,10 @@ def validate_config(cfg: SimConfig) -> SimConfig:
         raise ValueError(f"config.clik_method = {cfg.clik_method!r}: allowed values are {CLIK_LAWS}")
     if cfg.sat_mode not in SAT_MODES:
         raise ValueError(f"config.sat_mode = {cfg.sat_mode!r}: allowed values are {SAT_MODES}")
-    from ..dynamics._multibody import DYNAMICS_METHODS
+    from .._evaluation import LOOP_EVALUATIONS
 
-    allowed = ("auto",) + DYNAMICS_METHODS
-    if cfg.dynamics_method not in allowed:
-        raise ValueError(f"config.dynamics_method = {cfg.dynamics_method!r}: allowed values are {allowed}")
+    if cfg.dynamics_method not in LOOP_EVALUATIONS:
+        raise ValueError(f"config.dynamics_method = {cfg.dynamics_method!r}: allowed values are {LOOP_EVALUATIONS}")
     if cfg.control_rate is not None:
         k = 1.0 / (cfg.control_rate * cfg.dt)
         if abs(k - round(k)) > 1e-9 * k or round(k) < 1:
