@@ -2,6 +2,8 @@
 the joint accelerations given, against the full forward dynamics, under vmap and grad, and the
 free-floating rollout's convergence order."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -124,3 +126,107 @@ def test_rollout_converges_at_fourth_order_and_differentiates(params):
     d1, d2 = d(h), d(h / 2)
     tol = abs(d1 - d2) + 4 * EPS * 1.0 / (h / 2) + 1e-14
     assert abs(grad) > 1e-3 and abs(grad - d2) < tol, (grad, d2, tol)
+
+
+def _loop_params(params, m, e0, v0):
+    """The loop's parameters for the free-floating vehicle under `m`: no disturbance, the
+    joints starting on the motion, the motion as the actuator stage's parameters."""
+    from uvms_jax.kinematics import paper_clik_gains
+    from uvms_jax.simulation import LoopParams, paper_scenario
+    from uvms_jax.simulation.scenario import paper_disturbance
+
+    zero = jax.tree_util.tree_map(jnp.zeros_like, paper_disturbance(params))
+    sc = paper_scenario(params, zeta0=np.r_[e0, np.asarray(m.q[0])], disturbance=zero)
+    sc = sc.replace(zeta_dot0=jnp.asarray(np.r_[v0, np.asarray(m.q_dot[0])]))
+    return LoopParams(sc, (), paper_clik_gains(), m)
+
+
+def test_prescribed_joints_in_the_loop_follow_the_rollout(params):
+    """The loop piece (`prescribed_joints` as the actuator stage, `zero_controller`) against
+    `prescribed_rollout` (the joints given, not integrated), with the current both see: the
+    two differ only by the RK4 error of the loop's integrated joints, so the difference falls
+    at fourth order (halving the step divides it by 16; accepted between 8 and 32). Batched
+    over two motions (`simulate`'s batch_axes on the actuator field) each member equals its own
+    rollout bitwise (the Jacobian form runs members one after another on a CPU). The
+    gradient of the final pitch in the buoyancy ratio agrees with central differences
+    (Richardson error estimate, as above)."""
+    from uvms_jax.actuators import prescribed_joints
+    from uvms_jax.control import zero_controller
+    from uvms_jax.simulation import Loop, LoopParams, simulate
+
+    e0 = np.array([0.0, 0.0, 0.5, 0.05, -0.03, 0.2])
+    v0 = np.array([0.02, 0.0, -0.01, 0.01, 0.0, 0.02])
+    T, rec = 1.0, 0.02
+    errs, loops = [], {}
+    for dt in (0.02, 0.01):
+        m = motion(dt, T)
+        loops[dt] = Loop(
+            controller=zero_controller(), actuator=prescribed_joints(), evaluation="jacobian", duration=T, dt=dt, record_dt=rec
+        )
+        lp = _loop_params(params, m, e0, v0)
+        res = simulate(loops[dt], lp)
+        assert not bool(res.diverged)
+        ref = np.asarray(prescribed_rollout(params, e0, v0, m, current=True).eta)[:: int(round(rec / dt))]
+        errs.append(np.abs(np.asarray(res.record.zeta)[:, :6] - ref[: res.record.zeta.shape[0]]).max())
+    assert 8 < errs[0] / errs[1] < 32, errs
+
+    loop = loops[0.01]
+    m2 = m._replace(q=m.q * 1.05, q_dot=m.q_dot * 1.05, q_ddot=m.q_ddot * 1.05)
+    both = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), m, m2)
+    batch = simulate(loop, lp._replace(actuator=both), batch_axes=LoopParams(None, None, None, 0))
+    np.testing.assert_array_equal(np.asarray(batch.record.zeta[0]), np.asarray(res.record.zeta))
+    np.testing.assert_array_equal(np.asarray(batch.record.zeta[1]), np.asarray(simulate(loop, lp._replace(actuator=m2)).record.zeta))
+
+    def pitch(r):
+        p = params.replace(vehicle=params.vehicle.replace(buoyancy_ratio=r))
+        sc = dataclasses.replace(lp.scenario, params=p, plant_params=p)
+        return simulate(loop, lp._replace(scenario=sc)).record.zeta[-1, 4]
+
+    r0 = float(params.vehicle.buoyancy_ratio)
+    grad = float(jax.grad(pitch)(r0))
+    d = lambda h: (float(pitch(r0 + h)) - float(pitch(r0 - h))) / (2 * h)
+    h = 1e-3
+    d1, d2 = d(h), d(h / 2)
+    tol = abs(d1 - d2) + 4 * EPS * 1.0 / (h / 2) + 1e-14
+    assert abs(grad) > 1e-3 and abs(grad - d2) < tol, (grad, d2, tol)
+
+
+@pytest.mark.parametrize("method", ["jacobian", "recursive"])
+def test_prescribed_joints_torques_are_the_inverse_dynamics(params, method):
+    """The stage's joint torques, found from the plant's forward dynamics (the joint block of
+    M^-1), equal those of the partitioned inverse dynamics (`prescribed_accelerations`, the
+    other evaluation), and the plant under them gives the vehicle's accelerations and the
+    prescribed q_ddot (the nominal plant here: the true one adds the joint stops, which the
+    stage's torques then hold against as well); the bound is the linear solves' kappa(M)
+    eps, as above. Outside a loop (no plant in the request) the stage refuses by name."""
+    from uvms_jax.actuators import ActuatorRequest, prescribed_joints
+
+    other = {"jacobian": "recursive", "recursive": "jacobian"}[method]
+    eta, eta_dot, q, q_dot, q_ddot = states(2, seed=3)
+    tau_v = np.array([1.0, -2.0, 0.5, 0.1, -0.2, 0.05])
+    pm = with_evaluation(params, method)
+    stage = prescribed_joints(omega=3.0)
+    for i in range(2):
+        zeta, zeta_dot = np.r_[eta[i], q[i]], np.r_[eta_dot[i], q_dot[i]]
+        # A motion whose sample at t = 0 is 0.01 rad off the state: the correction acts.
+        qd, qdd = q_dot[i] + 0.02, q_ddot[i]
+        m = JointMotion(jnp.asarray(0.0), jnp.asarray(0.1), jnp.asarray([q[i] + 0.01]), jnp.asarray([qd]), jnp.asarray([qdd]))
+        a_q = qdd + 2 * 3.0 * (qd - q_dot[i]) + 9.0 * 0.01
+        plant = lambda tau, z=zeta, zd=zeta_dot: forward_dynamics(pm, z, zd, tau, true_plant=False)
+        req = ActuatorRequest(0.0, jnp.asarray(zeta), jnp.asarray(zeta_dot), jnp.asarray(np.r_[tau_v, np.zeros(4)]), plant)
+        tau, _, aux = stage.dynamics(m, (), req, pm)
+        a_v, tau_q = prescribed_accelerations(with_evaluation(params, other), eta[i], eta_dot[i], q[i], q_dot[i], a_q, tau_v)
+        t = dynamics_terms(params, zeta, zeta_dot)
+        M = np.asarray(t.mass_matrix)
+        kappa = np.linalg.cond(M)
+        scale = np.linalg.norm(np.asarray(tau)) + np.linalg.norm(np.asarray(t.bias.total()))
+        bound = 8 * len(zeta) * kappa * EPS * scale
+        assert np.abs(np.asarray(aux["tau_q"]) - np.asarray(tau_q)).max() < bound, i
+        np.testing.assert_array_equal(np.asarray(tau)[:6], tau_v)
+        acc = np.asarray(plant(tau))
+        acc_scale = np.linalg.norm(np.r_[a_v, a_q]) + np.linalg.norm(np.linalg.solve(M, np.asarray(tau) - np.asarray(t.bias.total())))
+        assert np.abs(acc - np.r_[a_v, a_q]).max() < 8 * len(zeta) * kappa * EPS * acc_scale, i
+    with pytest.raises(ValueError, match="prescribed_joints: the request carries no plant"):
+        stage.dynamics(m, (), req._replace(plant=None), pm)
+    with pytest.raises(ValueError, match=r"omega = -1.0: allowed range is \[0, inf\) rad/s"):
+        prescribed_joints(-1.0)

@@ -1,6 +1,7 @@
 """Actuators between the controller and the plant: thrusters (configuration matrix,
 saturation-aware allocation, asymmetric limits, first-order lag), joint motors (torque
-limits, optional lag), their combination, and metrics over their diagnostics.
+limits, optional lag), their combination, prescribed joint motion (`prescribed_joints`), and metrics over their
+diagnostics.
 
 Every actuator is an `Actuator` pair ``(init, dynamics)`` of pure functions with its
 parameters passed as a pytree argument: jit-able, vmappable and differentiable (the
@@ -50,6 +51,7 @@ from .metrics import (
     time_average,
     time_integral,
 )
+from .prescribed import prescribed_joints
 from .thrusters import (
     ThrusterAux,
     ThrusterParams,
@@ -93,6 +95,7 @@ __all__ = [
     "motor_stage",
     "outside_limits",
     "peak_abs",
+    "prescribed_joints",
     "rms_error",
     "saturate",
     "saturation_fraction",

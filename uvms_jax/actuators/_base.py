@@ -31,12 +31,16 @@ class ActuatorRequest(NamedTuple):
     - `zeta`: generalised coordinates, shape (N,) (the measured true state).
     - `zeta_dot`: generalised velocities, shape (N,).
     - `tau_zeta`: generalised force the controller asks for, shape (N,).
+    - `plant`: the true plant's response to a delivered force, ``plant(tau_zeta) ->
+      zeta_ddot`` (Eq. 17 at this state, the loop's disturbance included), for a stage that
+      must know the plant (`uvms_jax.actuators.prescribed_joints`); None outside a loop.
     """
 
     t: Any
     zeta: Any
     zeta_dot: Any
     tau_zeta: Any
+    plant: Any = None
 
 
 class Actuator(NamedTuple):

@@ -24,7 +24,7 @@ from .gains import (
     paper_gains,
     validate_gains,
 )
-from .pid import PIDGains, PIDState, pid_torque
+from .pid import PIDGains, PIDState, pid_torque, zero_controller
 from .surfaces import s, z0, z0_dot, z2
 
 __all__ = [
@@ -50,6 +50,7 @@ __all__ = [
     "PIDGains",
     "PIDState",
     "pid_torque",
+    "zero_controller",
     "z0",
     "z2",
     "s",

@@ -4,7 +4,7 @@
 ``z1 = zeta_dot - zeta_r_dot`` (each gain a diagonal, shape (n,)): no model, no observer.
 It commands generalised forces (`Controller.command` "force"), so the loop passes
 tau_zeta to the actuators unchanged, where the paper's laws command accelerations that
-the loop multiplies by M_hat.
+the loop multiplies by M_hat. `zero_controller` is the loop without control (tau_zeta = 0).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from .controllers import ControlInputs, Controller
 from .gains import POSITIVE, Domain
 
-__all__ = ["PIDGains", "PIDState", "pid_torque"]
+__all__ = ["PIDGains", "PIDState", "pid_torque", "zero_controller"]
 
 
 class PIDGains(NamedTuple):
@@ -55,3 +55,21 @@ def pid_torque() -> Controller:
 
     domains = (("kp", POSITIVE), ("ki", Domain(0.0, low_closed=True)), ("kd", POSITIVE))
     return Controller(init=init, dynamics=dynamics, command="force", gains=("kp", "ki", "kd"), domains=domains)
+
+
+@functools.cache
+def zero_controller() -> Controller:
+    """No control: the command is tau_zeta = 0 (thrusters off, joints unactuated unless the
+    actuator stage drives them, e.g. `uvms_jax.actuators.prescribed_joints`).
+
+    **Returns:** a `Controller` commanding generalised forces, with state ``()``, no gains
+    (``LoopParams.gains = ()``) and aux ``()``.
+    """
+
+    def init(gains, n: int, dtype=None):
+        return ()
+
+    def dynamics(gains, state, inputs: ControlInputs):
+        return jnp.zeros_like(inputs.zeta), (), ()
+
+    return Controller(init=init, dynamics=dynamics, command="force")

@@ -392,10 +392,14 @@ def _field(loop: Loop, params: LoopParams, t, y: SimState, noise=None, hold=None
     else:
         nom, tru = model_and_plant_ops(p, sc.plant_params, y.zeta, y.zeta_dot)
         zr_dot, c_dot = (), ()
-    request = ActuatorRequest(t=t, zeta=y.zeta, zeta_dot=y.zeta_dot, tau_zeta=hold.tau_zeta)
+    tau_d = nom.mul(external_disturbance(sc.disturbance, t))  # tau_zeta,d = -M_hat d_zeta
+
+    def plant(tau_zeta):  # Eq. (17) at (t, y)
+        return tru.accel(tau_zeta + tau_d)
+
+    request = ActuatorRequest(t=t, zeta=y.zeta, zeta_dot=y.zeta_dot, tau_zeta=hold.tau_zeta, plant=plant)
     tau_zeta, a_dot, a_aux = loop.actuator.dynamics(params.actuator, y.actuator, request, p)
-    d_zeta = external_disturbance(sc.disturbance, t)
-    zeta_ddot = tru.accel(tau_zeta + nom.mul(d_zeta))  # tau_zeta,d = -M_hat d_zeta
+    zeta_ddot = plant(tau_zeta)
     y_dot = SimState(zeta=y.zeta_dot, zeta_dot=zeta_ddot, zeta_r=zr_dot, controller=c_dot, actuator=a_dot)
     aux = dict(
         zeta_r_dot=hold.zeta_r_dot,
