@@ -17,6 +17,8 @@
   split over processes; `load_sweep(folder)` reads the results back with names and units.
 """
 
+import uvms_jax  # noqa: F401  (first: its start-up Ctrl-C handler is in place before JAX is imported)
+
 from .batch import (
     SCENARIO_AXES,
     Health,

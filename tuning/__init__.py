@@ -12,6 +12,8 @@
   MODULE:FACTORY`` a controller of one's own (`load_controller`).
 """
 
+import uvms_jax  # noqa: F401  (first: its start-up Ctrl-C handler is in place before JAX is imported)
+
 from .checkpoint import check_checkpoint, load_checkpoint, save_checkpoint
 from .errors import CheckpointError, OptionError
 from .evaluate import compare, eval_config, evaluate_terms, format_table

@@ -1,8 +1,9 @@
-"""Ctrl-C while a command starts (``uvms-sim``, ``uvms-sweep``, ``uvms-tune``).
+"""Ctrl-C while a command starts (``uvms-sim``, ``uvms-sweep``, ``uvms-tune``, ``uvms-identify``).
 
 Importing the package (JAX, NumPy, the models) takes seconds; an interrupt in that time
 would end in a ``KeyboardInterrupt`` traceback of the import machinery. When the program is
-one of the commands, this module (imported first by ``uvms_jax``) installs a SIGINT handler
+one of the commands, this module (imported first by ``uvms_jax``, which ``sweeps`` and
+``tuning`` import before anything else) installs a SIGINT handler
 that prints the one line ``PROG: interrupted before anything was done; rerun to start`` and
 ends the process with status 130; nothing has been written yet. The command replaces it with
 `uvms_jax.reliability.Interrupts` as soon as it starts.
@@ -15,7 +16,7 @@ import signal
 import sys
 import threading
 
-COMMANDS = ("uvms-sim", "uvms-sweep", "uvms-tune")
+COMMANDS = ("uvms-sim", "uvms-sweep", "uvms-tune", "uvms-identify")
 
 
 def _handler(signum, frame):
