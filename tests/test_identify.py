@@ -202,7 +202,7 @@ def _two_trials(tmp_path):
 
 
 @pytest.mark.slow
-def test_interrupted_fit_resumes_to_the_uninterrupted_result(tmp_path):
+def test_interrupted_fit_resumes_to_the_uninterrupted_result(tmp_path, capsys):
     """A fit stopped after its checkpoint at iteration 2 (its outputs gone, as when killed
     before writing them) and started again with 4 iterations resumes at 2 and ends with the
     parameters and the loss history of an uninterrupted 4-iteration fit, bitwise (the same
@@ -234,3 +234,28 @@ def test_interrupted_fit_resumes_to_the_uninterrupted_result(tmp_path):
     assert a == b
     ha, hb = np.load(whole / "checkpoint.npz")["history"], np.load(part / "checkpoint.npz")["history"]
     assert ha.shape == (4, 2) and np.array_equal(ha, hb)
+    # A damaged checkpoint is named, with the remedy, before anything compiles.
+    for f in part.iterdir():
+        if f.name != "checkpoint.npz" and f.is_file():
+            f.unlink()
+    ck = part / "checkpoint.npz"
+    ck.write_bytes(ck.read_bytes()[:200])
+    capsys.readouterr()
+    assert main([*opts, "--iterations", "4", "--out", str(part)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"uvms-identify: error: {ck}: damaged") and err.endswith("delete it (the fit starts over) or use --force"), err
+
+
+def test_checkpoint_key_carries_the_options_and_the_package_version(monkeypatch):
+    """A checkpoint of other options, or of another package version, starts the fit over."""
+    from types import SimpleNamespace
+
+    import uvms_jax
+    from uvms_jax.identify.cli import _options_key
+
+    a = SimpleNamespace(window=4.0, dt=0.1, lr=0.01, held_out=None, exclude=[])
+    train = [SimpleNamespace(name="trial_001")]
+    k0 = _options_key(a, train)
+    assert _options_key(SimpleNamespace(**{**vars(a), "lr": 0.02}), train) != k0
+    monkeypatch.setattr(uvms_jax, "__version__", uvms_jax.__version__ + ".post1")
+    assert _options_key(a, train) != k0

@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import csv
 import functools
-import hashlib
 import io
 import json
 import sys
@@ -342,6 +341,7 @@ def _fit(a, prior, specs, train, out: Path, quiet: bool):
 
     from ..files import atomic_savez
     from ..progress import bar, compiling, log
+    from ..reliability import DamagedFile, read_npz, report_progress
     from .model import V0_LOWER, V0_SCALE, LossConfig, make_windows
 
     win = make_windows(train, a.window)
@@ -372,14 +372,19 @@ def _fit(a, prior, specs, train, out: Path, quiet: bool):
     it0, history = 0, []
     ck = out / "checkpoint.npz"
     key = _options_key(a, train)
+    leaves, tdef = jax.tree_util.tree_flatten((u, s))
     if ck.exists():
-        z = np.load(ck, allow_pickle=False)
+        remedy = "delete it (the fit starts over) or use --force"
+        z = read_npz(ck, remedy=remedy, fields={"key": (), "iteration": (), "history": (-1, 2)})
         if str(z["key"]) == key:
-            leaves, tdef = jax.tree_util.tree_flatten((u, s))
+            for i, x in enumerate(leaves):
+                if f"leaf{i}" not in z or np.shape(z[f"leaf{i}"]) != np.shape(x):
+                    raise DamagedFile(f"{ck}: damaged (leaf{i} missing or of another shape than {np.shape(x)}); {remedy}")
             (u, s) = jax.tree_util.tree_unflatten(tdef, [jnp.asarray(z[f"leaf{i}"]) for i in range(len(leaves))])
             it0 = int(z["iteration"])
             history = [(int(i), float(v)) for i, v in z["history"].tolist()]
             log(f"resuming from {ck} at iteration {it0}", quiet=quiet)
+    report_progress(it0, a.iterations, "iterations (checkpointed)")
     log(
         f"fitting {sum(s_.prior.size for s_ in specs.values()) + v_prior.size} parameters to {len(train)} train trials ({win.eta.shape[0]} windows of {a.window} s)",
         quiet=quiet,
@@ -407,6 +412,7 @@ def _fit(a, prior, specs, train, out: Path, quiet: bool):
                         history=np.asarray(history),
                         **{f"leaf{i}": np.asarray(x) for i, x in enumerate(leaves)},
                     )
+                    report_progress(it, a.iterations, "iterations (checkpointed)")
     th, v0 = _unpack(data, u)
     return {k: np.asarray(v) for k, v in th.items()}, np.asarray(v0), history
 
@@ -461,12 +467,27 @@ def _adam_step():
 
 
 def _options_key(a, train):
+    """The checkpoint's key: the options that shape the fit and the package version (a
+    checkpoint of other options or another version starts the fit over)."""
+    from ..reliability import stable_key
+
     d = {"data": [t.name for t in train], "window": a.window, "dt": a.dt, "lr": a.lr, "held_out": a.held_out, "exclude": a.exclude}
-    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+    return stable_key(d)
 
 
 def main(argv=None) -> int:
+    """Entry point of ``uvms-identify``; returns the exit status (130 after Ctrl-C, with one
+    line saying how many checkpointed iterations were done)."""
+    from ..reliability import run_command
+
+    return run_command("uvms-identify", lambda intr: _main(argv), hard_exit=argv is None)
+
+
+def _main(argv) -> int:
+    from ..reliability import FolderBusy, FolderLock, exists, remove_if_empty
+
     a = _parser().parse_args(argv)
+    lock, existed = None, exists(a.out)
     try:
         _check_ranges(a)
         data = _data_dir(a)
@@ -481,11 +502,21 @@ def main(argv=None) -> int:
                 raise ValueError(f"--out {out}: holds {made} already; pass --force to replace them or choose another folder")
         if a.evaluate is not None and a.evaluate != "prior" and not Path(a.evaluate).is_file():
             raise ValueError(f"--evaluate {a.evaluate}: no such file (a params.json of uvms-identify, or 'prior')")
-        trials = _load(a, data, a.quiet)
         check_output_dir(out)
-    except (ValueError, LogError) as e:
+        lock = FolderLock(out, "uvms-identify").acquire()
+        trials = _load(a, data, a.quiet)
+    except (ValueError, LogError, FolderBusy) as e:
+        if lock is not None:
+            lock.release()
+            remove_if_empty(out, existed)
         return _error(e)
+    try:
+        return _identify(a, data, out, trials)
+    finally:
+        lock.release()
 
+
+def _identify(a, data: Path, out: Path, trials) -> int:
     from ..runtime import enable_precision
 
     enable_precision("float64")
