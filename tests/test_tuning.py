@@ -659,6 +659,37 @@ def test_resume_gives_the_uninterrupted_result(cli_runs):
     assert ha["history"][-1]["loss"] < ha["history"][0]["loss"]
 
 
+def test_resume_of_a_checkpoint_of_other_shapes_is_named(cli_runs, tmp_path, capsys):
+    """A real checkpoint of this configuration (the right key) whose stored parameters have
+    another shape, or lack one, is named with the file and the remedy, status 2, before the
+    gradient compiles (no traceback from the parameterisation)."""
+    from uvms_jax.files import load_npz, save_npz
+
+    a, _, _ = cli_runs
+    arrays, meta = load_npz(a / "case4" / "checkpoint.npz")
+    name = sorted(k for k in arrays if k.startswith("theta/") and np.ndim(arrays[k].data) == 0)[0]
+    for kind, change in (("shape", lambda d: d | {name: np.zeros(3)}), ("missing", lambda d: {k: v for k, v in d.items() if k != name})):
+        out = tmp_path / kind
+        (out / "case4").mkdir(parents=True)
+        data = change({k: v.data for k, v in arrays.items()})
+        labels = {k: {"dims": [f"axis{i}" for i in range(np.ndim(v))], "units": "-"} for k, v in data.items()}
+        save_npz(out / "case4" / "checkpoint.npz", data, labels, meta=meta)
+        assert tune_main(CLI_ARGS + ["--quiet", "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        want = f"its {name} has shape (3,), this run's ()" if kind == "shape" else "its theta holds"
+        assert err.startswith(f"uvms-tune: error: {out / 'case4' / 'checkpoint.npz'}: {want}") and "delete it" in err, err
+        assert "Traceback" not in err and len(err.splitlines()) == 1, err
+
+
+def test_training_key_carries_the_package_version(monkeypatch):
+    """A checkpoint of another package version is not resumed: the key changes with it."""
+    import uvms_jax
+
+    k0 = SHORT.training_key()
+    monkeypatch.setattr(uvms_jax, "__version__", uvms_jax.__version__ + ".post1")
+    assert SHORT.training_key() != k0
+
+
 def test_earlier_cases_are_kept(cli_runs):
     """A case-4 run into a folder with case-2 results merges: [gains_case2] and the case-2
     row stay, [gains_case4] and the case-4 row are added."""

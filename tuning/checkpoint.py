@@ -127,7 +127,7 @@ def _differences(old: dict | None, new: dict) -> str:
     keys = sorted(set(old) | set(new))
     diff = [f"{option_flag(k)} {old.get(k)!r} there, {new.get(k)!r} now" for k in keys if old.get(k) != new.get(k)]
     if not diff:
-        return "same options, but another JAX version, precision, checkpoint format or distributions file content"
+        return "same options, but another package or JAX version, precision, checkpoint format or distributions file content"
     return "; ".join(diff)
 
 
@@ -149,7 +149,7 @@ def check_checkpoint(path, *, key: str, options: dict) -> dict | None:
     return meta
 
 
-def load_checkpoint(path, *, key: str, opt_state_template, ref_type, options: dict | None = None):
+def load_checkpoint(path, *, key: str, opt_state_template, ref_type, options: dict | None = None, theta_template: dict | None = None):
     """Load a checkpoint written by `save_checkpoint` for configuration `key`.
 
     **Arguments:**
@@ -158,6 +158,8 @@ def load_checkpoint(path, *, key: str, opt_state_template, ref_type, options: di
     - `opt_state_template`: an optimiser state of the same structure (``optimizer.init``).
     - `ref_type`: the NamedTuple class of the normalisers (``Terms``).
     - `options`: the training options (to name what differs in the error of a mismatch).
+    - `theta_template`: the run's parameter dict (``Parameterisation.init``): the stored
+      ``theta`` and ``best`` must hold its names with its shapes.
 
     **Returns:** None if there is no file at `path`, else a dict with ``step``, ``theta``,
     ``best``, ``opt_state``, ``rng`` (raw key data), ``ref`` and ``meta`` (``history``,
@@ -172,6 +174,13 @@ def load_checkpoint(path, *, key: str, opt_state_template, ref_type, options: di
     files = set(z)
     theta = {k[len("theta/") :]: z[k] for k in files if k.startswith("theta/")}
     best = {k[len("best/") :]: z[k] for k in files if k.startswith("best/")}
+    if theta_template is not None:
+        for part, got in (("theta", theta), ("best", best)):
+            if set(got) != set(theta_template):
+                raise CheckpointError(f"{path}: its {part} holds {sorted(got)}, this run tunes {sorted(theta_template)}; {_REMEDY}")
+            for k, v in theta_template.items():
+                if np.shape(got[k]) != np.shape(v):
+                    raise CheckpointError(f"{path}: its {part}/{k} has shape {np.shape(got[k])}, this run's {np.shape(v)}; {_REMEDY}")
     leaves_t, treedef = jax.tree_util.tree_flatten(opt_state_template)
     bad = f"opt/{len(leaves_t)}" in files or any(f"opt/{i}" not in files for i in range(len(leaves_t)))
     if bad or any(np.shape(z[f"opt/{i}"]) != np.shape(b) for i, b in enumerate(leaves_t)):

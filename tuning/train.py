@@ -333,10 +333,13 @@ class TuneConfig:
         return dataclasses.replace(self, **kw)
 
     def training_key(self) -> str:
-        """Hash of `training_options`, the checkpoint format, the JAX version, the precision
-        and the text of the distributions file."""
+        """Hash of `training_options`, the checkpoint format, the package's and JAX's
+        versions, the precision and the text of the distributions file."""
+        from uvms_jax import __version__
+
         d = self.training_options()
         d["format"] = CHECKPOINT_FORMAT
+        d["uvms_jax"] = __version__
         d["jax"] = jax.__version__
         d["x64"] = bool(jax.config.jax_enable_x64)
         if d["distributions"] is not None:
@@ -478,7 +481,9 @@ def tune_case(tc: TuneConfig, out_dir, *, log: Callable | None = None, callback:
         f"[{tc.name}] tuning {param.size} parameters ({', '.join(param.tuned)}) on {tc.batch} scenarios{on}, "
         f"{tc.train_duration:g} s at dt = {tc.train_dt:g} s ({tc.train_mode} functions), loss window ({lc.window[0]:g}, {lc.window[1]:g}] s"
     )
-    ck = load_checkpoint(ck_path, key=key, opt_state_template=opt.init(theta0), ref_type=Terms, options=tc.training_options())
+    ck = load_checkpoint(
+        ck_path, key=key, opt_state_template=opt.init(theta0), ref_type=Terms, options=tc.training_options(), theta_template=theta0
+    )
     timing = {}
     args_of = lambda th, r: (th, init_gains, init_clik, train_sc, r) + (() if train_act is None else (train_act,))
     if ck is not None:
