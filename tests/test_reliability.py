@@ -107,11 +107,12 @@ def test_two_writers_started_together_second_refused(tmp_path):
 
 
 def test_every_command_refuses_a_busy_folder(tmp_path):
-    """uvms-sim, uvms-sweep and uvms-tune refuse a folder another live process holds: status
-    2, one line naming the holder (command, PID), before anything is compiled."""
+    """uvms-sim, uvms-sweep, uvms-tune and uvms-identify refuse a folder another live process
+    holds: status 2, one line naming the holder (command, PID), before anything is compiled."""
     from sweeps.cli import main as sweep_main
     from tuning.cli import main as tune_main
     from uvms_jax.cli.sim import main as sim_main
+    from uvms_jax.identify.cli import main as identify_main
 
     holder = _holder(tmp_path, command="uvms-sweep")
     try:
@@ -119,6 +120,7 @@ def test_every_command_refuses_a_busy_folder(tmp_path):
             (sim_main, [*SIM, "--quiet", "--out", str(tmp_path)]),
             (sweep_main, ["--n", "2", "--cases", "4", "--duration", "1", "--dt", "0.01", "--quiet", "--out", str(tmp_path)]),
             (tune_main, ["--steps", "1", "--quiet", "--out", str(tmp_path)]),
+            (identify_main, ["--iterations", "1", "--quiet", "--out", str(tmp_path)]),
         ):
             rc, out, err = _main(main, argv)
             assert rc == 2 and out == "" and len(err.strip().splitlines()) == 1, err
@@ -202,12 +204,12 @@ def uninterrupted(tmp_path_factory):
     return out
 
 
-def _interrupt_at(out, when, timeout=120, quiet=True):
-    """Start uvms-sim, send SIGINT as soon as ``when(seconds, stderr so far)`` is true;
-    return (status, stderr, seconds from the signal to the exit)."""
+def _interrupt_at(out, when, timeout=120, quiet=True, command=("uvms-sim", *SIM)):
+    """Start `command` (uvms-sim by default), send SIGINT as soon as ``when(seconds, stderr
+    so far)`` is true; return (status, stderr, seconds from the signal to the exit)."""
     import threading
 
-    argv = [BIN / "uvms-sim", *SIM, "--out", str(out)] + (["--quiet"] if quiet else [])
+    argv = [BIN / command[0], *command[1:], "--out", str(out)] + (["--quiet"] if quiet else [])
     p = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=_env())
     err = bytearray()
     reader = threading.Thread(target=lambda: [err.extend(b) for b in iter(lambda: p.stderr.read1(4096), b"")], daemon=True)
@@ -248,6 +250,23 @@ def test_interrupt_early(tmp_path, at):
     assert after < 5.0
     if (tmp_path / "o").exists():
         _no_half_written(tmp_path / "o")
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ("uvms-sweep", "--n", "2", "--cases", "4", "--duration", "0.5", "--dt", "0.01", "--no-figures"),
+        ("uvms-tune", "--case", "4", "--steps", "1", "--batch", "1", "--train-duration", "0.5", "--eval-batch", "1"),
+        ("uvms-identify", "--iterations", "2", "--no-figures"),
+    ],
+    ids=lambda c: c[0],
+)
+def test_interrupt_while_the_other_commands_import(tmp_path, command):
+    """The other commands while they import JAX (0.5 s in): the same one line, status 130,
+    nothing written (their packages import the start-up handler before JAX)."""
+    rc, err, after = _interrupt_at(tmp_path / "o", lambda t, err: t >= 0.5, command=command)
+    assert rc == 130 and err.strip() == f"{command[0]}: interrupted before anything was done; rerun to start", err
+    assert after < 5.0 and not (tmp_path / "o").exists()
 
 
 def test_interrupt_mid_run_then_resume_equals_uninterrupted(tmp_path, uninterrupted):
@@ -373,6 +392,21 @@ _NAMES = {
     "eps1 record_dt 1e-5": ["[study]", "record_dt = 1e-05", "memory budget"],
     "NPZ of 8 GB": ["big.npz", "damaged", "over the size limit", "--force"],
 }
+
+
+def test_unlabelled_archive_is_not_decompressed(tmp_path, monkeypatch):
+    """`load_results` tells an archive without labels (here 64 MiB of zeros deflated to
+    about 64 KiB) from its zip directory alone: its data is never decompressed."""
+    with zipfile.ZipFile(tmp_path / "zeros.npz", "w", zipfile.ZIP_DEFLATED) as zf, zf.open("zeros.npy", "w") as f:
+        np.lib.format.write_array(f, np.zeros(8 * 2**20))
+    assert (tmp_path / "zeros.npz").stat().st_size < 2**20
+
+    def no_read(*a, **k):
+        raise AssertionError("the archive's data was read")
+
+    monkeypatch.setattr(np, "load", no_read)
+    with pytest.raises(ValueError, match="holds no labelled result"):
+        uvms_jax.load_results(tmp_path)
 
 
 def test_size_bombs_refused_fast_under_a_memory_cap(tmp_path):
@@ -687,8 +721,9 @@ def test_edge_inputs_named(tmp_path):
 
 
 def test_silent_accepts_refused():
-    """A learning rate that moves each log-gain by more than 1 per step, and a preset's task
-    built on a model of other coordinates (its zeta0 read in the wrong order), are refused."""
+    """A learning rate that moves each log-gain by more than 1 per step, a preset's task
+    built on a model of other coordinates (its zeta0 read in the wrong order) and a batch
+    with one invalid member are refused."""
     import uvms_jax as uv
     from tuning.errors import OptionError
     from tuning.train import TuneConfig
@@ -698,6 +733,18 @@ def test_silent_accepts_refused():
         TuneConfig(lr=1e300)
     with pytest.raises(ValueError, match=r"params has the coordinates \['x', 'y', 'z', 'psi', 'q1'.*its own \['x', 'y', 'z', 'phi'"):
         presets.preset_scenario("bluerov2-alpha5", uv.paper_params())
+    # A batch of gains with one invalid member (c1 = -1) is refused by name, before compiling.
+    from sweeps import batched_rollout, stack_gains
+
+    g = uv.paper_gains()
+    two = stack_gains([g, g.replace(c1=-g.c1)])
+    sc, clik, cfg = uv.paper_scenario(uv.paper_params()), uv.paper_clik_gains(), uv.SimConfig(duration=0.1)
+    for run in (
+        lambda: uv.simulate_batch(cfg, sc, two, clik, in_axes=(None, 0, None, None)),
+        lambda: batched_rollout(cfg, sc, two, clik, in_axes=(None, 0, None)),
+    ):
+        with pytest.raises(ValueError, match=r"^gains\.c1 = .*-1\.0.*: allowed range is \(0, inf\)"):
+            run()
 
 
 def test_sweep_of_millions_of_chunks_starts_at_once(tmp_path):
@@ -715,7 +762,7 @@ def test_sweep_of_millions_of_chunks_starts_at_once(tmp_path):
 def test_allocation_inputs_checked_outside_jit():
     """Called with concrete arrays, the allocations refuse a configuration matrix of
     deficient row rank (their minimum-norm solve would be all NaN) and ``u_min > u_max``,
-    and `thruster_configuration` a zero direction (a NaN column); under ``jit`` nothing is
+    and `thruster_configuration` a zero direction or a NaN or inf entry (a NaN column); under ``jit`` nothing is
     checked (the loop validates its thrusters once, before compiling)."""
     import jax
 
@@ -733,4 +780,8 @@ def test_allocation_inputs_checked_outside_jit():
         assert np.allclose(f(T, w, lo, hi), np.r_[np.ones(6), 0.0, 0.0])  # T u = w within the limits
     with pytest.raises(ValueError, match=r"directions\[1\] has zero length"):
         thruster_configuration(np.zeros((2, 3)), np.array([[1.0, 0, 0], [0, 0, 0]]))
+    with pytest.raises(ValueError, match=r"^thruster_configuration: directions\[1\] = \[0.0, nan, 1.0\]: every entry must be finite$"):
+        thruster_configuration(np.zeros((2, 3)), np.array([[1.0, 0, 0], [0, np.nan, 1.0]]))
+    with pytest.raises(ValueError, match=r"^thruster_configuration: positions\[0\] = \[inf, 0.0, 0.0\]: every entry must be finite$"):
+        thruster_configuration(np.array([[np.inf, 0, 0], [0, 0, 0]]), np.eye(2, 3))
     assert jax.jit(allocate_pinv)(deficient, w).shape == (8,)  # traced: not checked, no error raised

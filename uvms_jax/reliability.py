@@ -627,7 +627,7 @@ def _npy_shape(zf: zipfile.ZipFile, info: zipfile.ZipInfo):
     return shape, dtype
 
 
-def read_npz(path, *, remedy: str, fields=None, max_bytes: int | None = None, allow_pickle: bool = False) -> dict:
+def read_npz(path, *, remedy: str, fields=None, max_bytes: int | None = None, allow_pickle: bool = False, names_only: bool = False):
     """Read every array of the NPZ archive `path`, checked first.
 
     The file must be a regular file; the sum of its members' expanded sizes (from the zip
@@ -635,7 +635,8 @@ def read_npz(path, *, remedy: str, fields=None, max_bytes: int | None = None, al
     (default `MAX_ARCHIVE_BYTES`, or ``$UVMS_JAX_MAX_BYTES``). `fields` (optional) maps a
     required name to its shape (a tuple; None for any shape; -1 in a tuple for any length).
 
-    **Returns:** name -> array. **Raises:** `DamagedFile` (one line: the file, what is
+    **Returns:** name -> array (with `names_only`: the set of array names, after the
+    checks, no data read). **Raises:** `DamagedFile` (one line: the file, what is
     wrong, and `remedy`) for anything else: not a zip, a flipped byte (CRC), a missing
     field, a wrong shape, an archive too large.
     """
@@ -673,6 +674,8 @@ def read_npz(path, *, remedy: str, fields=None, max_bytes: int | None = None, al
                 got = heads[name]
                 if want is not None and (len(got) != len(want) or any(w not in (-1, g) for w, g in zip(want, got))):
                     raise bad(f"{name!r} has shape {got}, expected {tuple(want)}")
+        if names_only:
+            return set(heads)
         with np.load(path, allow_pickle=allow_pickle) as z:
             return {k: z[k] for k in z.files}
     except DamagedFile:

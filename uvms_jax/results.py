@@ -137,9 +137,8 @@ def load_results(folder) -> Results:
     for path in sorted(folder.glob("*.npz")):
         if ".tmp" in path.name:
             continue
-        # a regular file, its arrays' expanded size bounded, before anything is read
-        z = read_npz(path, remedy=remedy)
-        if LABELS_KEY not in z:
+        # a regular file, its arrays' expanded size bounded, its labels there, before anything is read
+        if LABELS_KEY not in read_npz(path, remedy=remedy, names_only=True):
             unlabelled.append(path.name)
             continue
         arrays[path.stem], meta[path.stem] = load_npz(path, remedy=remedy)
