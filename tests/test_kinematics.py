@@ -220,3 +220,23 @@ def test_clik_converges_along_eq42(law):
     after = ts + h >= 15.0
     assert ep[0] > 0.1  # starts far from the trajectory
     assert ep[after].max() < 1e-3 and eo[after].max() < 1e-3
+
+
+@pytest.mark.parametrize(
+    "kwargs, needle",
+    [
+        ({"x_target": [np.nan, 0, 0, 0, 0, 0]}, r"^solve_ik: x_target = \[nan, 0.0, .*every entry must be finite$"),
+        ({"x_target": np.zeros(5)}, r"^solve_ik: x_target has shape \(5,\), expected \(6,\)$"),
+        ({"q_guess": np.zeros(4)}, r"^solve_ik: q_guess has shape \(4,\), expected \(6,\)$"),
+        ({"vehicle": [0, 0, np.inf, 0]}, r"^solve_ik: vehicle = \[0.0, 0.0, inf, 0.0\]: every entry must be finite$"),
+        ({"tol": -1.0}, r"^solve_ik: tol = -1.0: allowed range is \(0, inf\)$"),
+        ({"iters": 0}, r"^solve_ik: iters = 0: allowed range is integers >= 1$"),
+    ],
+)
+def test_solve_ik_refuses_bad_input_by_name(kwargs, needle):
+    """Each bad argument of the inverse kinematics is named before any iteration (a NaN
+    target used to end in LAPACK's "SVD did not converge")."""
+    p = paper_params()
+    args = {"x_target": K.PAPER_X_E0, "q_guess": K.PAPER_Q0_GUESS} | kwargs
+    with pytest.raises(ValueError, match=needle):
+        K.solve_ik(p, args.pop("x_target"), args.pop("q_guess"), **args)

@@ -424,6 +424,7 @@ def _toml(tmp_path, text, name="c.toml"):
         ("[disturbance]\namplitude = [nan, 0, 0, 0, 0, 0, 0, 0, 0, 0]\n", ["[disturbance] amplitude", "must be finite"]),
         ("[disturbance]\namplitude = [0.1, 0.2]\n", ["[disturbance] amplitude has shape (2,)", "10 numbers"]),
         ("[initial]\nzeta0 = [0.0, 0.0]\n", ["[initial] zeta0", "10 numbers"]),
+        ("[initial]\nx_E0 = [50.0, 0, 0, 0, 0, 0]\n", ["[initial] x_E0 / q_guess: the pose is not reached", "give a reachable x_E0"]),
         ("[clik]\nk_p = [1.0, -1.0, 1.0]\n", ["[clik] k_p", "(0, inf)"]),
         ("[trajectory]\nomega = 0.1\n", ["[trajectory] omega has shape ()", "6 numbers"]),
         ("[simulation]\nsmooth = true\n", ["[simulation] unknown key(s) ['smooth']"]),

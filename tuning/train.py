@@ -335,11 +335,11 @@ class TuneConfig:
     def training_key(self) -> str:
         """Hash of `training_options`, the checkpoint format, the package's and JAX's
         versions, the precision and the text of the distributions file."""
-        from uvms_jax import __version__
+        import uvms_jax
 
         d = self.training_options()
         d["format"] = CHECKPOINT_FORMAT
-        d["uvms_jax"] = __version__
+        d["uvms_jax"] = uvms_jax.__version__
         d["jax"] = jax.__version__
         d["x64"] = bool(jax.config.jax_enable_x64)
         if d["distributions"] is not None:

@@ -370,7 +370,12 @@ class SimJob:
         # Everything above is checked; the inverse kinematics below is the first heavy step.
         sc = paper_scenario(params, dtype=dtype, zeta0=z0)
         if z0 is None and (x_e0 is not None or q_g is not None):
-            z0 = solve_ik(params, PAPER_X_E0 if x_e0 is None else x_e0, PAPER_Q0_GUESS if q_g is None else q_g)
+            try:
+                z0 = solve_ik(params, PAPER_X_E0 if x_e0 is None else x_e0, PAPER_Q0_GUESS if q_g is None else q_g)
+            except ValueError as e:
+                raise ValueError(
+                    f"[initial] x_E0 / q_guess: the pose is not reached ({e}); give a reachable x_E0, another q_guess, or zeta0"
+                ) from None
         elif z0 is None:
             z0 = np.asarray(sc.zeta0)
         z0 = jnp.asarray(z0, dtype)

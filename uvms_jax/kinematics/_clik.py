@@ -278,7 +278,20 @@ def solve_ik(params: UVMSParams, x_target, q_guess, vehicle=None, *, iters: int 
     """
     nv = params.n_vehicle
     eps = float(jnp.finfo(jnp.asarray(params.arm.d).dtype).eps)
+    if not (isinstance(iters, (int, np.integer)) and iters >= 1):
+        raise ValueError(f"solve_ik: iters = {iters!r}: allowed range is integers >= 1")
+    if not tol > 0:
+        raise ValueError(f"solve_ik: tol = {tol!r}: allowed range is (0, inf)")
     tol = max(tol, 10 * eps)
+    given = {"x_target": (x_target, 6), "q_guess": (q_guess, params.n_joints)}
+    if vehicle is not None:
+        given["vehicle"] = (vehicle, nv)
+    for name, (x, n) in given.items():
+        a = np.asarray(x, float)
+        if a.shape != (n,):
+            raise ValueError(f"solve_ik: {name} has shape {a.shape}, expected ({n},)")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"solve_ik: {name} = {a.tolist()}: every entry must be finite")
     zv = np.zeros(nv) if vehicle is None else np.asarray(vehicle, float)
     q = np.asarray(q_guess, float).copy()
     x_target = np.asarray(x_target, float)
