@@ -24,10 +24,20 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import jax  # noqa: E402  (after the environment is set)
 
-from uvms_jax.runtime import enable_compilation_cache, enable_precision  # noqa: E402
+from uvms_jax.runtime import enable_compilation_cache, enable_precision, release_programs  # noqa: E402
 
 enable_precision("float64")
 enable_compilation_cache()  # no-op when UVMS_JAX_NO_CACHE is set
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_programs_after_each_file():
+    """A worker that kept every program of its half of the suite loaded crossed Linux's
+    limit of 65,530 memory mappings per process (each loaded program holds hundreds) and
+    died in the next deserialisation: after each file its programs are dropped
+    (`uvms_jax.runtime.release_programs`)."""
+    yield
+    release_programs()
 
 
 @pytest.fixture(scope="session")

@@ -785,3 +785,25 @@ def test_allocation_inputs_checked_outside_jit():
     with pytest.raises(ValueError, match=r"^thruster_configuration: positions\[0\] = \[inf, 0.0, 0.0\]: every entry must be finite$"):
         thruster_configuration(np.array([[np.inf, 0, 0], [0, 0, 0]]), np.eye(2, 3))
     assert jax.jit(allocate_pinv)(deficient, w).shape == (8,)  # traced: not checked, no error raised
+
+
+def test_release_programs_returns_the_memory_mappings():
+    """Each loaded program holds hundreds of memory mappings (Linux allows 65,530 per
+    process); `release_programs` drops the library's and JAX's compiled programs, and with
+    them their mappings."""
+    import uvms_jax as uv
+    from uvms_jax.runtime import release_programs
+
+    def maps():
+        with open("/proc/self/maps") as f:
+            return sum(1 for _ in f)
+
+    release_programs()
+    before = maps()
+    sc, g, c = uv.paper_scenario(), uv.paper_gains(), uv.paper_clik_gains()
+    for case in (1, 4):
+        uv.simulate(uv.SimConfig(case=case, duration=0.1, dt=0.01), sc, g, c).record.zeta.block_until_ready()
+    loaded = maps()
+    assert loaded - before > 200, (before, loaded)
+    release_programs()
+    assert maps() - before < 0.2 * (loaded - before), (before, loaded, maps())

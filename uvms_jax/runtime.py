@@ -8,10 +8,18 @@
   commands' ``--no-cache``; ``UVMS_JAX_CACHE_DIR`` moves it. Its entries are written
   atomically and a damaged one is dropped (`guard_cache_entries`).
 - `usable_cores`, `force_cpu_devices`: split the CPU into one XLA device per core.
+- `program_cache`, `release_programs`: the library's caches of compiled programs, and
+  dropping them with JAX's own. Every loaded XLA:CPU program holds memory mappings (about
+  750 for a closed-loop rollout, up to 2700 for its gradient), and Linux allows 65,530 per
+  process (``vm.max_map_count``): a process that keeps a hundred or so distinct programs
+  loaded dies in the next load. A long session that builds many loops calls
+  `release_programs` now and then (the persistent cache brings back a program needed again).
 """
 
 from __future__ import annotations
 
+import functools
+import gc
 import os
 import warnings
 from pathlib import Path
@@ -27,6 +35,8 @@ __all__ = [
     "usable_cores",
     "check_cpu_devices",
     "force_cpu_devices",
+    "program_cache",
+    "release_programs",
 ]
 
 #: The floating-point precisions of the entry points.
@@ -205,3 +215,27 @@ def force_cpu_devices(k: int) -> None:
     flags = os.environ.get("XLA_FLAGS", "")
     if k > 1 and "xla_force_host_platform_device_count" not in flags:
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={k}".strip()
+
+
+_PROGRAM_CACHES: list = []
+
+
+def program_cache(fn):
+    """``functools.cache`` for a function that builds compiled programs, registered so that
+    `release_programs` can empty it."""
+    cached = functools.cache(fn)
+    _PROGRAM_CACHES.append(cached)
+    return cached
+
+
+def release_programs() -> None:
+    """Drop every compiled program this process holds: the library's program caches
+    (`program_cache`) and JAX's (``jax.clear_caches``), then collect them, so that their
+    memory and their memory mappings are returned (module docstring). Programs needed again
+    are traced again and read back from the persistent cache."""
+    import jax
+
+    for cached in _PROGRAM_CACHES:
+        cached.cache_clear()
+    jax.clear_caches()
+    gc.collect()

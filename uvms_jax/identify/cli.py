@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import functools
 import io
 import json
 import sys
@@ -44,6 +43,7 @@ import numpy as np
 
 from ..data.logs import LogError, list_trials, load_trial, trajectory_id
 from ..files import atomic_write, check_output_dir, json_default
+from ..runtime import program_cache
 
 PRESET = "bluerov2-alpha5-hinsdale"
 OUTPUTS = ("params.json", "params.csv", "history.csv", "errors.json", "errors.csv")
@@ -442,7 +442,7 @@ def _unpack(d: _FitData, u):
     return {k: th[k] for k in d.pulls}, th["v0"]
 
 
-@functools.cache
+@program_cache
 def _adam_step():
     """One Adam step of the fit, ``step(u, s, data, *, cfg, lr) -> (u, s, loss)``: one
     jitted function for every fit of the process, the data an argument (a second fit of

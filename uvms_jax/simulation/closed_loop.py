@@ -45,7 +45,6 @@ component failed (`state_names`, from the state's pytree paths).
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -83,6 +82,7 @@ from ..kinematics import (
     validate_clik_gains,
     validate_trajectory,
 )
+from ..runtime import program_cache
 from .labels import path_name
 from .scenario import Scenario, SimConfig, check_config_budget, external_disturbance, validate_config, validate_scenario
 from .state import DigitalState, Hold, Record, RolloutResult, SensorBuffer, SimState, state_names
@@ -655,7 +655,7 @@ def _member(loop: Loop, reduce, params: LoopParams):
     return res if reduce is None else reduce(res, params)
 
 
-@functools.cache
+@program_cache
 def _compiled(loop: Loop, axes: tuple | None, mode: str | None, mesh, reduce, compiler_options):
     """The one compiled program per static loop, batching and reduction: ``jit`` of the
     rollout of `_simulate` (then `reduce`) for a resolved `loop`; with `axes` (one entry,
