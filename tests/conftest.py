@@ -30,14 +30,31 @@ enable_precision("float64")
 enable_compilation_cache()  # no-op when UVMS_JAX_NO_CACHE is set
 
 
+#: Memory mappings a worker may hold after a file before its compiled programs are dropped:
+#: half of Linux's default limit (``vm.max_map_count`` = 65,530), so that one more file (at
+#: most about 14,000 here) stays below it.
+MAX_MAPS = 32768
+
+
+def memory_mappings() -> int:
+    """This process's memory mappings (0 where ``/proc`` has none)."""
+    try:
+        with open(f"/proc/{os.getpid()}/maps") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return 0
+
+
 @pytest.fixture(autouse=True, scope="module")
-def _release_programs_after_each_file():
+def _release_programs_when_many_are_loaded():
     """A worker that kept every program of its half of the suite loaded crossed Linux's
-    limit of 65,530 memory mappings per process (each loaded program holds hundreds) and
-    died in the next deserialisation: after each file its programs are dropped
-    (`uvms_jax.runtime.release_programs`)."""
+    limit of memory mappings per process (each loaded program holds hundreds) and died in
+    the next deserialisation: after a file that leaves more than `MAX_MAPS`, the worker's
+    programs are dropped (`uvms_jax.runtime.release_programs`); below it, the next files
+    reuse them."""
     yield
-    release_programs()
+    if memory_mappings() > MAX_MAPS:
+        release_programs()
 
 
 @pytest.fixture(scope="session")
