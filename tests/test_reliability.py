@@ -731,6 +731,8 @@ def test_silent_accepts_refused():
 
     with pytest.raises(OptionError, match=r"^lr = 1e\+300: allowed range is \(0, 1\]"):
         TuneConfig(lr=1e300)
+    with pytest.raises(OptionError, match=r"^lr = nan: allowed range is \(0, 1\]$"):
+        TuneConfig(lr=float("nan"))
     with pytest.raises(ValueError, match=r"params has the coordinates \['x', 'y', 'z', 'psi', 'q1'.*its own \['x', 'y', 'z', 'phi'"):
         presets.preset_scenario("bluerov2-alpha5", uv.paper_params())
     # A batch of gains with one invalid member (c1 = -1) is refused by name, before compiling.

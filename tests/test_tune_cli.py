@@ -134,7 +134,7 @@ BAD = [
     (["--steps", "-1"], "--steps -1", "allowed range is integers 0..inf"),
     (["--batch", "0"], "--batch 0", "allowed range is integers 1..inf"),
     (["--seed", "99999999999"], "--seed 99999999999", "0..4294967295"),
-    (["--lr", "0"], "--lr 0.0", "allowed range is (0, inf)"),
+    (["--lr", "0"], "--lr 0.0", "allowed range is (0, 1]"),
     (["--train-dt", "0.03"], "--train-dt 0.03", "must divide"),
     (["--train-window-start", "20"], "--train-window-start 20.0", "allowed range is [0, train_duration = 6.0)"),
     (["--eval-dt", "-0.005"], "--eval-dt -0.005", "allowed range is (0, inf)"),
@@ -198,7 +198,7 @@ def test_bad_distributions_file(tmp_path, earlier, capsys):
     [
         ("[tune]\ncase = 7\n", ("[tune] case = 7", "allowed values are 1, 2, 3, 4")),
         ('[tune]\ncase = "x"\n', ("[tune] case = 'x'", "allowed values")),
-        ("[tune]\nlr = -1\n", ("[tune] lr = -1", "allowed range is (0, inf)")),
+        ("[tune]\nlr = -1\n", ("[tune] lr = -1", "allowed range is (0, 1]")),
         ("[tune]\nw_effort = -1.0\n", ("[tune] w_effort = -1.0", "allowed range is [0, inf)")),
         ('[tune]\ncase = 1\ntune = ["rho5"]\n', ("[tune] tune = rho5", "not used by case 1")),
         ("[tune]\nstep = 7\n", ("unknown key", "'step'")),

@@ -173,7 +173,7 @@ class TuneConfig:
         for name in ("lr", "clip_norm", "train_duration", "train_dt", "eval_duration", "eval_dt"):
             v = getattr(self, name)
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise OptionError(name, f"{v!r}: allowed range is (0, inf)")
+                raise OptionError(name, f"{v!r}: allowed range is {f'(0, {MAX_LR:g}]' if name == 'lr' else '(0, inf)'}")
         if self.lr > MAX_LR:  # Adam's step is about lr on the log of each gain: e^lr per step
             raise OptionError(
                 "lr", f"{self.lr!r}: allowed range is (0, {MAX_LR:g}] (a step of lr on the log of a gain multiplies it by e^lr)"
