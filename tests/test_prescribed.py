@@ -88,6 +88,18 @@ def test_vmap_and_grad(params):
     assert abs(grad - d2) < tol, (grad, d2, tol)
 
 
+def assert_pitch_gradient_in_buoyancy(pitch, r0):
+    """d pitch / d buoyancy ratio at `r0` by ``jax.grad`` against central differences at
+    h = 1e-3 and h / 2: the error of D(h/2) is about |D(h) - D(h/2)| / 3 (Richardson), plus
+    the rounding of pitch (|pitch| < 1 rad) over h; the derivative is not negligible."""
+    grad = float(jax.grad(pitch)(r0))
+    d = lambda h: (float(pitch(r0 + h)) - float(pitch(r0 - h))) / (2 * h)
+    h = 1e-3
+    d1, d2 = d(h), d(h / 2)
+    tol = abs(d1 - d2) + 4 * EPS * 1.0 / (h / 2) + 1e-14
+    assert abs(grad) > 1e-3 and abs(grad - d2) < tol, (grad, d2, tol)
+
+
 def motion(dt, T, t0=0.0):
     """A smooth arm motion q_i(t) = c_i + a_i sin(w_i t) sampled on the half-step grid."""
     t = t0 + 0.5 * dt * np.arange(2 * int(round(T / dt)) + 1)
@@ -119,13 +131,7 @@ def test_rollout_converges_at_fourth_order_and_differentiates(params):
         p = params.replace(vehicle=params.vehicle.replace(buoyancy_ratio=r))
         return roll(p, e0, v0, m)[4]
 
-    r0 = float(params.vehicle.buoyancy_ratio)
-    grad = float(jax.grad(pitch)(r0))
-    d = lambda h: (float(pitch(r0 + h)) - float(pitch(r0 - h))) / (2 * h)
-    h = 1e-3
-    d1, d2 = d(h), d(h / 2)
-    tol = abs(d1 - d2) + 4 * EPS * 1.0 / (h / 2) + 1e-14
-    assert abs(grad) > 1e-3 and abs(grad - d2) < tol, (grad, d2, tol)
+    assert_pitch_gradient_in_buoyancy(pitch, float(params.vehicle.buoyancy_ratio))
 
 
 def _loop_params(params, m, e0, v0):
@@ -182,13 +188,7 @@ def test_prescribed_joints_in_the_loop_follow_the_rollout(params):
         sc = dataclasses.replace(lp.scenario, params=p, plant_params=p)
         return simulate(loop, lp._replace(scenario=sc)).record.zeta[-1, 4]
 
-    r0 = float(params.vehicle.buoyancy_ratio)
-    grad = float(jax.grad(pitch)(r0))
-    d = lambda h: (float(pitch(r0 + h)) - float(pitch(r0 - h))) / (2 * h)
-    h = 1e-3
-    d1, d2 = d(h), d(h / 2)
-    tol = abs(d1 - d2) + 4 * EPS * 1.0 / (h / 2) + 1e-14
-    assert abs(grad) > 1e-3 and abs(grad - d2) < tol, (grad, d2, tol)
+    assert_pitch_gradient_in_buoyancy(pitch, float(params.vehicle.buoyancy_ratio))
 
 
 @pytest.mark.parametrize("method", ["jacobian", "recursive"])
