@@ -24,7 +24,7 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import jax  # noqa: E402  (after the environment is set)
 
-from uvms_jax.runtime import enable_compilation_cache, enable_precision, release_programs  # noqa: E402
+from uvms_jax.runtime import enable_compilation_cache, enable_precision, memory_mappings, release_programs  # noqa: E402
 
 enable_precision("float64")
 enable_compilation_cache()  # no-op when UVMS_JAX_NO_CACHE is set
@@ -34,15 +34,6 @@ enable_compilation_cache()  # no-op when UVMS_JAX_NO_CACHE is set
 #: half of Linux's default limit (``vm.max_map_count`` = 65,530), so that one more file (at
 #: most about 14,000 here) stays below it.
 MAX_MAPS = 32768
-
-
-def memory_mappings() -> int:
-    """This process's memory mappings (0 where ``/proc`` has none)."""
-    try:
-        with open(f"/proc/{os.getpid()}/maps") as f:
-            return sum(1 for _ in f)
-    except OSError:
-        return 0
 
 
 @pytest.fixture(autouse=True, scope="module")

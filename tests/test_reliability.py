@@ -794,11 +794,8 @@ def test_release_programs_returns_the_memory_mappings():
     process); `release_programs` drops the library's and JAX's compiled programs, and with
     them their mappings."""
     import uvms_jax as uv
+    from uvms_jax.runtime import memory_mappings as maps
     from uvms_jax.runtime import release_programs
-
-    def maps():
-        with open("/proc/self/maps") as f:
-            return sum(1 for _ in f)
 
     release_programs()
     before = maps()

@@ -8,8 +8,8 @@
   commands' ``--no-cache``; ``UVMS_JAX_CACHE_DIR`` moves it. Its entries are written
   atomically and a damaged one is dropped (`guard_cache_entries`).
 - `usable_cores`, `force_cpu_devices`: split the CPU into one XLA device per core.
-- `program_cache`, `release_programs`: the library's caches of compiled programs, and
-  dropping them with JAX's own. Every loaded XLA:CPU program holds memory mappings (about
+- `program_cache`, `release_programs`, `memory_mappings`: the library's caches of compiled
+  programs, dropping them with JAX's own, and the count that says when. Every loaded XLA:CPU program holds memory mappings (about
   750 for a closed-loop rollout, up to 2700 for its gradient), and Linux allows 65,530 per
   process (``vm.max_map_count``): a process that keeps a hundred or so distinct programs
   loaded dies in the next load. A long session that builds many loops calls
@@ -37,6 +37,7 @@ __all__ = [
     "force_cpu_devices",
     "program_cache",
     "release_programs",
+    "memory_mappings",
 ]
 
 #: The floating-point precisions of the entry points.
@@ -239,3 +240,13 @@ def release_programs() -> None:
         cached.cache_clear()
     jax.clear_caches()
     gc.collect()
+
+
+def memory_mappings() -> int:
+    """This process's memory mappings, the count Linux bounds by ``vm.max_map_count``
+    (0 where ``/proc`` does not list them)."""
+    try:
+        with open(f"/proc/{os.getpid()}/maps") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return 0
