@@ -109,9 +109,11 @@ def thruster_configuration(positions, directions):
     r = jnp.asarray(positions)
     d = jnp.asarray(directions)
     for name, x in (("positions", r), ("directions", d)):  # outside jit: a NaN or inf entry would give a NaN column
-        if _concrete(x) and x.ndim == 2 and not np.all(np.isfinite(np.asarray(x, float))):
-            i = int(np.flatnonzero(~np.all(np.isfinite(np.asarray(x, float)), axis=-1))[0])
-            raise ValueError(f"thruster_configuration: {name}[{i}] = {np.asarray(x)[i].tolist()}: every entry must be finite")
+        if _concrete(x) and x.ndim == 2:
+            bad = np.flatnonzero(~np.all(np.isfinite(np.asarray(x, float)), axis=-1))
+            if bad.size:
+                i = int(bad[0])
+                raise ValueError(f"thruster_configuration: {name}[{i}] = {np.asarray(x)[i].tolist()}: every entry must be finite")
     if _concrete(d) and d.ndim == 2:  # outside jit: a zero direction would give a NaN column
         zero = np.flatnonzero(np.linalg.norm(np.asarray(d, float), axis=-1) <= 1e-12)
         if zero.size:
